@@ -1,0 +1,318 @@
+//! The messages. Units: metres, pixels, seconds; timestamps are nanoseconds since the Unix
+//! epoch (or since the start of a simulated dive, which is then marked synthetic).
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// Number of canonical joints (COCO body order, COCO indices 5..16).
+pub const CANONICAL_JOINTS: usize = 12;
+
+/// Carried by every message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Header {
+    /// Robot that captured the source frame.
+    pub robot: String,
+    /// Per-publisher sequence number, starting at 0.
+    pub seq: u64,
+    /// Capture time of the camera frame this message descends from, ns.
+    pub capture_ns: i64,
+}
+
+/// A camera frame as seen by the pipeline (the image itself travels separately, if at all).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FrameMeta {
+    pub header: Header,
+    pub camera: String,
+    pub width: u32,
+    pub height: u32,
+    /// Frame index since the start of the stream.
+    pub frame_index: u64,
+}
+
+/// Lens distortion of a pinhole camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "model", rename_all = "snake_case")]
+pub enum Distortion {
+    None,
+    /// Kalibr "radtan" (OpenCV plumb-bob without k3).
+    Radtan { k1: f64, k2: f64, p1: f64, p2: f64 },
+    /// Kalibr "equidistant" (OpenCV fisheye).
+    Equidistant { k1: f64, k2: f64, k3: f64, k4: f64 },
+}
+
+/// Intrinsic calibration of one camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraInfo {
+    pub header: Header,
+    pub camera: String,
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub distortion: Distortion,
+}
+
+/// One keypoint in image pixels. Missing keypoints have confidence 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Keypoint2d {
+    pub x: f32,
+    pub y: f32,
+    pub confidence: f32,
+}
+
+/// One person found by the 2D pose detector, in the detector's own keypoint layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Detection2d {
+    /// x_min, y_min, x_max, y_max in pixels.
+    pub bbox: [f32; 4],
+    pub score: f32,
+    pub keypoints: Vec<Keypoint2d>,
+}
+
+/// Everything the detector found in one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Detections2d {
+    pub header: Header,
+    pub camera: String,
+    /// Name of the keypoint layout (`coco17`, `blazepose33`, `diver20`, `canonical12`).
+    pub layout: String,
+    pub detections: Vec<Detection2d>,
+}
+
+/// One diver's 2D keypoints in one frame, after tracking.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TrackedPose2d {
+    pub header: Header,
+    pub camera: String,
+    pub track_id: u32,
+    pub layout: String,
+    pub bbox: [f32; 4],
+    pub score: f32,
+    pub keypoints: Vec<Keypoint2d>,
+}
+
+/// Where a 3D pose came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// Ground truth of a simulated dive (synthetic).
+    Truth,
+    /// The output of the 2D-to-3D lifter.
+    Lifted,
+    /// Simulated observation: ground truth with a lifter-like error model (synthetic).
+    SimulatedObservation,
+}
+
+/// Coordinate frame of a 3D pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseFrame {
+    /// Camera optical frame: x right, y down, z forward, metres.
+    Camera,
+    /// Pool / world frame: x, y horizontal, z up, metres.
+    World,
+}
+
+/// One diver's 3D pose of the 12 canonical joints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Pose3d {
+    pub header: Header,
+    pub track_id: u32,
+    pub source: PoseSource,
+    pub frame: PoseFrame,
+    /// Canonical joint order (see `diverwatch_core::layout::CANONICAL_NAMES`).
+    pub joints: Vec<[f64; 3]>,
+    /// Per-joint confidence in [0, 1]; 1 for ground truth.
+    pub confidence: Vec<f32>,
+}
+
+/// Which pseudo-IMU channels a window holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FeatureLayout {
+    /// 33 translational accelerations: 11 joints x (x, y, z), left hip dropped.
+    Trans,
+    /// 3 rotational accelerations about the body axes.
+    Rot,
+    /// Translational then rotational: 36 channels.
+    Both,
+}
+
+impl FeatureLayout {
+    pub fn channels(self) -> usize {
+        match self {
+            FeatureLayout::Trans => 33,
+            FeatureLayout::Rot => 3,
+            FeatureLayout::Both => 36,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            FeatureLayout::Trans => "trans",
+            FeatureLayout::Rot => "rot",
+            FeatureLayout::Both => "both",
+        }
+    }
+}
+
+impl std::str::FromStr for FeatureLayout {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "trans" => Ok(FeatureLayout::Trans),
+            "rot" => Ok(FeatureLayout::Rot),
+            "both" => Ok(FeatureLayout::Both),
+            other => Err(format!(
+                "unknown feature layout `{other}`: expected one of trans, rot, both"
+            )),
+        }
+    }
+}
+
+/// A pseudo-IMU window: N time steps x C channels, row-major (time-major), un-normalised
+/// accelerations (m/s^2 for translational, rad/s^2 for rotational).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ImuWindow {
+    pub header: Header,
+    pub track_id: u32,
+    pub layout: FeatureLayout,
+    /// Time steps in the window.
+    pub n: usize,
+    /// Sample spacing, s.
+    pub dt: f64,
+    /// Capture time of the first and last time step of the window, ns.
+    pub start_ns: i64,
+    pub end_ns: i64,
+    /// n x channels values, time-major.
+    pub data: Vec<f32>,
+}
+
+/// One classifier output for one window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Prediction {
+    pub header: Header,
+    pub track_id: u32,
+    pub model: String,
+    /// 1 = swimming, 0 = not swimming.
+    pub label: u8,
+    /// [p(not swimming), p(swimming)].
+    pub probabilities: [f32; 2],
+    pub window_end_ns: i64,
+}
+
+/// State of one diver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+pub enum DiverStateKind {
+    /// Not enough predictions yet.
+    Unknown,
+    Swimming,
+    /// Motion stopped: the event this system exists for.
+    NotSwimming,
+    /// Not seen for longer than the configured time.
+    Lost,
+}
+
+/// The monitor's view of one diver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DiverState {
+    pub header: Header,
+    pub track_id: u32,
+    pub state: DiverStateKind,
+    /// When the diver entered this state, ns (capture time base).
+    pub since_ns: i64,
+    /// Why the last transition happened.
+    pub reason: String,
+    /// Recent window predictions, oldest first (the consistency check's G-window).
+    pub recent_predictions: Vec<u8>,
+    /// An alert for this diver is raised and not yet acknowledged.
+    pub alert_latched: bool,
+}
+
+/// What an alert is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AlertKind {
+    /// A diver who was swimming stopped moving.
+    Stopped,
+    /// A diver was never seen swimming and is not moving.
+    NeverSwimming,
+    /// A diver has been out of view for longer than the configured time.
+    Lost,
+}
+
+/// Life cycle of an alert.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AlertStatus {
+    Raised,
+    Acknowledged,
+    /// The condition ended (the diver swims again, or is back in view).
+    Resolved,
+}
+
+/// An alert event.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Alert {
+    pub header: Header,
+    /// Unique per robot: `<robot>/<track>/<kind>/<raised_ns>`.
+    pub alert_id: String,
+    pub track_id: u32,
+    pub kind: AlertKind,
+    pub status: AlertStatus,
+    pub raised_ns: i64,
+    pub reason: String,
+    /// Who acknowledged, for `Acknowledged`.
+    pub by: Option<String>,
+}
+
+/// LED colours of the robot (paper: green swimming, red not swimming).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum LedColor {
+    Off,
+    Green,
+    Red,
+    Amber,
+}
+
+/// Command to the robot's LED.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LedCommand {
+    pub header: Header,
+    pub color: LedColor,
+    pub blink: bool,
+}
+
+/// Liveness and rates of one stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Heartbeat {
+    pub header: Header,
+    pub stage: String,
+    pub uptime_s: f64,
+    pub messages_in: u64,
+    pub messages_out: u64,
+    pub dropped: u64,
+    /// Median latency from frame capture to this stage's output over the last period, ms.
+    pub latency_ms_p50: f64,
+}
+
+/// Ground-truth label of one diver in one frame (simulated dives, or hand labels of real ones).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct GroundTruthLabel {
+    pub header: Header,
+    pub track_id: u32,
+    /// 1 = swimming, 0 = not swimming.
+    pub swimming: u8,
+    /// What the diver is doing (`flutter_kick`, `glide`, `drift`, ...).
+    pub activity: String,
+    /// Body pose class (`prone_down`, `prone_up`, `inverted`, `upright`).
+    pub posture: String,
+    /// Whether the diver is inside the camera's view.
+    pub in_view: bool,
+    /// Exact time the diver's motion started to cease, if this diver stops in the recording.
+    pub stop_ns: Option<i64>,
+}

@@ -1,0 +1,362 @@
+//! The pseudo-IMU (SPEC section 5): joint accelerations from a sequence of 3D poses.
+//!
+//! A window of N steps is computed from N + 2 uniformly spaced poses, so the second
+//! derivative needs no padding at the window's ends (the reference padded, putting spikes
+//! there). Translational channels are left-hip-relative central second differences;
+//! rotational ones are the second derivative of the body frame's orientation, taken through
+//! the SO(3) log map of frame-to-frame increments so that nothing wraps.
+
+use crate::layout::{CANONICAL_NAMES, JOINTS, ROOT, joint};
+pub use diverwatch_proto::FeatureLayout;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use thiserror::Error;
+
+/// One 3D pose: the 12 canonical joints, metres.
+pub type Pose = [[f64; 3]; JOINTS];
+
+/// Translational channels: every joint but the root, x/y/z each.
+pub const TRANS_CHANNELS: usize = (JOINTS - 1) * 3;
+/// Rotational channels: angular acceleration about the body x, y and z axes.
+pub const ROT_CHANNELS: usize = 3;
+
+#[derive(Debug, Error, PartialEq)]
+pub enum FeatureError {
+    #[error("a pseudo-IMU window needs at least 3 poses, got {0}")]
+    TooFewPoses(usize),
+    #[error("the sample spacing must be positive and finite, got {0}")]
+    BadDt(f64),
+    #[error("pose {pose} has a non-finite coordinate at joint {joint}")]
+    NonFinite { pose: usize, joint: &'static str },
+    #[error("pose {0} has a degenerate torso (shoulders and hips collinear or coincident): no body frame")]
+    DegenerateTorso(usize),
+}
+
+/// Names of the channels of a layout, in order: `left_shoulder.x`, ..., `rot.x`, ...
+pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
+    let trans = || {
+        (0..JOINTS)
+            .filter(|&j| j != ROOT)
+            .flat_map(|j| ["x", "y", "z"].map(move |a| format!("{}.{a}", CANONICAL_NAMES[j])))
+    };
+    let rot = || ["rot.x", "rot.y", "rot.z"].map(String::from).into_iter();
+    match layout {
+        FeatureLayout::Trans => trans().collect(),
+        FeatureLayout::Rot => rot().collect(),
+        FeatureLayout::Both => trans().chain(rot()).collect(),
+    }
+}
+
+/// Orthonormal body frame of a pose: the columns are the body x, y, z axes expressed in the
+/// pose's coordinates. z is the mean torso normal, y points from the torso centre to the hip
+/// midpoint, and z is re-orthogonalised against y (the two are not orthogonal as computed).
+pub fn body_frame(pose: &Pose) -> Option<Rotation3<f64>> {
+    let p = |j: usize| Vector3::from(pose[j]);
+    let (ls, rs, lh, rh) = (
+        p(joint::LEFT_SHOULDER),
+        p(joint::RIGHT_SHOULDER),
+        p(joint::LEFT_HIP),
+        p(joint::RIGHT_HIP),
+    );
+    let origin = (ls + rs + lh + rh) / 4.0;
+    let n1 = (ls - rh).cross(&(rs - rh));
+    let n2 = (ls - lh).cross(&(rs - lh));
+    let z = ((n1 + n2) / 2.0).try_normalize(1e-12)?;
+    let y = ((lh + rh) / 2.0 - origin).try_normalize(1e-12)?;
+    let z = (z - y * z.dot(&y)).try_normalize(1e-9)?;
+    let x = y.cross(&z);
+    Some(Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])))
+}
+
+/// SO(3) log map: the rotation vector (axis times angle) of a rotation.
+fn log_map(r: &Rotation3<f64>) -> Vector3<f64> {
+    // Through the quaternion: numerically sound near 0 and near pi.
+    UnitQuaternion::from_rotation_matrix(r).scaled_axis()
+}
+
+fn validate(poses: &[Pose], dt: f64) -> Result<(), FeatureError> {
+    if poses.len() < 3 {
+        return Err(FeatureError::TooFewPoses(poses.len()));
+    }
+    if !(dt.is_finite() && dt > 0.0) {
+        return Err(FeatureError::BadDt(dt));
+    }
+    for (i, pose) in poses.iter().enumerate() {
+        if let Some(j) = pose.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+            return Err(FeatureError::NonFinite { pose: i, joint: CANONICAL_NAMES[j] });
+        }
+    }
+    Ok(())
+}
+
+/// Translational accelerations, `poses.len() - 2` rows of 33 channels, joint-major
+/// `[j.x, j.y, j.z]` over the joints other than the left hip.
+pub fn translational(poses: &[Pose], dt: f64) -> Result<Vec<[f64; TRANS_CHANNELS]>, FeatureError> {
+    validate(poses, dt)?;
+    let rel = |pose: &Pose, j: usize, a: usize| pose[j][a] - pose[ROOT][a];
+    let inv_dt2 = 1.0 / (dt * dt);
+    Ok(poses
+        .windows(3)
+        .map(|w| {
+            let mut row = [0.0; TRANS_CHANNELS];
+            let mut c = 0;
+            for j in (0..JOINTS).filter(|&j| j != ROOT) {
+                for a in 0..3 {
+                    row[c] = (rel(&w[2], j, a) - 2.0 * rel(&w[1], j, a) + rel(&w[0], j, a)) * inv_dt2;
+                    c += 1;
+                }
+            }
+            row
+        })
+        .collect())
+}
+
+/// Rotational accelerations, `poses.len() - 2` rows of 3 channels: about the body x, y, z axes.
+///
+/// The increment R_k^T R_{k+1} is expressed in body frame k; its rotation axis is the same
+/// vector in frame k + 1 (a rotation leaves its own axis fixed), so consecutive increments
+/// can be differenced directly.
+pub fn rotational(poses: &[Pose], dt: f64) -> Result<Vec<[f64; ROT_CHANNELS]>, FeatureError> {
+    validate(poses, dt)?;
+    let frames = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| body_frame(p).ok_or(FeatureError::DegenerateTorso(i)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let rates: Vec<Vector3<f64>> =
+        frames.windows(2).map(|w| log_map(&(w[0].inverse() * w[1])) / dt).collect();
+    Ok(rates
+        .windows(2)
+        .map(|w| {
+            let a = (w[1] - w[0]) / dt;
+            [a.x, a.y, a.z]
+        })
+        .collect())
+}
+
+/// A pseudo-IMU window of `poses.len() - 2` steps in the given layout, time-major.
+pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>, FeatureError> {
+    let steps = poses.len().saturating_sub(2);
+    let mut out = Vec::with_capacity(steps * layout.channels());
+    match layout {
+        FeatureLayout::Trans => {
+            for row in translational(poses, dt)? {
+                out.extend(row.iter().map(|&v| v as f32));
+            }
+        }
+        FeatureLayout::Rot => {
+            for row in rotational(poses, dt)? {
+                out.extend(row.iter().map(|&v| v as f32));
+            }
+        }
+        FeatureLayout::Both => {
+            let trans = translational(poses, dt)?;
+            let rot = rotational(poses, dt)?;
+            for (t, r) in trans.iter().zip(&rot) {
+                out.extend(t.iter().chain(r).map(|&v| v as f32));
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const DT: f64 = 0.1;
+
+    /// A standing person, camera frame (x right, y down, z forward), metres.
+    fn body() -> Pose {
+        [
+            [0.20, -0.50, 4.0],
+            [-0.20, -0.50, 4.02],
+            [0.25, -0.20, 4.0],
+            [-0.25, -0.20, 4.01],
+            [0.28, 0.05, 3.95],
+            [-0.28, 0.05, 3.97],
+            [0.12, 0.0, 4.0],
+            [-0.12, 0.0, 4.0],
+            [0.13, 0.45, 4.02],
+            [-0.13, 0.45, 3.99],
+            [0.14, 0.90, 4.05],
+            [-0.14, 0.90, 4.0],
+        ]
+    }
+
+    fn map_pose(p: &Pose, f: impl Fn(Vector3<f64>) -> Vector3<f64>) -> Pose {
+        std::array::from_fn(|j| f(Vector3::from(p[j])).into())
+    }
+
+    #[test]
+    fn constant_joint_acceleration_gives_exactly_that_acceleration() {
+        // The right wrist accelerates at a = (0.3, -1.2, 2.5) m/s^2 relative to the body,
+        // which itself moves at constant velocity.
+        let a = Vector3::new(0.3, -1.2, 2.5);
+        let v_body = Vector3::new(0.4, 0.1, -0.2);
+        let poses: Vec<Pose> = (0..52)
+            .map(|i| {
+                let t = i as f64 * DT;
+                let mut p = map_pose(&body(), |x| x + v_body * t);
+                let w = Vector3::from(p[5]) + Vector3::new(0.05, 0.0, 0.0) * t + a * (0.5 * t * t);
+                p[5] = w.into();
+                p
+            })
+            .collect();
+        let rows = translational(&poses, DT).unwrap();
+        assert_eq!(rows.len(), 50);
+        // Right wrist is canonical joint 5; with the root (6) dropped it is channels 15..18.
+        for row in &rows {
+            for (c, v) in row.iter().enumerate() {
+                let expected = if (15..18).contains(&c) { a[c - 15] } else { 0.0 };
+                assert!((v - expected).abs() < 1e-9, "channel {c}: {v} vs {expected}");
+            }
+        }
+    }
+
+    #[test]
+    fn constant_angular_acceleration_about_a_body_axis_shows_on_that_channel_only() {
+        let f0 = body_frame(&body()).unwrap();
+        let centre = Vector3::from(body()[6]);
+        for (axis_index, axis) in [Vector3::x_axis(), Vector3::y_axis(), Vector3::z_axis()].into_iter().enumerate() {
+            let alpha = 0.8; // rad/s^2
+            let omega0 = 0.2; // rad/s
+            let poses: Vec<Pose> = (0..52)
+                .map(|i| {
+                    let t = i as f64 * DT;
+                    let theta = omega0 * t + 0.5 * alpha * t * t;
+                    // Rotation about the body axis, expressed in camera coordinates.
+                    let q = f0 * Rotation3::from_axis_angle(&axis, theta) * f0.inverse();
+                    map_pose(&body(), |x| q * (x - centre) + centre + Vector3::new(0.1, 0.0, 0.2) * t)
+                })
+                .collect();
+            let rows = rotational(&poses, DT).unwrap();
+            assert_eq!(rows.len(), 50);
+            for row in &rows {
+                for (c, v) in row.iter().enumerate() {
+                    let expected = if c == axis_index { alpha } else { 0.0 };
+                    assert!((v - expected).abs() < 1e-6, "axis {axis_index} channel {c}: {v}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_through_pi_does_not_wrap() {
+        // Constant angular velocity of 3 rad/s about body z: angles pass +-pi many times.
+        let f0 = body_frame(&body()).unwrap();
+        let poses: Vec<Pose> = (0..52)
+            .map(|i| {
+                let q = f0 * Rotation3::from_axis_angle(&Vector3::z_axis(), 3.0 * i as f64 * DT) * f0.inverse();
+                map_pose(&body(), |x| q * x)
+            })
+            .collect();
+        for row in rotational(&poses, DT).unwrap() {
+            assert!(row.iter().all(|v| v.abs() < 1e-6), "{row:?}");
+        }
+    }
+
+    #[test]
+    fn body_frame_is_orthonormal_and_right_handed() {
+        let r = body_frame(&body()).unwrap();
+        let m = r.matrix();
+        assert!((m.transpose() * m - Matrix3::identity()).norm() < 1e-12);
+        assert!((m.determinant() - 1.0).abs() < 1e-12);
+        // y points from the torso centre towards the hips: down in the camera frame.
+        assert!(m[(1, 1)] > 0.9);
+    }
+
+    #[test]
+    fn windows_have_n_rows_and_layout_width_and_reject_bad_input() {
+        let poses = vec![body(); 52];
+        assert_eq!(window(&poses, DT, FeatureLayout::Trans).unwrap().len(), 50 * 33);
+        assert_eq!(window(&poses, DT, FeatureLayout::Rot).unwrap().len(), 50 * 3);
+        assert_eq!(window(&poses, DT, FeatureLayout::Both).unwrap().len(), 50 * 36);
+        assert_eq!(channel_names(FeatureLayout::Both).len(), 36);
+        assert_eq!(channel_names(FeatureLayout::Trans)[0], "left_shoulder.x");
+        assert_eq!(window(&poses[..2], DT, FeatureLayout::Trans), Err(FeatureError::TooFewPoses(2)));
+        assert_eq!(window(&poses, 0.0, FeatureLayout::Trans), Err(FeatureError::BadDt(0.0)));
+        let mut nan = poses.clone();
+        nan[7][4][1] = f64::NAN;
+        assert_eq!(
+            window(&nan, DT, FeatureLayout::Trans),
+            Err(FeatureError::NonFinite { pose: 7, joint: "left_wrist" })
+        );
+        let mut flat = poses.clone();
+        flat[3] = [[0.0; 3]; JOINTS];
+        assert_eq!(window(&flat, DT, FeatureLayout::Rot), Err(FeatureError::DegenerateTorso(3)));
+    }
+
+    fn arb_sequence() -> impl Strategy<Value = Vec<Pose>> {
+        // A random but smooth motion: each joint follows its own quadratic plus a sinusoid.
+        (prop::collection::vec(-1.0f64..1.0, JOINTS * 3 * 3), 0.2f64..2.0).prop_map(|(c, freq)| {
+            (0..20)
+                .map(|i| {
+                    let t = i as f64 * DT;
+                    let mut p = body();
+                    for j in 0..JOINTS {
+                        for a in 0..3 {
+                            let k = (j * 3 + a) * 3;
+                            p[j][a] += 0.05 * c[k] * t + 0.02 * c[k + 1] * t * t + 0.03 * (c[k + 2] * 7.0 + freq * t).sin();
+                        }
+                    }
+                    p
+                })
+                .collect()
+        })
+    }
+
+    fn arb_rotation() -> impl Strategy<Value = Rotation3<f64>> {
+        (-3.0f64..3.0, -3.0f64..3.0, -3.0f64..3.0).prop_map(|(a, b, c)| Rotation3::from_euler_angles(a, b, c))
+    }
+
+    proptest! {
+        #[test]
+        fn moving_the_whole_body_or_camera_at_constant_velocity_changes_nothing(
+            poses in arb_sequence(),
+            offset in prop::array::uniform3(-5.0f64..5.0),
+            velocity in prop::array::uniform3(-2.0f64..2.0),
+        ) {
+            let moved: Vec<Pose> = poses.iter().enumerate().map(|(i, p)| {
+                let d = Vector3::from(offset) + Vector3::from(velocity) * (i as f64 * DT);
+                map_pose(p, |x| x + d)
+            }).collect();
+            let a = window(&poses, DT, FeatureLayout::Both).unwrap();
+            let b = window(&moved, DT, FeatureLayout::Both).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                prop_assert!((x - y).abs() <= 1e-3 * (1.0 + x.abs()), "{x} vs {y}");
+            }
+        }
+
+        #[test]
+        fn a_global_rotation_rotates_translational_channels_and_leaves_rotational_ones(
+            poses in arb_sequence(),
+            r in arb_rotation(),
+        ) {
+            let rotated: Vec<Pose> = poses.iter().map(|p| map_pose(p, |x| r * x)).collect();
+            let t0 = translational(&poses, DT).unwrap();
+            let t1 = translational(&rotated, DT).unwrap();
+            for (a, b) in t0.iter().zip(&t1) {
+                for j in 0..JOINTS - 1 {
+                    let va = r * Vector3::new(a[3 * j], a[3 * j + 1], a[3 * j + 2]);
+                    let vb = Vector3::new(b[3 * j], b[3 * j + 1], b[3 * j + 2]);
+                    prop_assert!((va - vb).norm() < 1e-7 * (1.0 + va.norm()));
+                }
+            }
+            let r0 = rotational(&poses, DT).unwrap();
+            let r1 = rotational(&rotated, DT).unwrap();
+            for (a, b) in r0.iter().zip(&r1) {
+                for c in 0..3 {
+                    prop_assert!((a[c] - b[c]).abs() < 1e-6 * (1.0 + a[c].abs()), "{a:?} vs {b:?}");
+                }
+            }
+        }
+
+        #[test]
+        fn the_root_channel_is_never_emitted_and_every_value_is_finite(poses in arb_sequence()) {
+            let w = window(&poses, DT, FeatureLayout::Both).unwrap();
+            prop_assert_eq!(w.len(), (poses.len() - 2) * 36);
+            prop_assert!(w.iter().all(|v| v.is_finite()));
+        }
+    }
+}

@@ -1,0 +1,12 @@
+//! The pure core of diverwatch, shared by training and serving: keypoint layouts, camera
+//! model, time base, pseudo-IMU features, augmentation, the consistency check and the diver
+//! state machine. No I/O, no async, no clocks: every function takes its inputs as arguments.
+
+pub mod camera;
+pub mod imu;
+pub mod layout;
+pub mod timebase;
+pub mod monitor;
+pub mod augment;
+pub mod norm;
+pub mod window;

@@ -1,0 +1,436 @@
+//! The consistency check (SPEC section 7) and the diver state machine.
+//!
+//! A transition swimming -> not swimming is declared when, for some prediction y_j in the last
+//! G, the mean of the delta predictions before it rounds to 1 and the mean of the delta after it
+//! rounds to 0. Alerts latch until a person acknowledges them: the reference reset its flag on
+//! every window, and never alarmed for a diver never seen swimming.
+
+pub use diverwatch_proto::{AlertKind, DiverStateKind, LedColor};
+use std::collections::VecDeque;
+use thiserror::Error;
+
+/// Consistency-check window sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConsistencyConfig {
+    /// Predictions kept (paper: G = 15).
+    pub g: usize,
+    /// Predictions on each side of the candidate transition (paper: delta = 7).
+    pub delta: usize,
+}
+
+impl Default for ConsistencyConfig {
+    fn default() -> Self {
+        ConsistencyConfig { g: 15, delta: 7 }
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum MonitorConfigError {
+    #[error("consistency check: delta must be at least 1 and 2 * delta + 1 <= G; got G = {g}, delta = {delta}")]
+    Window { g: usize, delta: usize },
+    #[error("monitor: lost_alert_after ({alert_ns} ns) must not be shorter than lost_after ({lost_ns} ns), and both positive")]
+    Lost { lost_ns: i64, alert_ns: i64 },
+}
+
+impl ConsistencyConfig {
+    pub fn validate(&self) -> Result<(), MonitorConfigError> {
+        if self.delta == 0 || 2 * self.delta + 1 > self.g {
+            return Err(MonitorConfigError::Window { g: self.g, delta: self.delta });
+        }
+        Ok(())
+    }
+}
+
+/// The rounded mean of binary predictions: `Some(1)` for more than half ones, `Some(0)` for
+/// fewer than half, `None` for an exact tie or no predictions (a tie is no evidence either way).
+pub fn rounded_mean(predictions: &[u8]) -> Option<u8> {
+    let ones = predictions.iter().filter(|&&p| p != 0).count();
+    match (2 * ones).cmp(&predictions.len()) {
+        _ if predictions.is_empty() => None,
+        std::cmp::Ordering::Greater => Some(1),
+        std::cmp::Ordering::Less => Some(0),
+        std::cmp::Ordering::Equal => None,
+    }
+}
+
+/// Index j (oldest first) at which `history` shows a transition `from` -> `to`: the delta
+/// predictions before j round to `from`, the delta after j round to `to`. The oldest such j.
+pub fn find_transition(history: &[u8], delta: usize, from: u8, to: u8) -> Option<usize> {
+    if delta == 0 || history.len() < 2 * delta + 1 {
+        return None;
+    }
+    (delta..history.len() - delta).find(|&j| {
+        rounded_mean(&history[j - delta..j]) == Some(from)
+            && rounded_mean(&history[j + 1..j + 1 + delta]) == Some(to)
+    })
+}
+
+/// Monitor settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MonitorConfig {
+    pub consistency: ConsistencyConfig,
+    /// A diver not observed for this long is LOST, ns.
+    pub lost_after_ns: i64,
+    /// A diver LOST for this long (since last observed) raises an alert, ns.
+    pub lost_alert_after_ns: i64,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        MonitorConfig {
+            consistency: ConsistencyConfig::default(),
+            lost_after_ns: 1_000_000_000,
+            lost_alert_after_ns: 10_000_000_000,
+        }
+    }
+}
+
+impl MonitorConfig {
+    pub fn validate(&self) -> Result<(), MonitorConfigError> {
+        self.consistency.validate()?;
+        if self.lost_after_ns <= 0 || self.lost_alert_after_ns < self.lost_after_ns {
+            return Err(MonitorConfigError::Lost { lost_ns: self.lost_after_ns, alert_ns: self.lost_alert_after_ns });
+        }
+        Ok(())
+    }
+}
+
+/// Something the monitor decided.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MonitorEvent {
+    StateChanged { from: DiverStateKind, to: DiverStateKind, at_ns: i64, reason: String },
+    AlertRaised { kind: AlertKind, at_ns: i64, reason: String },
+    /// The alert's condition ended (diver swims again, or back in view); it stays latched
+    /// until acknowledged.
+    AlertResolved { kind: AlertKind, raised_ns: i64, at_ns: i64, reason: String },
+    AlertAcknowledged { kind: AlertKind, raised_ns: i64, at_ns: i64, by: String },
+}
+
+/// An alert that is latched (not yet acknowledged).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LatchedAlert {
+    pub kind: AlertKind,
+    pub raised_ns: i64,
+    pub reason: String,
+    /// The condition has ended, but nobody acknowledged yet.
+    pub resolved: bool,
+}
+
+/// State of one diver, driven by predictions, sightings and clock ticks.
+#[derive(Debug, Clone)]
+pub struct DiverMonitor {
+    cfg: MonitorConfig,
+    state: DiverStateKind,
+    since_ns: i64,
+    reason: String,
+    /// Recent (window end time, prediction), oldest first, at most G.
+    history: VecDeque<(i64, u8)>,
+    last_seen_ns: Option<i64>,
+    alerts: Vec<LatchedAlert>,
+}
+
+fn secs(ns: i64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+impl DiverMonitor {
+    pub fn new(cfg: MonitorConfig) -> Result<Self, MonitorConfigError> {
+        cfg.validate()?;
+        Ok(DiverMonitor {
+            cfg,
+            state: DiverStateKind::Unknown,
+            since_ns: 0,
+            reason: "no predictions yet".to_string(),
+            history: VecDeque::with_capacity(cfg.consistency.g),
+            last_seen_ns: None,
+            alerts: Vec::new(),
+        })
+    }
+
+    pub fn state(&self) -> DiverStateKind {
+        self.state
+    }
+    pub fn since_ns(&self) -> i64 {
+        self.since_ns
+    }
+    pub fn reason(&self) -> &str {
+        &self.reason
+    }
+    pub fn latched_alerts(&self) -> &[LatchedAlert] {
+        &self.alerts
+    }
+    /// Recent predictions, oldest first.
+    pub fn recent_predictions(&self) -> Vec<u8> {
+        self.history.iter().map(|h| h.1).collect()
+    }
+
+    /// The robot's LED: red while a stop alert is latched or the diver is not swimming,
+    /// amber while lost, green while swimming; blinking while any alert is latched.
+    pub fn led(&self) -> (LedColor, bool) {
+        let blink = !self.alerts.is_empty();
+        let stop_latched = self.alerts.iter().any(|a| a.kind != AlertKind::Lost);
+        let color = match self.state {
+            _ if stop_latched => LedColor::Red,
+            DiverStateKind::NotSwimming => LedColor::Red,
+            DiverStateKind::Lost => LedColor::Amber,
+            DiverStateKind::Swimming => LedColor::Green,
+            DiverStateKind::Unknown => LedColor::Off,
+        };
+        (color, blink)
+    }
+
+    fn transition(&mut self, to: DiverStateKind, at_ns: i64, reason: String, out: &mut Vec<MonitorEvent>) {
+        out.push(MonitorEvent::StateChanged { from: self.state, to, at_ns, reason: reason.clone() });
+        self.state = to;
+        self.since_ns = at_ns;
+        self.reason = reason;
+    }
+
+    fn raise(&mut self, kind: AlertKind, at_ns: i64, reason: String, out: &mut Vec<MonitorEvent>) {
+        if self.alerts.iter().any(|a| a.kind == kind && !a.resolved) {
+            return; // already latched for this condition
+        }
+        out.push(MonitorEvent::AlertRaised { kind, at_ns, reason: reason.clone() });
+        self.alerts.push(LatchedAlert { kind, raised_ns: at_ns, reason, resolved: false });
+    }
+
+    fn resolve(&mut self, kinds: &[AlertKind], at_ns: i64, reason: &str, out: &mut Vec<MonitorEvent>) {
+        for a in self.alerts.iter_mut().filter(|a| kinds.contains(&a.kind) && !a.resolved) {
+            a.resolved = true;
+            out.push(MonitorEvent::AlertResolved { kind: a.kind, raised_ns: a.raised_ns, at_ns, reason: reason.to_string() });
+        }
+    }
+
+    /// The diver was observed at `t_ns` (a pose arrived), whether or not a prediction followed.
+    pub fn on_seen(&mut self, t_ns: i64) -> Vec<MonitorEvent> {
+        let mut out = Vec::new();
+        self.last_seen_ns = Some(self.last_seen_ns.map_or(t_ns, |s| s.max(t_ns)));
+        if self.state == DiverStateKind::Lost {
+            self.history.clear();
+            self.transition(DiverStateKind::Unknown, t_ns, "back in view".to_string(), &mut out);
+            self.resolve(&[AlertKind::Lost], t_ns, "back in view", &mut out);
+        }
+        out
+    }
+
+    /// A window prediction (1 swimming, 0 not) for the window ending at `t_ns`.
+    pub fn on_prediction(&mut self, t_ns: i64, label: u8) -> Vec<MonitorEvent> {
+        let mut out = self.on_seen(t_ns);
+        let ConsistencyConfig { g, delta } = self.cfg.consistency;
+        if self.history.len() == g {
+            self.history.pop_front();
+        }
+        self.history.push_back((t_ns, u8::from(label != 0)));
+        let labels = self.recent_predictions();
+        match self.state {
+            DiverStateKind::Unknown | DiverStateKind::Lost => {
+                if labels.len() >= delta && rounded_mean(&labels[labels.len() - delta..]) == Some(1) {
+                    let reason = format!("{delta} most recent predictions mostly swimming");
+                    self.transition(DiverStateKind::Swimming, t_ns, reason, &mut out);
+                } else if labels.len() == g && rounded_mean(&labels) == Some(0) {
+                    let reason = format!("never seen swimming: {g} predictions mostly not swimming");
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), &mut out);
+                    self.raise(AlertKind::NeverSwimming, t_ns, reason, &mut out);
+                }
+            }
+            DiverStateKind::Swimming => {
+                if let Some(j) = find_transition(&labels, delta, 1, 0) {
+                    let at = self.history[j].0;
+                    let reason = format!(
+                        "consistency check: swimming for {delta} predictions, then not swimming for {delta}, around t = {:.1} s",
+                        secs(at)
+                    );
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), &mut out);
+                    self.raise(AlertKind::Stopped, t_ns, reason, &mut out);
+                }
+            }
+            DiverStateKind::NotSwimming => {
+                if find_transition(&labels, delta, 0, 1).is_some() {
+                    let reason = format!("consistency check: not swimming for {delta} predictions, then swimming for {delta}");
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), &mut out);
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, &mut out);
+                }
+            }
+        }
+        out
+    }
+
+    /// Time passes without input: goes LOST, and raises the lost alert, when due.
+    pub fn on_tick(&mut self, now_ns: i64) -> Vec<MonitorEvent> {
+        let mut out = Vec::new();
+        let Some(seen) = self.last_seen_ns else { return out };
+        let unseen = now_ns - seen;
+        if unseen > self.cfg.lost_after_ns && self.state != DiverStateKind::Lost {
+            self.history.clear();
+            let reason = format!("not observed for {:.1} s", secs(unseen));
+            self.transition(DiverStateKind::Lost, now_ns, reason, &mut out);
+        }
+        if self.state == DiverStateKind::Lost && unseen > self.cfg.lost_alert_after_ns {
+            let reason = format!("diver out of view for {:.1} s", secs(unseen));
+            self.raise(AlertKind::Lost, now_ns, reason, &mut out);
+        }
+        out
+    }
+
+    /// A person acknowledged the latched alerts (of one kind, or all): they stop latching.
+    pub fn acknowledge(&mut self, kind: Option<AlertKind>, by: &str, at_ns: i64) -> Vec<MonitorEvent> {
+        let mut out = Vec::new();
+        self.alerts.retain(|a| {
+            let hit = kind.is_none_or(|k| k == a.kind);
+            if hit {
+                out.push(MonitorEvent::AlertAcknowledged { kind: a.kind, raised_ns: a.raised_ns, at_ns, by: by.to_string() });
+            }
+            !hit
+        });
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use DiverStateKind::*;
+
+    const S: i64 = 1_000_000_000;
+
+    fn bits(s: &str) -> Vec<u8> {
+        s.bytes().filter(|b| !b.is_ascii_whitespace()).map(|b| b - b'0').collect()
+    }
+
+    #[test]
+    fn rounded_mean_follows_the_majority_and_refuses_ties() {
+        assert_eq!(rounded_mean(&bits("1111000")), Some(1));
+        assert_eq!(rounded_mean(&bits("1110000")), Some(0));
+        assert_eq!(rounded_mean(&bits("1100")), None);
+        assert_eq!(rounded_mean(&[]), None);
+    }
+
+    #[test]
+    fn hand_worked_histories_for_g15_delta7() {
+        // Only j = 7 (the middle) has 7 on each side when G = 15.
+        assert_eq!(find_transition(&bits("1111111 x 0000000".replace('x', "0").as_str()), 7, 1, 0), Some(7));
+        assert_eq!(find_transition(&bits("1111111 1 0000000"), 7, 1, 0), Some(7));
+        // Noisy but clear: 5 of 7 swimming before, 2 of 7 after.
+        assert_eq!(find_transition(&bits("1101101 0 0100100"), 7, 1, 0), Some(7));
+        // Before rounds to 0 (3 of 7): no transition.
+        assert_eq!(find_transition(&bits("1001001 0 0000000"), 7, 1, 0), None);
+        // After rounds to 1 (4 of 7): no transition.
+        assert_eq!(find_transition(&bits("1111111 0 0011110"), 7, 1, 0), None);
+        // Too short.
+        assert_eq!(find_transition(&bits("1111111 0000000"), 7, 1, 0), None);
+        // The reverse transition.
+        assert_eq!(find_transition(&bits("0000000 1 1111111"), 7, 0, 1), Some(7));
+        // Longer histories with smaller delta: the oldest j wins.
+        assert_eq!(find_transition(&bits("111 0 000 0000"), 3, 1, 0), Some(3));
+    }
+
+    fn feed(m: &mut DiverMonitor, start_s: f64, labels: &str) -> Vec<MonitorEvent> {
+        bits(labels)
+            .into_iter()
+            .enumerate()
+            .flat_map(|(i, l)| m.on_prediction(((start_s + i as f64 * 0.1) * S as f64) as i64, l))
+            .collect()
+    }
+
+    fn raised(events: &[MonitorEvent]) -> Vec<AlertKind> {
+        events.iter().filter_map(|e| if let MonitorEvent::AlertRaised { kind, .. } = e { Some(*kind) } else { None }).collect()
+    }
+
+    #[test]
+    fn swimming_then_stopping_raises_one_latched_alert() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, "111111111111111");
+        assert_eq!(m.state(), Swimming);
+        assert!(raised(&ev).is_empty());
+        // The middle of the last 15 is still swimming; the 7 after it round to 0 once 4 are 0.
+        let ev = feed(&mut m, 1.5, "000");
+        assert_eq!(m.state(), Swimming, "{ev:?}");
+        let ev = feed(&mut m, 1.8, "0");
+        assert_eq!(m.state(), NotSwimming);
+        assert_eq!(raised(&ev), vec![AlertKind::Stopped]);
+        // Staying still for a long time keeps one alert, and the state, latched.
+        let ev = feed(&mut m, 1.8, &"0".repeat(200));
+        assert!(raised(&ev).is_empty());
+        assert_eq!(m.state(), NotSwimming);
+        assert_eq!(m.led(), (LedColor::Red, true));
+        assert_eq!(m.latched_alerts().len(), 1);
+    }
+
+    #[test]
+    fn the_alert_stays_latched_after_the_diver_swims_again_until_acknowledged() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        feed(&mut m, 0.0, "11111111 00000000");
+        assert_eq!(m.state(), NotSwimming);
+        let ev = feed(&mut m, 2.0, "11111111");
+        assert_eq!(m.state(), Swimming);
+        assert!(ev.iter().any(|e| matches!(e, MonitorEvent::AlertResolved { kind: AlertKind::Stopped, .. })));
+        assert_eq!(m.latched_alerts().len(), 1);
+        assert_eq!(m.led(), (LedColor::Red, true));
+        let ev = m.acknowledge(None, "supervisor", 3 * S);
+        assert!(matches!(ev[..], [MonitorEvent::AlertAcknowledged { kind: AlertKind::Stopped, .. }]));
+        assert!(m.latched_alerts().is_empty());
+        assert_eq!(m.led(), (LedColor::Green, false));
+    }
+
+    #[test]
+    fn a_diver_never_seen_swimming_is_alarmed_once_the_window_is_full() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, "00000000000000");
+        assert_eq!(m.state(), Unknown);
+        assert!(raised(&ev).is_empty());
+        let ev = feed(&mut m, 1.4, "0");
+        assert_eq!(m.state(), NotSwimming);
+        assert_eq!(raised(&ev), vec![AlertKind::NeverSwimming]);
+    }
+
+    #[test]
+    fn oscillating_predictions_never_alarm() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, &"1101".repeat(60));
+        assert!(raised(&ev).is_empty(), "{ev:?}");
+        assert_eq!(m.state(), Swimming);
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, &"1100".repeat(60));
+        assert!(raised(&ev).is_empty(), "{ev:?}");
+    }
+
+    #[test]
+    fn alternating_single_predictions_can_alarm_only_where_the_rule_says() {
+        // "1010101 0 0101010": before = 4/7 -> 1, after = 3/7 -> 0: the rule fires. A strictly
+        // alternating history never does: its two sides always round alike.
+        assert_eq!(find_transition(&bits("1010101 0 0101010"), 7, 1, 0), Some(7));
+        assert_eq!(find_transition(&bits("0101010 1 0101010"), 7, 1, 0), None);
+        assert_eq!(find_transition(&bits("1010101 0 1010101"), 7, 1, 0), None);
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, &"10".repeat(50));
+        assert!(raised(&ev).is_empty(), "{ev:?}");
+        assert_eq!(m.state(), Swimming);
+    }
+
+    #[test]
+    fn losing_the_diver_goes_lost_then_alarms_and_coming_back_resolves() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        feed(&mut m, 0.0, "11111111");
+        assert!(m.on_tick((0.7 + 1.0) as i64 * S).is_empty());
+        let ev = m.on_tick(2 * S);
+        assert_eq!(m.state(), Lost, "{ev:?}");
+        assert_eq!(m.led(), (LedColor::Amber, false));
+        assert!(raised(&m.on_tick(5 * S)).is_empty());
+        assert_eq!(raised(&m.on_tick(11 * S)), vec![AlertKind::Lost]);
+        assert!(raised(&m.on_tick(12 * S)).is_empty(), "latched once");
+        let ev = m.on_seen(13 * S);
+        assert_eq!(m.state(), Unknown);
+        assert!(ev.iter().any(|e| matches!(e, MonitorEvent::AlertResolved { kind: AlertKind::Lost, .. })));
+        assert!(m.recent_predictions().is_empty(), "predictions from before the gap are forgotten");
+    }
+
+    #[test]
+    fn bad_configurations_are_refused() {
+        let bad = MonitorConfig { consistency: ConsistencyConfig { g: 14, delta: 7 }, ..Default::default() };
+        assert!(DiverMonitor::new(bad).is_err());
+        let bad = MonitorConfig { consistency: ConsistencyConfig { g: 15, delta: 0 }, ..Default::default() };
+        assert!(DiverMonitor::new(bad).is_err());
+        let bad = MonitorConfig { lost_after_ns: 5 * S, lost_alert_after_ns: S, ..Default::default() };
+        assert!(DiverMonitor::new(bad).is_err());
+    }
+}

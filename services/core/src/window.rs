@@ -1,0 +1,224 @@
+//! One diver's stream of 3D poses -> pseudo-IMU windows: the time base, then a buffer of
+//! N + 2 grid poses, then [`imu::window`] every `stride` grid steps. The features service and
+//! the offline dataset extraction both run exactly this.
+
+use crate::imu::{self, FeatureLayout, Pose};
+use crate::timebase::{Observation, ResetReason, Timebase, TimebaseConfig, TimebaseEvent};
+use std::collections::VecDeque;
+use thiserror::Error;
+
+/// Window settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WindowConfig {
+    pub layout: FeatureLayout,
+    /// Steps per window (paper: N = 50).
+    pub n: usize,
+    /// Grid steps between consecutive windows.
+    pub stride: usize,
+    pub timebase: TimebaseConfig,
+}
+
+impl Default for WindowConfig {
+    fn default() -> Self {
+        WindowConfig { layout: FeatureLayout::Trans, n: 50, stride: 1, timebase: TimebaseConfig::default() }
+    }
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum WindowConfigError {
+    #[error("window length N must be at least 1, got {0}")]
+    N(usize),
+    #[error("window stride must be at least 1, got {0}")]
+    Stride(usize),
+    #[error("grid spacing must be positive, got {0} ns")]
+    Dt(i64),
+}
+
+impl WindowConfig {
+    pub fn validate(&self) -> Result<(), WindowConfigError> {
+        if self.n == 0 {
+            return Err(WindowConfigError::N(self.n));
+        }
+        if self.stride == 0 {
+            return Err(WindowConfigError::Stride(self.stride));
+        }
+        if self.timebase.dt_ns <= 0 {
+            return Err(WindowConfigError::Dt(self.timebase.dt_ns));
+        }
+        Ok(())
+    }
+
+    pub fn dt_s(&self) -> f64 {
+        self.timebase.dt_ns as f64 * 1e-9
+    }
+}
+
+/// A finished window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Window {
+    /// Grid time of the first and last acceleration step.
+    pub start_ns: i64,
+    pub end_ns: i64,
+    /// Grid time of the newest pose used (one step after `end_ns`).
+    pub newest_ns: i64,
+    /// N x channels, time-major, un-normalised.
+    pub data: Vec<f32>,
+}
+
+/// Output of the builder.
+#[derive(Debug, Clone, PartialEq)]
+pub enum WindowEvent {
+    Window(Window),
+    Reset { t_ns: i64, reason: ResetReason },
+}
+
+/// Counted skips.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WindowStats {
+    pub windows: u64,
+    /// Windows dropped because a pose had no body frame (degenerate torso).
+    pub degenerate: u64,
+}
+
+/// Per-track window builder.
+#[derive(Debug, Clone)]
+pub struct WindowBuilder {
+    cfg: WindowConfig,
+    timebase: Timebase<3>,
+    poses: VecDeque<(i64, Pose)>,
+    steps_since_window: usize,
+    stats: WindowStats,
+}
+
+impl WindowBuilder {
+    pub fn new(cfg: WindowConfig) -> Result<Self, WindowConfigError> {
+        cfg.validate()?;
+        Ok(WindowBuilder {
+            cfg,
+            timebase: Timebase::new(cfg.timebase),
+            poses: VecDeque::with_capacity(cfg.n + 2),
+            steps_since_window: 0,
+            stats: WindowStats::default(),
+        })
+    }
+
+    pub fn config(&self) -> &WindowConfig {
+        &self.cfg
+    }
+    pub fn stats(&self) -> WindowStats {
+        self.stats
+    }
+    pub fn timebase_stats(&self) -> crate::timebase::TimebaseStats {
+        self.timebase.stats()
+    }
+
+    /// Feeds one observed pose; returns finished windows and resets.
+    pub fn push(&mut self, obs: &Observation<3>) -> Vec<WindowEvent> {
+        let mut out = Vec::new();
+        for ev in self.timebase.push(obs) {
+            match ev {
+                TimebaseEvent::Reset { t_ns, reason } => {
+                    self.poses.clear();
+                    self.steps_since_window = 0;
+                    out.push(WindowEvent::Reset { t_ns, reason });
+                }
+                TimebaseEvent::Sample { t_ns, points } => {
+                    if let Some(w) = self.on_sample(t_ns, points) {
+                        out.push(WindowEvent::Window(w));
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn on_sample(&mut self, t_ns: i64, pose: Pose) -> Option<Window> {
+        let need = self.cfg.n + 2;
+        if self.poses.len() == need {
+            self.poses.pop_front();
+        }
+        self.poses.push_back((t_ns, pose));
+        if self.poses.len() < need {
+            return None;
+        }
+        // The first full buffer makes a window; then every `stride` steps.
+        let due = self.steps_since_window == 0 || self.steps_since_window >= self.cfg.stride;
+        self.steps_since_window += 1;
+        if !due {
+            return None;
+        }
+        self.steps_since_window = 1;
+        let poses: Vec<Pose> = self.poses.iter().map(|p| p.1).collect();
+        match imu::window(&poses, self.cfg.dt_s(), self.cfg.layout) {
+            Ok(data) => {
+                self.stats.windows += 1;
+                Some(Window { start_ns: self.poses[1].0, end_ns: self.poses[need - 2].0, newest_ns: t_ns, data })
+            }
+            Err(_) => {
+                self.stats.degenerate += 1;
+                None
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::layout::JOINTS;
+
+    fn obs(i: i64, f: impl Fn(f64) -> f64) -> Observation<3> {
+        let t = i as f64 * 0.1;
+        let torso = [[0.2, -0.5, 4.0], [-0.2, -0.5, 4.0], [0.12, 0.0, 4.0], [-0.12, 0.0, 4.0]];
+        let mut points = [[0.0; 3]; JOINTS];
+        for (j, p) in points.iter_mut().enumerate() {
+            *p = [0.01 * j as f64, 0.05 * j as f64, 4.0];
+        }
+        points[0] = torso[0];
+        points[1] = torso[1];
+        points[6] = torso[2];
+        points[7] = torso[3];
+        points[4][0] += f(t);
+        Observation { t_ns: i * 100_000_000, points, confidence: [1.0; JOINTS] }
+    }
+
+    #[test]
+    fn windows_come_every_stride_steps_after_n_plus_2_poses() {
+        let cfg = WindowConfig { n: 10, stride: 3, ..Default::default() };
+        let mut b = WindowBuilder::new(cfg).unwrap();
+        let mut ends = Vec::new();
+        for i in 0..30 {
+            for ev in b.push(&obs(i, |t| 0.5 * 2.0 * t * t)) {
+                if let WindowEvent::Window(w) = ev {
+                    assert_eq!(w.data.len(), 10 * 33);
+                    // x'' of the left wrist relative to the hip: 2.0 m/s^2 (channel 4 * 3).
+                    assert!(w.data.chunks(33).all(|r| (r[12] - 2.0).abs() < 1e-4), "{:?}", &w.data[..33]);
+                    ends.push((w.start_ns / 100_000_000, w.end_ns / 100_000_000, w.newest_ns / 100_000_000));
+                }
+            }
+        }
+        assert_eq!(ends[0], (1, 10, 11));
+        assert_eq!(ends.iter().map(|e| e.2).collect::<Vec<_>>(), vec![11, 14, 17, 20, 23, 26, 29]);
+    }
+
+    #[test]
+    fn a_long_gap_starts_the_buffer_over() {
+        let cfg = WindowConfig { n: 5, ..Default::default() };
+        let mut b = WindowBuilder::new(cfg).unwrap();
+        let mut events = Vec::new();
+        for i in (0..10).chain(15..22) {
+            events.extend(b.push(&obs(i, |t| t)));
+        }
+        let resets = events.iter().filter(|e| matches!(e, WindowEvent::Reset { .. })).count();
+        assert_eq!(resets, 1);
+        // 0..10: windows ending with pose 6..9 (4); 15..22: 6 poses needed -> poses 21 (1).
+        let windows = events.iter().filter(|e| matches!(e, WindowEvent::Window(_))).count();
+        assert_eq!(windows, 4 + 1);
+    }
+
+    #[test]
+    fn bad_window_settings_are_refused() {
+        assert_eq!(WindowBuilder::new(WindowConfig { n: 0, ..Default::default() }).err(), Some(WindowConfigError::N(0)));
+        assert_eq!(WindowBuilder::new(WindowConfig { stride: 0, ..Default::default() }).err(), Some(WindowConfigError::Stride(0)));
+    }
+}

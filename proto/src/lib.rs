@@ -11,4 +11,4 @@ pub mod schema;
 
 pub use keys::{KeyExpr, Topic};
 pub use messages::*;
-pub use schema::{ChannelSpec, MESSAGE_ENCODING, SCHEMA_ENCODING};
+pub use schema::{ChannelSpec, DATASET_METADATA, DATASET_TOPIC, MESSAGE_ENCODING, RECORDING_METADATA, SCHEMA_ENCODING, dataset_window_spec};

@@ -316,3 +316,39 @@ pub struct GroundTruthLabel {
     /// Exact time the diver's motion started to cease, if this diver stops in the recording.
     pub stop_ns: Option<i64>,
 }
+
+/// One labelled pseudo-IMU window of a training set. Datasets are MCAP files too.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DatasetWindow {
+    /// Source recording (the split by recording uses it).
+    pub recording: String,
+    /// Diver identity, stable across recordings (the split by diver uses it).
+    pub diver: String,
+    pub track_id: u32,
+    pub start_ns: i64,
+    pub end_ns: i64,
+    /// 1 = swimming, 0 = not swimming: the majority label of the window's steps.
+    pub label: u8,
+    /// Fraction of the window's steps labelled swimming.
+    pub swimming_fraction: f32,
+    /// Activity at the window's last step.
+    pub activity: String,
+    /// n x channels, time-major, un-normalised.
+    pub data: Vec<f32>,
+}
+
+/// Describes a dataset file: stored as the `diverwatch.dataset` metadata record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct DatasetInfo {
+    pub layout: FeatureLayout,
+    pub n: usize,
+    pub dt: f64,
+    pub stride: usize,
+    pub channels: Vec<String>,
+    /// Which 3D poses the windows were computed from.
+    pub source: PoseSource,
+    /// True when any source recording is synthetic.
+    pub synthetic: bool,
+    pub recordings: Vec<String>,
+    pub windows: u64,
+}

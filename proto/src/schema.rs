@@ -45,3 +45,15 @@ impl Topic {
         }
     }
 }
+
+/// Topic of the windows inside a dataset file.
+pub const DATASET_TOPIC: &str = "dataset/windows";
+/// Name of the metadata record describing a dataset file.
+pub const DATASET_METADATA: &str = "diverwatch.dataset";
+/// Name of the metadata record describing a recording (robot, synthetic flag, generator).
+pub const RECORDING_METADATA: &str = "diverwatch.recording";
+
+/// The MCAP schema of dataset windows.
+pub fn dataset_window_spec() -> ChannelSpec {
+    spec::<DatasetWindow>("diverwatch.DatasetWindow")
+}

@@ -1,1 +1,48 @@
-//! placeholder
+//! The `diverwatch` command line: one binary, one subcommand per job. Each subcommand is a
+//! thin shell over the pure core (`diverwatch-core`), the simulator (`diverwatch-sim`) and the
+//! recording format (`diverwatch-recording`).
+
+pub mod demo;
+pub mod features;
+pub mod inspect;
+pub mod plot;
+pub mod simulate;
+
+use clap::{Parser, Subcommand};
+
+/// Watches scuba divers from an underwater robot's camera and alerts the dive supervisor when a
+/// diver who was swimming stops moving.
+#[derive(Debug, Parser)]
+#[command(name = "diverwatch", version, propagate_version = true)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Simulate a dive (synthetic): divers filmed by the AUV camera, written to an MCAP file
+    /// with 3D ground truth, noisy 2D and 3D observations, the calibration and per-frame labels.
+    Simulate(simulate::SimulateArgs),
+    /// Compute labelled pseudo-IMU windows (translational, rotational or both) from MCAP
+    /// recordings into a dataset file for training, plus an optional CSV dump for plotting.
+    Features(features::FeaturesArgs),
+    /// Draw one diver's joint accelerations and ground-truth label over time as a PNG.
+    Plot(plot::PlotArgs),
+    /// List the channels, schemas, message counts and metadata of an MCAP file.
+    Inspect(inspect::InspectArgs),
+    /// Run a simulated dive in which a diver stops: simulate, record, compute the pseudo-IMU
+    /// and print the features' summary and the ground-truth timeline.
+    Demo(demo::DemoArgs),
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Features(a) => features::run(a),
+        Command::Plot(a) => plot::run(a),
+        Command::Inspect(a) => inspect::run(a),
+        Command::Demo(a) => demo::run(a),
+    }
+}

@@ -1,1 +1,347 @@
-//! placeholder
+//! MCAP recordings and datasets of diverwatch messages: one file format for live recordings,
+//! simulated dives and training sets. Messages are JSON with a JSON Schema per channel, so
+//! Foxglove, Lichtblick and the PyPI `mcap` reader open them without plugins.
+
+use diverwatch_proto::{
+    ChannelSpec, DATASET_METADATA, DATASET_TOPIC, DatasetInfo, DatasetWindow, KeyExpr, MESSAGE_ENCODING,
+    SCHEMA_ENCODING, dataset_window_spec,
+};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// MCAP's magic bytes, at both ends of a complete file.
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+#[derive(Debug, Error)]
+pub enum RecordingError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not an MCAP file (it does not start with the MCAP magic bytes)")]
+    Foreign { path: PathBuf },
+    #[error("{path}: the MCAP file is truncated (no footer): it was not closed cleanly")]
+    Truncated { path: PathBuf },
+    #[error("{path}: MCAP error: {source}")]
+    Mcap { path: PathBuf, source: mcap::McapError },
+    #[error("{path}: message on `{topic}` at {log_ns} ns does not decode: {source}")]
+    Decode { path: PathBuf, topic: String, log_ns: u64, source: serde_json::Error },
+    #[error("{path}: negative timestamp {t} ns cannot be recorded")]
+    NegativeTime { path: PathBuf, t: i64 },
+    #[error("{path}: {what}")]
+    Invalid { path: PathBuf, what: String },
+}
+
+type Result<T> = std::result::Result<T, RecordingError>;
+
+/// Writes messages to an MCAP file: chunked, zstd-compressed, indexed, with a summary.
+pub struct RecordingWriter {
+    path: PathBuf,
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: HashMap<String, u16>,
+    synthetic: bool,
+    sequence: HashMap<u16, u32>,
+}
+
+impl RecordingWriter {
+    /// Creates `path`. A synthetic recording has every channel marked `synthetic: true`.
+    pub fn create(path: &Path, synthetic: bool) -> Result<Self> {
+        let file = File::create(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        let writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .profile("diverwatch")
+            .library(concat!("diverwatch ", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::new(file))
+            .map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
+        Ok(RecordingWriter { path: path.into(), writer, channels: HashMap::new(), synthetic, sequence: HashMap::new() })
+    }
+
+    fn mcap_err(&self) -> impl Fn(mcap::McapError) -> RecordingError + '_ {
+        move |source| RecordingError::Mcap { path: self.path.clone(), source }
+    }
+
+    fn channel(&mut self, topic: &str, spec: &ChannelSpec) -> Result<u16> {
+        if let Some(&id) = self.channels.get(topic) {
+            return Ok(id);
+        }
+        let path = self.path.clone();
+        let err = |source| RecordingError::Mcap { path: path.clone(), source };
+        let schema = self.writer.add_schema(spec.schema_name, SCHEMA_ENCODING, spec.schema_json.as_bytes()).map_err(err)?;
+        let mut meta = BTreeMap::new();
+        meta.insert("synthetic".to_string(), self.synthetic.to_string());
+        let id = self.writer.add_channel(schema, topic, MESSAGE_ENCODING, &meta).map_err(err)?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
+    }
+
+    /// Writes one message on `topic` at `log_ns`.
+    pub fn write<T: Serialize>(&mut self, topic: &str, spec: &ChannelSpec, log_ns: i64, msg: &T) -> Result<()> {
+        let t = u64::try_from(log_ns).map_err(|_| RecordingError::NegativeTime { path: self.path.clone(), t: log_ns })?;
+        let id = self.channel(topic, spec)?;
+        let data = serde_json::to_vec(msg).map_err(|e| RecordingError::Invalid { path: self.path.clone(), what: e.to_string() })?;
+        let seq = self.sequence.entry(id).or_insert(0);
+        *seq += 1;
+        let header = mcap::records::MessageHeader { channel_id: id, sequence: *seq, log_time: t, publish_time: t };
+        let path = self.path.clone();
+        self.writer.write_to_known_channel(&header, &data).map_err(|source| RecordingError::Mcap { path, source })
+    }
+
+    /// Writes one message on the channel of a key expression.
+    pub fn write_key<T: Serialize>(&mut self, key: &KeyExpr, log_ns: i64, msg: &T) -> Result<()> {
+        self.write(&key.to_string(), &key.topic.channel_spec(), log_ns, msg)
+    }
+
+    /// Writes a metadata record.
+    pub fn write_metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
+        let m = mcap::records::Metadata { name: name.to_string(), metadata: entries };
+        let r = self.writer.write_metadata(&m);
+        r.map_err(self.mcap_err())
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<()> {
+        let r = self.writer.finish();
+        r.map_err(self.mcap_err())?;
+        Ok(())
+    }
+}
+
+/// A message read back.
+#[derive(Debug, Clone)]
+pub struct RawMessage<'a> {
+    pub topic: String,
+    pub schema_name: String,
+    pub log_ns: u64,
+    pub data: Cow<'a, [u8]>,
+}
+
+/// One channel's summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelSummary {
+    pub topic: String,
+    pub schema_name: String,
+    pub messages: u64,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// An MCAP file held in memory.
+pub struct RecordingReader {
+    path: PathBuf,
+    bytes: Vec<u8>,
+}
+
+impl RecordingReader {
+    /// Reads `path`, refusing foreign and truncated files with an error naming the problem.
+    pub fn open(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        if !bytes.starts_with(MAGIC) {
+            return Err(RecordingError::Foreign { path: path.into() });
+        }
+        if bytes.len() < 2 * MAGIC.len() || !bytes.ends_with(MAGIC) {
+            return Err(RecordingError::Truncated { path: path.into() });
+        }
+        Ok(RecordingReader { path: path.into(), bytes })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Every message, in file order.
+    pub fn messages(&self) -> Result<impl Iterator<Item = Result<RawMessage<'_>>> + '_> {
+        let stream = mcap::MessageStream::new(&self.bytes)
+            .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+        Ok(stream.map(move |m| {
+            let m = m.map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+            Ok(RawMessage {
+                topic: m.channel.topic.clone(),
+                schema_name: m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                log_ns: m.log_time,
+                data: m.data,
+            })
+        }))
+    }
+
+    /// Decodes a message's JSON payload.
+    pub fn decode<T: DeserializeOwned>(&self, m: &RawMessage<'_>) -> Result<T> {
+        serde_json::from_slice(&m.data).map_err(|source| RecordingError::Decode {
+            path: self.path.clone(),
+            topic: m.topic.clone(),
+            log_ns: m.log_ns,
+            source,
+        })
+    }
+
+    fn summary(&self) -> Result<mcap::Summary> {
+        mcap::Summary::read(&self.bytes)
+            .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?
+            .ok_or_else(|| RecordingError::Truncated { path: self.path.clone() })
+    }
+
+    /// Channels with their schema and message counts, sorted by topic.
+    pub fn channels(&self) -> Result<Vec<ChannelSummary>> {
+        let summary = self.summary()?;
+        let counts = summary.stats.as_ref().map(|s| s.channel_message_counts.clone()).unwrap_or_default();
+        let mut out: Vec<ChannelSummary> = summary
+            .channels
+            .values()
+            .map(|c| ChannelSummary {
+                topic: c.topic.clone(),
+                schema_name: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                messages: counts.get(&c.id).copied().unwrap_or(0),
+                metadata: c.metadata.clone(),
+            })
+            .collect();
+        out.sort_by(|a, b| a.topic.cmp(&b.topic));
+        Ok(out)
+    }
+
+    /// The metadata record called `name`, if any.
+    pub fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
+        let summary = self.summary()?;
+        for index in summary.metadata_indexes.iter().filter(|i| i.name == name) {
+            let m = mcap::read::metadata(&self.bytes, index)
+                .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+            return Ok(Some(m.metadata));
+        }
+        Ok(None)
+    }
+}
+
+/// Writes a dataset file: the windows on [`DATASET_TOPIC`] and `info` as metadata.
+pub fn write_dataset<'a>(path: &Path, info: &DatasetInfo, windows: impl IntoIterator<Item = &'a DatasetWindow>) -> Result<()> {
+    let mut w = RecordingWriter::create(path, info.synthetic)?;
+    let spec = dataset_window_spec();
+    for (i, win) in windows.into_iter().enumerate() {
+        // Log time = index: windows of many recordings share one file, in order.
+        w.write(DATASET_TOPIC, &spec, i as i64, win)?;
+    }
+    let json = serde_json::to_string(info).map_err(|e| RecordingError::Invalid { path: path.into(), what: e.to_string() })?;
+    let mut meta = BTreeMap::new();
+    meta.insert("info".to_string(), json);
+    meta.insert("synthetic".to_string(), info.synthetic.to_string());
+    w.write_metadata(DATASET_METADATA, meta)?;
+    w.finish()
+}
+
+/// Reads a dataset file written by [`write_dataset`], checking every window's size.
+pub fn read_dataset(path: &Path) -> Result<(DatasetInfo, Vec<DatasetWindow>)> {
+    let r = RecordingReader::open(path)?;
+    let invalid = |what: String| RecordingError::Invalid { path: path.into(), what };
+    let meta = r
+        .metadata(DATASET_METADATA)?
+        .ok_or_else(|| invalid(format!("not a dataset: no `{DATASET_METADATA}` metadata (is it a recording? run `diverwatch features` on it)")))?;
+    let info: DatasetInfo = serde_json::from_str(meta.get("info").map(String::as_str).unwrap_or(""))
+        .map_err(|e| invalid(format!("dataset metadata does not decode: {e}")))?;
+    let expected = info.n * info.layout.channels();
+    let mut windows = Vec::new();
+    for m in r.messages()? {
+        let m = m?;
+        if m.topic != DATASET_TOPIC {
+            continue;
+        }
+        let w: DatasetWindow = r.decode(&m)?;
+        if w.data.len() != expected {
+            return Err(invalid(format!(
+                "window {} has {} values, the dataset's layout {} x {} needs {expected}",
+                windows.len(),
+                w.data.len(),
+                info.n,
+                info.layout.channels()
+            )));
+        }
+        windows.push(w);
+    }
+    Ok((info, windows))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use diverwatch_proto::{FeatureLayout, PoseSource};
+
+    fn info() -> DatasetInfo {
+        DatasetInfo {
+            layout: FeatureLayout::Rot,
+            n: 2,
+            dt: 0.1,
+            stride: 1,
+            channels: vec!["rot.x".into(), "rot.y".into(), "rot.z".into()],
+            source: PoseSource::Truth,
+            synthetic: true,
+            recordings: vec!["a".into()],
+            windows: 1,
+        }
+    }
+
+    fn window(values: usize) -> DatasetWindow {
+        DatasetWindow {
+            recording: "a".into(),
+            diver: "a/0".into(),
+            track_id: 0,
+            start_ns: 0,
+            end_ns: 100,
+            label: 1,
+            swimming_fraction: 1.0,
+            activity: "flutter_kick".into(),
+            data: vec![0.5; values],
+        }
+    }
+
+    #[test]
+    fn datasets_round_trip_and_wrong_sizes_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.mcap");
+        write_dataset(&path, &info(), &[window(6)]).unwrap();
+        let (i, w) = read_dataset(&path).unwrap();
+        assert_eq!((i, w), (info(), vec![window(6)]));
+        write_dataset(&path, &info(), &[window(5)]).unwrap();
+        let err = read_dataset(&path).unwrap_err().to_string();
+        assert!(err.contains("window 0 has 5 values"), "{err}");
+    }
+
+    #[test]
+    fn foreign_truncated_and_missing_files_are_clear_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let foreign = dir.path().join("f.mcap");
+        std::fs::write(&foreign, b"PK\x03\x04 this is a zip file").unwrap();
+        assert!(matches!(RecordingReader::open(&foreign), Err(RecordingError::Foreign { .. })));
+        let good = dir.path().join("g.mcap");
+        write_dataset(&good, &info(), &[window(6)]).unwrap();
+        let bytes = std::fs::read(&good).unwrap();
+        let cut = dir.path().join("t.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let err = RecordingReader::open(&cut).err().unwrap();
+        assert!(err.to_string().contains("truncated"), "{err}");
+        assert!(matches!(RecordingReader::open(&dir.path().join("none.mcap")), Err(RecordingError::Io { .. })));
+        // A recording is not a dataset.
+        let mut w = RecordingWriter::create(&good, false).unwrap();
+        w.write("x", &dataset_window_spec(), 0, &window(1)).unwrap();
+        w.finish().unwrap();
+        let err = read_dataset(&good).unwrap_err().to_string();
+        assert!(err.contains("not a dataset"), "{err}");
+    }
+
+    #[test]
+    fn channels_carry_their_schema_counts_and_synthetic_flag() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut w = RecordingWriter::create(&path, true).unwrap();
+        for i in 0..3 {
+            w.write("a/b", &dataset_window_spec(), i, &window(1)).unwrap();
+        }
+        w.finish().unwrap();
+        let r = RecordingReader::open(&path).unwrap();
+        let ch = r.channels().unwrap();
+        assert_eq!(ch.len(), 1);
+        assert_eq!((ch[0].topic.as_str(), ch[0].schema_name.as_str(), ch[0].messages), ("a/b", "diverwatch.DatasetWindow", 3));
+        assert_eq!(ch[0].metadata.get("synthetic").map(String::as_str), Some("true"));
+        let first = r.messages().unwrap().next().unwrap().unwrap();
+        assert_eq!(r.decode::<DatasetWindow>(&first).unwrap(), window(1));
+        assert!(r.decode::<diverwatch_proto::Alert>(&first).is_err());
+    }
+}

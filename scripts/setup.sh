@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Sets up a fresh machine for diverwatch: Debian packages, a private Python environment with the
+# PyPI tools the tests use as independent readers, and the Rust build. Idempotent: every step is
+# skipped when already done. Every download comes from a package registry.
+set -euo pipefail
+
+CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CACHE/target}"
+VENV="$CACHE/venv"
+mkdir -p "$CACHE"
+
+need_apt=()
+[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need_apt+=(fonts-dejavu-core)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${need_apt[*]}"
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO apt-get update -qq && $SUDO apt-get install -y -qq "${need_apt[@]}"
+fi
+
+# The PyPI `mcap` reader: a reader nobody here wrote, to check our files against.
+if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c "import mcap" 2>/dev/null; then
+  echo "setup: creating $VENV"
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install -q --disable-pip-version-check "mcap==1.6.0"
+fi
+
+echo "setup: building diverwatch (target dir $CARGO_TARGET_DIR)"
+cargo build --quiet
+echo "setup: done"

@@ -1,0 +1,124 @@
+//! `diverwatch demo`: a simulated dive in which a diver stops, through the parts of the chain
+//! that exist so far: simulate -> record (MCAP) -> pseudo-IMU windows. It prints the ground-truth
+//! timeline and a summary of the features either side of the stop.
+
+use crate::features::{PoseChoice, extract};
+use crate::simulate::{SimulateArgs, write_dive};
+use anyhow::{Context, Result};
+use clap::Args;
+use diverwatch_core::imu::FeatureLayout;
+use diverwatch_core::window::WindowConfig;
+use diverwatch_proto::{DatasetWindow, GroundTruthLabel, KeyExpr, Topic};
+use diverwatch_recording::RecordingReader;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Args)]
+pub struct DemoArgs {
+    /// Seed of the simulated dive.
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Divers in the water; diver 0 stops.
+    #[arg(long, default_value_t = 2)]
+    pub divers: usize,
+    /// Length of the dive, seconds.
+    #[arg(long, default_value_t = 120.0)]
+    pub duration: f64,
+    /// Where the recording and the plot go.
+    #[arg(long, default_value = "out/demo")]
+    pub out_dir: PathBuf,
+}
+
+/// One stretch of constant ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Segment {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub activity: String,
+    pub swimming: bool,
+    pub in_view: bool,
+}
+
+/// Per-diver ground-truth timelines of a recording.
+pub fn timeline(reader: &RecordingReader) -> Result<BTreeMap<u32, Vec<Segment>>> {
+    let mut out: BTreeMap<u32, Vec<Segment>> = BTreeMap::new();
+    let mut t0 = None;
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(KeyExpr { topic: Topic::Label { track }, .. }) = KeyExpr::parse(&m.topic) else { continue };
+        let l: GroundTruthLabel = reader.decode(&m)?;
+        let t = (l.header.capture_ns - *t0.get_or_insert(l.header.capture_ns)) as f64 * 1e-9;
+        let segs = out.entry(track).or_default();
+        match segs.last_mut() {
+            Some(s) if s.activity == l.activity && s.swimming == (l.swimming == 1) && s.in_view == l.in_view => s.end_s = t,
+            _ => segs.push(Segment { start_s: t, end_s: t, activity: l.activity, swimming: l.swimming == 1, in_view: l.in_view }),
+        }
+    }
+    Ok(out)
+}
+
+fn rms(windows: &[&DatasetWindow]) -> f64 {
+    let (sum, n) = windows.iter().flat_map(|w| w.data.iter()).fold((0.0f64, 0usize), |(s, n), &v| (s + (v as f64).powi(2), n + 1));
+    if n == 0 { f64::NAN } else { (sum / n as f64).sqrt() }
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
+    let dive = args.out_dir.join("dive.mcap");
+    let sim = SimulateArgs {
+        seed: args.seed,
+        divers: args.divers,
+        duration: args.duration,
+        scenario: "dive".into(),
+        stop_at: None,
+        robot: "sim-auv".into(),
+        out: dive.clone(),
+    };
+    println!("SYNTHETIC DATA: simulated dive, seed {}, {} divers, {:.0} s", args.seed, args.divers, args.duration);
+    let summary = write_dive(sim.config()?, &sim.robot, &dive)?;
+    println!("recorded {} ({} frames, {} messages)", dive.display(), summary.frames, summary.messages);
+    report(&dive)?;
+    let plot = args.out_dir.join("dive.png");
+    crate::plot::run(crate::plot::PlotArgs { input: dive.clone(), track: 0, source: PoseChoice::Observed, out: plot })?;
+    println!("\nNext: classifiers, the Zenoh services and the dashboard join this chain as they land.");
+    Ok(())
+}
+
+fn report(dive: &Path) -> Result<()> {
+    let reader = RecordingReader::open(dive)?;
+    println!("\nground truth timeline:");
+    for (track, segs) in timeline(&reader)? {
+        println!("  diver {track}:");
+        for s in segs.iter().filter(|s| s.end_s - s.start_s >= 0.5 || !s.swimming) {
+            println!(
+                "    {:6.1} - {:6.1} s  {:<13} {}{}",
+                s.start_s,
+                s.end_s,
+                s.activity,
+                if s.swimming { "swimming" } else { "NOT SWIMMING" },
+                if s.in_view { "" } else { "  (out of view)" }
+            );
+        }
+    }
+    let cfg = WindowConfig { layout: FeatureLayout::Both, ..WindowConfig::default() };
+    let (windows, stats) = extract(&reader, cfg, PoseChoice::Observed)?;
+    println!(
+        "\npseudo-IMU: {} windows of {} x {} from {} observed poses ({} resets after long gaps, {} low-confidence or NaN joint values interpolated or dropped)",
+        stats.windows,
+        cfg.n,
+        cfg.layout.channels(),
+        stats.poses,
+        stats.resets,
+        stats.dropped_joints
+    );
+    let mut by_track: BTreeMap<u32, Vec<&DatasetWindow>> = BTreeMap::new();
+    for w in &windows {
+        by_track.entry(w.track_id).or_default().push(w);
+    }
+    println!("  {:<6} {:>9} {:>9} {:>14} {:>14}", "diver", "swim win", "still win", "RMS swimming", "RMS still");
+    for (track, ws) in by_track {
+        let (swim, still): (Vec<&DatasetWindow>, Vec<&DatasetWindow>) = ws.into_iter().partition(|w| w.label == 1);
+        println!("  {:<6} {:>9} {:>9} {:>14.3} {:>14.3}", track, swim.len(), still.len(), rms(&swim), rms(&still));
+    }
+    Ok(())
+}

@@ -1,0 +1,306 @@
+//! `diverwatch features`: recordings -> labelled pseudo-IMU windows (a dataset file).
+//!
+//! The windows come from [`diverwatch_core::window::WindowBuilder`], the same code the
+//! features service runs, so training and serving share one feature implementation.
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use diverwatch_core::imu::{FeatureLayout, channel_names};
+use diverwatch_core::layout::JOINTS;
+use diverwatch_core::timebase::Observation;
+use diverwatch_core::window::{Window, WindowBuilder, WindowConfig, WindowEvent};
+use diverwatch_proto::{DatasetInfo, DatasetWindow, GroundTruthLabel, KeyExpr, Pose3d, PoseSource, RECORDING_METADATA, Topic};
+use diverwatch_recording::{RecordingReader, write_dataset};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Which 3D poses the windows are computed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PoseChoice {
+    /// The pipeline's 3D poses (`.../pose3d`: lifted, or the simulator's observation model).
+    Observed,
+    /// The simulator's 3D ground truth (`.../truth/pose3d`).
+    Truth,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct FeaturesArgs {
+    /// Input MCAP recordings (one or more).
+    #[arg(long = "in", required = true, num_args = 1..)]
+    pub inputs: Vec<PathBuf>,
+    /// Channels: `trans` (33), `rot` (3) or `both` (36).
+    #[arg(long, default_value = "trans")]
+    pub layout: String,
+    /// Steps per window.
+    #[arg(long, default_value_t = 50)]
+    pub n: usize,
+    /// Steps between windows.
+    #[arg(long, default_value_t = 1)]
+    pub stride: usize,
+    /// Which 3D poses to use.
+    #[arg(long, value_enum, default_value_t = PoseChoice::Observed)]
+    pub source: PoseChoice,
+    /// Output dataset file (MCAP).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write a CSV with one row per window: its last step's channels and its label.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+/// Counts of what was read and skipped.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ExtractStats {
+    pub poses: u64,
+    /// Messages that did not decode or had the wrong number of joints.
+    pub malformed: u64,
+    pub resets: u64,
+    pub windows: u64,
+    /// Windows dropped because no label covers them.
+    pub unlabelled: u64,
+    /// Joint values dropped for low confidence or non-finite coordinates.
+    pub dropped_joints: u64,
+    /// Windows dropped for a degenerate torso.
+    pub degenerate: u64,
+}
+
+struct Track {
+    builder: WindowBuilder,
+    windows: Vec<Window>,
+    labels: Vec<(i64, u8, String)>,
+    first_ns: Option<i64>,
+    last_ns: i64,
+}
+
+pub fn run(args: FeaturesArgs) -> Result<()> {
+    let layout: FeatureLayout = args.layout.parse().map_err(|e: String| anyhow::anyhow!("--layout: {e}"))?;
+    let cfg = WindowConfig { layout, n: args.n, stride: args.stride, ..WindowConfig::default() };
+    cfg.validate().context("invalid window settings")?;
+    let mut all = Vec::new();
+    let mut recordings = Vec::new();
+    let mut synthetic = false;
+    for input in &args.inputs {
+        let reader = RecordingReader::open(input)?;
+        let (windows, stats) = extract(&reader, cfg, args.source)?;
+        synthetic |= is_synthetic(&reader)?;
+        eprintln!(
+            "{}: {} windows from {} poses ({} resets, {} malformed messages, {} dropped joint values, {} unlabelled windows)",
+            input.display(),
+            stats.windows,
+            stats.poses,
+            stats.resets,
+            stats.malformed,
+            stats.dropped_joints,
+            stats.unlabelled
+        );
+        recordings.push(recording_name(input));
+        all.extend(windows);
+    }
+    let info = DatasetInfo {
+        layout,
+        n: cfg.n,
+        dt: cfg.dt_s(),
+        stride: cfg.stride,
+        channels: channel_names(layout),
+        source: match args.source {
+            PoseChoice::Observed => PoseSource::SimulatedObservation,
+            PoseChoice::Truth => PoseSource::Truth,
+        },
+        synthetic,
+        recordings,
+        windows: all.len() as u64,
+    };
+    write_dataset(&args.out, &info, &all)?;
+    let swimming = all.iter().filter(|w| w.label == 1).count();
+    println!(
+        "wrote {}{}: {} windows of {} x {} ({} swimming, {} not swimming)",
+        args.out.display(),
+        if synthetic { " (synthetic)" } else { "" },
+        all.len(),
+        cfg.n,
+        layout.channels(),
+        swimming,
+        all.len() - swimming
+    );
+    if let Some(csv) = &args.csv {
+        write_csv(csv, &info, &all)?;
+        println!("wrote {}", csv.display());
+    }
+    Ok(())
+}
+
+pub fn recording_name(path: &Path) -> String {
+    path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "recording".into())
+}
+
+fn is_synthetic(reader: &RecordingReader) -> Result<bool> {
+    Ok(reader.metadata(RECORDING_METADATA)?.is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true")))
+}
+
+/// Converts a pose message to a time-base observation; `None` for a malformed one.
+pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
+    if p.joints.len() != JOINTS || p.confidence.len() != JOINTS {
+        return None;
+    }
+    Some(Observation {
+        t_ns: p.header.capture_ns,
+        points: std::array::from_fn(|j| p.joints[j]),
+        confidence: std::array::from_fn(|j| p.confidence[j]),
+    })
+}
+
+/// Every labelled window of every diver in one recording.
+pub fn extract(reader: &RecordingReader, cfg: WindowConfig, source: PoseChoice) -> Result<(Vec<DatasetWindow>, ExtractStats)> {
+    let mut stats = ExtractStats::default();
+    let mut tracks: BTreeMap<u32, Track> = BTreeMap::new();
+    let total: u64 = reader.channels()?.iter().map(|c| c.messages).sum();
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} messages ({eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("features {}", reader.path().display()));
+    let new_track = || -> Result<Track> {
+        Ok(Track { builder: WindowBuilder::new(cfg)?, windows: Vec::new(), labels: Vec::new(), first_ns: None, last_ns: 0 })
+    };
+    for (i, m) in reader.messages()?.enumerate() {
+        if i % 4096 == 0 {
+            bar.set_position(i as u64);
+        }
+        let m = m?;
+        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+        let track = match key.topic {
+            Topic::Pose3d { track } if source == PoseChoice::Observed => track,
+            Topic::TruthPose3d { track } if source == PoseChoice::Truth => track,
+            Topic::Label { track } => {
+                match reader.decode::<GroundTruthLabel>(&m) {
+                    Ok(l) => {
+                        let t = track_entry(&mut tracks, track, &new_track)?;
+                        t.labels.push((l.header.capture_ns, l.swimming, l.activity));
+                    }
+                    Err(_) => stats.malformed += 1,
+                }
+                continue;
+            }
+            _ => continue,
+        };
+        let Some(obs) = reader.decode::<Pose3d>(&m).ok().as_ref().and_then(observation) else {
+            stats.malformed += 1;
+            continue;
+        };
+        stats.poses += 1;
+        let t = track_entry(&mut tracks, track, &new_track)?;
+        t.first_ns.get_or_insert(obs.t_ns);
+        t.last_ns = t.last_ns.max(obs.t_ns);
+        for ev in t.builder.push(&obs) {
+            match ev {
+                WindowEvent::Window(w) => t.windows.push(w),
+                WindowEvent::Reset { .. } => stats.resets += 1,
+            }
+        }
+    }
+    bar.finish_and_clear();
+
+    let recording = recording_name(reader.path());
+    let meta = reader.metadata(RECORDING_METADATA)?.unwrap_or_default();
+    let mut out = Vec::new();
+    let mut longest_s = 0.0f64;
+    for (track_id, t) in &mut tracks {
+        let tb = t.builder.timebase_stats();
+        stats.dropped_joints += tb.low_confidence + tb.non_finite;
+        stats.degenerate += t.builder.stats().degenerate;
+        if let Some(first) = t.first_ns {
+            longest_s = longest_s.max((t.last_ns - first) as f64 * 1e-9);
+        }
+        t.labels.sort_by_key(|l| l.0);
+        let diver = meta.get(&format!("diver.{track_id}")).cloned().unwrap_or_else(|| format!("{recording}/{track_id}"));
+        for w in t.windows.drain(..) {
+            match label_window(&t.labels, &w, cfg) {
+                Some((label, fraction, activity)) => out.push(DatasetWindow {
+                    recording: recording.clone(),
+                    diver: diver.clone(),
+                    track_id: *track_id,
+                    start_ns: w.start_ns,
+                    end_ns: w.end_ns,
+                    label,
+                    swimming_fraction: fraction,
+                    activity,
+                    data: w.data,
+                }),
+                None => stats.unlabelled += 1,
+            }
+        }
+    }
+    stats.windows = out.len() as u64;
+    if stats.poses == 0 {
+        bail!(
+            "{}: no {} poses in the recording (channels `diverwatch/<robot>/diver/<track>/{}`)",
+            reader.path().display(),
+            match source {
+                PoseChoice::Observed => "observed",
+                PoseChoice::Truth => "ground-truth",
+            },
+            match source {
+                PoseChoice::Observed => "pose3d",
+                PoseChoice::Truth => "truth/pose3d",
+            }
+        );
+    }
+    if out.is_empty() && stats.unlabelled == 0 {
+        bail!(
+            "{}: no window fits: a window of N = {} needs {} uniformly spaced poses ({:.1} s) without a long gap, and the longest diver track spans {:.1} s",
+            reader.path().display(),
+            cfg.n,
+            cfg.n + 2,
+            (cfg.n + 1) as f64 * cfg.dt_s(),
+            longest_s
+        );
+    }
+    Ok((out, stats))
+}
+
+fn track_entry<'a>(tracks: &'a mut BTreeMap<u32, Track>, id: u32, new: &dyn Fn() -> Result<Track>) -> Result<&'a mut Track> {
+    if !tracks.contains_key(&id) {
+        tracks.insert(id, new()?);
+    }
+    tracks.get_mut(&id).ok_or_else(|| anyhow::anyhow!("track {id} vanished"))
+}
+
+/// The label of a window: majority of its steps' labels (the latest label at or before each
+/// step, within half a step); `None` when no label covers the window.
+fn label_window(labels: &[(i64, u8, String)], w: &Window, cfg: WindowConfig) -> Option<(u8, f32, String)> {
+    let half = cfg.timebase.dt_ns / 2;
+    let at = |t: i64| {
+        let i = labels.partition_point(|l| l.0 <= t + half);
+        i.checked_sub(1).map(|i| &labels[i])
+    };
+    let mut swimming = 0usize;
+    for k in 0..cfg.n {
+        let l = at(w.start_ns + k as i64 * cfg.timebase.dt_ns)?;
+        swimming += usize::from(l.1 != 0);
+    }
+    let fraction = swimming as f32 / cfg.n as f32;
+    let activity = at(w.end_ns)?.2.clone();
+    Some((u8::from(2 * swimming > cfg.n), fraction, activity))
+}
+
+fn write_csv(path: &Path, info: &DatasetInfo, windows: &[DatasetWindow]) -> Result<()> {
+    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut f = std::io::BufWriter::new(file);
+    let c = info.channels.len();
+    write!(f, "recording,diver,track,t_end_s,label,swimming_fraction,activity")?;
+    for name in &info.channels {
+        write!(f, ",{name}")?;
+    }
+    writeln!(f)?;
+    for w in windows {
+        write!(f, "{},{},{},{:.3},{},{:.2},{}", w.recording, w.diver, w.track_id, w.end_ns as f64 * 1e-9, w.label, w.swimming_fraction, w.activity)?;
+        for v in &w.data[w.data.len() - c..] {
+            write!(f, ",{v}")?;
+        }
+        writeln!(f)?;
+    }
+    f.flush()?;
+    Ok(())
+}

@@ -326,6 +326,9 @@ pub struct NoiseConfig {
     pub timestamp_jitter_max_ms: f64,
     /// Probability that a camera frame is dropped (a 2-period gap in capture_ns).
     pub dropped_frame_prob: f64,
+    /// Lifter: the temporal model's smoothing of the per-frame errors (one-pole coefficient
+    /// per frame; 0 = each frame's 2D error passes straight into the 3D output).
+    pub lifter_smoothing: f64,
     /// Lifter: per-joint depth error standard deviation, metres.
     pub depth_error_m: f64,
     /// Lifter: frame-to-frame correlation of the per-joint depth error.
@@ -359,7 +362,8 @@ impl Default for NoiseConfig {
             timestamp_jitter_ms: 3.0,
             timestamp_jitter_max_ms: 10.0,
             dropped_frame_prob: 0.005,
-            depth_error_m: 0.03,
+            lifter_smoothing: 0.8,
+            depth_error_m: 0.04,
             depth_correlation: 0.9,
             depth_common_m: 0.05,
             depth_common_correlation: 0.98,
@@ -511,6 +515,7 @@ impl SimConfig {
         Check::finite_in("noise.timestamp_jitter_ms", n.timestamp_jitter_ms, 0.0, 1000.0)?;
         Check::finite_in("noise.timestamp_jitter_max_ms", n.timestamp_jitter_max_ms, 0.0, quarter_period_ms)?;
         Check::prob("noise.dropped_frame_prob", n.dropped_frame_prob)?;
+        Check::prob("noise.lifter_smoothing", n.lifter_smoothing)?;
         Check::finite_in("noise.depth_error_m", n.depth_error_m, 0.0, 10.0)?;
         Check::prob("noise.depth_correlation", n.depth_correlation)?;
         Check::finite_in("noise.depth_common_m", n.depth_common_m, 0.0, 10.0)?;

@@ -74,6 +74,8 @@ pub(crate) struct DetectorNoise {
     /// Unit-variance AR(1) depth error per joint, and the whole-body one.
     depth: [f64; JOINTS],
     depth_common: f64,
+    /// The lifter's error state: its temporal receptive field smooths the per-frame errors.
+    lifter: [[f64; 3]; JOINTS],
     missing: bool,
     swap_left: u32,
     swap_kind: SwapKind,
@@ -95,6 +97,7 @@ impl DetectorNoise {
             jitter,
             depth,
             depth_common,
+            lifter: [[0.0; 3]; JOINTS],
             missing: false,
             swap_left: 0,
             swap_kind: SwapKind::All,
@@ -193,14 +196,19 @@ impl DetectorNoise {
                 }
             }
             conf[j] = cf;
-            // The lifter turns pixel errors into lateral errors at the joint's depth, and adds
-            // its own slowly varying depth error.
+            // The lifter turns this frame's pixel errors into lateral errors at the joint's
+            // depth and adds its own slowly varying depth error. A temporal lifter (27-frame
+            // receptive field) averages over frames, so what reaches its output is a smoothed
+            // version of those errors: the paper's translational accelerations of a motionless
+            // diver approach zero, which raw per-frame jitter would never allow.
             let z = p[2];
-            lifted[j] = [
-                p[0] + e[0] * z / camera.fx,
-                p[1] + e[1] * z / camera.fy,
-                z + self.depth[j] * c.depth_error_m + depth_common,
-            ];
+            let raw = [e[0] * z / camera.fx, e[1] * z / camera.fy, self.depth[j] * c.depth_error_m];
+            let a = c.lifter_smoothing;
+            let l = &mut self.lifter[j];
+            for d in 0..3 {
+                l[d] = a * l[d] + (1.0 - a) * raw[d];
+            }
+            lifted[j] = [p[0] + l[0], p[1] + l[1], z + l[2] + depth_common];
         }
 
         if !in_view || self.missing {
@@ -243,7 +251,13 @@ mod tests {
     #[test]
     fn jitter_is_larger_at_extremities_and_lifter_shares_it() {
         let cam = paper_camera();
-        let cfg = NoiseConfig { outlier_prob: 0.0, swap_prob: 0.0, miss_prob: 0.0, ..NoiseConfig::default() };
+        let cfg = NoiseConfig {
+            outlier_prob: 0.0,
+            swap_prob: 0.0,
+            miss_prob: 0.0,
+            lifter_smoothing: 0.0,
+            ..NoiseConfig::default()
+        };
         let mut noise = DetectorNoise::new(&cfg, stream_rng(11, 3));
         let truth = body_at(4.0);
         let occ = [0.0; JOINTS];
@@ -255,8 +269,8 @@ mod tests {
                 let q = cam.project(truth[j]).expect("in front");
                 let (du, dv) = (f64::from(o.keypoints[j].x) - q[0], f64::from(o.keypoints[j].y) - q[1]);
                 sq[j] += du * du + dv * dv;
-                // The lifter's lateral error is the same pixel error, scaled to metres at the
-                // joint's depth.
+                // Without smoothing the lifter's lateral error is the same pixel error, scaled
+                // to metres at the joint's depth.
                 let lx = (o.lifted[j][0] - truth[j][0]) * cam.fx / truth[j][2];
                 let ly = (o.lifted[j][1] - truth[j][1]) * cam.fy / truth[j][2];
                 assert!((lx - du).abs() < 1e-3 && (ly - dv).abs() < 1e-3, "{lx} vs {du}");
@@ -267,6 +281,37 @@ mod tests {
         // Per-axis rms ~ sqrt(sigma^2 + common^2).
         let expect = (2.5f64.powi(2) + 1.5f64.powi(2)).sqrt();
         assert!((rms(joint::L_SHOULDER) - expect).abs() < 0.3, "{}", rms(0));
+    }
+
+    #[test]
+    fn lifter_smooths_the_same_errors() {
+        let cam = paper_camera();
+        let truth = body_at(4.0);
+        let occ = [0.0; JOINTS];
+        // Same stream, with and without smoothing: the smoothed error is the filtered raw one.
+        let base = NoiseConfig { miss_prob: 0.0, depth_error_m: 0.0, depth_common_m: 0.0, ..NoiseConfig::default() };
+        let raw_cfg = NoiseConfig { lifter_smoothing: 0.0, ..base.clone() };
+        let mut raw = DetectorNoise::new(&raw_cfg, stream_rng(4, 3));
+        let mut smooth = DetectorNoise::new(&base, stream_rng(4, 3));
+        let a = base.lifter_smoothing;
+        let mut filtered = 0.0;
+        let (mut d2_raw, mut d2_smooth, mut prev) = (0.0, 0.0, [[0.0; 2]; 2]);
+        for i in 0..2000 {
+            let r = raw.observe(&cam, &truth, &occ, true).expect("no misses");
+            let s = smooth.observe(&cam, &truth, &occ, true).expect("no misses");
+            // Same 2D keypoints: the lifter's smoothing does not touch the detector output.
+            assert_eq!(r.keypoints, s.keypoints);
+            let (er, es) = (r.lifted[0][0] - truth[0][0], s.lifted[0][0] - truth[0][0]);
+            filtered = a * filtered + (1.0 - a) * er;
+            assert!((filtered - es).abs() < 1e-12);
+            if i >= 2 {
+                d2_raw += (er - 2.0 * prev[1][0] + prev[0][0]).powi(2);
+                d2_smooth += (es - 2.0 * prev[1][1] + prev[0][1]).powi(2);
+            }
+            prev = [prev[1], [er, es]];
+        }
+        // Second differences (the pseudo-IMU) shrink by a large factor.
+        assert!(d2_smooth < d2_raw / 10.0, "{d2_smooth} vs {d2_raw}");
     }
 
     #[test]

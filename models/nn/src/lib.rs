@@ -1,0 +1,1 @@
+//! Neural classifiers (in progress).

@@ -1,0 +1,109 @@
+//! The model card: everything needed to feed a model correctly travels with it.
+
+use diverwatch_core::norm::NormStats;
+use diverwatch_proto::FeatureLayout;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Version of the model directory format; loading another version is refused.
+pub const FORMAT_VERSION: u32 = 1;
+/// File name of the card inside a model directory.
+pub const CARD_FILE: &str = "card.json";
+
+#[derive(Debug, Error)]
+pub enum ModelError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: not a model card: {source}")]
+    Card { path: PathBuf, source: serde_json::Error },
+    #[error("{path}: model format version {found}, this build reads version {expected}: retrain or use a matching diverwatch")]
+    Version { path: PathBuf, found: u32, expected: u32 },
+    #[error("model `{model}` expects {expected} windows but got {got}")]
+    Layout { model: String, expected: String, got: String },
+    #[error("model `{model}`: window has {got} values, expected {n} x {channels} = {}", n * channels)]
+    Shape { model: String, n: usize, channels: usize, got: usize },
+    #[error("model `{model}`: window holds a non-finite value at index {index}")]
+    NonFinite { model: String, index: usize },
+    #[error("model `{model}`: {what}")]
+    Invalid { model: String, what: String },
+}
+
+/// Where the training data came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingData {
+    /// Synthetic (the simulator) or real measurements.
+    pub synthetic: bool,
+    pub datasets: Vec<String>,
+    /// How train / validation / test were split (by recording and diver, never by window).
+    pub split: String,
+    pub train_windows: usize,
+    pub validation_windows: usize,
+    pub seed: u64,
+}
+
+/// Describes one trained model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub format_version: u32,
+    /// Architecture name: tsf, minirocket, cnn, cnn_cw, cnn_lstm_dn, cnn_lstm_lw, transformer.
+    pub model: String,
+    pub layout: FeatureLayout,
+    pub channels: Vec<String>,
+    pub dt: f64,
+    pub n: usize,
+    pub normalization: NormStats,
+    pub class_names: Vec<String>,
+    pub training: TrainingData,
+    /// Metric name -> value on the validation (and, where run, test) divers.
+    pub metrics: BTreeMap<String, f64>,
+    /// Architecture settings, as trained.
+    pub hyperparameters: BTreeMap<String, serde_json::Value>,
+}
+
+impl ModelCard {
+    /// Reads `dir/card.json`, refusing other format versions.
+    pub fn load(dir: &Path) -> Result<Self, ModelError> {
+        let path = dir.join(CARD_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| ModelError::Io { path: path.clone(), source })?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|source| ModelError::Card { path: path.clone(), source })?;
+        let found = v.get("format_version").and_then(|x| x.as_u64()).unwrap_or(0) as u32;
+        if found != FORMAT_VERSION {
+            return Err(ModelError::Version { path, found, expected: FORMAT_VERSION });
+        }
+        serde_json::from_value(v).map_err(|source| ModelError::Card { path, source })
+    }
+
+    /// Writes `dir/card.json`.
+    pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
+        let path = dir.join(CARD_FILE);
+        std::fs::create_dir_all(dir).map_err(|source| ModelError::Io { path: dir.into(), source })?;
+        let text = serde_json::to_string_pretty(self).map_err(|source| ModelError::Card { path: path.clone(), source })?;
+        std::fs::write(&path, text).map_err(|source| ModelError::Io { path, source })
+    }
+
+    /// Refuses windows of another layout or length.
+    pub fn check_input(&self, layout: FeatureLayout, n: usize) -> Result<(), ModelError> {
+        if layout != self.layout || n != self.n {
+            return Err(ModelError::Layout {
+                model: self.model.clone(),
+                expected: format!("{} x {} ({})", self.n, self.layout.channels(), self.layout.name()),
+                got: format!("{} x {} ({})", n, layout.channels(), layout.name()),
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks a window's size and values.
+    pub fn check_window(&self, window: &[f32]) -> Result<(), ModelError> {
+        let channels = self.layout.channels();
+        if window.len() != self.n * channels {
+            return Err(ModelError::Shape { model: self.model.clone(), n: self.n, channels, got: window.len() });
+        }
+        if let Some(index) = window.iter().position(|v| !v.is_finite()) {
+            return Err(ModelError::NonFinite { model: self.model.clone(), index });
+        }
+        Ok(())
+    }
+}

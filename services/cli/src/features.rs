@@ -57,6 +57,8 @@ pub struct ExtractStats {
     /// Messages that did not decode or had the wrong number of joints.
     pub malformed: u64,
     pub resets: u64,
+    /// Of the resets, those caused by one joint missing too long (the rest: the whole diver).
+    pub joint_resets: u64,
     pub windows: u64,
     /// Windows dropped because no label covers them.
     pub unlabelled: u64,
@@ -86,11 +88,12 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
         let (windows, stats) = extract(&reader, cfg, args.source)?;
         synthetic |= is_synthetic(&reader)?;
         eprintln!(
-            "{}: {} windows from {} poses ({} resets, {} malformed messages, {} dropped joint values, {} unlabelled windows)",
+            "{}: {} windows from {} poses ({} resets, {} of them for a missing joint, {} malformed messages, {} dropped joint values, {} unlabelled windows)",
             input.display(),
             stats.windows,
             stats.poses,
             stats.resets,
+            stats.joint_resets,
             stats.malformed,
             stats.dropped_joints,
             stats.unlabelled
@@ -196,7 +199,12 @@ pub fn extract(reader: &RecordingReader, cfg: WindowConfig, source: PoseChoice) 
         for ev in t.builder.push(&obs) {
             match ev {
                 WindowEvent::Window(w) => t.windows.push(w),
-                WindowEvent::Reset { .. } => stats.resets += 1,
+                WindowEvent::Reset { reason, .. } => {
+                    stats.resets += 1;
+                    if matches!(reason, diverwatch_core::timebase::ResetReason::JointGap { .. }) {
+                        stats.joint_resets += 1;
+                    }
+                }
             }
         }
     }

@@ -41,6 +41,8 @@ fn register_font() -> Result<()> {
 }
 
 struct Series {
+    /// Index into `t` where each uninterrupted run starts (the time base reset before it).
+    runs: Vec<usize>,
     t: Vec<f64>,
     /// |a| of left wrist, right wrist, left ankle, right ankle, m/s^2.
     limbs: [Vec<f64>; 4],
@@ -54,7 +56,7 @@ fn series(args: &PlotArgs) -> Result<Series> {
     // One-step windows: the per-step pseudo-IMU from the same builder the pipeline uses.
     let cfg = WindowConfig { layout: FeatureLayout::Both, n: 1, stride: 1, ..WindowConfig::default() };
     let mut builder = WindowBuilder::new(cfg)?;
-    let mut s = Series { t: vec![], limbs: Default::default(), rot: vec![], labels: vec![] };
+    let mut s = Series { runs: vec![0], t: vec![], limbs: Default::default(), rot: vec![], labels: vec![] };
     let mut t0: Option<i64> = None;
     let secs = |t0: i64, t: i64| (t - t0) as f64 * 1e-9;
     for m in reader.messages()? {
@@ -75,6 +77,11 @@ fn series(args: &PlotArgs) -> Result<Series> {
                 let Some(obs) = observation(&p) else { continue };
                 let t0 = *t0.get_or_insert(obs.t_ns);
                 for ev in builder.push(&obs) {
+                    if let WindowEvent::Reset { .. } = ev {
+                        if s.runs.last() != Some(&s.t.len()) {
+                            s.runs.push(s.t.len());
+                        }
+                    }
                     if let WindowEvent::Window(w) = ev {
                         let mag = |c: usize| (w.data[c] as f64).hypot(w.data[c + 1] as f64).hypot(w.data[c + 2] as f64);
                         // Channels: joints 0..5 then 7..11 (root dropped), 3 each; rot at 33.
@@ -108,11 +115,21 @@ fn draw(args: &PlotArgs, s: &Series) -> std::result::Result<(), Box<dyn std::err
     let root = BitMapBackend::new(&args.out, (1400, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let root = root.titled(
-        &format!("Simulated dive (SYNTHETIC): diver {}, pseudo-IMU from {:?} 3D poses", args.track, args.source),
+        &format!(
+            "Simulated dive (SYNTHETIC): diver {}, pseudo-IMU from {} 3D poses",
+            args.track,
+            match args.source {
+                PoseChoice::Observed => "observed",
+                PoseChoice::Truth => "ground-truth",
+            }
+        ),
         ("sans-serif", 24),
     )?;
     let areas = root.split_by_breakpoints([] as [i32; 0], [430, 720]);
-    let t_max = s.t.last().copied().unwrap_or(1.0);
+    let t_max = s.t.last().copied().unwrap_or(1.0).max(s.labels.last().map_or(0.0, |l| l.0));
+    // One line per uninterrupted run: nothing is drawn across a reset.
+    let runs: Vec<std::ops::Range<usize>> =
+        s.runs.iter().zip(s.runs.iter().skip(1).chain([&s.t.len()])).map(|(&a, &b)| a..b).collect();
     let p99 = |v: &[f64]| {
         let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);
@@ -130,9 +147,13 @@ fn draw(args: &PlotArgs, s: &Series) -> std::result::Result<(), Box<dyn std::err
     let colors = [RED, BLUE, GREEN, MAGENTA];
     for k in 0..4 {
         let color = colors[k];
-        c.draw_series(LineSeries::new(s.t.iter().copied().zip(s.limbs[k].iter().copied()), color.stroke_width(1)))?
-            .label(names[k])
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        for (i, r) in runs.iter().enumerate() {
+            let line = LineSeries::new(s.t[r.clone()].iter().copied().zip(s.limbs[k][r.clone()].iter().copied()), color.stroke_width(1));
+            let drawn = c.draw_series(line)?;
+            if i == 0 {
+                drawn.label(names[k]).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            }
+        }
     }
     c.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
 
@@ -143,7 +164,9 @@ fn draw(args: &PlotArgs, s: &Series) -> std::result::Result<(), Box<dyn std::err
         .caption("rotational acceleration of the body frame |alpha| (rad/s^2)", ("sans-serif", 18))
         .build_cartesian_2d(0.0..t_max, 0.0..p99(&s.rot) * 1.2)?;
     c.configure_mesh().x_desc("time (s)").draw()?;
-    c.draw_series(LineSeries::new(s.t.iter().copied().zip(s.rot.iter().copied()), BLACK.stroke_width(1)))?;
+    for r in &runs {
+        c.draw_series(LineSeries::new(s.t[r.clone()].iter().copied().zip(s.rot[r.clone()].iter().copied()), BLACK.stroke_width(1)))?;
+    }
 
     let mut c = ChartBuilder::on(&areas[2])
         .margin(10)

@@ -13,6 +13,8 @@ pub struct TimebaseConfig {
     /// Grid spacing, ns (100 ms: the paper's 10 Hz).
     pub dt_ns: i64,
     /// Longest gap, per joint or for the whole diver, that is interpolated; longer ones reset.
+    /// Gaps are compared with this plus half a grid step, so that a nominal 0.3 s gap (two
+    /// frames missing at 10 Hz) survives a few milliseconds of timestamp jitter.
     pub max_gap_ns: i64,
     /// Joints with a lower confidence count as missing.
     pub min_confidence: f32,
@@ -99,6 +101,10 @@ impl<const D: usize> Timebase<D> {
         self.stats
     }
 
+    fn too_long(&self, gap_ns: i64) -> bool {
+        gap_ns > self.cfg.max_gap_ns + self.cfg.dt_ns / 2
+    }
+
     fn clear(&mut self) {
         self.joints.iter_mut().for_each(VecDeque::clear);
         self.next_grid_ns = None;
@@ -114,7 +120,7 @@ impl<const D: usize> Timebase<D> {
                 self.stats.out_of_order += 1;
                 return out;
             }
-            if t - last > self.cfg.max_gap_ns {
+            if self.too_long(t - last) {
                 self.clear();
                 out.push(TimebaseEvent::Reset { t_ns: t, reason: ResetReason::DiverGap { gap_ns: t - last } });
             }
@@ -125,7 +131,7 @@ impl<const D: usize> Timebase<D> {
         if self.next_grid_ns.is_some() || self.joints.iter().all(|j| !j.is_empty()) {
             for (j, samples) in self.joints.iter().enumerate() {
                 if let Some(&(tj, _)) = samples.back() {
-                    if t - tj > self.cfg.max_gap_ns {
+                    if self.too_long(t - tj) {
                         let reason = ResetReason::JointGap { joint: CANONICAL_NAMES[j], gap_ns: t - tj };
                         self.clear();
                         out.push(TimebaseEvent::Reset { t_ns: t, reason });
@@ -226,10 +232,10 @@ mod tests {
     fn a_short_gap_is_interpolated_and_a_long_one_resets() {
         let mut tb = Timebase::new(TimebaseConfig::default());
         let mut out = Vec::new();
-        for t in [0, 100, 200, 500, 600] {
+        for t in [0, 100, 200, 503, 600] {
             out.extend(tb.push(&obs(t, |t| t)));
         }
-        // 200 -> 500 is exactly 0.3 s: interpolated, grid points 300 and 400 filled.
+        // 200 -> 500 is 0.3 s: interpolated, grid points 300 and 400 filled.
         assert_eq!(samples(&out).len(), 7);
         assert!(!out.iter().any(|e| matches!(e, TimebaseEvent::Reset { .. })));
         let out = tb.push(&obs(1000, |t| t));

@@ -146,7 +146,10 @@ pub struct BodyConfig {
 
 impl Default for BodyConfig {
     fn default() -> Self {
-        BodyConfig { height_range_m: (1.55, 1.95), proportion_sd: 0.03 }
+        BodyConfig {
+            height_range_m: (1.55, 1.95),
+            proportion_sd: 0.03,
+        }
     }
 }
 
@@ -254,6 +257,12 @@ pub struct RigConfig {
     pub pitch_roll_wobble_deg: f64,
     /// Wobble frequency range, Hz.
     pub wobble_hz: (f64, f64),
+    /// Fast random shake of the camera (thrusters, surge), degrees (standard deviation per
+    /// axis). It rotates the whole view, which is what swamps small body rotations in the
+    /// rotational pseudo-IMU channels.
+    pub vibration_deg: f64,
+    /// Correlation time of that shake, seconds (~0.3 s: energy around 0.5-2 Hz).
+    pub vibration_tau_s: f64,
     /// Slow heading error of the robot's controller, degrees (standard deviation).
     pub heading_error_deg: f64,
     /// Typical rate at which the robot orbits the divers (changes viewpoint), degrees / s.
@@ -279,6 +288,8 @@ impl Default for RigConfig {
             yaw_wobble_deg: 3.0,
             pitch_roll_wobble_deg: 1.0,
             wobble_hz: (0.1, 0.3),
+            vibration_deg: 1.0,
+            vibration_tau_s: 0.3,
             heading_error_deg: 2.0,
             orbit_rate_deg_s: 2.0,
             height_above_m: 0.3,
@@ -341,21 +352,25 @@ pub struct NoiseConfig {
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        // Torso 2.5-3 px, elbows / knees 3.5-4, wrists / ankles 5-5.5 px: what underwater
+        // Torso 3 px, elbows / knees 3.5-4, wrists / ankles 5-5.5 px: what underwater
         // detectors show at 3-5 m on 640x360 (the paper's test set), large enough that torso
         // jitter swamps the small rotations of the trunk.
         NoiseConfig {
-            jitter_px: [2.5, 2.5, 3.5, 3.5, 5.0, 5.0, 3.0, 3.0, 4.0, 4.0, 5.5, 5.5],
+            jitter_px: [3.0, 3.0, 3.5, 3.5, 5.0, 5.0, 3.0, 3.0, 4.0, 4.0, 5.5, 5.5],
             jitter_correlation: 0.5,
             common_jitter_px: 1.5,
             outlier_prob: 0.01,
             outlier_px: (15.0, 40.0),
-            base_confidence: [0.9, 0.9, 0.8, 0.8, 0.7, 0.7, 0.88, 0.88, 0.8, 0.8, 0.68, 0.68],
+            base_confidence: [
+                0.9, 0.9, 0.85, 0.85, 0.78, 0.78, 0.9, 0.9, 0.85, 0.85, 0.78, 0.78,
+            ],
             confidence_sd: 0.05,
-            occlusion_confidence_drop: 0.5,
+            occlusion_confidence_drop: 0.15,
             occlusion_jitter_gain: 1.0,
-            drop_prob: [0.02, 0.02, 0.03, 0.03, 0.06, 0.06, 0.02, 0.02, 0.03, 0.03, 0.06, 0.06],
-            miss_prob: 0.035,
+            drop_prob: [
+                0.01, 0.01, 0.015, 0.015, 0.03, 0.03, 0.01, 0.01, 0.015, 0.015, 0.03, 0.03,
+            ],
+            miss_prob: 0.02,
             miss_burst_continue: 0.3,
             swap_prob: 0.008,
             swap_frames: (1, 4),
@@ -379,7 +394,10 @@ impl Check {
         if v.is_finite() && v >= lo && v <= hi {
             Ok(())
         } else {
-            Err(SimError::Parameter { name: name.to_string(), reason: format!("{v} is not in [{lo}, {hi}]") })
+            Err(SimError::Parameter {
+                name: name.to_string(),
+                reason: format!("{v} is not in [{lo}, {hi}]"),
+            })
         }
     }
 
@@ -388,7 +406,10 @@ impl Check {
         if v.is_finite() && (0.0..1.0).contains(&v) {
             Ok(())
         } else {
-            Err(SimError::Parameter { name: name.to_string(), reason: format!("{v} is not a probability in [0, 1)") })
+            Err(SimError::Parameter {
+                name: name.to_string(),
+                reason: format!("{v} is not a probability in [0, 1)"),
+            })
         }
     }
 
@@ -411,7 +432,10 @@ impl SimConfig {
         if self.divers == 0 || self.divers > MAX_DIVERS {
             return Err(SimError::Divers(self.divers));
         }
-        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= MAX_DURATION_S) {
+        if !(self.duration_s.is_finite()
+            && self.duration_s > 0.0
+            && self.duration_s <= MAX_DURATION_S)
+        {
             return Err(SimError::Duration(self.duration_s));
         }
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
@@ -421,7 +445,10 @@ impl SimConfig {
             if self.scenario != Scenario::Dive {
                 return Err(SimError::StopAt {
                     stop_at_s: s,
-                    reason: format!("only the dive scenario has a forced stop (scenario is {})", self.scenario),
+                    reason: format!(
+                        "only the dive scenario has a forced stop (scenario is {})",
+                        self.scenario
+                    ),
                 });
             }
             if !(s.is_finite() && s >= 0.0 && s < self.duration_s) {
@@ -445,7 +472,12 @@ impl SimConfig {
         Check::range("motion.frog_period_s", m.frog_period_s, 1.0, 20.0)?;
         Check::range("motion.scull_hz", m.scull_hz, 0.05, 5.0)?;
         Check::range("motion.hover_correction_s", m.hover_correction_s, 0.5, 60.0)?;
-        Check::finite_in("motion.hard_negative_fraction", m.hard_negative_fraction, 0.0, 1.0)?;
+        Check::finite_in(
+            "motion.hard_negative_fraction",
+            m.hard_negative_fraction,
+            0.0,
+            1.0,
+        )?;
         Check::range("motion.trials_swim_s", m.trials_swim_s, 1.0, 3600.0)?;
         Check::range("motion.trials_still_s", m.trials_still_s, 1.0, 3600.0)?;
         Check::range("motion.cease_s", m.cease_s, 0.05, 5.0)?;
@@ -459,7 +491,12 @@ impl SimConfig {
             });
         }
         Check::range("motion.buoyancy_mps", m.buoyancy_mps, -2.0, 2.0)?;
-        Check::finite_in("motion.neutral_buoyancy_fraction", m.neutral_buoyancy_fraction, 0.0, 1.0)?;
+        Check::finite_in(
+            "motion.neutral_buoyancy_fraction",
+            m.neutral_buoyancy_fraction,
+            0.0,
+            1.0,
+        )?;
         Check::finite_in("motion.drift_sway_deg", m.drift_sway_deg, 0.0, 45.0)?;
         Check::finite_in("motion.drift_turn_deg_s", m.drift_turn_deg_s, 0.0, 90.0)?;
         Check::finite_in("motion.drift_tilt_deg", m.drift_tilt_deg, 0.0, 90.0)?;
@@ -474,13 +511,25 @@ impl SimConfig {
 
         let r = &self.rig;
         Check::range("rig.distance_range_m", r.distance_range_m, 0.5, 50.0)?;
-        Check::finite_in("rig.max_distance_m", r.max_distance_m, r.distance_range_m.1, 100.0)?;
+        Check::finite_in(
+            "rig.max_distance_m",
+            r.max_distance_m,
+            r.distance_range_m.1,
+            100.0,
+        )?;
         Check::finite_in("rig.follow_tau_s", r.follow_tau_s, 0.0, 60.0)?;
         Check::finite_in("rig.station_error_m", r.station_error_m, 0.0, 5.0)?;
         Check::finite_in("rig.station_error_tau_s", r.station_error_tau_s, 0.1, 600.0)?;
         Check::finite_in("rig.yaw_wobble_deg", r.yaw_wobble_deg, 0.0, 30.0)?;
-        Check::finite_in("rig.pitch_roll_wobble_deg", r.pitch_roll_wobble_deg, 0.0, 30.0)?;
+        Check::finite_in(
+            "rig.pitch_roll_wobble_deg",
+            r.pitch_roll_wobble_deg,
+            0.0,
+            30.0,
+        )?;
         Check::range("rig.wobble_hz", r.wobble_hz, 0.0, 5.0)?;
+        Check::finite_in("rig.vibration_deg", r.vibration_deg, 0.0, 10.0)?;
+        Check::finite_in("rig.vibration_tau_s", r.vibration_tau_s, 0.01, 10.0)?;
         Check::finite_in("rig.heading_error_deg", r.heading_error_deg, 0.0, 30.0)?;
         Check::finite_in("rig.orbit_rate_deg_s", r.orbit_rate_deg_s, 0.0, 90.0)?;
         Check::finite_in("rig.height_above_m", r.height_above_m, -5.0, 5.0)?;
@@ -491,7 +540,12 @@ impl SimConfig {
         let n = &self.noise;
         for j in 0..JOINTS {
             Check::finite_in(&format!("noise.jitter_px[{j}]"), n.jitter_px[j], 0.0, 100.0)?;
-            Check::finite_in(&format!("noise.base_confidence[{j}]"), n.base_confidence[j], 0.0, 1.0)?;
+            Check::finite_in(
+                &format!("noise.base_confidence[{j}]"),
+                n.base_confidence[j],
+                0.0,
+                1.0,
+            )?;
             Check::prob(&format!("noise.drop_prob[{j}]"), n.drop_prob[j])?;
         }
         Check::prob("noise.jitter_correlation", n.jitter_correlation)?;
@@ -499,8 +553,18 @@ impl SimConfig {
         Check::prob("noise.outlier_prob", n.outlier_prob)?;
         Check::range("noise.outlier_px", n.outlier_px, 0.0, 1000.0)?;
         Check::finite_in("noise.confidence_sd", n.confidence_sd, 0.0, 1.0)?;
-        Check::finite_in("noise.occlusion_confidence_drop", n.occlusion_confidence_drop, 0.0, 1.0)?;
-        Check::finite_in("noise.occlusion_jitter_gain", n.occlusion_jitter_gain, 0.0, 10.0)?;
+        Check::finite_in(
+            "noise.occlusion_confidence_drop",
+            n.occlusion_confidence_drop,
+            0.0,
+            1.0,
+        )?;
+        Check::finite_in(
+            "noise.occlusion_jitter_gain",
+            n.occlusion_jitter_gain,
+            0.0,
+            10.0,
+        )?;
         Check::prob("noise.miss_prob", n.miss_prob)?;
         Check::prob("noise.miss_burst_continue", n.miss_burst_continue)?;
         Check::prob("noise.swap_prob", n.swap_prob)?;
@@ -512,8 +576,18 @@ impl SimConfig {
         }
         // A quarter period of clipped jitter keeps capture times strictly increasing.
         let quarter_period_ms = 250.0 / self.fps;
-        Check::finite_in("noise.timestamp_jitter_ms", n.timestamp_jitter_ms, 0.0, 1000.0)?;
-        Check::finite_in("noise.timestamp_jitter_max_ms", n.timestamp_jitter_max_ms, 0.0, quarter_period_ms)?;
+        Check::finite_in(
+            "noise.timestamp_jitter_ms",
+            n.timestamp_jitter_ms,
+            0.0,
+            1000.0,
+        )?;
+        Check::finite_in(
+            "noise.timestamp_jitter_max_ms",
+            n.timestamp_jitter_max_ms,
+            0.0,
+            quarter_period_ms,
+        )?;
         Check::prob("noise.dropped_frame_prob", n.dropped_frame_prob)?;
         Check::prob("noise.lifter_smoothing", n.lifter_smoothing)?;
         Check::finite_in("noise.depth_error_m", n.depth_error_m, 0.0, 10.0)?;
@@ -528,7 +602,11 @@ impl SimConfig {
     pub fn frame_slots(&self) -> u64 {
         // validate() bounds duration and fps, so this is at most 8.64e8 and exact in f64.
         let n = (self.duration_s * self.fps - 1e-9).ceil();
-        if n.is_finite() && n > 0.0 { n as u64 } else { 0 }
+        if n.is_finite() && n > 0.0 {
+            n as u64
+        } else {
+            0
+        }
     }
 
     /// Nominal frame period, nanoseconds.
@@ -555,48 +633,148 @@ mod tests {
     fn bad_configs_are_refused_with_clear_errors() {
         let ok = SimConfig::default();
         let cases: Vec<(SimConfig, &str)> = vec![
-            (SimConfig { divers: 0, ..ok.clone() }, "divers must be between 1 and 8, got 0"),
-            (SimConfig { divers: 9, ..ok.clone() }, "got 9"),
-            (SimConfig { duration_s: 0.0, ..ok.clone() }, "duration_s"),
-            (SimConfig { duration_s: -3.0, ..ok.clone() }, "duration_s"),
-            (SimConfig { duration_s: f64::NAN, ..ok.clone() }, "duration_s"),
-            (SimConfig { duration_s: f64::INFINITY, ..ok.clone() }, "duration_s"),
-            (SimConfig { fps: 0.0, ..ok.clone() }, "fps"),
-            (SimConfig { fps: -10.0, ..ok.clone() }, "fps"),
-            (SimConfig { fps: f64::NAN, ..ok.clone() }, "fps"),
-            (SimConfig { stop_at_s: Some(400.0), ..ok.clone() }, "stop_at_s = 400"),
-            (SimConfig { stop_at_s: Some(f64::NAN), ..ok.clone() }, "stop_at_s"),
-            (SimConfig { stop_at_s: Some(10.0), scenario: Scenario::Trials, ..ok.clone() }, "only the dive"),
             (
-                SimConfig { camera: PinholeCamera { fx: -1.0, ..paper_camera() }, ..ok.clone() },
+                SimConfig {
+                    divers: 0,
+                    ..ok.clone()
+                },
+                "divers must be between 1 and 8, got 0",
+            ),
+            (
+                SimConfig {
+                    divers: 9,
+                    ..ok.clone()
+                },
+                "got 9",
+            ),
+            (
+                SimConfig {
+                    duration_s: 0.0,
+                    ..ok.clone()
+                },
+                "duration_s",
+            ),
+            (
+                SimConfig {
+                    duration_s: -3.0,
+                    ..ok.clone()
+                },
+                "duration_s",
+            ),
+            (
+                SimConfig {
+                    duration_s: f64::NAN,
+                    ..ok.clone()
+                },
+                "duration_s",
+            ),
+            (
+                SimConfig {
+                    duration_s: f64::INFINITY,
+                    ..ok.clone()
+                },
+                "duration_s",
+            ),
+            (
+                SimConfig {
+                    fps: 0.0,
+                    ..ok.clone()
+                },
+                "fps",
+            ),
+            (
+                SimConfig {
+                    fps: -10.0,
+                    ..ok.clone()
+                },
+                "fps",
+            ),
+            (
+                SimConfig {
+                    fps: f64::NAN,
+                    ..ok.clone()
+                },
+                "fps",
+            ),
+            (
+                SimConfig {
+                    stop_at_s: Some(400.0),
+                    ..ok.clone()
+                },
+                "stop_at_s = 400",
+            ),
+            (
+                SimConfig {
+                    stop_at_s: Some(f64::NAN),
+                    ..ok.clone()
+                },
+                "stop_at_s",
+            ),
+            (
+                SimConfig {
+                    stop_at_s: Some(10.0),
+                    scenario: Scenario::Trials,
+                    ..ok.clone()
+                },
+                "only the dive",
+            ),
+            (
+                SimConfig {
+                    camera: PinholeCamera {
+                        fx: -1.0,
+                        ..paper_camera()
+                    },
+                    ..ok.clone()
+                },
                 "invalid camera",
             ),
             (
-                SimConfig { noise: NoiseConfig { miss_prob: 1.5, ..NoiseConfig::default() }, ..ok.clone() },
+                SimConfig {
+                    noise: NoiseConfig {
+                        miss_prob: 1.5,
+                        ..NoiseConfig::default()
+                    },
+                    ..ok.clone()
+                },
                 "noise.miss_prob",
             ),
             (
                 SimConfig {
-                    noise: NoiseConfig { timestamp_jitter_max_ms: 40.0, ..NoiseConfig::default() },
+                    noise: NoiseConfig {
+                        timestamp_jitter_max_ms: 40.0,
+                        ..NoiseConfig::default()
+                    },
                     ..ok.clone()
                 },
                 "noise.timestamp_jitter_max_ms",
             ),
             (
                 SimConfig {
-                    motion: MotionConfig { speed_range_mps: (0.6, 0.2), ..MotionConfig::default() },
+                    motion: MotionConfig {
+                        speed_range_mps: (0.6, 0.2),
+                        ..MotionConfig::default()
+                    },
                     ..ok.clone()
                 },
                 "min above max",
             ),
             (
-                SimConfig { noise: NoiseConfig { swap_frames: (0, 3), ..NoiseConfig::default() }, ..ok },
+                SimConfig {
+                    noise: NoiseConfig {
+                        swap_frames: (0, 3),
+                        ..NoiseConfig::default()
+                    },
+                    ..ok
+                },
                 "noise.swap_frames",
             ),
         ];
         for (cfg, needle) in cases {
             let err = cfg.validate().expect_err(needle);
-            assert!(err.to_string().contains(needle), "`{err}` should mention `{needle}`");
+            assert!(
+                err.to_string().contains(needle),
+                "`{err}` should mention `{needle}`"
+            );
         }
     }
 
@@ -606,17 +784,29 @@ mod tests {
         assert_eq!("dive".parse::<Scenario>(), Ok(Scenario::Dive));
         let err = "swim".parse::<Scenario>().expect_err("unknown");
         let msg = err.to_string();
-        assert!(msg.contains("swim") && msg.contains("trials") && msg.contains("dive"), "{msg}");
+        assert!(
+            msg.contains("swim") && msg.contains("trials") && msg.contains("dive"),
+            "{msg}"
+        );
         assert_eq!(Scenario::Trials.to_string(), "trials");
     }
 
     #[test]
     fn frame_slots_cover_the_duration() {
-        let cfg = SimConfig { duration_s: 10.0, ..SimConfig::default() };
+        let cfg = SimConfig {
+            duration_s: 10.0,
+            ..SimConfig::default()
+        };
         assert_eq!(cfg.frame_slots(), 100);
-        let cfg = SimConfig { duration_s: 10.05, ..SimConfig::default() };
+        let cfg = SimConfig {
+            duration_s: 10.05,
+            ..SimConfig::default()
+        };
         assert_eq!(cfg.frame_slots(), 101);
-        let cfg = SimConfig { duration_s: 0.01, ..SimConfig::default() };
+        let cfg = SimConfig {
+            duration_s: 0.01,
+            ..SimConfig::default()
+        };
         assert_eq!(cfg.frame_slots(), 1);
     }
 }

@@ -32,11 +32,19 @@ pub(crate) enum Style {
 }
 
 /// Active styles and their weights when a segment is not a hard negative.
-const ACTIVE: [(Style, f64); 3] = [(Style::Flutter, 0.55), (Style::Frog, 0.3), (Style::Scull, 0.15)];
+const ACTIVE: [(Style, f64); 3] = [
+    (Style::Flutter, 0.55),
+    (Style::Frog, 0.3),
+    (Style::Scull, 0.15),
+];
 
 /// Hard negatives and their weights.
-const HARD_NEGATIVE: [(Style, f64); 4] =
-    [(Style::Glide, 0.3), (Style::Hover, 0.3), (Style::Pause, 0.25), (Style::FinPivot, 0.15)];
+const HARD_NEGATIVE: [(Style, f64); 4] = [
+    (Style::Glide, 0.3),
+    (Style::Hover, 0.3),
+    (Style::Pause, 0.25),
+    (Style::FinPivot, 0.15),
+];
 
 impl Style {
     /// Label string (`GroundTruthLabel::activity`).
@@ -66,8 +74,11 @@ impl Style {
 
     /// Draws a style: a hard negative with probability `hard_negative_fraction`.
     pub fn sample(rng: &mut ChaCha8Rng, hard_negative_fraction: f64) -> Style {
-        let table: &[(Style, f64)] =
-            if unit(rng) < hard_negative_fraction { &HARD_NEGATIVE } else { &ACTIVE };
+        let table: &[(Style, f64)] = if unit(rng) < hard_negative_fraction {
+            &HARD_NEGATIVE
+        } else {
+            &ACTIVE
+        };
         let weights: Vec<f64> = table.iter().map(|(_, w)| *w).collect();
         table[weighted_index(rng, &weights)].0
     }
@@ -116,7 +127,11 @@ impl Preferences {
             frog_period_s: uniform(rng, m.frog_period_s),
             scull_hz: uniform(rng, m.scull_hz),
             // Hands clasped under the chest or along the body; divers differ.
-            arm_pose_deg: [uniform(rng, (10.0, 50.0)), uniform(rng, (5.0, 25.0)), uniform(rng, (40.0, 100.0))],
+            arm_pose_deg: [
+                uniform(rng, (10.0, 50.0)),
+                uniform(rng, (5.0, 25.0)),
+                uniform(rng, (40.0, 100.0)),
+            ],
         }
     }
 }
@@ -150,7 +165,12 @@ fn clamp_to(v: f64, r: (f64, f64)) -> f64 {
 impl StyleParams {
     /// Parameters for a new segment: the diver's preference times a per-segment factor, kept
     /// inside the configured ranges (so that frequency and amplitude vary over the dive).
-    pub fn sample(rng: &mut ChaCha8Rng, style: Style, pref: &Preferences, m: &MotionConfig) -> Self {
+    pub fn sample(
+        rng: &mut ChaCha8Rng,
+        style: Style,
+        pref: &Preferences,
+        m: &MotionConfig,
+    ) -> Self {
         let f = |rng: &mut ChaCha8Rng| uniform(rng, (0.85, 1.15));
         let freq_hz = match style {
             Style::Flutter => clamp_to(pref.kick_hz * f(rng), m.flutter_hz),
@@ -178,7 +198,7 @@ impl StyleParams {
             // Hovering trim: thighs in line or slightly back, knees bent ~90 (fins up).
             hover_legs_deg: [uniform(rng, (-20.0, 0.0)), uniform(rng, (60.0, 100.0))],
             correction_s: m.hover_correction_s,
-            roll_deg: uniform(rng, (1.0, 3.5)),
+            roll_deg: uniform(rng, (0.5, 2.5)),
         }
     }
 }
@@ -271,9 +291,13 @@ pub(crate) fn evaluate(style: Style, p: &StyleParams, input: &StyleInput) -> Sty
             q.0[ang::KNEE] = knee0 + rad(k * (1.0 + (phi + 1.0).sin()));
             q.0[ang::KNEE + ang::SIDE] = knee0 + rad(k * (1.0 - (phi + 1.0).sin()));
             // The trunk counter-rotates a little against the legs.
-            q.0[ang::SPINE_TWIST] = rad(2.0 * amp * phi.sin());
+            q.0[ang::SPINE_TWIST] = rad(1.5 * amp * phi.sin());
             q.0[ang::SPINE_LAT] = rad(1.0 * amp * (phi + 0.5).sin());
-            body_osc = [rad(1.5 * amp * phi.sin()), rad(1.0 * amp * (2.0 * phi).sin()), rad(p.roll_deg * amp * phi.sin())];
+            body_osc = [
+                rad(1.0 * amp * phi.sin()),
+                rad(0.7 * amp * (2.0 * phi).sin()),
+                rad(p.roll_deg * amp * phi.sin()),
+            ];
             speed *= 1.0 + 0.08 * (2.0 * phi).sin();
         }
         Style::Frog => {
@@ -328,7 +352,12 @@ pub(crate) fn evaluate(style: Style, p: &StyleParams, input: &StyleInput) -> Sty
         }
         Style::Glide | Style::Pause => {}
     }
-    StyleOutput { angles: q, body_osc, speed_mps: speed, heave_m: heave }
+    StyleOutput {
+        angles: q,
+        body_osc,
+        speed_mps: speed,
+        heave_m: heave,
+    }
 }
 
 /// Cubic ease (see [`crate::rng::smoothstep`]).
@@ -362,7 +391,13 @@ mod tests {
     use crate::rng::stream_rng;
 
     fn input(cycles: f64) -> StyleInput {
-        StyleInput { cycles, amp: 1.0, breath_cycles: 0.0, correction: 0.0, correction_side: 1.0 }
+        StyleInput {
+            cycles,
+            amp: 1.0,
+            breath_cycles: 0.0,
+            correction: 0.0,
+            correction_side: 1.0,
+        }
     }
 
     #[test]
@@ -381,7 +416,11 @@ mod tests {
             khi = khi.max(out.angles.0[ang::KNEE]);
         }
         let swing = (hi - lo).to_degrees();
-        assert!((swing - p.hip_swing_deg).abs() < 0.1, "{swing} vs {}", p.hip_swing_deg);
+        assert!(
+            (swing - p.hip_swing_deg).abs() < 0.1,
+            "{swing} vs {}",
+            p.hip_swing_deg
+        );
         assert!((15.0..=30.0).contains(&p.hip_swing_deg));
         let bend = (khi - klo).to_degrees();
         assert!((bend - p.knee_bend_deg).abs() < 0.2 && (20.0..=60.0).contains(&p.knee_bend_deg));
@@ -393,7 +432,10 @@ mod tests {
         let n = 5000;
         let hard = (0..n)
             .filter(|_| {
-                matches!(Style::sample(&mut rng, 0.35), Style::Glide | Style::Hover | Style::Pause | Style::FinPivot)
+                matches!(
+                    Style::sample(&mut rng, 0.35),
+                    Style::Glide | Style::Hover | Style::Pause | Style::FinPivot
+                )
             })
             .count();
         let frac = hard as f64 / f64::from(n);

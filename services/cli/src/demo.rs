@@ -57,8 +57,17 @@ pub fn timeline(reader: &RecordingReader) -> Result<BTreeMap<u32, Vec<Segment>>>
     Ok(out)
 }
 
-fn rms(windows: &[&DatasetWindow]) -> f64 {
-    let (sum, n) = windows.iter().flat_map(|w| w.data.iter()).fold((0.0f64, 0usize), |(s, n), &v| (s + (v as f64).powi(2), n + 1));
+/// Root mean square of the channels in `channels` of 36-channel windows.
+fn rms(windows: &[&DatasetWindow], channels: std::ops::Range<usize>) -> f64 {
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for w in windows {
+        for row in w.data.chunks_exact(36) {
+            for &v in &row[channels.clone()] {
+                sum += (v as f64).powi(2);
+                n += 1;
+            }
+        }
+    }
     if n == 0 { f64::NAN } else { (sum / n as f64).sqrt() }
 }
 
@@ -115,10 +124,20 @@ fn report(dive: &Path) -> Result<()> {
     for w in &windows {
         by_track.entry(w.track_id).or_default().push(w);
     }
-    println!("  {:<6} {:>9} {:>9} {:>14} {:>14}", "diver", "swim win", "still win", "RMS swimming", "RMS still");
+    println!("  RMS of the translational (m/s^2) and rotational (rad/s^2) channels by ground truth:");
+    println!("  {:<6} {:>9} {:>9} {:>11} {:>11} {:>11} {:>11}", "diver", "swim win", "still win", "trans swim", "trans still", "rot swim", "rot still");
     for (track, ws) in by_track {
         let (swim, still): (Vec<&DatasetWindow>, Vec<&DatasetWindow>) = ws.into_iter().partition(|w| w.label == 1);
-        println!("  {:<6} {:>9} {:>9} {:>14.3} {:>14.3}", track, swim.len(), still.len(), rms(&swim), rms(&still));
+        println!(
+            "  {:<6} {:>9} {:>9} {:>11.2} {:>11.2} {:>11.2} {:>11.2}",
+            track,
+            swim.len(),
+            still.len(),
+            rms(&swim, 0..33),
+            rms(&still, 0..33),
+            rms(&swim, 33..36),
+            rms(&still, 33..36)
+        );
     }
     Ok(())
 }

@@ -377,7 +377,7 @@ impl Default for NoiseConfig {
             timestamp_jitter_ms: 3.0,
             timestamp_jitter_max_ms: 10.0,
             dropped_frame_prob: 0.005,
-            lifter_smoothing: 0.8,
+            lifter_smoothing: 0.9,
             depth_error_m: 0.04,
             depth_correlation: 0.9,
             depth_common_m: 0.05,

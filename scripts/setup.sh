@@ -24,6 +24,10 @@ if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c "import mcap" 2>/dev/n
   "$VENV/bin/pip" install -q --disable-pip-version-check "mcap==1.6.0"
 fi
 
+# ONNX Runtime, loaded at run time by the `ort` crate, from the PyPI wheel (no download at build).
+ORT_LIB=$(bash "$(dirname "$0")/fetch_onnxruntime.sh" | tail -n 1)
+echo "setup: ONNX Runtime at $ORT_LIB"
+
 echo "setup: building diverwatch (target dir $CARGO_TARGET_DIR)"
 cargo build --quiet
 echo "setup: done"

@@ -9,6 +9,10 @@
 pub mod card;
 pub mod metrics;
 pub mod split;
+pub mod minirocket;
+pub mod ridge;
+pub mod tsf;
+pub mod uea;
 
 pub use card::{ModelCard, ModelError};
 pub use metrics::Metrics;

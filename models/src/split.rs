@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Which part of the split a window is in.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Part {
     Train,
     Validation,
@@ -16,13 +16,13 @@ pub enum Part {
 }
 
 /// Assigns whole divers to parts, in proportions `validation` and `test` of the divers
-/// (at least one diver each when there are three or more), shuffled with `seed`. A diver seen
+/// (at least one diver each when asked for and there are three or more), shuffled with `seed`. A diver seen
 /// in several recordings goes to one part with all of them.
 pub fn by_diver(divers: &[&str], validation: f64, test: f64, seed: u64) -> BTreeMap<String, Part> {
     let mut unique: Vec<&str> = divers.iter().copied().collect::<BTreeSet<_>>().into_iter().collect();
     unique.shuffle(&mut ChaCha8Rng::seed_from_u64(seed));
     let n = unique.len();
-    let count = |f: f64| if n >= 3 { ((n as f64 * f).round() as usize).max(1) } else { 0 };
+    let count = |f: f64| if n >= 3 && f > 0.0 { ((n as f64 * f).round() as usize).max(1) } else { 0 };
     let (n_test, n_val) = (count(test), count(validation));
     unique
         .into_iter()

@@ -1,8 +1,13 @@
 //! `diverwatch demo`: a simulated dive in which a diver stops, through the parts of the chain
-//! that exist so far: simulate -> record (MCAP) -> pseudo-IMU windows. It prints the ground-truth
-//! timeline and a summary of the features either side of the stop.
+//! that exist so far: simulate -> record (MCAP) -> pseudo-IMU windows -> classifier ->
+//! consistency check and diver state. It prints the ground-truth timeline, a summary of the
+//! features either side of the stop, the diver states and the alert with the seconds since the
+//! true stop.
 
+use crate::chain;
 use crate::features::{PoseChoice, extract};
+use crate::zoo::LoadedModel;
+use diverwatch_core::monitor::{MonitorConfig, MonitorEvent};
 use crate::simulate::{SimulateArgs, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -27,7 +32,13 @@ pub struct DemoArgs {
     /// Where the recording and the plot go.
     #[arg(long, default_value = "out/demo")]
     pub out_dir: PathBuf,
+    /// Classifier (a directory from `diverwatch train`); the default ships in the repository.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
 }
+
+/// The model shipped with the repository, relative to its root.
+pub const DEFAULT_MODEL: &str = "models/default/cnn-trans";
 
 /// One stretch of constant ground truth.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,12 +53,11 @@ pub struct Segment {
 /// Per-diver ground-truth timelines of a recording.
 pub fn timeline(reader: &RecordingReader) -> Result<BTreeMap<u32, Vec<Segment>>> {
     let mut out: BTreeMap<u32, Vec<Segment>> = BTreeMap::new();
-    let mut t0 = None;
     for m in reader.messages()? {
         let m = m?;
         let Some(KeyExpr { topic: Topic::Label { track }, .. }) = KeyExpr::parse(&m.topic) else { continue };
         let l: GroundTruthLabel = reader.decode(&m)?;
-        let t = (l.header.capture_ns - *t0.get_or_insert(l.header.capture_ns)) as f64 * 1e-9;
+        let t = secs(l.header.capture_ns);
         let segs = out.entry(track).or_default();
         match segs.last_mut() {
             Some(s) if s.activity == l.activity && s.swimming == (l.swimming == 1) && s.in_view == l.in_view => s.end_s = t,
@@ -87,9 +97,57 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let summary = write_dive(sim.config()?, &sim.robot, &dive)?;
     println!("recorded {} ({} frames, {} messages)", dive.display(), summary.frames, summary.messages);
     report(&dive)?;
+    monitor(&dive, &args.model, &summary.stops)?;
     let plot = args.out_dir.join("dive.png");
     crate::plot::run(crate::plot::PlotArgs { input: dive.clone(), track: 0, source: PoseChoice::Observed, out: plot })?;
-    println!("\nNext: classifiers, the Zenoh services and the dashboard join this chain as they land.");
+    println!("\nNext: the Zenoh services and the dashboard join this chain as they land.");
+    Ok(())
+}
+
+fn secs(ns: i64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// Runs the classifier and the monitor over the recording and prints what they decided.
+fn monitor(dive: &Path, model_dir: &Path, stops: &[(u32, i64)]) -> Result<()> {
+    let mut model = LoadedModel::load(model_dir)
+        .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
+    println!(
+        "\nclassifier {} ({} layout, trained on {} data) -> consistency check (G = 15, delta = 7):",
+        model.card.model,
+        model.card.layout.name(),
+        if model.card.training.synthetic { "SYNTHETIC" } else { "real" }
+    );
+    let reader = RecordingReader::open(dive)?;
+    let out = chain::run(&reader, &mut model, MonitorConfig::default())?;
+    for e in &out.events {
+        match &e.event {
+            MonitorEvent::StateChanged { from, to, at_ns, reason } => {
+                println!("  t = {:6.1} s  diver {}  {:?} -> {:?}  ({reason})", secs(*at_ns), e.track_id, from, to);
+            }
+            MonitorEvent::AlertRaised { kind, at_ns, reason } => {
+                let since = stops
+                    .iter()
+                    .filter(|(t, s)| *t == e.track_id && s <= at_ns)
+                    .map(|(_, s)| format!(", {:.1} s after the true stop at {:.1} s", secs(at_ns - s), secs(*s)))
+                    .last()
+                    .unwrap_or_else(|| ", no true stop before it: a FALSE ALARM".to_string());
+                println!("  t = {:6.1} s  diver {}  ALERT {:?} raised{since}  ({reason})", secs(*at_ns), e.track_id, kind);
+            }
+            MonitorEvent::AlertResolved { kind, at_ns, .. } => {
+                println!("  t = {:6.1} s  diver {}  alert {:?} condition ended (still latched until acknowledged)", secs(*at_ns), e.track_id, kind);
+            }
+            MonitorEvent::AlertAcknowledged { .. } => {}
+        }
+    }
+    for (track, stop) in stops {
+        let raised = out.events.iter().any(|e| {
+            e.track_id == *track && matches!(e.event, MonitorEvent::AlertRaised { at_ns, .. } if at_ns >= *stop)
+        });
+        if !raised {
+            println!("  diver {track}: the stop at {:.1} s was MISSED (no alert)", secs(*stop));
+        }
+    }
     Ok(())
 }
 

@@ -2,11 +2,17 @@
 //! thin shell over the pure core (`diverwatch-core`), the simulator (`diverwatch-sim`) and the
 //! recording format (`diverwatch-recording`).
 
+pub mod bench;
+pub mod chain;
+pub mod dataset;
 pub mod demo;
 pub mod features;
 pub mod inspect;
 pub mod plot;
+pub mod score;
 pub mod simulate;
+pub mod train;
+pub mod zoo;
 
 use clap::{Parser, Subcommand};
 
@@ -27,6 +33,17 @@ pub enum Command {
     /// Compute labelled pseudo-IMU windows (translational, rotational or both) from MCAP
     /// recordings into a dataset file for training, plus an optional CSV dump for plotting.
     Features(features::FeaturesArgs),
+    /// Simulate many dives (synthetic) and collect their labelled windows into one dataset.
+    Dataset(dataset::DatasetArgs),
+    /// Train one classifier (tsf, cnn, cnn_cw, cnn_lstm_dn, cnn_lstm_lw, transformer,
+    /// minirocket) on one layout, split by diver, and save it with its model card.
+    Train(train::TrainArgs),
+    /// Score a saved model on a dataset through its serving path (accuracy, balanced
+    /// accuracy, recall of each class).
+    Score(score::ScoreArgs),
+    /// Benchmark every classifier on every layout (the paper's Table 1 protocol), or compare
+    /// with aeon on the real UEA BasicMotions data (--uea).
+    Bench(bench::BenchArgs),
     /// Draw one diver's joint accelerations and ground-truth label over time as a PNG.
     Plot(plot::PlotArgs),
     /// List the channels, schemas, message counts and metadata of an MCAP file.
@@ -41,6 +58,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Features(a) => features::run(a),
+        Command::Dataset(a) => dataset::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Score(a) => score::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),

@@ -359,7 +359,7 @@ impl Default for NoiseConfig {
             jitter_px: [3.0, 3.0, 3.5, 3.5, 5.0, 5.0, 3.0, 3.0, 4.0, 4.0, 5.5, 5.5],
             jitter_correlation: 0.5,
             common_jitter_px: 1.5,
-            outlier_prob: 0.01,
+            outlier_prob: 0.005,
             outlier_px: (15.0, 40.0),
             base_confidence: [
                 0.9, 0.9, 0.85, 0.85, 0.78, 0.78, 0.9, 0.9, 0.85, 0.85, 0.78, 0.78,
@@ -372,7 +372,7 @@ impl Default for NoiseConfig {
             ],
             miss_prob: 0.02,
             miss_burst_continue: 0.3,
-            swap_prob: 0.008,
+            swap_prob: 0.003,
             swap_frames: (1, 4),
             timestamp_jitter_ms: 3.0,
             timestamp_jitter_max_ms: 10.0,

@@ -1,0 +1,248 @@
+//! The training loop shared by the five networks: Adam with L2 weight decay, weighted cross
+//! entropy, early stopping on validation balanced accuracy keeping the best epoch's weights; and
+//! the transformer's masked-value pre-training.
+
+use crate::nets::{Network, Tst};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, decay::WeightDecayConfig};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Tensor, TensorData};
+use diverwatch_models::metrics::Metrics;
+use diverwatch_models::{EpochReport, TrainOptions, WindowSet};
+
+/// Windows per forward pass at evaluation; only bounds memory.
+const EVAL_BATCH: usize = 256;
+
+/// SplitMix64: a tiny seeded generator for shuffling and masks, so that runs are reproducible
+/// without another dependency.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    /// A generator from `seed`.
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed ^ 0x5DEE_CE66_D1CE_4E5B)
+    }
+    /// Next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    /// Fisher-Yates shuffle.
+    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            let j = (self.next_u64() % (i as u64 + 1)) as usize;
+            v.swap(i, j);
+        }
+    }
+}
+
+/// Windows `idx` of `set` as a tensor `[batch, n, channels]` on `device`.
+pub fn batch_tensor(set: &WindowSet, idx: &[usize], device: &Device) -> Tensor<3> {
+    let size = set.n * set.channels;
+    let mut data = Vec::with_capacity(idx.len() * size);
+    for &i in idx {
+        data.extend_from_slice(set.window(i));
+    }
+    Tensor::from_data(TensorData::new(data, [idx.len(), set.n, set.channels]), device)
+}
+
+/// Eval-mode logits of every window of `set` (the module must be a `valid()` copy).
+pub fn logits<M: Network>(model: &M, set: &WindowSet) -> Vec<[f32; 2]> {
+    let device = Device::default();
+    let all: Vec<usize> = (0..set.len()).collect();
+    let mut out = Vec::with_capacity(set.len());
+    for chunk in all.chunks(EVAL_BATCH) {
+        let y = model.forward(batch_tensor(set, chunk, &device)); // [batch, 2]
+        let v: Vec<f32> = y.into_data().iter::<f32>().collect();
+        out.extend(v.chunks_exact(2).map(|p| [p[0], p[1]]));
+    }
+    out
+}
+
+/// Balanced accuracy of the eval-mode model on `set`.
+fn balanced_accuracy<M: Network>(model: &M, set: &WindowSet) -> f64 {
+    let predicted: Vec<u8> = logits(model, set).iter().map(|l| u8::from(l[1] > l[0])).collect();
+    Metrics::compute(&set.labels, &predicted).balanced_accuracy
+}
+
+fn adam(opts: &TrainOptions) -> ModuleOptimizer {
+    // L2 added to the gradient, as torch.optim.Adam(weight_decay=...) in the reference.
+    let decay = (opts.weight_decay > 0.0).then(|| WeightDecayConfig::new(opts.weight_decay as f32));
+    AdamConfig::new().with_weight_decay(decay).init()
+}
+
+/// Weighted cross entropy (PyTorch's weighted mean) of logits `[batch, 2]`.
+fn cross_entropy(logits: Tensor<2>, labels: &[u8], weights: [f32; 2], device: &Device) -> Tensor<1> {
+    let total: f32 = labels.iter().map(|&l| weights[usize::from(l != 0)]).sum();
+    let mut target = vec![0.0f32; labels.len() * 2]; // [batch, 2]: w_y / sum w on the true class
+    for (i, &l) in labels.iter().enumerate() {
+        let k = usize::from(l != 0);
+        target[2 * i + k] = weights[k] / total.max(f32::MIN_POSITIVE);
+    }
+    let target = Tensor::<2>::from_data(TensorData::new(target, [labels.len(), 2]), device);
+    (log_softmax(logits, 1) * target).sum().neg()
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data().iter::<f32>().next().map_or(f64::NAN, f64::from)
+}
+
+/// Trains `model` (on an autodiff device) for classification; returns the eval-mode copy of the
+/// best epoch (by validation balanced accuracy, the training set's when `validation` is empty).
+pub fn fit<M: Network>(mut model: M, train: &WindowSet, validation: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> (M, usize) {
+    let device = Device::default().autodiff();
+    let mut optim = adam(opts);
+    let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
+    let mut order: Vec<usize> = (0..train.len()).collect();
+    let batch = opts.batch_size.max(1);
+    let judge = if validation.is_empty() { train } else { validation };
+    let mut best: Option<(f64, usize, M)> = None;
+    let mut since_best = 0;
+    for epoch in 0..opts.epochs {
+        rng.shuffle(&mut order);
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        for idx in order.chunks(batch) {
+            // A batch of one has no batch statistics to normalise with.
+            if idx.len() < 2 {
+                continue;
+            }
+            let labels: Vec<u8> = idx.iter().map(|&i| train.labels[i]).collect();
+            let y = model.forward(batch_tensor(train, idx, &device));
+            let loss = cross_entropy(y, &labels, opts.class_weights, &device);
+            loss_sum += scalar(loss.clone()) * idx.len() as f64;
+            seen += idx.len();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(opts.learning_rate, model, grads);
+        }
+        let eval = model.valid();
+        let score = balanced_accuracy(&eval, judge);
+        on_epoch(EpochReport {
+            epoch: epoch + 1,
+            epochs: opts.epochs,
+            train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
+            validation_balanced_accuracy: score,
+            pretraining: false,
+        });
+        let improved = match &best {
+            None => true,
+            Some((b, _, _)) => score > *b || (b.is_nan() && !score.is_nan()),
+        };
+        if improved {
+            best = Some((score, epoch + 1, eval));
+            since_best = 0;
+        } else {
+            since_best += 1;
+            if opts.patience > 0 && since_best >= opts.patience {
+                break;
+            }
+        }
+    }
+    match best {
+        Some((_, epoch, m)) => (m, epoch),
+        None => (model.valid(), 0),
+    }
+}
+
+/// Zerveas' masking: per channel, alternating masked / unmasked runs with geometric lengths of
+/// mean `mean_run` (masked) and `mean_run (1 - ratio) / ratio` (unmasked), so that about `ratio`
+/// of the values are masked. Returns `n x channels` flags (1 = masked), time-major.
+pub fn geometric_mask(n: usize, channels: usize, ratio: f64, mean_run: f64, rng: &mut SplitMix64) -> Vec<f32> {
+    let p_leave_masked = 1.0 / mean_run;
+    let p_leave_unmasked = p_leave_masked * ratio / (1.0 - ratio);
+    let mut mask = vec![0.0f32; n * channels];
+    for c in 0..channels {
+        let mut masked = rng.next_f64() < ratio;
+        for t in 0..n {
+            if masked {
+                mask[t * channels + c] = 1.0;
+            }
+            let leave = if masked { p_leave_masked } else { p_leave_unmasked };
+            if rng.next_f64() < leave {
+                masked = !masked;
+            }
+        }
+    }
+    mask
+}
+
+/// Masked-value pre-training of the transformer: MSE of the reconstruction on masked values only.
+/// Returns the module in training mode, ready for fine-tuning.
+pub fn pretrain(mut model: Tst, train: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Tst {
+    const RATIO: f64 = 0.15;
+    const MEAN_RUN: f64 = 3.0;
+    let device = Device::default().autodiff();
+    let mut optim = adam(opts);
+    let mut rng = SplitMix64::new(opts.seed.wrapping_add(2));
+    let mut order: Vec<usize> = (0..train.len()).collect();
+    let batch = opts.batch_size.max(1);
+    let (n, c) = (train.n, train.channels);
+    for epoch in 0..opts.pretrain_epochs {
+        rng.shuffle(&mut order);
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        for idx in order.chunks(batch) {
+            if idx.len() < 2 {
+                continue;
+            }
+            let mut mask = Vec::with_capacity(idx.len() * n * c);
+            for _ in idx {
+                mask.extend(geometric_mask(n, c, RATIO, MEAN_RUN, &mut rng));
+            }
+            let masked_count: f32 = mask.iter().sum();
+            if masked_count == 0.0 {
+                continue;
+            }
+            let x = batch_tensor(train, idx, &device); // [batch, n, channels]
+            let m = Tensor::<3>::from_data(TensorData::new(mask, [idx.len(), n, c]), &device);
+            let input = x.clone() * (m.clone().neg().add_scalar(1.0)); // masked values set to 0
+            let err = (model.reconstruct(input) - x) * m;
+            let loss = err.powi_scalar(2).sum().div_scalar(masked_count);
+            loss_sum += scalar(loss.clone()) * idx.len() as f64;
+            seen += idx.len();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(opts.learning_rate, model, grads);
+        }
+        on_epoch(EpochReport {
+            epoch: epoch + 1,
+            epochs: opts.pretrain_epochs,
+            train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
+            validation_balanced_accuracy: f64::NAN,
+            pretraining: true,
+        });
+    }
+    model
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn geometric_mask_hits_the_ratio_and_the_run_length() {
+        let mut rng = SplitMix64::new(7);
+        let (n, c) = (50, 40);
+        let mut masked = 0.0;
+        let mut runs = 0usize;
+        for _ in 0..50 {
+            let m = geometric_mask(n, c, 0.15, 3.0, &mut rng);
+            masked += m.iter().sum::<f32>() as f64;
+            for ch in 0..c {
+                for t in 0..n {
+                    let here = m[t * c + ch] == 1.0;
+                    let before = t > 0 && m[(t - 1) * c + ch] == 1.0;
+                    runs += usize::from(here && !before);
+                }
+            }
+        }
+        let ratio = masked / (50.0 * (n * c) as f64);
+        assert!((ratio - 0.15).abs() < 0.02, "ratio {ratio}");
+        let mean_run = masked / runs as f64;
+        assert!((mean_run - 3.0).abs() < 0.4, "mean run {mean_run}");
+    }
+}

@@ -1,0 +1,103 @@
+//! `diverwatch dataset`: many simulated dives (synthetic) -> one labelled dataset file, the
+//! training and benchmark data of the classifiers.
+
+use crate::features::{PoseChoice, extract};
+use crate::simulate::{SimulateArgs, write_dive};
+use anyhow::{Context, Result};
+use clap::Args;
+use diverwatch_core::imu::{FeatureLayout, channel_names};
+use diverwatch_core::window::WindowConfig;
+use diverwatch_proto::{DatasetInfo, PoseSource};
+use diverwatch_recording::{RecordingReader, write_dataset};
+use indicatif::ProgressBar;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Args)]
+pub struct DatasetArgs {
+    /// Simulated recordings (each with its own seed and divers).
+    #[arg(long, default_value_t = 30)]
+    pub recordings: u64,
+    /// Divers per recording.
+    #[arg(long, default_value_t = 2)]
+    pub divers: usize,
+    /// Seconds per recording.
+    #[arg(long, default_value_t = 90.0)]
+    pub duration: f64,
+    /// Seed of the first recording; recording k uses seed + k. Keep training and evaluation
+    /// seeds apart: each seed is a different set of divers.
+    #[arg(long, default_value_t = 1000)]
+    pub seed: u64,
+    /// `trials` (swim, stop, swim again) or `dive` (one stop).
+    #[arg(long, default_value = "trials")]
+    pub scenario: String,
+    /// Channels: trans, rot or both (train can pick trans or rot out of both).
+    #[arg(long, default_value = "both")]
+    pub layout: String,
+    #[arg(long, default_value_t = 50)]
+    pub n: usize,
+    /// Steps between windows.
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
+    /// Keep the simulated recordings in this directory (otherwise they are deleted).
+    #[arg(long)]
+    pub keep_recordings: Option<PathBuf>,
+    /// Output dataset file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+pub fn run(args: DatasetArgs) -> Result<()> {
+    let layout: FeatureLayout = args.layout.parse().map_err(|e: String| anyhow::anyhow!("--layout: {e}"))?;
+    let cfg = WindowConfig { layout, n: args.n, stride: args.stride, ..WindowConfig::default() };
+    cfg.validate()?;
+    let scratch = tempfile::tempdir().context("cannot create a scratch directory")?;
+    let dir = args.keep_recordings.clone().unwrap_or_else(|| scratch.path().to_path_buf());
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let bar = ProgressBar::new(args.recordings);
+    let mut windows = Vec::new();
+    let mut names = Vec::new();
+    for k in 0..args.recordings {
+        let seed = args.seed + k;
+        let path = dir.join(format!("sim-{}-seed{seed}.mcap", args.scenario));
+        let sim = SimulateArgs {
+            seed,
+            divers: args.divers,
+            duration: args.duration,
+            scenario: args.scenario.clone(),
+            stop_at: None,
+            robot: "sim-auv".into(),
+            out: path.clone(),
+        };
+        write_dive(sim.config()?, &sim.robot, &path)?;
+        let (w, _) = extract(&RecordingReader::open(&path)?, cfg, PoseChoice::Observed)?;
+        windows.extend(w);
+        names.push(crate::features::recording_name(&path));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let info = DatasetInfo {
+        layout,
+        n: cfg.n,
+        dt: cfg.dt_s(),
+        stride: cfg.stride,
+        channels: channel_names(layout),
+        source: PoseSource::SimulatedObservation,
+        synthetic: true,
+        recordings: names,
+        windows: windows.len() as u64,
+    };
+    write_dataset(&args.out, &info, &windows)?;
+    let swimming = windows.iter().filter(|w| w.label == 1).count();
+    println!(
+        "wrote {} (SYNTHETIC): {} windows of {} x {} from {} recordings x {} divers ({} swimming, {} not swimming)",
+        args.out.display(),
+        windows.len(),
+        cfg.n,
+        layout.channels(),
+        args.recordings,
+        args.divers,
+        swimming,
+        windows.len() - swimming
+    );
+    Ok(())
+}

@@ -1,0 +1,72 @@
+//! The classifier zoo behind one name: train any of the seven, save it with its card, and load
+//! it back through its serving path (ONNX Runtime for the networks, native Rust otherwise).
+
+use anyhow::{Context, Result, bail};
+use diverwatch_models::{Classifier, EpochReport, ModelCard, ModelError, TrainOptions, WindowSet, minirocket, tsf};
+use std::path::Path;
+
+/// Every classifier, in the order of the paper's Table 1, then MiniRocket.
+pub const MODELS: [&str; 7] = ["tsf", "cnn", "cnn_cw", "cnn_lstm_dn", "cnn_lstm_lw", "transformer", "minirocket"];
+
+/// Checks a model name, listing the valid ones.
+pub fn check_name(name: &str) -> Result<()> {
+    if !MODELS.contains(&name) {
+        bail!("unknown model `{name}`: expected one of {}", MODELS.join(", "));
+    }
+    Ok(())
+}
+
+/// Trains `name` on normalised windows.
+pub fn train(
+    name: &str,
+    train: &WindowSet,
+    validation: &WindowSet,
+    opts: &TrainOptions,
+    on_epoch: &mut dyn FnMut(EpochReport),
+) -> Result<Box<dyn Classifier>> {
+    check_name(name)?;
+    Ok(match name {
+        "tsf" => Box::new(tsf::train(train, Some(validation), opts)?),
+        "minirocket" => Box::new(minirocket::train(train, Some(validation), opts)?),
+        net => Box::new(diverwatch_nn::train(net, train, validation, opts, on_epoch)?),
+    })
+}
+
+/// Loads the model files in `dir` for the architecture `name`, through the serving path.
+pub fn load_files(name: &str, dir: &Path, n: usize, channels: usize) -> Result<Box<dyn Classifier>> {
+    check_name(name)?;
+    Ok(match name {
+        "tsf" => Box::new(tsf::load(dir)?),
+        "minirocket" => Box::new(minirocket::load(dir)?),
+        _ => Box::new(diverwatch_nn::OnnxClassifier::load(dir, n, channels)?),
+    })
+}
+
+/// A model with its card: feeds it raw (un-normalised) windows.
+pub struct LoadedModel {
+    pub card: ModelCard,
+    pub classifier: Box<dyn Classifier>,
+    scratch: Vec<f32>,
+}
+
+impl LoadedModel {
+    /// Loads a model directory written by `diverwatch train`.
+    pub fn load(dir: &Path) -> Result<Self> {
+        let card = ModelCard::load(dir)?;
+        let classifier = load_files(&card.model, dir, card.n, card.layout.channels())
+            .with_context(|| format!("cannot load model {}", dir.display()))?;
+        Ok(LoadedModel { card, classifier, scratch: Vec::new() })
+    }
+
+    /// [p(not swimming), p(swimming)] of one raw window (n x channels, time-major).
+    pub fn predict_raw(&mut self, window: &[f32]) -> Result<[f32; 2], ModelError> {
+        self.card.check_window(window)?;
+        self.scratch.clear();
+        self.scratch.extend_from_slice(window);
+        self.card
+            .normalization
+            .apply(&mut self.scratch)
+            .map_err(|e| ModelError::Invalid { model: self.card.model.clone(), what: e.to_string() })?;
+        self.classifier.predict_proba(&self.scratch)
+    }
+}

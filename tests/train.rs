@@ -1,0 +1,97 @@
+//! `diverwatch dataset`, `train`, `score` and `bench` end to end, on a small synthetic dataset.
+
+mod support;
+use support::*;
+
+fn dataset(dir: &std::path::Path) -> std::path::PathBuf {
+    let data = dir.join("data.mcap");
+    diverwatch_ok(&[
+        "dataset", "--recordings", "4", "--divers", "2", "--duration", "40", "--seed", "500", "--stride", "5",
+        "--out", path_str(&data),
+    ]);
+    data
+}
+
+#[test]
+fn train_saves_a_card_that_score_and_the_serving_path_use() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let model = dir.path().join("tsf");
+    let out = diverwatch_ok(&["train", "--model", "tsf", "--trees", "20", "--layout", "trans", "--data", path_str(&data), "--out", path_str(&model)]);
+    assert!(out.contains("SYNTHETIC"), "{out}");
+    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["model"], "tsf");
+    assert_eq!(card["layout"], "trans");
+    assert_eq!(card["n"], 50);
+    assert_eq!(card["channels"].as_array().unwrap().len(), 33);
+    assert_eq!(card["normalization"]["mean"].as_array().unwrap().len(), 33);
+    assert_eq!(card["training"]["synthetic"], true);
+    assert!(card["training"]["split"].as_str().unwrap().starts_with("by diver"));
+    assert!(card["metrics"]["validation_balanced_accuracy"].as_f64().unwrap() > 0.0);
+    let score = diverwatch_ok(&["score", "--model", path_str(&model), "--data", path_str(&data)]);
+    assert!(score.contains("balanced accuracy"), "{score}");
+
+    // A network: ONNX through ONNX Runtime.
+    let cnn = dir.path().join("cnn");
+    diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--layout", "rot", "--data", path_str(&data), "--out", path_str(&cnn)]);
+    assert!(cnn.join("model.onnx").exists());
+    diverwatch_ok(&["score", "--model", path_str(&cnn), "--data", path_str(&data)]);
+}
+
+#[test]
+fn bad_models_and_layouts_are_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let model = dir.path().join("m");
+    let d = path_str(&data);
+    let e = diverwatch_err(&["train", "--model", "resnet", "--data", d, "--out", path_str(&model)]);
+    assert!(e.contains("unknown model `resnet`") && e.contains("minirocket"), "{e}");
+    let e = diverwatch_err(&["train", "--model", "tsf", "--layout", "euler", "--data", d, "--out", path_str(&model)]);
+    assert!(e.contains("unknown feature layout"), "{e}");
+
+    // A trans-only dataset cannot train a rot model.
+    let dive = dir.path().join("dive.mcap");
+    let trans = dir.path().join("trans.mcap");
+    diverwatch_ok(&["simulate", "--seed", "9", "--duration", "30", "--out", path_str(&dive)]);
+    diverwatch_ok(&["features", "--in", path_str(&dive), "--layout", "trans", "--out", path_str(&trans)]);
+    let e = diverwatch_err(&["train", "--model", "tsf", "--layout", "rot", "--data", path_str(&trans), "--out", path_str(&model)]);
+    assert!(e.contains("do not contain the rot channels"), "{e}");
+
+    // A model of another format version, or with a corrupt network, is refused by score.
+    diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--data", d, "--out", path_str(&model)]);
+    let card_path = model.join("card.json");
+    let card = std::fs::read_to_string(&card_path).unwrap();
+    std::fs::write(&card_path, card.replace("\"format_version\": 1", "\"format_version\": 99")).unwrap();
+    let e = diverwatch_err(&["score", "--model", path_str(&model), "--data", d]);
+    assert!(e.contains("format version 99"), "{e}");
+    std::fs::write(&card_path, &card).unwrap();
+    std::fs::write(model.join("model.onnx"), b"not a protobuf at all").unwrap();
+    let e = diverwatch_err(&["score", "--model", path_str(&model), "--data", d]);
+    assert!(e.contains("model.onnx") || e.contains("ONNX"), "{e}");
+    // A trans model refuses a rot-only dataset.
+    let rot = dir.path().join("rot.mcap");
+    diverwatch_ok(&["features", "--in", path_str(&dive), "--layout", "rot", "--out", path_str(&rot)]);
+    let tsf = dir.path().join("tsf");
+    diverwatch_ok(&["train", "--model", "tsf", "--trees", "5", "--data", d, "--out", path_str(&tsf)]);
+    let e = diverwatch_err(&["score", "--model", path_str(&tsf), "--data", path_str(&rot)]);
+    assert!(e.contains("expects 50 x 33 (trans) windows but got 50 x 3 (rot)"), "{e}");
+}
+
+#[test]
+fn quick_bench_prints_the_table_and_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let json = dir.path().join("bench.json");
+    let out = diverwatch_ok(&["bench", "--data", path_str(&data), "--models", "tsf,cnn", "--layouts", "trans", "--quick", "--json", path_str(&json)]);
+    assert!(out.contains("tsf") && out.contains("cnn") && out.contains("SYNTHETIC"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for r in rows {
+        let acc = r["accuracy"].as_f64().unwrap();
+        assert!((0.0..=100.0).contains(&acc));
+        assert!(r["inference_ms_median"].as_f64().unwrap() > 0.0);
+        assert!(r["test_windows"].as_u64().unwrap() > 0);
+    }
+    assert_eq!(rows[0]["paper_accuracy"], 90.13);
+}

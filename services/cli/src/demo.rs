@@ -104,6 +104,16 @@ pub fn run(args: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+fn state_name(s: diverwatch_proto::DiverStateKind) -> &'static str {
+    use diverwatch_proto::DiverStateKind::*;
+    match s {
+        Unknown => "UNKNOWN",
+        Swimming => "SWIMMING",
+        NotSwimming => "NOT_SWIMMING",
+        Lost => "LOST",
+    }
+}
+
 fn secs(ns: i64) -> f64 {
     ns as f64 * 1e-9
 }
@@ -123,7 +133,7 @@ fn monitor(dive: &Path, model_dir: &Path, stops: &[(u32, i64)]) -> Result<()> {
     for e in &out.events {
         match &e.event {
             MonitorEvent::StateChanged { from, to, at_ns, reason } => {
-                println!("  t = {:6.1} s  diver {}  {:?} -> {:?}  ({reason})", secs(*at_ns), e.track_id, from, to);
+                println!("  t = {:6.1} s  diver {}  {} -> {}  ({reason})", secs(*at_ns), e.track_id, state_name(*from), state_name(*to));
             }
             MonitorEvent::AlertRaised { kind, at_ns, reason } => {
                 let since = stops

@@ -5,10 +5,10 @@ use crate::features::{PoseChoice, extract};
 use crate::simulate::{SimulateArgs, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
-use diverwatch_core::imu::{FeatureLayout, channel_names};
+use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::window::WindowConfig;
-use diverwatch_proto::{DatasetInfo, PoseSource};
-use diverwatch_recording::{RecordingReader, write_dataset};
+use diverwatch_proto::PoseSource;
+use diverwatch_recording::RecordingReader;
 use indicatif::ProgressBar;
 use std::path::PathBuf;
 
@@ -75,29 +75,6 @@ pub fn run(args: DatasetArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let info = DatasetInfo {
-        layout,
-        n: cfg.n,
-        dt: cfg.dt_s(),
-        stride: cfg.stride,
-        channels: channel_names(layout),
-        source: PoseSource::SimulatedObservation,
-        synthetic: true,
-        recordings: names,
-        windows: windows.len() as u64,
-    };
-    write_dataset(&args.out, &info, &windows)?;
-    let swimming = windows.iter().filter(|w| w.label == 1).count();
-    println!(
-        "wrote {} (SYNTHETIC): {} windows of {} x {} from {} recordings x {} divers ({} swimming, {} not swimming)",
-        args.out.display(),
-        windows.len(),
-        cfg.n,
-        layout.channels(),
-        args.recordings,
-        args.divers,
-        swimming,
-        windows.len() - swimming
-    );
+    crate::features::save_dataset(&args.out, cfg, PoseSource::SimulatedObservation, true, names, &windows)?;
     Ok(())
 }

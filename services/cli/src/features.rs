@@ -101,37 +101,53 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
         recordings.push(recording_name(input));
         all.extend(windows);
     }
-    let info = DatasetInfo {
-        layout,
-        n: cfg.n,
-        dt: cfg.dt_s(),
-        stride: cfg.stride,
-        channels: channel_names(layout),
-        source: match args.source {
-            PoseChoice::Observed => PoseSource::SimulatedObservation,
-            PoseChoice::Truth => PoseSource::Truth,
-        },
-        synthetic,
-        recordings,
-        windows: all.len() as u64,
+    let source = match (args.source, synthetic) {
+        (PoseChoice::Truth, _) => PoseSource::Truth,
+        (PoseChoice::Observed, true) => PoseSource::SimulatedObservation,
+        (PoseChoice::Observed, false) => PoseSource::Lifted,
     };
-    write_dataset(&args.out, &info, &all)?;
-    let swimming = all.iter().filter(|w| w.label == 1).count();
-    println!(
-        "wrote {}{}: {} windows of {} x {} ({} swimming, {} not swimming)",
-        args.out.display(),
-        if synthetic { " (synthetic)" } else { "" },
-        all.len(),
-        cfg.n,
-        layout.channels(),
-        swimming,
-        all.len() - swimming
-    );
+    let info = save_dataset(&args.out, cfg, source, synthetic, recordings, &all)?;
     if let Some(csv) = &args.csv {
         write_csv(csv, &info, &all)?;
         println!("wrote {}", csv.display());
     }
     Ok(())
+}
+
+/// Writes a dataset file and prints what it holds.
+pub fn save_dataset(
+    out: &Path,
+    cfg: WindowConfig,
+    source: PoseSource,
+    synthetic: bool,
+    recordings: Vec<String>,
+    windows: &[DatasetWindow],
+) -> Result<DatasetInfo> {
+    let info = DatasetInfo {
+        layout: cfg.layout,
+        n: cfg.n,
+        dt: cfg.dt_s(),
+        stride: cfg.stride,
+        channels: channel_names(cfg.layout),
+        source,
+        synthetic,
+        recordings,
+        windows: windows.len() as u64,
+    };
+    write_dataset(out, &info, windows)?;
+    let swimming = windows.iter().filter(|w| w.label == 1).count();
+    println!(
+        "wrote {}{}: {} windows of {} x {} from {} recordings ({} swimming, {} not swimming)",
+        out.display(),
+        if synthetic { " (SYNTHETIC)" } else { "" },
+        windows.len(),
+        cfg.n,
+        cfg.layout.channels(),
+        info.recordings.len(),
+        swimming,
+        windows.len() - swimming
+    );
+    Ok(info)
 }
 
 pub fn recording_name(path: &Path) -> String {

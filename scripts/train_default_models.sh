@@ -12,4 +12,4 @@ DATA="$CACHE/data"
 mkdir -p "$DATA"
 # Seeds 1000-1044: the training divers. Evaluation uses other seeds (see scripts/bench.sh).
 [ -f "$DATA/paper.mcap" ] || "$BIN" dataset --recordings 45 --divers 2 --duration 90 --seed 1000 --stride 5 --out "$DATA/paper.mcap"
-"$BIN" train --model cnn --layout trans --data "$DATA/paper.mcap" --seed 0 --epochs 30 --out models/default/cnn-trans
+"$BIN" train --model cnn_cw --layout trans --data "$DATA/paper.mcap" --seed 0 --epochs 30 --out models/default/cnn_cw-trans

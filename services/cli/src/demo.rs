@@ -38,7 +38,7 @@ pub struct DemoArgs {
 }
 
 /// The model shipped with the repository, relative to its root.
-pub const DEFAULT_MODEL: &str = "models/default/cnn-trans";
+pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-trans";
 
 /// One stretch of constant ground truth.
 #[derive(Debug, Clone, PartialEq)]

@@ -10,6 +10,7 @@ pub mod features;
 pub mod inspect;
 pub mod plot;
 pub mod score;
+pub mod services;
 pub mod simulate;
 pub mod train;
 pub mod zoo;
@@ -51,6 +52,18 @@ pub enum Command {
     /// Run a simulated dive in which a diver stops: simulate, record, compute the pseudo-IMU
     /// and print the features' summary and the ground-truth timeline.
     Demo(demo::DemoArgs),
+    /// Service: a Zenoh router inside this binary (the topside's role), until Ctrl-C / SIGTERM.
+    Router(services::RouterArgs),
+    /// Service: replay a recording's poses, labels and camera frames onto Zenoh, then exit.
+    Source(services::SourceArgs),
+    /// Service (the features stage): 3D poses from Zenoh -> pseudo-IMU windows on `.../imu`.
+    Imu(services::ImuArgs),
+    /// Service: pseudo-IMU windows -> the classifier -> predictions on `.../prediction`.
+    Classify(services::ClassifyArgs),
+    /// Service: predictions and sightings -> diver state, alerts and the robot's LED.
+    Monitor(services::MonitorArgs),
+    /// Service: record every `diverwatch/**` message into an MCAP file until Ctrl-C / SIGTERM.
+    Recorder(services::RecorderArgs),
 }
 
 /// Runs one parsed command line.
@@ -65,5 +78,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Plot(a) => plot::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Router(a) => services::router(a),
+        Command::Source(a) => services::source(a),
+        Command::Imu(a) => services::imu(a),
+        Command::Classify(a) => services::classify(a),
+        Command::Monitor(a) => services::monitor(a),
+        Command::Recorder(a) => services::recorder(a),
     }
 }

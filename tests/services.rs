@@ -1,0 +1,250 @@
+//! The chain as Zenoh microservices, end to end: every stage a separate OS process of the real
+//! binary, all joined as clients through a router of ours on loopback, fed by `diverwatch
+//! source` replaying a simulated dive (synthetic), recorded by `diverwatch recorder`.
+
+mod support;
+use support::*;
+
+use diverwatch_node::{Mode, Node, NodeConfig};
+use diverwatch_proto::{Alert, AlertKind, AlertStatus, DiverState, DiverStateKind, GroundTruthLabel, Heartbeat, KeyExpr, Topic};
+use diverwatch_recording::RecordingReader;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Every child process of a test; killed on drop, even when the test fails. On failure their
+/// stderr is printed, which is what one needs to see then.
+struct Children {
+    dir: PathBuf,
+    procs: Vec<(String, Child)>,
+}
+
+impl Children {
+    fn new(dir: &Path) -> Self {
+        Children { dir: dir.to_path_buf(), procs: Vec::new() }
+    }
+
+    fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
+        let log = File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_diverwatch"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start diverwatch {name}: {e}"));
+        let pid = child.id();
+        self.procs.push((name.to_string(), child));
+        pid
+    }
+
+    fn get(&mut self, name: &str) -> &mut Child {
+        &mut self.procs.iter_mut().find(|(n, _)| n == name).unwrap().1
+    }
+
+    /// SIGTERM, as systemd would, then waits for a clean exit.
+    fn terminate(&mut self, name: &str, within: Duration) -> std::process::ExitStatus {
+        let child = self.get(name);
+        let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success();
+        assert!(ok, "kill -TERM {name}");
+        let t0 = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(t0.elapsed() < within, "{name} did not exit within {within:?} of SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.procs {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if std::thread::panicking() {
+            for (name, _) in &self.procs {
+                let log = std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default();
+                let tail: String = log.lines().rev().take(20).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n");
+                eprintln!("--- {name} stderr (tail) ---\n{tail}");
+            }
+        }
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Starts `diverwatch router` on a free port; returns its endpoint once it accepts.
+fn start_router(children: &mut Children) -> String {
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    children.spawn("router", &["router", "--listen", &ep]);
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "router did not listen on {ep}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ep
+}
+
+/// Waits until every stage in `stages` has sent a heartbeat: it is connected and its
+/// subscriptions are declared (each stage subscribes before its first heartbeat).
+async fn wait_for_stages(sub: &diverwatch_node::Subscription, stages: &[&str], within: Duration) -> BTreeMap<String, Heartbeat> {
+    let mut seen = BTreeMap::new();
+    let t0 = Instant::now();
+    while !stages.iter().all(|s| seen.contains_key(*s)) {
+        let left = within.checked_sub(t0.elapsed()).unwrap_or_else(|| panic!("stages not up: saw {:?}, wanted {stages:?}", seen.keys()));
+        if let Ok(Some(m)) = tokio::time::timeout(left, sub.recv::<Heartbeat>()).await {
+            seen.insert(m.msg.stage.clone(), m.msg);
+        }
+    }
+    seen
+}
+
+async fn client(ep: &str, stage: &str) -> Node {
+    Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], listen: vec![] }, "test", stage).await.unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_chain_as_separate_processes_alerts_on_the_stop_of_diver_0() {
+    let t_start = Instant::now();
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive.mcap");
+    let rec = dir.path().join("recorded.mcap");
+    diverwatch_ok(&["simulate", "--stop-at", "40", "--duration", "70", "--out", path_str(&dive)]);
+
+    // The true stop, from the dive's ground-truth labels.
+    let stop_ns = {
+        let r = RecordingReader::open(&dive).unwrap();
+        let mut stop = None;
+        for m in r.messages().unwrap() {
+            let m = m.unwrap();
+            if let Some(KeyExpr { topic: Topic::Label { track: 0 }, .. }) = KeyExpr::parse(&m.topic) {
+                let l: GroundTruthLabel = r.decode(&m).unwrap();
+                if l.stop_ns.is_some() {
+                    stop = l.stop_ns;
+                    break;
+                }
+            }
+        }
+        stop.expect("the simulated dive has a stop for diver 0")
+    };
+
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let client_args = ["--mode", "client", "--connect", ep.as_str()];
+    let with = |args: &[&str]| -> Vec<String> { args.iter().chain(client_args.iter()).map(|s| s.to_string()).collect() };
+    for (name, args) in [
+        ("recorder", with(&["recorder", "--synthetic", "--out", path_str(&rec)])),
+        ("monitor", with(&["monitor"])),
+        ("classify", with(&["classify", "--model", path_str(&model)])),
+        ("features", with(&["imu", "--layout", "trans", "--n", "50"])),
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        children.spawn(name, &args);
+    }
+
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
+    wait_for_stages(&health, &["recorder", "monitor", "classify", "features"], Duration::from_secs(90)).await;
+    let t_up = t_start.elapsed();
+
+    // 70 s of dive at 20x: about 3.5 s.
+    let mut source = Command::new(env!("CARGO_BIN_EXE_diverwatch"));
+    source.args(["source", "--recording", path_str(&dive), "--speed", "20"]).args(client_args);
+    let out = tokio::task::spawn_blocking(move || source.output().unwrap()).await.unwrap();
+    assert!(out.status.success(), "source failed: {}", String::from_utf8_lossy(&out.stderr));
+    let t_replayed = t_start.elapsed();
+
+    // The stop alert comes within seconds of the replay's end (the chain lags a little).
+    let raised = tokio::time::timeout(Duration::from_secs(30), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
+            let a = m.msg;
+            if a.track_id == 0 && a.kind == AlertKind::Stopped && a.status == AlertStatus::Raised && a.raised_ns >= stop_ns {
+                return a;
+            }
+        }
+    })
+    .await
+    .expect("a raised `stopped` alert for diver 0 after the true stop, seen live");
+    // Let the recorder take in the last state messages, then stop it as systemd would.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let status = children.terminate("recorder", Duration::from_secs(20));
+    assert!(status.success(), "recorder exited with {status}");
+    test.close().await;
+
+    let r = RecordingReader::open(&rec).expect("the recorder finished its MCAP file cleanly");
+    let mut not_swimming = false;
+    let mut stop_alerts = Vec::new();
+    let mut topics = BTreeMap::<String, u64>::new();
+    for m in r.messages().unwrap() {
+        let m = m.unwrap();
+        *topics.entry(m.topic.clone()).or_default() += 1;
+        match KeyExpr::parse(&m.topic).map(|k| k.topic) {
+            Some(Topic::State { track: 0 }) => {
+                let s: DiverState = r.decode(&m).unwrap();
+                not_swimming |= s.state == DiverStateKind::NotSwimming;
+            }
+            Some(Topic::Alert) => {
+                let a: Alert = r.decode(&m).unwrap();
+                if a.track_id == 0 && a.kind == AlertKind::Stopped && a.status == AlertStatus::Raised && a.raised_ns >= stop_ns {
+                    stop_alerts.push(a);
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(not_swimming, "no NOT_SWIMMING state of diver 0 recorded; topics: {topics:?}");
+    assert!(!stop_alerts.is_empty(), "no raised stopped alert of diver 0 after {stop_ns} ns recorded; topics: {topics:?}");
+    for t in ["diver/0/pose3d", "diver/0/imu", "diver/0/prediction", "diver/0/state", "alert", "led", "health/features"] {
+        assert!(topics.keys().any(|k| k.ends_with(t)), "nothing recorded on .../{t}: {topics:?}");
+    }
+    eprintln!(
+        "stages up after {t_up:?}, replay done after {t_replayed:?}; stop at {:.1} s alerted at {:.1} s ({:.1} s later); total {:?}",
+        stop_ns as f64 * 1e-9,
+        raised.raised_ns as f64 * 1e-9,
+        (raised.raised_ns - stop_ns) as f64 * 1e-9,
+        t_start.elapsed()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_on_a_pose_key_is_dropped_and_counted_and_the_features_stage_lives_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    children.spawn("features", &["imu", "--mode", "client", "--connect", &ep]);
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/features").await.unwrap();
+    let before = wait_for_stages(&health, &["features"], Duration::from_secs(60)).await["features"].dropped;
+
+    let key = KeyExpr::new("sim-auv", Topic::Pose3d { track: 0 }).to_string();
+    let garbage: [&[u8]; 3] = [b"\xff\xfe not json", b"{\"header\": 1}", b"{\"header\":{\"robot\":\"r\",\"seq\":0,\"capture_ns\":0},\"track_id\":0,\"source\":\"TRUTH\",\"frame\":\"CAMERA\",\"joints\":[],\"confidence\":[]}"];
+    let t0 = Instant::now();
+    let after = loop {
+        for g in garbage {
+            test.publish_raw(&key, g.to_vec()).await.unwrap();
+        }
+        if let Ok(Some(m)) = tokio::time::timeout(Duration::from_millis(1500), health.recv::<Heartbeat>()).await
+            && m.msg.dropped > before
+        {
+            break m.msg;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "the features heartbeat's dropped count never rose above {before}");
+    };
+    assert!(after.messages_in >= after.dropped, "{after:?}");
+    assert_eq!(after.messages_out, 0, "garbage made windows: {after:?}");
+    assert!(children.get("features").try_wait().unwrap().is_none(), "the features stage died on garbage");
+    // And it still answers to SIGTERM cleanly.
+    let status = children.terminate("features", Duration::from_secs(20));
+    assert!(status.success(), "features exited with {status}");
+    test.close().await;
+}

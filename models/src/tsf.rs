@@ -90,16 +90,7 @@ struct TsfFile {
 /// `opts.seed`, with `opts.class_weights` in the entropy. The validation set is not needed
 /// (the forest has no early stopping); when given, only its shape is checked.
 pub fn train(train: &WindowSet, validation: Option<&WindowSet>, opts: &TrainOptions) -> Result<Tsf, ModelError> {
-    if let Some(v) = validation
-        && (v.n, v.channels) != (train.n, train.channels)
-    {
-        return Err(ModelError::Invalid {
-            model: NAME.into(),
-            what: format!("validation windows {} x {}, training {} x {}", v.n, v.channels, train.n, train.channels),
-        });
-    }
-    let set = MultiSet::from_window_set(train);
-    let weights: Vec<f64> = opts.class_weights.iter().map(|&w| f64::from(w)).collect();
+    let (set, weights) = crate::uea::binary_set(NAME, train, validation, opts)?;
     train_multiclass(&set, &weights, opts)
 }
 

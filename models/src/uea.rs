@@ -181,6 +181,27 @@ pub enum UeaError {
     Model(#[from] ModelError),
 }
 
+/// The binary training set of a native model: `train` as a two-class [`MultiSet`] with the
+/// options' class weights, after checking that `validation` (unused by the native models, which
+/// do not stop early) has the same window shape.
+pub fn binary_set(
+    model: &str,
+    train: &crate::WindowSet,
+    validation: Option<&crate::WindowSet>,
+    opts: &crate::TrainOptions,
+) -> Result<(MultiSet, Vec<f64>), crate::ModelError> {
+    if let Some(v) = validation
+        && (v.n, v.channels) != (train.n, train.channels)
+    {
+        return Err(crate::ModelError::Invalid {
+            model: model.into(),
+            what: format!("validation windows {} x {}, training {} x {}", v.n, v.channels, train.n, train.channels),
+        });
+    }
+    let weights = opts.class_weights.iter().map(|&w| f64::from(w)).collect();
+    Ok((MultiSet::from_window_set(train), weights))
+}
+
 /// Parses a `.ts` file (sktime / aeon format) of a classification problem, multivariate or
 /// univariate, of equal length and without missing values or time stamps, into time-major
 /// windows. Class indices follow the order of the `@classLabel` header.

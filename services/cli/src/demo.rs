@@ -100,7 +100,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     monitor(&dive, &args.model, &summary.stops)?;
     let plot = args.out_dir.join("dive.png");
     crate::plot::run(crate::plot::PlotArgs { input: dive.clone(), track: 0, source: PoseChoice::Observed, out: plot })?;
-    println!("\nNext: the Zenoh services and the dashboard join this chain as they land.");
+    println!("\nThe same chain runs as Zenoh services (diverwatch router, source, imu, classify, monitor, recorder: see the README); the supervisor dashboard is next.");
     Ok(())
 }
 

@@ -24,6 +24,12 @@ pub const NOT_SWIMMING: u8 = 0;
 /// Class names, in label order.
 pub const CLASS_NAMES: [&str; 2] = ["not_swimming", "swimming"];
 
+/// The label a probability pair stands for: swimming when p(swimming) > p(not swimming).
+/// Every consumer of a prediction (evaluation, the chain, the classify service) uses this.
+pub fn label_of(p: &[f32; 2]) -> u8 {
+    u8::from(p[1] > p[0])
+}
+
 /// Labelled windows, each `n x channels` values, time-major, normalised.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct WindowSet {

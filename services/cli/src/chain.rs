@@ -67,7 +67,7 @@ pub fn run(reader: &RecordingReader, model: &mut LoadedModel, monitor: MonitorCo
                     if let WindowEvent::Window(w) = ev {
                         let p = model.predict_raw(&w.data)?;
                         out.predictions.push((track, w.newest_ns, p[1]));
-                        events.extend(d.monitor.on_prediction(w.newest_ns, u8::from(p[1] > p[0])));
+                        events.extend(d.monitor.on_prediction(w.newest_ns, diverwatch_models::label_of(&p)));
                     }
                 }
                 out.events.extend(events.into_iter().map(|event| ChainEvent { track_id: track, event }));

@@ -39,7 +39,7 @@ pub fn run(args: ScoreArgs) -> Result<()> {
             let x: Vec<f32> = w.data.chunks_exact(width).flat_map(|r| r[range.clone()].iter().copied()).collect();
             let p = model.predict_raw(&x)?;
             truth.push(w.label);
-            predicted.push(u8::from(p[1] > p[0]));
+            predicted.push(diverwatch_models::label_of(&p));
         }
     }
     if truth.is_empty() {

@@ -266,7 +266,7 @@ pub fn classify(a: ClassifyArgs) -> Result<()> {
                 header: node.header(&m.key.robot, w.header.capture_ns),
                 track_id: track,
                 model: model.card.model.clone(),
-                label: u8::from(p[1] > p[0]),
+                label: diverwatch_models::label_of(&p),
                 probabilities: p,
                 window_end_ns: w.end_ns,
             };

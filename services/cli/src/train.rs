@@ -133,7 +133,7 @@ pub fn predict_all(model: &mut dyn Classifier, set: &WindowSet) -> Result<Vec<u8
     (0..set.len())
         .map(|i| {
             let p = model.predict_proba(set.window(i))?;
-            Ok(u8::from(p[1] > p[0]))
+            Ok(diverwatch_models::label_of(&p))
         })
         .collect()
 }

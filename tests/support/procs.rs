@@ -1,0 +1,107 @@
+//! Child processes of the real binary for the end-to-end tests: spawn, SIGTERM, kill on drop,
+//! a router on a free port, and waiting for stages' heartbeats.
+
+use diverwatch_node::{Mode, Node, NodeConfig};
+use diverwatch_proto::Heartbeat;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Every child process of a test; killed on drop, even when the test fails. On failure their
+/// stderr is printed, which is what one needs to see then.
+pub struct Children {
+    pub dir: PathBuf,
+    pub procs: Vec<(String, Child)>,
+}
+
+impl Children {
+    pub fn new(dir: &Path) -> Self {
+        Children { dir: dir.to_path_buf(), procs: Vec::new() }
+    }
+
+    pub fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
+        let log = File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_diverwatch"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start diverwatch {name}: {e}"));
+        let pid = child.id();
+        self.procs.push((name.to_string(), child));
+        pid
+    }
+
+    pub fn get(&mut self, name: &str) -> &mut Child {
+        &mut self.procs.iter_mut().find(|(n, _)| n == name).unwrap().1
+    }
+
+    /// SIGTERM, as systemd would, then waits for a clean exit.
+    pub fn terminate(&mut self, name: &str, within: Duration) -> std::process::ExitStatus {
+        let child = self.get(name);
+        let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success();
+        assert!(ok, "kill -TERM {name}");
+        let t0 = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(t0.elapsed() < within, "{name} did not exit within {within:?} of SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, c) in &mut self.procs {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        if std::thread::panicking() {
+            for (name, _) in &self.procs {
+                let log = std::fs::read_to_string(self.dir.join(format!("{name}.log"))).unwrap_or_default();
+                let tail: String = log.lines().rev().take(20).collect::<Vec<_>>().into_iter().rev().collect::<Vec<_>>().join("\n");
+                eprintln!("--- {name} stderr (tail) ---\n{tail}");
+            }
+        }
+    }
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Starts `diverwatch router` on a free port; returns its endpoint once it accepts.
+pub fn start_router(children: &mut Children) -> String {
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    children.spawn("router", &["router", "--listen", &ep]);
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "router did not listen on {ep}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ep
+}
+
+/// Waits until every stage in `stages` has sent a heartbeat: it is connected and its
+/// subscriptions are declared (each stage subscribes before its first heartbeat).
+pub async fn wait_for_stages(sub: &diverwatch_node::Subscription, stages: &[&str], within: Duration) -> BTreeMap<String, Heartbeat> {
+    let mut seen = BTreeMap::new();
+    let t0 = Instant::now();
+    while !stages.iter().all(|s| seen.contains_key(*s)) {
+        let left = within.checked_sub(t0.elapsed()).unwrap_or_else(|| panic!("stages not up: saw {:?}, wanted {stages:?}", seen.keys()));
+        if let Ok(Some(m)) = tokio::time::timeout(left, sub.recv::<Heartbeat>()).await {
+            seen.insert(m.msg.stage.clone(), m.msg);
+        }
+    }
+    seen
+}
+
+pub async fn client(ep: &str, stage: &str) -> Node {
+    Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], listen: vec![] }, "test", stage).await.unwrap()
+}
+

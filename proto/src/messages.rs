@@ -214,6 +214,9 @@ pub enum DiverStateKind {
     NotSwimming,
     /// Not seen for longer than the configured time.
     Lost,
+    /// Seen, but no predictions arrive: a stage upstream (features or classify) is down or
+    /// cut off. The diver is not being watched: as urgent as lost.
+    Stale,
 }
 
 /// The monitor's view of one diver.
@@ -242,6 +245,8 @@ pub enum AlertKind {
     NeverSwimming,
     /// A diver has been out of view for longer than the configured time.
     Lost,
+    /// The pipeline stopped producing predictions for a diver who is still in view.
+    PipelineStale,
 }
 
 /// Life cycle of an alert.

@@ -111,6 +111,7 @@ fn state_name(s: diverwatch_proto::DiverStateKind) -> &'static str {
         Swimming => "SWIMMING",
         NotSwimming => "NOT_SWIMMING",
         Lost => "LOST",
+        Stale => "STALE",
     }
 }
 

@@ -172,7 +172,7 @@ impl DiverMonitor {
         let color = match self.state {
             _ if stop_latched => LedColor::Red,
             DiverStateKind::NotSwimming => LedColor::Red,
-            DiverStateKind::Lost => LedColor::Amber,
+            DiverStateKind::Lost | DiverStateKind::Stale => LedColor::Amber,
             DiverStateKind::Swimming => LedColor::Green,
             DiverStateKind::Unknown => LedColor::Off,
         };
@@ -223,7 +223,7 @@ impl DiverMonitor {
         self.history.push_back((t_ns, u8::from(label != 0)));
         let labels = self.recent_predictions();
         match self.state {
-            DiverStateKind::Unknown | DiverStateKind::Lost => {
+            DiverStateKind::Unknown | DiverStateKind::Lost | DiverStateKind::Stale => {
                 if labels.len() >= delta && rounded_mean(&labels[labels.len() - delta..]) == Some(1) {
                     let reason = format!("{delta} most recent predictions mostly swimming");
                     self.transition(DiverStateKind::Swimming, t_ns, reason, &mut out);

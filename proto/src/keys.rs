@@ -27,6 +27,8 @@ pub enum Topic {
     State { track: u32 },
     Label { track: u32 },
     Alert,
+    /// A person acknowledging alerts (from the topside), for the robot's monitor.
+    Ack,
     Led,
     Health { stage: String },
 }
@@ -68,6 +70,7 @@ impl KeyExpr {
                 }
             }
             ["alert"] => Topic::Alert,
+            ["ack"] => Topic::Ack,
             ["led"] => Topic::Led,
             ["health", stage] => Topic::Health { stage: stage.to_string() },
             _ => return None,
@@ -101,6 +104,7 @@ impl fmt::Display for KeyExpr {
             Topic::State { track } => write!(f, "{ROOT}/{r}/diver/{track}/state"),
             Topic::Label { track } => write!(f, "{ROOT}/{r}/diver/{track}/label"),
             Topic::Alert => write!(f, "{ROOT}/{r}/alert"),
+            Topic::Ack => write!(f, "{ROOT}/{r}/ack"),
             Topic::Led => write!(f, "{ROOT}/{r}/led"),
             Topic::Health { stage } => write!(f, "{ROOT}/{r}/health/{stage}"),
         }
@@ -125,6 +129,7 @@ mod tests {
             Topic::State { track: 3 },
             Topic::Label { track: 3 },
             Topic::Alert,
+            Topic::Ack,
             Topic::Led,
             Topic::Health { stage: "features".into() },
         ];

@@ -249,6 +249,20 @@ pub enum AlertKind {
     PipelineStale,
 }
 
+/// A person acknowledges a diver's latched alerts (all of them, or one kind): sent by the
+/// topside on `diverwatch/<robot>/ack`; the monitor answers with `Alert`s of status
+/// `acknowledged`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct AlertAck {
+    pub header: Header,
+    pub track_id: u32,
+    /// `None` acknowledges every latched alert of the diver.
+    #[serde(default)]
+    pub kind: Option<AlertKind>,
+    /// Who acknowledged (the supervisor's name from the token).
+    pub by: String,
+}
+
 /// Life cycle of an alert.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]

@@ -40,6 +40,7 @@ impl Topic {
             Topic::State { .. } => spec::<DiverState>("diverwatch.DiverState"),
             Topic::Label { .. } => spec::<GroundTruthLabel>("diverwatch.GroundTruthLabel"),
             Topic::Alert => spec::<Alert>("diverwatch.Alert"),
+            Topic::Ack => spec::<AlertAck>("diverwatch.AlertAck"),
             Topic::Led => spec::<LedCommand>("diverwatch.LedCommand"),
             Topic::Health { .. } => spec::<Heartbeat>("diverwatch.Heartbeat"),
         }

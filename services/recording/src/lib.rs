@@ -1,6 +1,19 @@
 //! MCAP recordings and datasets of diverwatch messages: one file format for live recordings,
 //! simulated dives and training sets. Messages are JSON with a JSON Schema per channel, so
 //! Foxglove, Lichtblick and the PyPI `mcap` reader open them without plugins.
+//!
+//! - [`RecordingWriter`]: one file; [`RecordingWriter::flush`] closes the open chunk and syncs it
+//!   to disk, so a crash loses only what came after the last flush.
+//! - [`rolling`]: the recorder's files, flushed on a period and rotated by size and time.
+//! - [`recover`]: rebuilds a file that a crash left without its summary.
+//! - [`foxglove`]: display channels (foxglove.SceneUpdate, ImageAnnotations, CompressedImage).
+//! - [`copy_messages`]: a time range and channel subset of a recording into a new file.
+
+pub mod foxglove;
+pub mod recover;
+pub mod rolling;
+
+pub use recover::{RecoveryReport, recover_bytes, recover_file};
 
 use diverwatch_proto::{
     ChannelSpec, DATASET_METADATA, DATASET_TOPIC, DatasetInfo, DatasetWindow, KeyExpr, MESSAGE_ENCODING,
@@ -11,7 +24,7 @@ use serde::de::DeserializeOwned;
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -24,7 +37,9 @@ pub enum RecordingError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: not an MCAP file (it does not start with the MCAP magic bytes)")]
     Foreign { path: PathBuf },
-    #[error("{path}: the MCAP file is truncated (no footer): it was not closed cleanly")]
+    #[error(
+        "{path}: the MCAP file is truncated (no footer): it was not closed cleanly; `diverwatch recover {path}` rebuilds it"
+    )]
     Truncated { path: PathBuf },
     #[error("{path}: MCAP error: {source}")]
     Mcap { path: PathBuf, source: mcap::McapError },
@@ -38,12 +53,26 @@ pub enum RecordingError {
 
 type Result<T> = std::result::Result<T, RecordingError>;
 
+/// The MCAP profile of every file we write.
+pub const PROFILE: &str = "diverwatch";
+/// The library string of every file we write.
+pub const LIBRARY: &str = concat!("diverwatch ", env!("CARGO_PKG_VERSION"));
+
+/// The write options of every file we write: chunked, zstd, indexed, with a summary.
+pub fn write_options() -> mcap::WriteOptions {
+    mcap::WriteOptions::new().compression(Some(mcap::Compression::Zstd)).profile(PROFILE).library(LIBRARY)
+}
+
 /// Writes messages to an MCAP file: chunked, zstd-compressed, indexed, with a summary.
 pub struct RecordingWriter {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
+    /// A second handle on the same open file, to sync it and read its size while `writer` owns
+    /// the first.
+    file: File,
     channels: HashMap<String, u16>,
     synthetic: bool,
+    display: bool,
     sequence: HashMap<u16, u32>,
 }
 
@@ -51,23 +80,69 @@ impl RecordingWriter {
     /// Creates `path`. A synthetic recording has every channel marked `synthetic: true`.
     pub fn create(path: &Path, synthetic: bool) -> Result<Self> {
         let file = File::create(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
-        let writer = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .profile("diverwatch")
-            .library(concat!("diverwatch ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
-        Ok(RecordingWriter { path: path.into(), writer, channels: HashMap::new(), synthetic, sequence: HashMap::new() })
+        Self::from_file(path, file, synthetic)
+    }
+
+    /// Like [`create`](Self::create), but refuses to overwrite an existing file.
+    pub fn create_new(path: &Path, synthetic: bool) -> Result<Self> {
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        Self::from_file(path, file, synthetic)
+    }
+
+    fn from_file(path: &Path, file: File, synthetic: bool) -> Result<Self> {
+        let io = |source| RecordingError::Io { path: path.into(), source };
+        let handle = file.try_clone().map_err(io)?;
+        let writer =
+            write_options().create(BufWriter::new(file)).map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
+        Ok(RecordingWriter {
+            path: path.into(),
+            writer,
+            file: handle,
+            channels: HashMap::new(),
+            synthetic,
+            display: false,
+            sequence: HashMap::new(),
+        })
+    }
+
+    /// Also writes a Foxglove display channel beside every message that has one
+    /// ([`foxglove::display`]): skeletons, keypoints over the image, images.
+    pub fn with_display(mut self, on: bool) -> Self {
+        self.display = on;
+        self
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Closes the open chunk (with its message index), hands everything to the OS and syncs
+    /// the data to disk. After this returns, a crash (kill -9, power loss) keeps every message
+    /// written so far: `recover` reads the file up to here.
+    pub fn flush(&mut self) -> Result<()> {
+        let r = self.writer.flush();
+        r.map_err(self.mcap_err())?;
+        self.file.sync_data().map_err(|source| RecordingError::Io { path: self.path.clone(), source })
+    }
+
+    /// Bytes of the file on disk (what the last flush left there, plus any chunk in progress).
+    pub fn bytes_on_disk(&self) -> Result<u64> {
+        Ok(self.file.metadata().map_err(|source| RecordingError::Io { path: self.path.clone(), source })?.len())
     }
 
     fn mcap_err(&self) -> impl Fn(mcap::McapError) -> RecordingError + '_ {
         move |source| RecordingError::Mcap { path: self.path.clone(), source }
     }
 
-    fn channel(&mut self, topic: &str, spec: &ChannelSpec) -> Result<u16> {
+    fn channel(&mut self, topic: &str, spec: impl FnOnce() -> ChannelSpec) -> Result<u16> {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
+        let spec = spec();
         let path = self.path.clone();
         let err = |source| RecordingError::Mcap { path: path.clone(), source };
         let schema = self.writer.add_schema(spec.schema_name, SCHEMA_ENCODING, spec.schema_json.as_bytes()).map_err(err)?;
@@ -80,19 +155,44 @@ impl RecordingWriter {
 
     /// Writes one message on `topic` at `log_ns`.
     pub fn write<T: Serialize>(&mut self, topic: &str, spec: &ChannelSpec, log_ns: i64, msg: &T) -> Result<()> {
+        let data = serde_json::to_vec(msg).map_err(|e| RecordingError::Invalid { path: self.path.clone(), what: e.to_string() })?;
+        self.write_bytes(topic, spec, log_ns, &data)
+    }
+
+    /// Writes one already encoded (JSON) message on `topic` at `log_ns`.
+    pub fn write_bytes(&mut self, topic: &str, spec: &ChannelSpec, log_ns: i64, data: &[u8]) -> Result<()> {
+        self.write_bytes_with(topic, || spec.clone(), log_ns, data)
+    }
+
+    /// `spec` is only computed for a channel's first message.
+    fn write_bytes_with(&mut self, topic: &str, spec: impl FnOnce() -> ChannelSpec, log_ns: i64, data: &[u8]) -> Result<()> {
         let t = u64::try_from(log_ns).map_err(|_| RecordingError::NegativeTime { path: self.path.clone(), t: log_ns })?;
         let id = self.channel(topic, spec)?;
-        let data = serde_json::to_vec(msg).map_err(|e| RecordingError::Invalid { path: self.path.clone(), what: e.to_string() })?;
         let seq = self.sequence.entry(id).or_insert(0);
         *seq += 1;
         let header = mcap::records::MessageHeader { channel_id: id, sequence: *seq, log_time: t, publish_time: t };
         let path = self.path.clone();
-        self.writer.write_to_known_channel(&header, &data).map_err(|source| RecordingError::Mcap { path, source })
+        self.writer.write_to_known_channel(&header, data).map_err(|source| RecordingError::Mcap { path, source })
     }
 
-    /// Writes one message on the channel of a key expression.
+    /// Writes one message on the channel of a key expression (and its display channel, if on).
     pub fn write_key<T: Serialize>(&mut self, key: &KeyExpr, log_ns: i64, msg: &T) -> Result<()> {
-        self.write(&key.to_string(), &key.topic.channel_spec(), log_ns, msg)
+        let data = serde_json::to_vec(msg).map_err(|e| RecordingError::Invalid { path: self.path.clone(), what: e.to_string() })?;
+        self.write_key_bytes(key, log_ns, &data)
+    }
+
+    /// Writes one encoded message on the channel of a key expression (and its display channel,
+    /// if on). A payload that does not decode as its topic's type gets no display message; it
+    /// is still recorded as it came.
+    pub fn write_key_bytes(&mut self, key: &KeyExpr, log_ns: i64, data: &[u8]) -> Result<()> {
+        let topic = key.to_string();
+        self.write_bytes_with(&topic, || key.topic.channel_spec(), log_ns, data)?;
+        if self.display
+            && let Some(d) = foxglove::display(key, data)
+        {
+            self.write_bytes_with(&foxglove::display_topic(&topic), || d.kind.channel_spec(), log_ns, &d.json)?;
+        }
+        Ok(())
     }
 
     /// Writes a metadata record.
@@ -128,27 +228,76 @@ pub struct ChannelSummary {
     pub metadata: BTreeMap<String, String>,
 }
 
+/// Message count and time range of a recording, from its summary's statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Stats {
+    pub messages: u64,
+    /// Log time of the first and the last message, ns (0 and 0 when there are none).
+    pub start_ns: u64,
+    pub end_ns: u64,
+}
+
 /// An MCAP file held in memory.
 pub struct RecordingReader {
     path: PathBuf,
     bytes: Vec<u8>,
+    recovered: Option<RecoveryReport>,
 }
 
 impl RecordingReader {
-    /// Reads `path`, refusing foreign and truncated files with an error naming the problem.
+    /// Reads `path`, refusing foreign and truncated files with an error naming the problem
+    /// (a truncated file: run `diverwatch recover`, or use [`open_recovering`](Self::open_recovering)).
     pub fn open(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
-        if !bytes.starts_with(MAGIC) {
-            return Err(RecordingError::Foreign { path: path.into() });
-        }
+        let bytes = read_mcap(path)?;
         if bytes.len() < 2 * MAGIC.len() || !bytes.ends_with(MAGIC) {
             return Err(RecordingError::Truncated { path: path.into() });
         }
-        Ok(RecordingReader { path: path.into(), bytes })
+        Ok(RecordingReader { path: path.into(), bytes, recovered: None })
+    }
+
+    /// Reads `path` like [`open`](Self::open), but a truncated file (a recorder that crashed,
+    /// or one still writing) is recovered in memory up to its last complete record; the file
+    /// on disk is left alone. [`recovered`](Self::recovered) says whether that happened.
+    pub fn open_recovering(path: &Path) -> Result<Self> {
+        let bytes = read_mcap(path)?;
+        if bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC) {
+            return Ok(RecordingReader { path: path.into(), bytes, recovered: None });
+        }
+        let (report, out) = recover_bytes(&bytes, std::io::Cursor::new(Vec::new()))
+            .map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
+        Ok(RecordingReader { path: path.into(), bytes: out.into_inner(), recovered: Some(report) })
+    }
+
+    /// What recovery found, when [`open_recovering`](Self::open_recovering) had to recover.
+    pub fn recovered(&self) -> Option<&RecoveryReport> {
+        self.recovered.as_ref()
     }
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// The whole (possibly recovered) file.
+    pub fn bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+
+    /// Message count and time range, from the summary.
+    pub fn stats(&self) -> Result<Stats> {
+        let s = self.summary()?.stats.unwrap_or_default();
+        Ok(Stats { messages: s.message_count, start_ns: s.message_start_time, end_ns: s.message_end_time })
+    }
+
+    /// Every metadata record, by name (a name written twice keeps its first record).
+    pub fn all_metadata(&self) -> Result<BTreeMap<String, BTreeMap<String, String>>> {
+        let summary = self.summary()?;
+        let mut out = BTreeMap::new();
+        for index in &summary.metadata_indexes {
+            let m = mcap::read::metadata(&self.bytes, index)
+                .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+            out.entry(m.name).or_insert(m.metadata);
+        }
+        Ok(out)
     }
 
     /// Every message, in file order.
@@ -203,13 +352,56 @@ impl RecordingReader {
     /// The metadata record called `name`, if any.
     pub fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
         let summary = self.summary()?;
-        for index in summary.metadata_indexes.iter().filter(|i| i.name == name) {
-            let m = mcap::read::metadata(&self.bytes, index)
-                .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
-            return Ok(Some(m.metadata));
-        }
-        Ok(None)
+        let Some(index) = summary.metadata_indexes.iter().find(|i| i.name == name) else { return Ok(None) };
+        let m = mcap::read::metadata(&self.bytes, index).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+        Ok(Some(m.metadata))
     }
+}
+
+/// Reads a file, refusing anything that does not start with the MCAP magic.
+fn read_mcap(path: &Path) -> Result<Vec<u8>> {
+    let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
+    if !bytes.starts_with(MAGIC) {
+        return Err(RecordingError::Foreign { path: path.into() });
+    }
+    Ok(bytes)
+}
+
+/// What [`copy_messages`] wrote.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct CopyReport {
+    pub messages: u64,
+    pub channels: Vec<String>,
+}
+
+/// Copies the messages of `src` that `keep(topic, log_ns)` accepts into a new MCAP file
+/// written to `out` (same schemas, channel metadata and metadata records, plus the `extra`
+/// metadata records), finished with its summary. Returns the report and `out`.
+pub fn copy_messages<W: Write + Seek>(
+    src: &RecordingReader,
+    out: W,
+    keep: impl Fn(&str, u64) -> bool,
+    extra: &[(String, BTreeMap<String, String>)],
+) -> Result<(CopyReport, W)> {
+    let err = |source| RecordingError::Mcap { path: src.path.clone(), source };
+    let mut w = write_options().create(out).map_err(err)?;
+    let mut report = CopyReport::default();
+    let mut seen = std::collections::BTreeSet::new();
+    for m in mcap::MessageStream::new(&src.bytes).map_err(err)? {
+        let m = m.map_err(err)?;
+        if !keep(&m.channel.topic, m.log_time) {
+            continue;
+        }
+        w.write(&m).map_err(err)?;
+        report.messages += 1;
+        seen.insert(m.channel.topic.clone());
+    }
+    for (name, metadata) in src.all_metadata()?.into_iter().chain(extra.iter().cloned()) {
+        w.write_metadata(&mcap::records::Metadata { name, metadata }).map_err(err)?;
+    }
+    w.finish().map_err(err)?;
+    report.channels = seen.into_iter().collect();
+    Ok((report, w.into_inner()))
 }
 
 /// Writes a dataset file: the windows on [`DATASET_TOPIC`] and `info` as metadata.

@@ -1,0 +1,363 @@
+//! Remote log retrieval: the recordings of a directory listed (robot, time range, size,
+//! channels, from each file's MCAP summary), downloaded whole (HTTP range requests), or cut to
+//! a time range and channel subset as a new, valid, indexed MCAP file made on the fly.
+//!
+//! - Pure functions: [`list`], [`info`], [`resolve`] (which refuses path traversal) and
+//!   [`slice`].
+//! - [`router`]: the HTTP API, `GET /api/recordings`, `GET /api/recordings/{name}` and
+//!   `GET /api/recordings/{name}/slice?start_s=&end_s=&channels=a,b`.
+//! - [`zenoh_request`] / [`answer`]: the same list and slices over a Zenoh queryable on
+//!   `diverwatch/<robot>/recordings/**` (the shell that declares it is `diverwatch logs serve`
+//!   and the recorder).
+//!
+//! **No authentication here.** [`router`] serves whatever it is given to whoever asks: it is
+//! meant to be nested by the topside server (`diverwatch topside`) behind its token middleware
+//! (every recording download requires a token). Never serve it on its own on a network.
+//!
+//! Times are seconds on the recording's log-time clock (the capture time of each message: Unix
+//! time for live recordings, seconds since the start of the dive for simulated ones), the same
+//! numbers the listing shows as `start_s` and `end_s`. A file still being written (or left
+//! without its summary by a crash) is read up to its last complete record and listed with
+//! `complete: false`.
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{Path as UrlPath, Query, Request, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use diverwatch_recording::{RecordingError, RecordingReader, copy_messages};
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use thiserror::Error;
+
+/// Name of the metadata record a slice carries: where it was cut from.
+pub const SLICE_METADATA: &str = "diverwatch.slice";
+
+#[derive(Debug, Error)]
+pub enum LogsError {
+    #[error("bad recording name `{0}`: a plain file name ending in .mcap (letters, digits, `-`, `_`, `.`), no path")]
+    BadName(String),
+    #[error("no recording `{0}`")]
+    NotFound(String),
+    #[error("{0}")]
+    BadRequest(String),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+}
+
+impl LogsError {
+    /// The HTTP status this error answers with.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            LogsError::BadName(_) | LogsError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            LogsError::NotFound(_) => StatusCode::NOT_FOUND,
+            LogsError::Io { .. } | LogsError::Recording(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+}
+
+impl IntoResponse for LogsError {
+    fn into_response(self) -> Response {
+        (self.status(), Json(serde_json::json!({ "error": self.to_string() }))).into_response()
+    }
+}
+
+type Result<T> = std::result::Result<T, LogsError>;
+
+/// One channel of a recording.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelInfo {
+    pub topic: String,
+    pub schema: String,
+    pub messages: u64,
+}
+
+/// One recording, as listed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordingInfo {
+    /// File name, the key of every other request.
+    pub name: String,
+    /// From the `diverwatch.recording` metadata, else the robot of the most messages' keys.
+    pub robot: Option<String>,
+    pub size_bytes: u64,
+    pub messages: u64,
+    /// Log time of the first and last message, ns and s (0 when empty).
+    pub start_ns: u64,
+    pub end_ns: u64,
+    pub start_s: f64,
+    pub end_s: f64,
+    pub duration_s: f64,
+    /// False for a file still being written or cut by a crash (listed up to its last complete
+    /// record).
+    pub complete: bool,
+    pub synthetic: bool,
+    pub channels: Vec<ChannelInfo>,
+}
+
+/// A recording name is a plain file name: no separators, no `..`, not hidden, `.mcap`.
+pub fn check_name(name: &str) -> Result<()> {
+    let ok = name.len() <= 255
+        && name.ends_with(".mcap")
+        && name.len() > ".mcap".len()
+        && !name.starts_with('.')
+        && !name.contains("..")
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'));
+    if ok { Ok(()) } else { Err(LogsError::BadName(name.to_string())) }
+}
+
+/// The path of recording `name` in `dir`: refuses bad names and names that are not a file there.
+pub fn resolve(dir: &Path, name: &str) -> Result<PathBuf> {
+    check_name(name)?;
+    let path = dir.join(name);
+    if !path.is_file() {
+        return Err(LogsError::NotFound(name.to_string()));
+    }
+    Ok(path)
+}
+
+fn seconds(ns: u64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// What the listing says about one file.
+pub fn info(path: &Path) -> Result<RecordingInfo> {
+    let size_bytes = std::fs::metadata(path).map_err(|source| LogsError::Io { path: path.into(), source })?.len();
+    let r = RecordingReader::open_recovering(path)?;
+    let stats = r.stats()?;
+    let channels: Vec<ChannelInfo> =
+        r.channels()?.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
+    let meta = r.metadata(diverwatch_proto::RECORDING_METADATA)?.unwrap_or_default();
+    let robot = meta.get("robot").cloned().or_else(|| {
+        let mut by_robot: BTreeMap<String, u64> = BTreeMap::new();
+        for c in &channels {
+            if let Some(k) = diverwatch_proto::KeyExpr::parse(&c.topic) {
+                *by_robot.entry(k.robot).or_default() += c.messages;
+            }
+        }
+        by_robot.into_iter().max_by_key(|(_, n)| *n).map(|(r, _)| r)
+    });
+    let synthetic = meta.get("synthetic").is_some_and(|v| v == "true");
+    Ok(RecordingInfo {
+        name: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+        robot,
+        size_bytes,
+        messages: stats.messages,
+        start_ns: stats.start_ns,
+        end_ns: stats.end_ns,
+        start_s: seconds(stats.start_ns),
+        end_s: seconds(stats.end_ns),
+        duration_s: seconds(stats.end_ns.saturating_sub(stats.start_ns)),
+        complete: r.recovered().is_none(),
+        synthetic,
+        channels,
+    })
+}
+
+/// Every `.mcap` recording directly in `dir`, sorted by name. Files that cannot be read are
+/// left out of the list with a line on stderr, so one bad file does not hide the others.
+pub fn list(dir: &Path) -> Result<Vec<RecordingInfo>> {
+    let entries = std::fs::read_dir(dir).map_err(|source| LogsError::Io { path: dir.into(), source })?;
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .filter_map(|e| e.file_name().to_str().map(str::to_string))
+        .filter(|n| check_name(n).is_ok())
+        .collect();
+    names.sort();
+    let mut out = Vec::new();
+    for n in names {
+        match info(&dir.join(&n)) {
+            Ok(i) => out.push(i),
+            Err(e) => eprintln!("logs: {n} left out of the listing: {e}"),
+        }
+    }
+    Ok(out)
+}
+
+/// A time range and channel subset; `None` means unbounded / every channel.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SliceRequest {
+    pub start_s: Option<f64>,
+    pub end_s: Option<f64>,
+    /// Comma-separated exact topic names.
+    pub channels: Option<String>,
+}
+
+impl SliceRequest {
+    pub fn is_whole(&self) -> bool {
+        self.start_s.is_none() && self.end_s.is_none() && self.channels.as_deref().is_none_or(|c| c.trim().is_empty())
+    }
+
+    fn channel_set(&self) -> Option<BTreeSet<String>> {
+        let c = self.channels.as_deref()?;
+        let set: BTreeSet<String> = c.split(',').map(str::trim).filter(|s| !s.is_empty()).map(str::to_string).collect();
+        if set.is_empty() { None } else { Some(set) }
+    }
+
+    /// The range in ns, inclusive at both ends; refuses non-finite, negative or reversed times.
+    fn range_ns(&self) -> Result<(u64, u64)> {
+        let ns = |what: &str, v: Option<f64>, default: u64| -> Result<u64> {
+            match v {
+                None => Ok(default),
+                Some(s) if s.is_finite() && s >= 0.0 => Ok((s * 1e9).round() as u64),
+                Some(s) => Err(LogsError::BadRequest(format!("{what} must be a non-negative number of seconds, got {s}"))),
+            }
+        };
+        let (a, b) = (ns("start_s", self.start_s, 0)?, ns("end_s", self.end_s, u64::MAX)?);
+        if a > b {
+            return Err(LogsError::BadRequest(format!("start_s {} is after end_s {}", a as f64 * 1e-9, b as f64 * 1e-9)));
+        }
+        Ok((a, b))
+    }
+}
+
+/// What a slice holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SliceReport {
+    pub messages: u64,
+    pub channels: Vec<String>,
+    pub bytes: u64,
+}
+
+/// Cuts the messages of recording `path` with log time in [start_s, end_s] on the requested
+/// channels into a new MCAP file (schemas, channel metadata and metadata records kept, plus a
+/// `diverwatch.slice` record saying where it came from). Unknown channels are refused with the
+/// list of the recording's own.
+pub fn slice(path: &Path, req: &SliceRequest) -> Result<(Vec<u8>, SliceReport)> {
+    let (start, end) = req.range_ns()?;
+    let r = RecordingReader::open_recovering(path)?;
+    let wanted = req.channel_set();
+    if let Some(w) = &wanted {
+        let known: BTreeSet<String> = r.channels()?.into_iter().map(|c| c.topic).collect();
+        let unknown: Vec<&String> = w.iter().filter(|c| !known.contains(*c)).collect();
+        if !unknown.is_empty() {
+            return Err(LogsError::BadRequest(format!(
+                "no channel {unknown:?} in {}; it has: {}",
+                path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+                known.into_iter().collect::<Vec<_>>().join(", ")
+            )));
+        }
+    }
+    let mut meta = BTreeMap::new();
+    meta.insert("source".to_string(), path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+    meta.insert("start_s".to_string(), req.start_s.map(|s| s.to_string()).unwrap_or_default());
+    meta.insert("end_s".to_string(), req.end_s.map(|s| s.to_string()).unwrap_or_default());
+    meta.insert("channels".to_string(), req.channels.clone().unwrap_or_default());
+    let keep = |topic: &str, t: u64| t >= start && t <= end && wanted.as_ref().is_none_or(|w| w.contains(topic));
+    let (report, out) = copy_messages(&r, std::io::Cursor::new(Vec::new()), keep, &[(SLICE_METADATA.to_string(), meta)])?;
+    let bytes = out.into_inner();
+    let rep = SliceReport { messages: report.messages, channels: report.channels, bytes: bytes.len() as u64 };
+    Ok((bytes, rep))
+}
+
+/// A request over Zenoh, from the part of the key after `diverwatch/<robot>/recordings/` and
+/// the selector's parameters (`start_s=1.5;end_s=9;channels=a,b`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum ZenohRequest {
+    List,
+    Get { name: String, slice: SliceRequest },
+}
+
+/// Parses a query on the recordings queryable.
+pub fn zenoh_request(suffix: &str, params: &str) -> Result<ZenohRequest> {
+    if suffix == "list" || suffix.is_empty() {
+        return Ok(ZenohRequest::List);
+    }
+    check_name(suffix)?;
+    let mut slice = SliceRequest::default();
+    for kv in params.split([';', '&']).filter(|s| !s.is_empty()) {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        let num = |v: &str| v.parse::<f64>().map_err(|_| LogsError::BadRequest(format!("{k}={v} is not a number")));
+        match k {
+            "start_s" => slice.start_s = Some(num(v)?),
+            "end_s" => slice.end_s = Some(num(v)?),
+            "channels" => slice.channels = Some(v.to_string()),
+            other => return Err(LogsError::BadRequest(format!("unknown parameter `{other}` (start_s, end_s, channels)"))),
+        }
+    }
+    Ok(ZenohRequest::Get { name: suffix.to_string(), slice })
+}
+
+/// The reply to a Zenoh request: the JSON list, or the file (whole or sliced) as MCAP bytes.
+pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
+    match req {
+        ZenohRequest::List => {
+            let l = list(dir)?;
+            serde_json::to_vec(&l).map_err(|e| LogsError::BadRequest(e.to_string()))
+        }
+        ZenohRequest::Get { name, slice: s } => {
+            let path = resolve(dir, name)?;
+            if s.is_whole() {
+                std::fs::read(&path).map_err(|source| LogsError::Io { path, source })
+            } else {
+                Ok(slice(&path, s)?.0)
+            }
+        }
+    }
+}
+
+/// The HTTP API over the recordings in `dir`. No authentication (see the crate docs): nest it
+/// behind the topside's token middleware.
+pub fn router(dir: PathBuf) -> axum::Router {
+    axum::Router::new()
+        .route("/api/recordings", get(list_handler))
+        .route("/api/recordings/{name}", get(download_handler))
+        .route("/api/recordings/{name}/slice", get(slice_handler))
+        .with_state(Arc::new(dir))
+}
+
+/// Runs blocking file work off the async workers.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| LogsError::BadRequest(format!("worker failed: {e}")))?
+}
+
+async fn list_handler(State(dir): State<Arc<PathBuf>>) -> Result<Json<Vec<RecordingInfo>>> {
+    blocking(move || list(&dir)).await.map(Json)
+}
+
+fn disposition(name: &str) -> String {
+    // Names passed check_name: no quotes or control characters to escape.
+    format!("attachment; filename=\"{name}\"")
+}
+
+async fn download_handler(State(dir): State<Arc<PathBuf>>, UrlPath(name): UrlPath<String>, req: Request) -> Result<Response> {
+    use tower::ServiceExt;
+    let path = resolve(&dir, &name)?;
+    // ServeFile answers Range requests (206 with the bytes, 416 out of range) and HEAD.
+    let res = match tower_http::services::ServeFile::new(&path).oneshot(req).await {
+        Ok(res) => res,
+        Err(never) => match never {},
+    };
+    let mut res = res.map(Body::new);
+    if let Ok(v) = disposition(&name).parse() {
+        res.headers_mut().insert(header::CONTENT_DISPOSITION, v);
+    }
+    Ok(res)
+}
+
+async fn slice_handler(
+    State(dir): State<Arc<PathBuf>>,
+    UrlPath(name): UrlPath<String>,
+    Query(q): Query<SliceRequest>,
+) -> Result<Response> {
+    let path = resolve(&dir, &name)?;
+    let (bytes, rep) = blocking(move || slice(&path, &q)).await?;
+    let out_name = format!("{}_slice.mcap", name.trim_end_matches(".mcap"));
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (header::CONTENT_DISPOSITION, disposition(&out_name)),
+            (header::HeaderName::from_static("x-diverwatch-messages"), rep.messages.to_string()),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+#[cfg(test)]
+mod tests;

@@ -86,7 +86,7 @@ async fn events(State(s): State<ApiState>, Query(p): Query<EventsParams>) -> Res
     Ok(Json(json!({ "events": list })))
 }
 
-/// `GET /api/acks` parameters.
+/// `GET /api/alerts/acks` parameters.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AcksParams {
@@ -155,13 +155,13 @@ async fn webhook_status(State(s): State<ApiState>, Query(p): Query<StatusParams>
 }
 
 /// `GET /api/alerts` (`?robot=&track=&before=&limit=`, newest first),
-/// `GET /api/alerts/events?alert_id=`, `GET /api/acks` (`?robot=&limit=`),
+/// `GET /api/alerts/events?alert_id=`, `GET /api/alerts/acks` (`?robot=&limit=`),
 /// `GET /api/webhooks/status` (`?recent=`).
 pub fn router(state: ApiState) -> Router {
     Router::new()
         .route("/api/alerts", get(alerts))
         .route("/api/alerts/events", get(events))
-        .route("/api/acks", get(acks))
+        .route("/api/alerts/acks", get(acks))
         .route("/api/webhooks/status", get(webhook_status))
         .with_state(state)
 }

@@ -46,7 +46,7 @@
 //! - `GET /api/alerts?robot=&track=&before=&limit=`: `{"alerts": [AlertRecord]}`, newest
 //!   first; page with `before` = the last `seq` received.
 //! - `GET /api/alerts/events?alert_id=`: `{"events": [AlertEvent]}`, oldest first.
-//! - `GET /api/acks?robot=&limit=`: `{"acks": [AckRecord]}`, newest first.
+//! - `GET /api/alerts/acks?robot=&limit=`: `{"acks": [AckRecord]}`, newest first.
 //! - `GET /api/webhooks/status?recent=`: `{"receivers": [ReceiverStatus], "recent":
 //!   [DeliverySummary]}`: per receiver pending / delivered / failed counts, attempts of the
 //!   delivery being retried, last status and error.

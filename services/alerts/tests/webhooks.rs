@@ -440,7 +440,7 @@ async fn history_and_acknowledgements_survive_reopen_and_are_served() {
     let v: Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(v["alerts"].as_array().unwrap().len(), 1);
     assert_eq!(v["alerts"][0]["alert_id"], "auv1/1/lost/20");
-    let (_, body) = get("/api/acks").await;
+    let (_, body) = get("/api/alerts/acks").await;
     let v: Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(v["acks"][0]["by"], "kim");
     assert_eq!(v["acks"][0]["matched"][0], "auv1/1/lost/20");

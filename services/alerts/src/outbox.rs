@@ -93,6 +93,18 @@ async fn attempt(client: &reqwest::Client, receiver: &Receiver, d: &Delivery, ct
     }
 }
 
+/// A store call off the async threads (a commit waits for the disk).
+async fn db<T: Send + 'static>(
+    store: &AlertStore,
+    f: impl FnOnce(&AlertStore) -> Result<T, StoreError> + Send + 'static,
+) -> Result<T, StoreError> {
+    let s = store.clone();
+    match tokio::task::spawn_blocking(move || f(&s)).await {
+        Ok(r) => r,
+        Err(e) => Err(StoreError::Task(e.to_string())),
+    }
+}
+
 /// The loop of one receiver.
 async fn run_receiver(
     store: AlertStore,
@@ -108,7 +120,8 @@ async fn run_receiver(
         if *stop.borrow() {
             return;
         }
-        let next = match store.next_pending(&name) {
+        let n = name.clone();
+        let next = match db(&store, move |s| s.next_pending(&n)).await {
             Ok(n) => n,
             Err(e) => {
                 eprintln!("webhook {name}: {e}");
@@ -141,7 +154,7 @@ async fn run_receiver(
             _ = stop.changed() => return,
         };
         let marked = match result {
-            Ok(status) => store.mark_delivered(d.id, status),
+            Ok(status) => db(&store, move |s| s.mark_delivered(d.id, status)).await,
             Err(f) => {
                 let failures = d.attempts.saturating_add(1);
                 let now = now_ns();
@@ -155,7 +168,7 @@ async fn run_receiver(
                 };
                 let wait = policy.backoff(failures, rand::random::<f64>());
                 let next_ns = now.saturating_add(i64::try_from(wait.as_nanos()).unwrap_or(i64::MAX));
-                store.mark_attempt_failed(d.id, f.status, &error, next_ns, give_up)
+                db(&store, move |s| s.mark_attempt_failed(d.id, f.status, &error, next_ns, give_up)).await
             }
         };
         if let Err(e) = marked {

@@ -99,6 +99,8 @@ pub enum StoreError {
     Poisoned { path: String },
     #[error("alert database {path}: stored JSON unreadable: {source}")]
     Json { path: String, source: serde_json::Error },
+    #[error("alert database: a store task failed: {0}")]
+    Task(String),
     #[error("alert {0}: not in the database")]
     UnknownAlert(String),
 }

@@ -157,4 +157,61 @@ impl GraphBuilder {
             ..Default::default()
         }
     }
+
+    /// As [`GraphBuilder::finish`] for graphs of other shapes (the lifter's): one float input
+    /// `input.0` of dims `input.1` and one float output `output.0` of dims `output.1`, which the
+    /// value `last` is renamed to. A `None` dim is the symbolic `batch`.
+    pub fn finish_io(
+        mut self,
+        input: (&str, &[Option<usize>]),
+        last: &str,
+        output: (&str, &[Option<usize>]),
+        metadata: &[(&str, String)],
+    ) -> ModelProto {
+        for node in self.nodes.iter_mut().rev() {
+            if let Some(o) = node.output.iter_mut().find(|o| o.as_str() == last) {
+                *o = output.0.into();
+                break;
+            }
+        }
+        let value_info = |name: &str, dims: &[Option<usize>]| ValueInfoProto {
+            name: name.into(),
+            r#type: Some(TypeProto {
+                tensor_type: Some(TypeProtoTensor {
+                    elem_type: proto::FLOAT,
+                    shape: Some(TensorShapeProto {
+                        dim: dims
+                            .iter()
+                            .map(|d| Dimension {
+                                value: Some(match d {
+                                    Some(v) => DimensionValue::DimValue(*v as i64),
+                                    None => DimensionValue::DimParam("batch".into()),
+                                }),
+                            })
+                            .collect(),
+                    }),
+                }),
+            }),
+        };
+        let graph = GraphProto {
+            node: self.nodes,
+            name: "diverwatch".into(),
+            initializer: self.initializers,
+            input: vec![value_info(input.0, input.1)],
+            output: vec![value_info(output.0, output.1)],
+            ..Default::default()
+        };
+        ModelProto {
+            ir_version: IR_VERSION,
+            opset_import: vec![OperatorSetIdProto { domain: String::new(), version: OPSET }],
+            producer_name: "diverwatch-nn".into(),
+            producer_version: env!("CARGO_PKG_VERSION").into(),
+            graph: Some(graph),
+            metadata_props: metadata
+                .iter()
+                .map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() })
+                .collect(),
+            ..Default::default()
+        }
+    }
 }

@@ -1,0 +1,373 @@
+//! The lifter's input and output contract (SPEC section 4), as pure functions shared by training
+//! and serving: undistortion, the clip normalisation, root-relative targets, the training clips
+//! of one diver track, and the streaming buffer that turns a diver's 2D keypoints into clips.
+
+use crate::{JOINTS, ROOT, Variant};
+use diverwatch_core::camera::PinholeCamera;
+use diverwatch_core::layout::MIRROR;
+use diverwatch_core::timebase::{Observation, Timebase, TimebaseConfig, TimebaseEvent};
+use diverwatch_proto::Keypoint2d;
+use std::collections::VecDeque;
+
+/// Longest distance (ns) from a grid time to the ground-truth samples that bracket it; a grid
+/// time without truth this close on both sides gives no training clip.
+const MAX_TRUTH_GAP_NS: i64 = 250_000_000;
+
+/// Undistorted normalised image coordinates (`(u - cx) / fx`, `(v - cy) / fy`, lens
+/// distortion removed) of the 12 canonical keypoints of one frame, with their confidences. A
+/// keypoint whose undistortion fails (non-finite, or outside the lens model's range) gets
+/// confidence 0, so the time base treats it as missing.
+pub fn undistorted(camera: &PinholeCamera, t_ns: i64, keypoints: &[Keypoint2d; JOINTS]) -> Observation<2> {
+    let mut points = [[f64::NAN; 2]; JOINTS];
+    let mut confidence = [0.0f32; JOINTS];
+    for (j, k) in keypoints.iter().enumerate() {
+        let px = [f64::from(k.x), f64::from(k.y)];
+        if let Ok(n) = camera.undistort_normalized(camera.normalized_from_pixel(px)) {
+            points[j] = n;
+            confidence[j] = if k.confidence.is_finite() { k.confidence } else { 0.0 };
+        }
+    }
+    Observation { t_ns, points, confidence }
+}
+
+/// The network input of one clip (SPEC section 4): `frames x 12 x 2` values, frame-major, of
+/// `(p - r) / s` where `r` is the reference frame's left hip and `s` the Frobenius norm of the
+/// reference frame's pose minus `r`. The reference frame is the frame the network predicts: the
+/// centre one for [`Variant::Centred`], the last one for [`Variant::Causal`]. `None` for a
+/// degenerate reference pose (all joints on the hip) or non-finite input.
+pub fn normalise(points: &[[[f64; 2]; JOINTS]], reference: usize) -> Option<Vec<f32>> {
+    let r = points.get(reference)?[ROOT];
+    let s = points[reference].iter().map(|p| (p[0] - r[0]).powi(2) + (p[1] - r[1]).powi(2)).sum::<f64>().sqrt();
+    if !(s.is_finite() && s > 1e-9) {
+        return None;
+    }
+    let mut out = Vec::with_capacity(points.len() * JOINTS * 2);
+    for frame in points {
+        for p in frame {
+            out.push(((p[0] - r[0]) / s) as f32);
+            out.push(((p[1] - r[1]) / s) as f32);
+        }
+    }
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// `pose` minus its left hip: every joint relative to the root, the root at 0.
+pub fn root_relative<T: Copy + std::ops::Sub<Output = T>>(pose: &[[T; 3]; JOINTS]) -> [[T; 3]; JOINTS] {
+    let r = pose[ROOT];
+    std::array::from_fn(|j| std::array::from_fn(|d| pose[j][d] - r[d]))
+}
+
+/// Training clips: inputs (`frames x 12 x 2` each, see [`normalise`]) and root-relative 3D
+/// targets in metres (`12 x 3` each, camera frame), in matching order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipSet {
+    /// Frames per clip (the receptive field).
+    pub frames: usize,
+    /// `len x frames x 12 x 2`.
+    pub inputs: Vec<f32>,
+    /// `len x 12 x 3`, metres, root-relative.
+    pub targets: Vec<f32>,
+}
+
+impl ClipSet {
+    /// An empty set of clips of `frames` frames.
+    pub fn new(frames: usize) -> Self {
+        ClipSet { frames, inputs: Vec::new(), targets: Vec::new() }
+    }
+
+    /// Number of clips.
+    pub fn len(&self) -> usize {
+        self.targets.len() / (JOINTS * 3)
+    }
+
+    /// Whether there are no clips.
+    pub fn is_empty(&self) -> bool {
+        self.targets.is_empty()
+    }
+
+    /// Values per input clip.
+    pub fn input_size(&self) -> usize {
+        self.frames * JOINTS * 2
+    }
+
+    /// Input `i`.
+    pub fn input(&self, i: usize) -> &[f32] {
+        let k = self.input_size();
+        &self.inputs[i * k..(i + 1) * k]
+    }
+
+    /// Target `i` (`12 x 3`, flat).
+    pub fn target(&self, i: usize) -> &[f32] {
+        &self.targets[i * JOINTS * 3..(i + 1) * JOINTS * 3]
+    }
+
+    /// Appends one clip.
+    pub fn push(&mut self, input: &[f32], target: &[[f32; 3]; JOINTS]) {
+        debug_assert_eq!(input.len(), self.input_size());
+        self.inputs.extend_from_slice(input);
+        self.targets.extend(target.iter().flatten());
+    }
+
+    /// Appends every clip of `other` (same frames).
+    pub fn extend(&mut self, other: &ClipSet) {
+        debug_assert_eq!(self.frames, other.frames);
+        self.inputs.extend_from_slice(&other.inputs);
+        self.targets.extend_from_slice(&other.targets);
+    }
+
+    /// The set plus its mirror image (the paper's horizontal-flip augmentation, applied to 2D and
+    /// 3D together): x negated, left and right joints swapped. Twice as many clips.
+    pub fn with_flips(&self) -> ClipSet {
+        let mut out = self.clone();
+        for i in 0..self.len() {
+            let input = self.input(i);
+            let mut flipped = vec![0.0f32; input.len()];
+            for f in 0..self.frames {
+                for j in 0..JOINTS {
+                    let src = (f * JOINTS + MIRROR[j]) * 2;
+                    let dst = (f * JOINTS + j) * 2;
+                    flipped[dst] = -input[src];
+                    flipped[dst + 1] = input[src + 1];
+                }
+            }
+            let t = self.target(i);
+            let target: [[f32; 3]; JOINTS] = std::array::from_fn(|j| {
+                let k = MIRROR[j] * 3;
+                [-t[k], t[k + 1], t[k + 2]]
+            });
+            out.push(&flipped, &target);
+        }
+        out
+    }
+}
+
+/// One diver track of a recording: its undistorted 2D observations (see [`undistorted`]) and its
+/// 3D ground truth in the camera frame (metres), both in time order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrackData {
+    pub observations: Vec<Observation<2>>,
+    pub truth: Vec<(i64, [[f64; 3]; JOINTS])>,
+}
+
+/// Linear interpolation of the truth at `t`, if samples within [`MAX_TRUTH_GAP_NS`] bracket it.
+fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JOINTS]> {
+    let after = truth.partition_point(|(ts, _)| *ts < t);
+    let (tb, b) = truth.get(after)?;
+    if *tb == t {
+        return Some(*b);
+    }
+    let (ta, a) = truth.get(after.checked_sub(1)?)?;
+    if t - ta > MAX_TRUTH_GAP_NS || tb - t > MAX_TRUTH_GAP_NS {
+        return None;
+    }
+    let w = (t - ta) as f64 / (tb - ta) as f64;
+    Some(std::array::from_fn(|j| std::array::from_fn(|d| a[j][d] + (b[j][d] - a[j][d]) * w)))
+}
+
+/// Every training clip of one track: the 2D observations go through the same time base and the
+/// same [`LiftBuffer`] as in serving; each clip's target is the ground truth at the predicted
+/// frame's grid time, root-relative. `stride` keeps every stride-th clip of each continuous run.
+pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
+    let mut set = ClipSet::new(frames);
+    let mut buffer = LiftBuffer::new(variant, frames, timebase);
+    let mut k = 0usize;
+    for obs in &track.observations {
+        for req in buffer.push(obs) {
+            match req {
+                BufferEvent::Reset => k = 0,
+                BufferEvent::Clip(clip) => {
+                    k += 1;
+                    if (k - 1) % stride.max(1) != 0 {
+                        continue;
+                    }
+                    let Some(truth) = truth_at(&track.truth, clip.t_ns) else { continue };
+                    let target = root_relative(&truth).map(|p| p.map(|v| v as f32));
+                    set.push(&clip.input, &target);
+                }
+            }
+        }
+    }
+    set
+}
+
+/// One clip ready for the network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clip {
+    /// Grid time of the predicted frame, ns (capture time base).
+    pub t_ns: i64,
+    /// `frames x 12 x 2`, normalised (see [`normalise`]).
+    pub input: Vec<f32>,
+    /// Per-joint confidence of the predicted frame: the detector's, from the observation nearest
+    /// to `t_ns`; a joint the time base interpolated there gets the time base's threshold.
+    pub confidence: [f32; JOINTS],
+}
+
+/// What a [`LiftBuffer`] gives back.
+#[derive(Debug, Clone, PartialEq)]
+pub enum BufferEvent {
+    /// The time base reset (a long gap): everything before is forgotten.
+    Reset,
+    /// A clip for the network.
+    Clip(Clip),
+}
+
+/// One diver's streaming 2D buffer: the time base (resampling onto 10 Hz, interpolating short
+/// gaps, resetting on long ones), then the last `frames` grid samples; every new grid sample
+/// after the buffer has filled gives one clip. The clip's predicted frame is the centre one
+/// (`frames / 2` samples old: 13 frames of latency at 27) or the newest (causal).
+#[derive(Debug, Clone)]
+pub struct LiftBuffer {
+    variant: Variant,
+    frames: usize,
+    timebase: Timebase<2>,
+    min_confidence: f32,
+    samples: VecDeque<(i64, [[f64; 2]; JOINTS])>,
+    /// Raw observations' times and confidences, for the clips' confidences.
+    recent: VecDeque<(i64, [f32; JOINTS])>,
+}
+
+impl LiftBuffer {
+    /// A buffer for clips of `frames` frames (odd, at least 1).
+    pub fn new(variant: Variant, frames: usize, timebase: TimebaseConfig) -> Self {
+        LiftBuffer {
+            variant,
+            frames: frames.max(1),
+            min_confidence: timebase.min_confidence,
+            timebase: Timebase::new(timebase),
+            samples: VecDeque::new(),
+            recent: VecDeque::new(),
+        }
+    }
+
+    /// Counts of what the time base skipped.
+    pub fn timebase_stats(&self) -> diverwatch_core::timebase::TimebaseStats {
+        self.timebase.stats()
+    }
+
+    fn confidence_at(&self, t_ns: i64) -> [f32; JOINTS] {
+        let nearest = self.recent.iter().min_by_key(|(t, _)| (t - t_ns).abs());
+        let floor = self.min_confidence;
+        match nearest {
+            Some((_, c)) => c.map(|c| if c >= floor { c } else { floor }),
+            None => [floor; JOINTS],
+        }
+    }
+
+    /// Feeds one observation (undistorted, see [`undistorted`]); returns resets and clips.
+    pub fn push(&mut self, obs: &Observation<2>) -> Vec<BufferEvent> {
+        let mut out = Vec::new();
+        self.recent.push_back((obs.t_ns, obs.confidence));
+        // The predicted frame is at most `frames` grid steps old; keep a little more.
+        while self.recent.len() > 2 * self.frames + 4 {
+            self.recent.pop_front();
+        }
+        for ev in self.timebase.push(obs) {
+            match ev {
+                TimebaseEvent::Reset { .. } => {
+                    self.samples.clear();
+                    out.push(BufferEvent::Reset);
+                }
+                TimebaseEvent::Sample { t_ns, points } => {
+                    self.samples.push_back((t_ns, points));
+                    if self.samples.len() > self.frames {
+                        self.samples.pop_front();
+                    }
+                    if self.samples.len() < self.frames {
+                        continue;
+                    }
+                    let target = self.variant.target(self.frames);
+                    let points: Vec<[[f64; 2]; JOINTS]> = self.samples.iter().map(|s| s.1).collect();
+                    let Some(input) = normalise(&points, target) else { continue };
+                    let t = self.samples[target].0;
+                    out.push(BufferEvent::Clip(Clip { t_ns: t, input, confidence: self.confidence_at(t) }));
+                }
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(t: f64) -> [[f64; 2]; JOINTS] {
+        std::array::from_fn(|j| [0.1 * j as f64 + t, 0.05 * (j as f64).powi(2) - t])
+    }
+
+    #[test]
+    fn normalised_clip_has_the_reference_hip_at_zero_and_a_unit_reference_pose() {
+        let points: Vec<_> = (0..27).map(|f| pose(0.01 * f as f64)).collect();
+        for reference in [13, 26] {
+            let x = normalise(&points, reference).unwrap();
+            assert_eq!(x.len(), 27 * 12 * 2);
+            let frame = &x[reference * 24..(reference + 1) * 24];
+            assert_eq!(&frame[ROOT * 2..ROOT * 2 + 2], &[0.0, 0.0]);
+            let norm: f32 = frame.iter().map(|v| v * v).sum::<f32>().sqrt();
+            assert!((norm - 1.0).abs() < 1e-6, "{norm}");
+        }
+        // Translating and scaling the image changes nothing.
+        let moved: Vec<_> = points.iter().map(|p| p.map(|q| [3.0 * q[0] + 7.0, 3.0 * q[1] - 2.0])).collect();
+        let (a, b) = (normalise(&points, 13).unwrap(), normalise(&moved, 13).unwrap());
+        assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-5));
+        // A degenerate pose gives no clip.
+        assert_eq!(normalise(&vec![[[1.0, 1.0]; JOINTS]; 27], 13), None);
+    }
+
+    #[test]
+    fn the_buffer_predicts_the_centre_or_the_last_frame() {
+        let cfg = TimebaseConfig::default();
+        for (variant, latency) in [(Variant::Centred, 13), (Variant::Causal, 0)] {
+            let mut b = LiftBuffer::new(variant, 27, cfg);
+            let mut clips = Vec::new();
+            for k in 0..40i64 {
+                let obs = Observation { t_ns: k * 100_000_000, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] };
+                clips.extend(b.push(&obs).into_iter().filter_map(|e| match e {
+                    BufferEvent::Clip(c) => Some(c),
+                    BufferEvent::Reset => None,
+                }));
+            }
+            assert_eq!(clips.len(), 40 - 26, "{variant:?}");
+            // The first clip ends at frame 26 and predicts frame 26 - latency.
+            assert_eq!(clips[0].t_ns, (26 - latency) * 100_000_000, "{variant:?}");
+            assert_eq!(clips[0].confidence, [0.9; JOINTS]);
+        }
+    }
+
+    #[test]
+    fn a_long_gap_empties_the_buffer() {
+        let mut b = LiftBuffer::new(Variant::Causal, 5, TimebaseConfig::default());
+        let mut events = Vec::new();
+        for k in (0..10i64).chain(20..23) {
+            let obs = Observation { t_ns: k * 100_000_000, points: pose(0.0), confidence: [0.9; JOINTS] };
+            events.extend(b.push(&obs));
+        }
+        let clips = events.iter().filter(|e| matches!(e, BufferEvent::Clip(_))).count();
+        assert!(events.contains(&BufferEvent::Reset));
+        // 6 clips before the gap (frames 4..9), none after it: 3 samples < 5 frames.
+        assert_eq!(clips, 6);
+    }
+
+    #[test]
+    fn flips_mirror_x_and_swap_sides() {
+        let mut set = ClipSet::new(1);
+        let input: Vec<f32> = (0..24).map(|v| v as f32).collect();
+        let target: [[f32; 3]; JOINTS] = std::array::from_fn(|j| [j as f32, 1.0, 2.0]);
+        set.push(&input, &target);
+        let f = set.with_flips();
+        assert_eq!(f.len(), 2);
+        // Joint 0 (left shoulder) of the flip is the mirrored right shoulder (joint 1).
+        assert_eq!(&f.input(1)[0..2], &[-2.0, 3.0]);
+        assert_eq!(&f.target(1)[0..3], &[-1.0, 1.0, 2.0]);
+    }
+
+    #[test]
+    fn truth_is_interpolated_only_across_short_gaps() {
+        let a = [[0.0; 3]; JOINTS];
+        let b = [[1.0; 3]; JOINTS];
+        let truth = vec![(0, a), (100_000_000, b), (1_000_000_000, a)];
+        assert_eq!(truth_at(&truth, 50_000_000).unwrap()[3], [0.5; 3]);
+        assert_eq!(truth_at(&truth, 500_000_000), None);
+        assert_eq!(truth_at(&truth, 1_000_000_000).unwrap()[0], [0.0; 3]);
+    }
+}

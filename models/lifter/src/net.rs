@@ -1,0 +1,190 @@
+//! The temporal convolution network (Pavllo et al. 2019, VideoPose3D) as a burn module, and the
+//! same function written as an ONNX graph.
+//!
+//! Filter widths 3, 3, 3 give a receptive field of 27 frames. For one output frame the dilated
+//! network (dilations 1, 3, 9) computes exactly what VideoPose3D's "optimised" training network
+//! computes with strides 3, 3, 3 instead, at a ninth of the cost: that is the form used here,
+//! in training and in the ONNX graph alike.
+//!
+//! ```text
+//! [b, 27, 12, 2] -> [b, 24, 27] -> Conv k3 s3 (no bias) -> BN -> ReLU -> dropout      [b, C, 9]
+//!   block 1: res = x[.., off::3];  x = drop(relu(bn(conv k3 s3 x)))                    [b, C, 3]
+//!            x = res + drop(relu(bn(conv k1 x)))
+//!   block 2: the same                                                                  [b, C, 1]
+//! -> Conv k1 (bias) [b, 36, 1] -> [b, 1, 12, 3]
+//! ```
+//! `off` picks the residual's frame inside each group of 3: the centre one (1) for the centred
+//! network, the newest (2) for the causal one, so the skip path always carries the frame that
+//! is being predicted.
+
+use crate::{JOINTS, Variant};
+use burn::module::Module;
+use burn::nn::conv::{Conv1d, Conv1dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Dropout, DropoutConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use diverwatch_nn::onnx::{GraphBuilder, attr_f, attr_i, attr_ints};
+
+/// Filter width of every layer.
+pub const WIDTH: usize = 3;
+/// Residual blocks after the first convolution (filter widths 3, 3, 3 in all).
+pub const BLOCKS: usize = 2;
+/// Receptive field in frames: `WIDTH^(BLOCKS + 1)` = 27.
+pub const FRAMES: usize = 27;
+/// Dropout after every ReLU (VideoPose3D: 0.25).
+pub const DROPOUT: f64 = 0.25;
+
+/// Name of the ONNX graph input, `[batch, 27, 12, 2]`.
+pub const INPUT: &str = "keypoints";
+/// Name of the ONNX graph output, `[batch, 1, 12, 3]`.
+pub const OUTPUT: &str = "pose3d";
+
+fn batch_norm(features: usize, device: &Device) -> BatchNorm {
+    BatchNormConfig::new(features).with_momentum(0.1).with_epsilon(1e-5).init(device)
+}
+
+fn conv(channels_in: usize, channels_out: usize, kernel: usize, bias: bool, device: &Device) -> Conv1d {
+    Conv1dConfig::new(channels_in, channels_out, kernel).with_stride(kernel).with_bias(bias).init(device)
+}
+
+/// One residual block: a width-3 stride-3 convolution and a 1x1 convolution, each with
+/// BatchNorm, ReLU and dropout, around a skip connection.
+#[derive(Module, Debug)]
+pub struct Block {
+    conv: Conv1d,
+    bn: BatchNorm,
+    pointwise: Conv1d,
+    bn_pointwise: BatchNorm,
+}
+
+/// The lifter network.
+#[derive(Module, Debug)]
+pub struct Tcn {
+    expand: Conv1d,
+    bn_expand: BatchNorm,
+    blocks: Vec<Block>,
+    shrink: Conv1d,
+    dropout: Dropout,
+    /// Residual offset inside each group of 3 frames: 1 centred, 2 causal.
+    offset: usize,
+}
+
+impl Tcn {
+    /// A freshly initialised network with `channels` channels in every hidden layer.
+    pub fn new(variant: Variant, channels: usize, device: &Device) -> Self {
+        let c = channels;
+        Tcn {
+            expand: conv(JOINTS * 2, c, WIDTH, false, device),
+            bn_expand: batch_norm(c, device),
+            blocks: (0..BLOCKS)
+                .map(|_| Block {
+                    conv: conv(c, c, WIDTH, false, device),
+                    bn: batch_norm(c, device),
+                    pointwise: conv(c, c, 1, false, device),
+                    bn_pointwise: batch_norm(c, device),
+                })
+                .collect(),
+            shrink: conv(c, JOINTS * 3, 1, true, device),
+            dropout: DropoutConfig::new(DROPOUT).init(),
+            offset: residual_offset(variant),
+        }
+    }
+
+    /// Hidden channels.
+    pub fn channels(&self) -> usize {
+        self.expand.weight.dims()[0]
+    }
+
+    /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, 27, 12, 2]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<3> {
+        let [b, t, j, d] = x.dims();
+        let x = x.reshape([b, t, j * d]).swap_dims(1, 2); // [b, 24, 27]
+        let mut x = self.dropout.forward(relu(self.bn_expand.forward(self.expand.forward(x)))); // [b, C, 9]
+        for block in &self.blocks {
+            let [b, c, len] = x.dims();
+            let res = x.clone().reshape([b, c, len / WIDTH, WIDTH]).narrow(3, self.offset, 1).reshape([b, c, len / WIDTH]);
+            let y = self.dropout.forward(relu(block.bn.forward(block.conv.forward(x))));
+            let y = self.dropout.forward(relu(block.bn_pointwise.forward(block.pointwise.forward(y))));
+            x = res + y;
+        }
+        let y = self.shrink.forward(x); // [b, 36, 1]
+        y.reshape([b, JOINTS, 3])
+    }
+
+    /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, 27, 12, 2]` and
+    /// writing [`OUTPUT`] `[batch, 1, 12, 3]`; returns the graph builder and the output value.
+    pub fn export(&self) -> (GraphBuilder, String) {
+        let mut g = GraphBuilder::new();
+        let shape = g.constant_i64("shape", &[0, FRAMES as i64, (JOINTS * 2) as i64]);
+        let x = g.node("Reshape", &[INPUT, &shape], vec![]);
+        let x = g.node("Transpose", &[&x], vec![attr_ints("perm", &[0, 2, 1])]);
+        let x = export_conv(&mut g, &x, &self.expand);
+        let x = export_bn(&mut g, &x, &self.bn_expand);
+        let mut x = g.node("Relu", &[&x], vec![]);
+        for block in &self.blocks {
+            let starts = g.constant_i64("starts", &[self.offset as i64]);
+            let ends = g.constant_i64("ends", &[i64::MAX]);
+            let axes = g.constant_i64("axes", &[2]);
+            let steps = g.constant_i64("steps", &[WIDTH as i64]);
+            let res = g.node("Slice", &[&x, &starts, &ends, &axes, &steps], vec![]);
+            let y = export_conv(&mut g, &x, &block.conv);
+            let y = export_bn(&mut g, &y, &block.bn);
+            let y = g.node("Relu", &[&y], vec![]);
+            let y = export_conv(&mut g, &y, &block.pointwise);
+            let y = export_bn(&mut g, &y, &block.bn_pointwise);
+            let y = g.node("Relu", &[&y], vec![]);
+            x = g.node("Add", &[&res, &y], vec![]);
+        }
+        let y = export_conv(&mut g, &x, &self.shrink); // [b, 36, 1]
+        let y = g.node("Transpose", &[&y], vec![attr_ints("perm", &[0, 2, 1])]); // [b, 1, 36]
+        let shape = g.constant_i64("shape", &[0, 1, JOINTS as i64, 3]);
+        let y = g.node("Reshape", &[&y, &shape], vec![]);
+        (g, y)
+    }
+}
+
+/// Residual offset of a variant (see the module documentation).
+pub fn residual_offset(variant: Variant) -> usize {
+    match variant {
+        Variant::Centred => WIDTH / 2,
+        Variant::Causal => WIDTH - 1,
+    }
+}
+
+fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().iter::<f32>().collect()
+}
+
+/// Conv with stride = kernel, no padding; the bias only where the layer has one.
+fn export_conv(g: &mut GraphBuilder, x: &str, c: &Conv1d) -> String {
+    let w = c.weight.val();
+    let dims = w.dims(); // [out, in, kernel]
+    let w = g.constant("conv_w", &dims, &floats(w));
+    let b = c.bias.as_ref().map(|b| g.constant("conv_b", &[dims[0]], &floats(b.val())));
+    let mut inputs = vec![x, w.as_str()];
+    if let Some(b) = &b {
+        inputs.push(b);
+    }
+    g.node(
+        "Conv",
+        &inputs,
+        vec![
+            attr_ints("kernel_shape", &[c.kernel_size as i64]),
+            attr_ints("strides", &[c.stride as i64]),
+            attr_ints("pads", &[0, 0]),
+            attr_ints("dilations", &[c.dilation as i64]),
+            attr_i("group", c.groups as i64),
+        ],
+    )
+}
+
+/// BatchNormalization over axis 1, eval mode (running statistics).
+fn export_bn(g: &mut GraphBuilder, x: &str, bn: &BatchNorm) -> String {
+    let gamma = floats(bn.gamma.val());
+    let k = gamma.len();
+    let scale = g.constant("bn_scale", &[k], &gamma);
+    let bias = g.constant("bn_bias", &[k], &floats(bn.beta.val()));
+    let mean = g.constant("bn_mean", &[k], &floats(bn.running_mean.value()));
+    let var = g.constant("bn_var", &[k], &floats(bn.running_var.value()));
+    g.node("BatchNormalization", &[x, &scale, &bias, &mean, &var], vec![attr_f("epsilon", bn.epsilon as f32)])
+}

@@ -1,0 +1,174 @@
+//! Training the lifter: Adam on the MPJPE loss of root-relative poses (VideoPose3D's loss),
+//! exponential learning-rate decay, the best validation epoch's weights kept.
+
+use crate::clip::ClipSet;
+use crate::metrics::Mpjpe;
+use crate::net::Tcn;
+use crate::{JOINTS, ROOT, Variant};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use diverwatch_nn::train::SplitMix64;
+use serde::{Deserialize, Serialize};
+
+/// Clips per forward pass at evaluation; only bounds memory.
+const EVAL_BATCH: usize = 512;
+
+/// Training settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LiftTrainOptions {
+    pub seed: u64,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub learning_rate: f64,
+    /// Learning rate multiplied by this after every epoch (VideoPose3D: 0.95).
+    pub lr_decay: f64,
+    /// Hidden channels of the network.
+    pub channels: usize,
+}
+
+impl Default for LiftTrainOptions {
+    fn default() -> Self {
+        LiftTrainOptions { seed: 0, epochs: 10, batch_size: 256, learning_rate: 1e-3, lr_decay: 0.95, channels: 128 }
+    }
+}
+
+/// One epoch's figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LiftEpoch {
+    pub epoch: usize,
+    /// Mean training loss (MPJPE, metres) over the epoch's batches, dropout active.
+    pub train_loss: f64,
+    /// Validation MPJPE of the eval-mode network, metres (NaN without a validation set).
+    pub validation_mpjpe: f64,
+    pub seconds: f64,
+}
+
+/// Clips `idx` of `set` as `[batch, frames, 12, 2]` and targets `[batch, 12, 3]`.
+fn batch(set: &ClipSet, idx: &[usize], device: &Device) -> (Tensor<4>, Tensor<3>) {
+    let mut x = Vec::with_capacity(idx.len() * set.input_size());
+    let mut y = Vec::with_capacity(idx.len() * JOINTS * 3);
+    for &i in idx {
+        x.extend_from_slice(set.input(i));
+        y.extend_from_slice(set.target(i));
+    }
+    (
+        Tensor::from_data(TensorData::new(x, [idx.len(), set.frames, JOINTS, 2]), device),
+        Tensor::from_data(TensorData::new(y, [idx.len(), JOINTS, 3]), device),
+    )
+}
+
+/// `pose - pose[root]` for `[batch, 12, 3]`.
+fn rooted(pose: Tensor<3>) -> Tensor<3> {
+    let root = pose.clone().narrow(1, ROOT, 1);
+    pose - root
+}
+
+/// Mean per-joint Euclidean error (metres) between root-relative predictions and targets.
+fn mpjpe_loss(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
+    let d = rooted(pred) - target;
+    // The epsilon keeps the gradient of the root joint's zero distance finite.
+    d.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt().mean()
+}
+
+fn scalar(t: Tensor<1>) -> f64 {
+    t.into_data().iter::<f32>().next().map_or(f64::NAN, f64::from)
+}
+
+/// Root-relative poses of every clip of `set` by the eval-mode network (`valid()` copy).
+pub fn predict(model: &Tcn, set: &ClipSet) -> Vec<[[f32; 3]; JOINTS]> {
+    let device = Device::default();
+    let all: Vec<usize> = (0..set.len()).collect();
+    let mut out = Vec::with_capacity(set.len());
+    for chunk in all.chunks(EVAL_BATCH) {
+        let (x, _) = batch(set, chunk, &device);
+        let y = rooted(model.forward(x));
+        let v: Vec<f32> = y.into_data().iter::<f32>().collect();
+        out.extend(v.chunks_exact(JOINTS * 3).map(|p| std::array::from_fn(|j| [p[3 * j], p[3 * j + 1], p[3 * j + 2]])));
+    }
+    out
+}
+
+/// Errors of the eval-mode network on `set`.
+pub fn evaluate(model: &Tcn, set: &ClipSet) -> Mpjpe {
+    let pred = predict(model, set);
+    Mpjpe::of(&pred, (0..set.len()).map(|i| set.target(i)))
+}
+
+/// Trains a fresh network of `opts.channels` channels for `variant` on `train`; returns the
+/// eval-mode network of the best validation epoch (the last epoch's when `validation` is empty)
+/// and every epoch's figures. `on_epoch` hears each epoch as it ends.
+///
+/// burn's CPU backend has one random generator per process, seeded here: two trainings at once
+/// in one process are not reproducible.
+pub fn train(
+    variant: Variant,
+    train: &ClipSet,
+    validation: &ClipSet,
+    opts: &LiftTrainOptions,
+    on_epoch: &mut dyn FnMut(&LiftEpoch),
+) -> Result<(Tcn, Vec<LiftEpoch>), String> {
+    if train.frames != crate::net::FRAMES || (!validation.is_empty() && validation.frames != train.frames) {
+        return Err(format!("clips must have {} frames, got {} (train) and {} (validation)", crate::net::FRAMES, train.frames, validation.frames));
+    }
+    if train.len() < 2 {
+        return Err(format!("{} training clips; at least 2 are needed", train.len()));
+    }
+    if opts.channels == 0 || opts.batch_size < 2 {
+        return Err(format!("channels {} and batch size {} must be at least 1 and 2", opts.channels, opts.batch_size));
+    }
+    if let Some(i) = train.inputs.iter().chain(&train.targets).chain(&validation.inputs).chain(&validation.targets).position(|v| !v.is_finite()) {
+        return Err(format!("non-finite value at index {i} of the clips"));
+    }
+    let device = Device::default().autodiff();
+    device.seed(opts.seed);
+    let mut model = Tcn::new(variant, opts.channels, &device);
+    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
+    let mut order: Vec<usize> = (0..train.len()).collect();
+    let mut lr = opts.learning_rate;
+    let mut history = Vec::new();
+    let mut best: Option<(f64, Tcn)> = None;
+    for epoch in 0..opts.epochs {
+        let t0 = std::time::Instant::now();
+        rng.shuffle(&mut order);
+        let (mut loss_sum, mut seen) = (0.0, 0usize);
+        for idx in order.chunks(opts.batch_size) {
+            // A batch of one has no batch statistics.
+            if idx.len() < 2 {
+                continue;
+            }
+            let (x, y) = batch(train, idx, &device);
+            let loss = mpjpe_loss(model.forward(x), y);
+            loss_sum += scalar(loss.clone()) * idx.len() as f64;
+            seen += idx.len();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            model = optim.step(lr, model, grads);
+        }
+        lr *= opts.lr_decay;
+        let eval = model.valid();
+        let validation_mpjpe = if validation.is_empty() { f64::NAN } else { evaluate(&eval, validation).raw_m };
+        let report = LiftEpoch {
+            epoch: epoch + 1,
+            train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
+            validation_mpjpe,
+            seconds: t0.elapsed().as_secs_f64(),
+        };
+        on_epoch(&report);
+        history.push(report);
+        let better = match &best {
+            None => true,
+            Some((b, _)) => validation_mpjpe < *b || validation.is_empty(),
+        };
+        if better {
+            best = Some((validation_mpjpe, eval));
+        }
+    }
+    let model = best.map(|(_, m)| m).unwrap_or_else(|| model.valid());
+    Ok((model, history))
+}
+
+/// A network's parameter count.
+pub fn parameters(model: &Tcn) -> usize {
+    model.num_params()
+}

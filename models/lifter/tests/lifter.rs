@@ -1,0 +1,168 @@
+//! The lifter end to end inside the crate: clips from a simulated dive (synthetic), a short
+//! training that lowers the loss, burn / ONNX Runtime parity for both variants, and the
+//! contract check refusing graphs of the wrong shape with clear errors.
+
+use diverwatch_core::timebase::TimebaseConfig;
+use diverwatch_lifter::clip::{self, ClipSet, TrackData};
+use diverwatch_lifter::serve::check_contract;
+use diverwatch_lifter::train::{LiftTrainOptions, train};
+use diverwatch_lifter::{JOINTS, OnnxLifter, TrainedLifter, Variant, net};
+use diverwatch_nn::onnx::GraphBuilder;
+use diverwatch_nn::onnx::attr_ints;
+use diverwatch_nn::runtime;
+use diverwatch_sim::{Scenario, SimConfig, Simulator};
+use prost::Message;
+use std::path::Path;
+use std::sync::Once;
+
+fn ensure_runtime() {
+    static FETCH: Once = Once::new();
+    FETCH.call_once(|| {
+        if !runtime::library_path().is_file() {
+            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/fetch_onnxruntime.sh");
+            let status = std::process::Command::new("bash").arg(&script).status();
+            assert!(matches!(status, Ok(s) if s.success()), "{} failed: {status:?}", script.display());
+        }
+    });
+    assert!(runtime::library_path().is_file(), "no ONNX Runtime at {}", runtime::library_path().display());
+}
+
+/// Clips of every diver of a simulated dive (synthetic).
+fn sim_clips(seed: u64, duration_s: f64, variant: Variant, stride: usize) -> ClipSet {
+    let cfg = SimConfig { seed, divers: 1, duration_s, scenario: Scenario::Trials, ..SimConfig::default() };
+    let sim = Simulator::new(cfg).unwrap();
+    let camera = sim.camera().clone();
+    let mut track = TrackData::default();
+    for frame in sim {
+        let d = &frame.divers[0];
+        track.truth.push((frame.capture_ns, d.truth_camera));
+        if let Some(kp) = &d.observed_2d {
+            let kp: [_; JOINTS] = kp.as_slice().try_into().unwrap();
+            track.observations.push(clip::undistorted(&camera, frame.capture_ns, &kp));
+        }
+    }
+    clip::track_clips(&track, variant, net::FRAMES, stride, TimebaseConfig::default())
+}
+
+fn opts(epochs: usize, channels: usize) -> LiftTrainOptions {
+    LiftTrainOptions { seed: 4, epochs, batch_size: 64, channels, ..LiftTrainOptions::default() }
+}
+
+#[test]
+fn simulated_clips_follow_the_contract() {
+    for variant in [Variant::Centred, Variant::Causal] {
+        let set = sim_clips(21, 20.0, variant, 1);
+        assert!(set.len() > 50, "{variant:?}: {} clips", set.len());
+        let t = variant.target(net::FRAMES);
+        for i in 0..set.len() {
+            let x = set.input(i);
+            assert_eq!(x.len(), net::FRAMES * JOINTS * 2);
+            // The predicted frame's left hip is the origin and its pose has unit norm.
+            let frame = &x[t * JOINTS * 2..(t + 1) * JOINTS * 2];
+            assert_eq!(&frame[diverwatch_lifter::ROOT * 2..diverwatch_lifter::ROOT * 2 + 2], &[0.0, 0.0]);
+            let norm = frame.iter().map(|v| v * v).sum::<f32>().sqrt();
+            assert!((norm - 1.0).abs() < 1e-4, "{norm}");
+            // Targets are root-relative metres of a human body.
+            let y = set.target(i);
+            assert_eq!(&y[diverwatch_lifter::ROOT * 3..diverwatch_lifter::ROOT * 3 + 3], &[0.0; 3]);
+            assert!(y.iter().all(|v| v.abs() < 2.5), "{y:?}");
+        }
+    }
+}
+
+#[test]
+fn a_short_training_lowers_the_loss() {
+    let train_set = sim_clips(31, 40.0, Variant::Centred, 2);
+    let val = sim_clips(32, 20.0, Variant::Centred, 4);
+    let (_, history) = train(Variant::Centred, &train_set, &val, &opts(4, 32), &mut |_| {}).unwrap();
+    assert_eq!(history.len(), 4);
+    let (first, last) = (history[0], history[3]);
+    eprintln!("loss {:.4} -> {:.4} m, validation {:.4} -> {:.4} m", first.train_loss, last.train_loss, first.validation_mpjpe, last.validation_mpjpe);
+    assert!(last.train_loss < 0.8 * first.train_loss, "{history:?}");
+    assert!(last.validation_mpjpe < first.validation_mpjpe, "{history:?}");
+}
+
+#[test]
+fn burn_and_onnx_runtime_agree_for_both_variants() {
+    ensure_runtime();
+    for variant in [Variant::Centred, Variant::Causal] {
+        let set = sim_clips(41, 20.0, variant, 3);
+        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &opts(1, 48), &mut |_| {}).unwrap();
+        let lifter = TrainedLifter { variant, net };
+        let dir = tempfile::tempdir().unwrap();
+        lifter.export(dir.path()).unwrap();
+        let mut served = OnnxLifter::load(dir.path(), None).unwrap();
+        assert_eq!(served.variant(), variant);
+        assert_eq!(served.frames(), 27);
+        let ours = lifter.predict(&set);
+        let mut worst = 0.0f32;
+        for (i, mine) in ours.iter().enumerate().take(32) {
+            let theirs = served.lift(set.input(i)).unwrap();
+            for j in 0..JOINTS {
+                for d in 0..3 {
+                    worst = worst.max((mine[j][d] - theirs[j][d]).abs());
+                }
+            }
+        }
+        eprintln!("{variant:?}: parity max |diff| = {worst:e} m");
+        assert!(worst <= 1e-4, "{variant:?}: {worst}");
+        // The outputs are not constant.
+        assert!((ours[0][0][0] - ours[10][0][0]).abs() + (ours[0][4][1] - ours[10][4][1]).abs() > 1e-4);
+        // A variant that contradicts the file's metadata is refused.
+        let other = if variant == Variant::Centred { Variant::Causal } else { Variant::Centred };
+        let err = OnnxLifter::load(dir.path(), Some(other)).unwrap_err().to_string();
+        assert!(err.contains("but") && err.contains(other.name()), "{err}");
+        // A clip of the wrong size is an error, not a panic.
+        assert!(served.lift(&[0.0; 10]).unwrap_err().to_string().contains("27 x 12 x 2"));
+    }
+}
+
+/// A graph `Identity` from `input` dims to `output` dims (shapes as declared; never run).
+fn graph(input: &[Option<usize>], output: &[Option<usize>], variant: Option<&str>) -> diverwatch_nn::onnx::proto::ModelProto {
+    let mut g = GraphBuilder::new();
+    let y = g.node("Transpose", &["x"], vec![attr_ints("perm", &[0, 1, 2, 3])]);
+    let meta: Vec<(&str, String)> = variant.map(|v| ("variant", v.to_string())).into_iter().collect();
+    g.finish_io(("x", input), &y, ("y", output), &meta)
+}
+
+#[test]
+fn graphs_of_the_wrong_shape_are_refused_with_clear_errors() {
+    let ok_in = [Some(1), Some(27), Some(12), Some(2)];
+    let ok_out = [Some(1), Some(1), Some(12), Some(3)];
+    let c = check_contract(&graph(&ok_in, &ok_out, Some("causal")), None).unwrap();
+    assert_eq!((c.frames, c.variant), (27, Variant::Causal));
+    // A user's own export without metadata needs the variant.
+    let err = check_contract(&graph(&ok_in, &ok_out, None), None).unwrap_err();
+    assert!(err.contains("variant"), "{err}");
+    assert_eq!(check_contract(&graph(&ok_in, &ok_out, None), Some(Variant::Centred)).unwrap().variant, Variant::Centred);
+    // 17 COCO joints instead of the 12 canonical ones.
+    let err = check_contract(&graph(&[Some(1), Some(27), Some(17), Some(2)], &ok_out, Some("centred")), None).unwrap_err();
+    assert!(err.contains("[1, 27, 17, 2]") && err.contains("12 canonical joints"), "{err}");
+    // An even receptive field has no centre frame; a symbolic one cannot be buffered.
+    for bad in [[Some(1), Some(26), Some(12), Some(2)], [Some(1), None, Some(12), Some(2)]] {
+        let err = check_contract(&graph(&bad, &ok_out, Some("centred")), None).unwrap_err();
+        assert!(err.contains("odd, fixed number of frames"), "{err}");
+    }
+    // A sequence output (VideoPose3D's training graph) instead of one frame.
+    let err = check_contract(&graph(&ok_in, &[Some(1), Some(27), Some(12), Some(3)], Some("centred")), None).unwrap_err();
+    assert!(err.contains("output `y` has shape [1, 27, 12, 3]"), "{err}");
+    // Batch 2 is not batch 1.
+    let err = check_contract(&graph(&[Some(2), Some(27), Some(12), Some(2)], &ok_out, Some("centred")), None).unwrap_err();
+    assert!(err.contains("[2, 27, 12, 2]"), "{err}");
+    // Unknown variant names.
+    let err = check_contract(&graph(&ok_in, &ok_out, Some("sideways")), None).unwrap_err();
+    assert!(err.contains("sideways"), "{err}");
+
+    // Through the loader: files that are not ONNX, and a wrong shape, before ONNX Runtime runs.
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("junk.onnx");
+    std::fs::write(&junk, b"not a model").unwrap();
+    let err = OnnxLifter::load(&junk, None).unwrap_err().to_string();
+    assert!(err.contains("not an ONNX model") && err.contains("junk.onnx"), "{err}");
+    let wrong = dir.path().join("wrong.onnx");
+    std::fs::write(&wrong, graph(&[Some(1), Some(27), Some(17), Some(2)], &ok_out, None).encode_to_vec()).unwrap();
+    let err = OnnxLifter::load(&wrong, Some(Variant::Causal)).unwrap_err().to_string();
+    assert!(err.contains("wrong.onnx") && err.contains("17"), "{err}");
+    let missing = OnnxLifter::load(&dir.path().join("absent"), None).unwrap_err().to_string();
+    assert!(missing.contains("absent"), "{missing}");
+}

@@ -306,7 +306,8 @@ pub struct LedCommand {
     pub blink: bool,
 }
 
-/// Liveness and rates of one stage.
+/// Liveness, rates and per-hop latency of one stage, every second. Counts are totals since the
+/// stage started; rates and latencies describe the last period (since the previous heartbeat).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Heartbeat {
     pub header: Header,
@@ -315,8 +316,21 @@ pub struct Heartbeat {
     pub messages_in: u64,
     pub messages_out: u64,
     pub dropped: u64,
-    /// Median latency from frame capture to this stage's output over the last period, ms.
+    /// Median per-hop latency of the messages received in the last period, ms: receive time
+    /// minus the publisher's Zenoh (HLC) timestamp. 0 when `latency_samples` is 0.
     pub latency_ms_p50: f64,
+    /// 99th percentile of the same, ms. 0 when `latency_samples` is 0.
+    #[serde(default)]
+    pub latency_ms_p99: f64,
+    /// Timestamped messages the latencies describe.
+    #[serde(default)]
+    pub latency_samples: u64,
+    /// Messages received per second over the last period.
+    #[serde(default)]
+    pub rate_in_hz: f64,
+    /// Messages published per second over the last period (heartbeats not counted).
+    #[serde(default)]
+    pub rate_out_hz: f64,
 }
 
 /// Ground-truth label of one diver in one frame (simulated dives, or hand labels of real ones).

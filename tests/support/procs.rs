@@ -102,6 +102,6 @@ pub async fn wait_for_stages(sub: &diverwatch_node::Subscription, stages: &[&str
 }
 
 pub async fn client(ep: &str, stage: &str) -> Node {
-    Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], listen: vec![] }, "test", stage).await.unwrap()
+    Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], ..NodeConfig::default() }, "test", stage).await.unwrap()
 }
 

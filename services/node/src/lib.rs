@@ -1,24 +1,32 @@
-//! The shared node runtime of diverwatch: a Zenoh session from a small config, typed JSON
-//! publish/subscribe of the `diverwatch_proto` messages on their key expressions, a heartbeat
-//! every second with the stage's counts, and graceful shutdown on Ctrl-C / SIGTERM.
+//! The shared node runtime of diverwatch: a Zenoh session from a small config (or a Zenoh
+//! configuration file), typed JSON publish/subscribe of the `diverwatch_proto` messages on
+//! their key expressions, a heartbeat every second with the stage's counts, rates and per-hop
+//! latency, Prometheus metrics ([`metrics`]), and graceful shutdown on Ctrl-C / SIGTERM.
 //!
 //! Every Zenoh call of the project lives in [`zenoh_io`]: Zenoh's API moves between versions
 //! (STYLE.md), so a version bump touches one file. Services see only [`Node`],
 //! [`Subscription`] and [`Incoming`].
 
+pub mod metrics;
+pub mod period;
 mod zenoh_io;
 
 use diverwatch_proto::{Header, Heartbeat, KeyExpr, Topic};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::fmt;
+use std::path::PathBuf;
 use std::str::FromStr;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
-pub use zenoh_io::zenoh_config;
+pub use metrics::Metrics;
+pub use period::{LatencySummary, LatencyWindow};
+pub use zenoh_io::{zenoh_config, zenoh_file_mode};
+/// A queryable and the queries it receives (the recordings over Zenoh).
+pub use zenoh_io::{Query, Queryable};
 
 /// How a node joins the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -61,15 +69,18 @@ impl FromStr for Mode {
     }
 }
 
-/// What a node needs to join the network. Scouting (multicast and gossip) is always off: every
-/// link is an explicit endpoint, so nothing is opened that the configuration does not name.
+/// What a node needs to join the network. Scouting (multicast and gossip) is off unless a
+/// Zenoh configuration file turns it on: every link is an explicit endpoint, so nothing is
+/// opened that the configuration does not name.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct NodeConfig {
     pub mode: Mode,
-    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447`.
+    /// Endpoints to connect to, e.g. `tcp/127.0.0.1:7447` (empty with a file: the file's).
     pub connect: Vec<String>,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (empty with a file: the file's).
     pub listen: Vec<String>,
+    /// A Zenoh configuration file (JSON5) to start from, e.g. `deploy/zenoh/robot.json5`.
+    pub zenoh_file: Option<PathBuf>,
 }
 
 /// Errors of the node runtime; each names the stage that failed.
@@ -87,6 +98,8 @@ pub enum NodeError {
     Encode { stage: String, key: String, source: serde_json::Error },
     #[error("stage {stage}: cannot install the signal handler: {source}")]
     Signal { stage: String, source: std::io::Error },
+    #[error("stage {stage}: query on `{key}` failed: {what}")]
+    Query { stage: String, key: String, what: String },
 }
 
 /// Message counts of one stage, shared by its subscriptions, its publishes and its heartbeat.
@@ -100,6 +113,8 @@ pub struct Counters {
     /// recording of a replayed dive keeps one clock.
     pub newest_capture_ns: AtomicI64,
     seq: AtomicU64,
+    /// The current heartbeat period: its latencies and the counts at its start.
+    period: Mutex<(LatencyWindow, period::PeriodStart)>,
 }
 
 impl Counters {
@@ -108,6 +123,24 @@ impl Counters {
     }
     fn saw_capture(&self, capture_ns: i64) {
         self.newest_capture_ns.fetch_max(capture_ns, Ordering::Relaxed);
+    }
+    fn saw_latency(&self, seconds: f64) {
+        if let Ok(mut p) = self.period.lock() {
+            p.0.record(seconds * 1e3);
+        }
+    }
+    /// Ends the current period at `now` (time since the node opened): its latencies and rates.
+    fn roll_period(&self, now: Duration) -> (Option<LatencySummary>, period::Rates) {
+        let (i, o) = (self.messages_in.load(Ordering::Relaxed), self.messages_out.load(Ordering::Relaxed));
+        match self.period.lock() {
+            Ok(mut p) => {
+                let latency = p.0.take();
+                let (rates, next) = p.1.roll(i, o, now);
+                p.1 = next;
+                (latency, rates)
+            }
+            Err(_) => (None, period::Rates::default()),
+        }
     }
 }
 
@@ -131,6 +164,7 @@ pub struct Node {
     robot: String,
     stage: String,
     counters: Arc<Counters>,
+    metrics: Arc<Metrics>,
     started: Instant,
 }
 
@@ -144,7 +178,8 @@ impl Node {
     /// Opens the session of stage `stage` reporting for `robot`.
     pub async fn open(cfg: &NodeConfig, robot: &str, stage: &str) -> Result<Node, NodeError> {
         let session = zenoh_io::Session::open(cfg, stage).await?;
-        Ok(Node { session, robot: robot.to_string(), stage: stage.to_string(), counters: Arc::default(), started: Instant::now() })
+        let metrics = Arc::new(Metrics::new(robot, stage));
+        Ok(Node { session, robot: robot.to_string(), stage: stage.to_string(), counters: Arc::default(), metrics, started: Instant::now() })
     }
 
     pub fn robot(&self) -> &str {
@@ -155,6 +190,10 @@ impl Node {
     }
     pub fn counters(&self) -> &Arc<Counters> {
         &self.counters
+    }
+    /// The stage's Prometheus metrics ([`metrics::serve`] serves them over HTTP).
+    pub fn metrics(&self) -> &Arc<Metrics> {
+        &self.metrics
     }
 
     /// A header for a message derived from a frame captured at `capture_ns`.
@@ -174,7 +213,18 @@ impl Node {
     pub async fn publish_raw(&self, key: &str, bytes: Vec<u8>) -> Result<(), NodeError> {
         self.session.put(key, bytes).await.map_err(|what| NodeError::Publish { stage: self.stage.clone(), key: key.to_string(), what })?;
         self.counters.messages_out.fetch_add(1, Ordering::Relaxed);
+        self.metrics.published(metrics::kind_of(key));
         Ok(())
+    }
+
+    /// Declares a queryable (answers `get`s) on a key expression (wildcards allowed).
+    pub async fn queryable(&self, key_expr: &str) -> Result<Queryable, NodeError> {
+        self.session.queryable(key_expr).await.map_err(|what| NodeError::Query { stage: self.stage.clone(), key: key_expr.to_string(), what })
+    }
+
+    /// Queries `selector` (`key?params`), collecting the replies that arrive within `timeout`.
+    pub async fn get(&self, selector: &str, timeout: Duration) -> Result<Vec<Result<RawSample, String>>, NodeError> {
+        self.session.get(selector, timeout).await.map_err(|what| NodeError::Query { stage: self.stage.clone(), key: selector.to_string(), what })
     }
 
     /// Subscribes to a key expression (wildcards allowed, e.g. [`KeyExpr::any_diver`]).
@@ -184,22 +234,28 @@ impl Node {
             key: key_expr.to_string(),
             what,
         })?;
-        Ok(Subscription { inner, counters: self.counters.clone() })
+        Ok(Subscription { inner, counters: self.counters.clone(), metrics: self.metrics.clone(), last_kind: Mutex::new("foreign") })
     }
 
-    /// The heartbeat this stage would send now.
+    /// The heartbeat that ends the current period: totals, and the period's rates and per-hop
+    /// latencies (a new period starts). Latency is measured from Zenoh's timestamps, not from
+    /// capture times: those of a replayed dive are not wall-clock times.
     pub fn heartbeat(&self) -> Heartbeat {
         let c = &self.counters;
+        let uptime = self.started.elapsed();
+        let (latency, rates) = c.roll_period(uptime);
         Heartbeat {
             header: self.header(&self.robot, c.newest_capture_ns.load(Ordering::Relaxed)),
             stage: self.stage.clone(),
-            uptime_s: self.started.elapsed().as_secs_f64(),
+            uptime_s: uptime.as_secs_f64(),
             messages_in: c.messages_in.load(Ordering::Relaxed),
             messages_out: c.messages_out.load(Ordering::Relaxed),
             dropped: c.dropped.load(Ordering::Relaxed),
-            // Capture times of replayed dives are not wall-clock times, so a latency from them
-            // would be meaningless; measured latency is later work.
-            latency_ms_p50: 0.0,
+            latency_ms_p50: latency.map_or(0.0, |l| l.p50_ms),
+            latency_ms_p99: latency.map_or(0.0, |l| l.p99_ms),
+            latency_samples: latency.map_or(0, |l| l.count),
+            rate_in_hz: rates.in_hz,
+            rate_out_hz: rates.out_hz,
         }
     }
 
@@ -222,17 +278,29 @@ impl Node {
     }
 }
 
-/// A subscription that decodes, counts and drops.
+/// A subscription that decodes, counts, measures each hop's latency and drops.
 pub struct Subscription {
     inner: zenoh_io::Subscriber,
     counters: Arc<Counters>,
+    metrics: Arc<Metrics>,
+    /// Kind of the last key received, for [`Subscription::drop_one`]'s metric label.
+    last_kind: Mutex<&'static str>,
 }
 
 impl Subscription {
     /// The next sample, raw. `None` once the session is closed.
     pub async fn recv_raw(&self) -> Option<RawSample> {
-        let s = self.inner.recv().await?;
+        let (s, latency) = self.inner.recv().await?;
+        let kind = metrics::kind_of(&s.key);
+        if let Ok(mut k) = self.last_kind.lock() {
+            *k = kind;
+        }
         self.counters.messages_in.fetch_add(1, Ordering::Relaxed);
+        self.metrics.received(kind);
+        if let Some(seconds) = latency {
+            self.counters.saw_latency(seconds);
+            self.metrics.hop_latency(kind, seconds);
+        }
         if let Ok(h) = serde_json::from_slice::<HeaderOnly>(&s.payload) {
             self.counters.saw_capture(h.header.capture_ns);
         }
@@ -247,9 +315,7 @@ impl Subscription {
             let key = KeyExpr::parse(&s.key);
             match (key, serde_json::from_slice::<T>(&s.payload)) {
                 (Some(key), Ok(msg)) => return Some(Incoming { key, msg }),
-                _ => {
-                    self.counters.dropped.fetch_add(1, Ordering::Relaxed);
-                }
+                _ => self.drop_one(),
             }
         }
     }
@@ -258,6 +324,8 @@ impl Subscription {
     /// number of joints).
     pub fn drop_one(&self) {
         self.counters.dropped.fetch_add(1, Ordering::Relaxed);
+        let kind = self.last_kind.lock().map_or("foreign", |k| *k);
+        self.metrics.dropped(kind);
     }
 }
 
@@ -274,15 +342,19 @@ pub async fn shutdown_signal(stage: &str) -> Result<(), NodeError> {
 /// Sends `node`'s heartbeat every second until the returned handle is aborted. A failed send
 /// is skipped: the next second tries again, and a stage must not die of a missed heartbeat.
 pub fn spawn_heartbeat(node: Arc<Node>) -> tokio::task::JoinHandle<()> {
-    tokio::spawn(async move {
-        let mut every = tokio::time::interval(Duration::from_secs(1));
-        loop {
-            every.tick().await;
-            if let Err(e) = node.send_heartbeat().await {
-                eprintln!("{e}");
-            }
+    tokio::spawn(heartbeat_loop(node))
+}
+
+/// The loop of [`spawn_heartbeat`], for a caller that spawns it with more in the same task.
+pub async fn heartbeat_loop(node: Arc<Node>) {
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    // The first tick is immediate: it ends a period that began when the node opened.
+    loop {
+        every.tick().await;
+        if let Err(e) = node.send_heartbeat().await {
+            eprintln!("{e}");
         }
-    })
+    }
 }
 
 #[cfg(test)]
@@ -299,19 +371,52 @@ mod tests {
 
     #[test]
     fn config_turns_scouting_off_and_names_endpoints() {
-        let cfg = NodeConfig { mode: Mode::Client, connect: vec!["tcp/127.0.0.1:7447".into()], listen: vec![] };
+        let cfg = NodeConfig { mode: Mode::Client, connect: vec!["tcp/127.0.0.1:7447".into()], ..NodeConfig::default() };
         let z = zenoh_config(&cfg).unwrap();
         let text = z.get_json("connect/endpoints").unwrap();
         assert!(text.contains("tcp/127.0.0.1:7447"), "{text}");
         assert!(zenoh_config(&NodeConfig { connect: vec!["not an endpoint".into()], ..cfg }).is_err());
     }
 
+    #[test]
+    fn our_defaults_fill_what_a_zenoh_file_leaves_unset_and_flags_override_it() {
+        let dir = std::env::temp_dir().join(format!("diverwatch-node-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bare = dir.join("bare.json5");
+        std::fs::write(&bare, r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7000"] } }"#).unwrap();
+        let cfg = NodeConfig { mode: Mode::Client, zenoh_file: Some(bare.clone()), ..NodeConfig::default() };
+        let z = zenoh_config(&cfg).unwrap();
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(z.get_json("scouting/gossip/enabled").unwrap(), "false");
+        assert_eq!(z.get_json("timestamping/enabled").unwrap(), "true");
+        assert!(z.get_json("connect/endpoints").unwrap().contains("7000"), "the file's endpoints stay");
+        assert_eq!(zenoh_file_mode(&bare).unwrap(), Some(Mode::Client));
+        // Endpoints named by the node replace the file's.
+        let z = zenoh_config(&NodeConfig { connect: vec!["tcp/127.0.0.1:7001".into()], ..cfg }).unwrap();
+        let eps = z.get_json("connect/endpoints").unwrap();
+        assert!(eps.contains("7001") && !eps.contains("7000"), "{eps}");
+
+        let chatty = dir.join("chatty.json5");
+        std::fs::write(&chatty, r#"{ scouting: { multicast: { enabled: true } } }"#).unwrap();
+        let z = zenoh_config(&NodeConfig { zenoh_file: Some(chatty.clone()), ..NodeConfig::default() }).unwrap();
+        assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "true", "a file that sets scouting keeps it");
+        assert_eq!(zenoh_file_mode(&chatty).unwrap(), None);
+
+        let broken = dir.join("broken.json5");
+        std::fs::write(&broken, "{ mode: ").unwrap();
+        let e = zenoh_config(&NodeConfig { zenoh_file: Some(broken.clone()), ..NodeConfig::default() }).unwrap_err().to_string();
+        assert!(e.contains("broken.json5"), "{e}");
+        let e = zenoh_config(&NodeConfig { zenoh_file: Some(dir.join("missing.json5")), ..NodeConfig::default() }).unwrap_err().to_string();
+        assert!(e.contains("missing.json5"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn two_peers_exchange_typed_messages_and_drop_garbage() {
         let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
         let ep = format!("tcp/127.0.0.1:{port}");
-        let a = Node::open(&NodeConfig { mode: Mode::Peer, connect: vec![], listen: vec![ep.clone()] }, "r", "a").await.unwrap();
-        let b = Node::open(&NodeConfig { mode: Mode::Peer, connect: vec![ep], listen: vec![] }, "r", "b").await.unwrap();
+        let a = Node::open(&NodeConfig { mode: Mode::Peer, listen: vec![ep.clone()], ..NodeConfig::default() }, "r", "a").await.unwrap();
+        let b = Node::open(&NodeConfig { mode: Mode::Peer, connect: vec![ep], ..NodeConfig::default() }, "r", "b").await.unwrap();
         let sub = a.subscribe(&KeyExpr::all()).await.unwrap();
         let key = b.health_key();
         // Declarations travel asynchronously: repeat until the first arrives.
@@ -340,6 +445,15 @@ mod tests {
         .await
         .unwrap();
         assert!(a.counters().dropped.load(Ordering::Relaxed) >= 1);
+        // Every sample was timestamped by its publisher: the period's hop latencies and rates
+        // are in a's heartbeat, and a loopback hop takes well under a second.
+        let hb = a.heartbeat();
+        assert!(hb.latency_samples >= 2, "{hb:?}");
+        assert!(hb.latency_ms_p50 > 0.0 && hb.latency_ms_p50 <= hb.latency_ms_p99 && hb.latency_ms_p99 < 1000.0, "{hb:?}");
+        assert!(hb.rate_in_hz > 0.0, "{hb:?}");
+        assert_eq!(a.heartbeat().latency_samples, 0, "a new period starts empty");
+        let text = a.metrics().encode().unwrap();
+        assert!(text.contains(r#"diverwatch_messages_dropped_total{robot="r",stage="a",kind="health"}"#), "{text}");
         b.close().await;
         a.close().await;
     }

@@ -2,7 +2,8 @@
 //! this file the only one that names it. Zenoh errors become strings here, so the rest of the
 //! crate has typed errors that do not depend on Zenoh's types.
 
-use crate::{NodeConfig, NodeError, RawSample};
+use crate::{Mode, NodeConfig, NodeError, RawSample};
+use std::time::SystemTime;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
@@ -11,18 +12,46 @@ use zenoh::sample::Sample;
 /// because a replay at 20x speed sends bursts and a full FIFO blocks the whole session.
 const SUBSCRIBER_QUEUE: usize = 16_384;
 
-/// The Zenoh configuration of a node: its mode and endpoints, with multicast scouting and
-/// gossip off (DESIGN.md set-up facts), so links are exactly the named endpoints.
+/// The Zenoh configuration of a node: the file `cfg.zenoh_file` if there is one (loaded with
+/// Zenoh's own `Config::from_file`), else Zenoh's defaults; then the node's mode, and its
+/// endpoints where it names any (a file's endpoints stay when the node names none). Our
+/// defaults apply to what the file leaves unset: multicast scouting and gossip off (DESIGN.md
+/// set-up facts, so links are exactly the named endpoints) and timestamping on, so every
+/// sample carries its publisher's HLC time and a subscriber can measure the hop's latency.
 pub fn zenoh_config(cfg: &NodeConfig) -> Result<zenoh::Config, NodeError> {
     let err = |what: &str, e: zenoh::Error| NodeError::Config(format!("{what}: {e}"));
     let json = |v: &[String]| serde_json::to_string(v).map_err(|e| NodeError::Config(e.to_string()));
-    let mut z = zenoh::Config::default();
+    let mut z = match &cfg.zenoh_file {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| err(&format!("--zenoh-config {}", path.display()), e))?,
+        None => zenoh::Config::default(),
+    };
+    let from_file = cfg.zenoh_file.is_some();
     z.insert_json5("mode", &format!("\"{}\"", cfg.mode.as_str())).map_err(|e| err("mode", e))?;
-    z.insert_json5("scouting/multicast/enabled", "false").map_err(|e| err("scouting/multicast/enabled", e))?;
-    z.insert_json5("scouting/gossip/enabled", "false").map_err(|e| err("scouting/gossip/enabled", e))?;
-    z.insert_json5("connect/endpoints", &json(&cfg.connect)?).map_err(|e| err("connect endpoints", e))?;
-    z.insert_json5("listen/endpoints", &json(&cfg.listen)?).map_err(|e| err("listen endpoints", e))?;
+    for (key, value) in [("scouting/multicast/enabled", "false"), ("scouting/gossip/enabled", "false"), ("timestamping/enabled", "true")] {
+        let unset = z.get_json(key).map_or(true, |v| v == "null");
+        if unset {
+            z.insert_json5(key, value).map_err(|e| err(key, e))?;
+        }
+    }
+    if !from_file || !cfg.connect.is_empty() {
+        z.insert_json5("connect/endpoints", &json(&cfg.connect)?).map_err(|e| err("connect endpoints", e))?;
+    }
+    if !from_file || !cfg.listen.is_empty() {
+        z.insert_json5("listen/endpoints", &json(&cfg.listen)?).map_err(|e| err("listen endpoints", e))?;
+    }
     Ok(z)
+}
+
+/// The mode a Zenoh configuration file sets, if it sets one.
+pub fn zenoh_file_mode(path: &std::path::Path) -> Result<Option<Mode>, NodeError> {
+    let z = zenoh::Config::from_file(path).map_err(|e| NodeError::Config(format!("--zenoh-config {}: {e}", path.display())))?;
+    match z.get_json("mode") {
+        Ok(v) if v != "null" => {
+            let s: String = serde_json::from_str(&v).map_err(|e| NodeError::Config(format!("--zenoh-config {}: mode {v}: {e}", path.display())))?;
+            Ok(Some(s.parse()?))
+        }
+        _ => Ok(None),
+    }
 }
 
 /// An open Zenoh session.
@@ -58,9 +87,72 @@ impl Session {
 pub struct Subscriber(zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>);
 
 impl Subscriber {
-    /// The next sample; `None` once the session is closed.
-    pub async fn recv(&self) -> Option<RawSample> {
+    /// The next sample and its per-hop latency in seconds: now minus the publisher's HLC
+    /// timestamp (every process here reads one clock; `None` for an untimestamped sample or a
+    /// timestamp ahead of this clock). `None` once the session is closed.
+    pub async fn recv(&self) -> Option<(RawSample, Option<f64>)> {
         let s = self.0.recv_async().await.ok()?;
-        Some(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() })
+        let latency = s.timestamp().and_then(|t| SystemTime::now().duration_since(t.get_time().to_system_time()).ok()).map(|d| d.as_secs_f64());
+        Some((RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() }, latency))
+    }
+}
+
+/// Queries a queryable buffers before the stage takes them.
+const QUERY_QUEUE: usize = 64;
+
+impl Session {
+    /// Declares a queryable on `key_expr` (wildcards allowed).
+    pub async fn queryable(&self, key_expr: &str) -> Result<Queryable, String> {
+        let q = self.0.declare_queryable(key_expr.to_string()).with(FifoChannel::new(QUERY_QUEUE)).await.map_err(|e| e.to_string())?;
+        Ok(Queryable(q))
+    }
+
+    /// Sends a query (`key?params`) and collects every reply until all answered or `timeout`:
+    /// each a sample, or the error a queryable replied with.
+    pub async fn get(&self, selector: &str, timeout: std::time::Duration) -> Result<Vec<Result<RawSample, String>>, String> {
+        let replies = self.0.get(selector.to_string()).timeout(timeout).await.map_err(|e| e.to_string())?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            out.push(match reply.result() {
+                Ok(s) => Ok(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() }),
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            });
+        }
+        Ok(out)
+    }
+}
+
+/// A queryable's receiving end.
+pub struct Queryable(zenoh::query::Queryable<FifoChannelHandler<zenoh::query::Query>>);
+
+impl Queryable {
+    /// The next query; `None` once the session is closed.
+    pub async fn recv(&self) -> Option<Query> {
+        self.0.recv_async().await.ok().map(Query)
+    }
+}
+
+/// One query received.
+pub struct Query(zenoh::query::Query);
+
+impl Query {
+    /// The key expression asked for.
+    pub fn key(&self) -> &str {
+        self.0.key_expr().as_str()
+    }
+
+    /// The selector's parameters, as sent (`a=1;b=2`).
+    pub fn parameters(&self) -> &str {
+        self.0.parameters().as_str()
+    }
+
+    /// Answers with `bytes` on the asked key.
+    pub async fn reply(&self, bytes: Vec<u8>) -> Result<(), String> {
+        self.0.reply(self.0.key_expr().clone(), bytes).await.map_err(|e| e.to_string())
+    }
+
+    /// Answers with an error message.
+    pub async fn reply_err(&self, message: String) -> Result<(), String> {
+        self.0.reply_err(message.into_bytes()).await.map_err(|e| e.to_string())
     }
 }

@@ -5,14 +5,17 @@
 //! - Pure functions: [`list`], [`info`], [`resolve`] (which refuses path traversal) and
 //!   [`slice`].
 //! - [`router`]: the HTTP API, `GET /api/recordings`, `GET /api/recordings/{name}` and
-//!   `GET /api/recordings/{name}/slice?start_s=&end_s=&channels=a,b`.
+//!   `GET /api/recordings/{name}/slice?start_s=&end_s=&channels=a,b`; [`routes`] is the same
+//!   relative to its mount point, for nesting at `/api/recordings`.
 //! - [`zenoh_request`] / [`answer`]: the same list and slices over a Zenoh queryable on
 //!   `diverwatch/<robot>/recordings/**` (the shell that declares it is `diverwatch logs serve`
 //!   and the recorder).
 //!
-//! **No authentication here.** [`router`] serves whatever it is given to whoever asks: it is
-//! meant to be nested by the topside server (`diverwatch topside`) behind its token middleware
-//! (every recording download requires a token). Never serve it on its own on a network.
+//! **No authentication here.** [`router`] and [`routes`] serve whatever they are given to
+//! whoever asks: they are meant to be nested by the topside server (`diverwatch topside`) behind
+//! its token middleware (every recording download requires a token, sent as
+//! `Authorization: Bearer <token>`, which `diverwatch logs` does). Never serve them on their own
+//! on a network.
 //!
 //! Times are seconds on the recording's log-time clock (the capture time of each message: Unix
 //! time for live recordings, seconds since the start of the dive for simulated ones), the same
@@ -301,13 +304,23 @@ pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
     }
 }
 
-/// The HTTP API over the recordings in `dir`. No authentication (see the crate docs): nest it
-/// behind the topside's token middleware.
+/// Where [`router`] puts the API, and where [`routes`] is meant to be nested.
+pub const API_PREFIX: &str = "/api/recordings";
+
+/// The HTTP API over the recordings in `dir`, at [`API_PREFIX`]: `GET /api/recordings`,
+/// `GET /api/recordings/{name}`, `GET /api/recordings/{name}/slice`. No authentication (see
+/// the crate docs).
 pub fn router(dir: PathBuf) -> axum::Router {
+    axum::Router::new().nest(API_PREFIX, routes(dir))
+}
+
+/// The same API relative to where it is nested (`/`, `/{name}`, `/{name}/slice`): the topside
+/// nests it with `Router::nest("/api/recordings", routes(dir))` behind its token middleware.
+pub fn routes(dir: PathBuf) -> axum::Router {
     axum::Router::new()
-        .route("/api/recordings", get(list_handler))
-        .route("/api/recordings/{name}", get(download_handler))
-        .route("/api/recordings/{name}/slice", get(slice_handler))
+        .route("/", get(list_handler))
+        .route("/{name}", get(download_handler))
+        .route("/{name}/slice", get(slice_handler))
         .with_state(Arc::new(dir))
 }
 

@@ -1,0 +1,169 @@
+//! The dashboard in a real browser: Debian's headless Chromium, driven through chromedriver
+//! (WebDriver, fantoccini), against `diverwatch demo --http` (the whole chain over Zenoh, a
+//! simulated dive, synthetic). The tile of diver 0 turns red after the simulated stop, the
+//! alarm takes over the screen with its sound running, a supervisor's token and a click on
+//! acknowledge clear it, and the acknowledgement is recorded (API and SQLite). Screenshots go
+//! to `<CARGO_TARGET_TMPDIR>/dashboard/`; with `DIVERWATCH_UPDATE_DOCS=1` the last one is also
+//! copied to docs/dashboard.png.
+
+mod support;
+use support::procs::*;
+use support::*;
+
+use fantoccini::{ClientBuilder, Locator};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ALICE: &str = "alice-supervisor-secret-0001";
+
+/// chromedriver, killed on drop.
+struct Driver(Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn out_dir() -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard");
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+async fn js(c: &fantoccini::Client, script: &str) -> Value {
+    c.execute(script, vec![]).await.unwrap()
+}
+
+/// Polls `script` until it returns `want`; panics after `within` with what it returned last.
+async fn wait_for(c: &fantoccini::Client, script: &str, want: Value, within: Duration, what: &str) {
+    let t0 = Instant::now();
+    loop {
+        let got = js(c, script).await;
+        if got == want {
+            return;
+        }
+        assert!(t0.elapsed() < within, "{what}: still {got} after {within:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+async fn screenshot(c: &fantoccini::Client, name: &str) -> PathBuf {
+    let png = c.screenshot().await.unwrap();
+    assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
+    let p = out_dir().join(name);
+    std::fs::write(&p, png).unwrap();
+    p
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_it() {
+    assert!(Path::new("/usr/bin/chromium").exists() && Path::new("/usr/bin/chromedriver").exists(), "run scripts/setup.sh: it installs chromium and chromium-driver");
+    let dir = tempfile::tempdir().unwrap();
+    let tokens = dir.path().join("tokens.toml");
+    std::fs::write(&tokens, format!("allow_anonymous_view = true\n[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n")).unwrap();
+    let demo_out = dir.path().join("demo");
+    let http = format!("127.0.0.1:{}", free_port());
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let mut children = Children::new(dir.path());
+    children.spawn(
+        "demo",
+        &["demo", "--duration", "60", "--speed", "5", "--model", path_str(&model), "--out-dir", path_str(&demo_out), "--http", &http, "--tokens-file", path_str(&tokens), "--exit-after-s", "120"],
+    );
+    let base = format!("http://{http}");
+    let t0 = Instant::now();
+    while reqwest::get(format!("{base}/healthz")).await.map(|r| r.status().is_success()).unwrap_or(false) == false {
+        assert!(t0.elapsed() < Duration::from_secs(90), "the demo's dashboard did not come up on {base}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
+    let port = free_port();
+    let log = std::fs::File::create(dir.path().join("chromedriver.log")).unwrap();
+    let _driver = Driver(Command::new("/usr/bin/chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(log).spawn().unwrap());
+    let profile = dir.path().join("chromium-profile");
+    let caps = json!({
+        "browserName": "chrome",
+        "goog:chromeOptions": {
+            "binary": "/usr/bin/chromium",
+            "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-background-networking",
+                     "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic", "--window-size=1400,1300",
+                     "--autoplay-policy=no-user-gesture-required", format!("--user-data-dir={}", profile.display())]
+        }
+    });
+    let caps = match caps {
+        Value::Object(m) => m,
+        _ => unreachable!(),
+    };
+    let t0 = Instant::now();
+    let c = loop {
+        match ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new()).capabilities(caps.clone()).connect(&format!("http://127.0.0.1:{port}")).await {
+            Ok(c) => break c,
+            Err(e) => {
+                assert!(t0.elapsed() < Duration::from_secs(30), "cannot start Chromium through chromedriver: {e}");
+                tokio::time::sleep(Duration::from_millis(300)).await;
+            }
+        }
+    };
+    c.goto(&base).await.unwrap();
+    let tile = "return document.querySelector('#tile-sim-auv-0')?.dataset.state ?? null";
+
+    // Live data arrives and diver 0 swims first.
+    wait_for(&c, tile, json!("SWIMMING"), Duration::from_secs(90), "diver 0's tile").await;
+    assert_eq!(js(&c, "return document.body.dataset.link").await, json!("live"));
+    screenshot(&c, "1-swimming.png").await;
+
+    // The simulated stop: the tile turns red and the alarm takes over, sounding.
+    wait_for(&c, tile, json!("NOT_SWIMMING"), Duration::from_secs(90), "diver 0's tile after the stop").await;
+    let red = js(&c, "return getComputedStyle(document.querySelector('#tile-sim-auv-0')).backgroundColor").await;
+    assert_eq!(red, json!("rgb(215, 38, 61)"), "the NOT SWIMMING tile is red");
+    wait_for(&c, "return document.querySelector('#alarm').hidden", json!(false), Duration::from_secs(30), "the alarm banner").await;
+    wait_for(&c, "return !!document.querySelector('#ack-sim-auv-0')", json!(true), Duration::from_secs(10), "diver 0 in the alarm").await;
+    assert_eq!(js(&c, "return document.body.dataset.audio").await, json!("alarm"), "the WebAudio alarm is sounding");
+    screenshot(&c, "2-alarm.png").await;
+
+    // Without a token the acknowledgement is refused and the alarm stays.
+    c.find(Locator::Css("#ack-sim-auv-0")).await.unwrap().click().await.unwrap();
+    wait_for(&c, "return document.querySelector('#ack-error').hidden", json!(false), Duration::from_secs(5), "the missing-token message").await;
+    assert_eq!(js(&c, "return document.querySelector('#alarm').hidden").await, json!(false));
+
+    // The supervisor types the token and acknowledges every diver in the banner (the dive can
+    // raise more than one alert) until the robot's monitor has confirmed them all.
+    c.find(Locator::Css("#ack-token")).await.unwrap().send_keys(ALICE).await.unwrap();
+    let t0 = Instant::now();
+    loop {
+        if js(&c, "return document.querySelector('#alarm').hidden").await == json!(true) {
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            if js(&c, "return document.querySelector('#alarm').hidden").await == json!(true) {
+                break;
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(60), "the alarm did not clear after acknowledging");
+        js(&c, "document.querySelectorAll('.ack-button:not([disabled])').forEach((b) => b.click()); return null").await;
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    assert_eq!(js(&c, "return document.querySelector('#who').textContent").await, json!("alice (supervisor)"));
+    assert_ne!(js(&c, "return document.body.dataset.audio").await, json!("alarm"), "the alarm sound stopped");
+    // The tile is still red: acknowledging silences the alarm, it does not change what the robot sees.
+    assert_eq!(js(&c, tile).await, json!("NOT_SWIMMING"));
+    wait_for(&c, "return document.querySelectorAll('#acks-table tbody tr').length > 0", json!(true), Duration::from_secs(10), "the acks table").await;
+    let shot = screenshot(&c, "3-acknowledged.png").await;
+    if std::env::var_os("DIVERWATCH_UPDATE_DOCS").is_some() {
+        std::fs::copy(&shot, Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/dashboard.png")).unwrap();
+    }
+    c.close().await.unwrap();
+
+    // Recorded: by the API (who, when) and in the demo's SQLite alert store, with the robot's
+    // confirmation.
+    let acks: Value = reqwest::get(format!("{base}/api/acks")).await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
+    let mine: Vec<&Value> = acks["acks"].as_array().unwrap().iter().filter(|a| a["track_id"] == 0 && a["robot"] == "sim-auv").collect();
+    assert!(!mine.is_empty(), "{acks}");
+    assert!(mine.iter().all(|a| a["by"] == "alice" && a["at_ms"].as_i64().unwrap() > 0), "{acks}");
+    let store = diverwatch_alerts::AlertStore::open(demo_out.join("topside.db")).unwrap();
+    let recorded = store.ack_requests(Some("sim-auv"), 100).unwrap();
+    let d0: Vec<_> = recorded.iter().filter(|a| a.track_id == 0).collect();
+    assert!(!d0.is_empty() && d0.iter().all(|a| a.by == "alice"), "{recorded:?}");
+    assert!(d0.iter().any(|a| a.confirmed_ns.is_some()), "the monitor's acknowledged alert confirmed it: {recorded:?}");
+}

@@ -15,7 +15,7 @@ use diverwatch_proto::{Header, Heartbeat, KeyExpr, Topic};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::fmt;
-use std::path::PathBuf;
+use std::path::Path;
 use std::str::FromStr;
 use std::sync::{Arc, Mutex};
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
@@ -24,7 +24,7 @@ use thiserror::Error;
 
 pub use metrics::Metrics;
 pub use period::{LatencySummary, LatencyWindow};
-pub use zenoh_io::{zenoh_config, zenoh_file_mode};
+pub use zenoh_io::{zenoh_config, zenoh_config_from, zenoh_file_mode};
 /// A queryable and the queries it receives (the recordings over Zenoh).
 pub use zenoh_io::{Query, Queryable};
 
@@ -79,8 +79,6 @@ pub struct NodeConfig {
     pub connect: Vec<String>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (empty with a file: the file's).
     pub listen: Vec<String>,
-    /// A Zenoh configuration file (JSON5) to start from, e.g. `deploy/zenoh/robot.json5`.
-    pub zenoh_file: Option<PathBuf>,
 }
 
 /// Errors of the node runtime; each names the stage that failed.
@@ -177,7 +175,13 @@ struct HeaderOnly {
 impl Node {
     /// Opens the session of stage `stage` reporting for `robot`.
     pub async fn open(cfg: &NodeConfig, robot: &str, stage: &str) -> Result<Node, NodeError> {
-        let session = zenoh_io::Session::open(cfg, stage).await?;
+        Node::open_from(cfg, None, robot, stage).await
+    }
+
+    /// Opens the session of stage `stage` from a Zenoh configuration file (JSON5) with `cfg`
+    /// applied over it (see [`zenoh_config_from`]).
+    pub async fn open_from(cfg: &NodeConfig, zenoh_file: Option<&Path>, robot: &str, stage: &str) -> Result<Node, NodeError> {
+        let session = zenoh_io::Session::open(cfg, zenoh_file, stage).await?;
         let metrics = Arc::new(Metrics::new(robot, stage));
         Ok(Node { session, robot: robot.to_string(), stage: stage.to_string(), counters: Arc::default(), metrics, started: Instant::now() })
     }
@@ -384,29 +388,29 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let bare = dir.join("bare.json5");
         std::fs::write(&bare, r#"{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7000"] } }"#).unwrap();
-        let cfg = NodeConfig { mode: Mode::Client, zenoh_file: Some(bare.clone()), ..NodeConfig::default() };
-        let z = zenoh_config(&cfg).unwrap();
+        let cfg = NodeConfig { mode: Mode::Client, ..NodeConfig::default() };
+        let z = zenoh_config_from(&cfg, Some(&bare)).unwrap();
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "false");
         assert_eq!(z.get_json("scouting/gossip/enabled").unwrap(), "false");
         assert_eq!(z.get_json("timestamping/enabled").unwrap(), "true");
         assert!(z.get_json("connect/endpoints").unwrap().contains("7000"), "the file's endpoints stay");
         assert_eq!(zenoh_file_mode(&bare).unwrap(), Some(Mode::Client));
         // Endpoints named by the node replace the file's.
-        let z = zenoh_config(&NodeConfig { connect: vec!["tcp/127.0.0.1:7001".into()], ..cfg }).unwrap();
+        let z = zenoh_config_from(&NodeConfig { connect: vec!["tcp/127.0.0.1:7001".into()], ..cfg }, Some(&bare)).unwrap();
         let eps = z.get_json("connect/endpoints").unwrap();
         assert!(eps.contains("7001") && !eps.contains("7000"), "{eps}");
 
         let chatty = dir.join("chatty.json5");
         std::fs::write(&chatty, r#"{ scouting: { multicast: { enabled: true } } }"#).unwrap();
-        let z = zenoh_config(&NodeConfig { zenoh_file: Some(chatty.clone()), ..NodeConfig::default() }).unwrap();
+        let z = zenoh_config_from(&NodeConfig::default(), Some(&chatty)).unwrap();
         assert_eq!(z.get_json("scouting/multicast/enabled").unwrap(), "true", "a file that sets scouting keeps it");
         assert_eq!(zenoh_file_mode(&chatty).unwrap(), None);
 
         let broken = dir.join("broken.json5");
         std::fs::write(&broken, "{ mode: ").unwrap();
-        let e = zenoh_config(&NodeConfig { zenoh_file: Some(broken.clone()), ..NodeConfig::default() }).unwrap_err().to_string();
+        let e = zenoh_config_from(&NodeConfig::default(), Some(&broken)).unwrap_err().to_string();
         assert!(e.contains("broken.json5"), "{e}");
-        let e = zenoh_config(&NodeConfig { zenoh_file: Some(dir.join("missing.json5")), ..NodeConfig::default() }).unwrap_err().to_string();
+        let e = zenoh_config_from(&NodeConfig::default(), Some(&dir.join("missing.json5"))).unwrap_err().to_string();
         assert!(e.contains("missing.json5"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

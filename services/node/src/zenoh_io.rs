@@ -12,20 +12,25 @@ use zenoh::sample::Sample;
 /// because a replay at 20x speed sends bursts and a full FIFO blocks the whole session.
 const SUBSCRIBER_QUEUE: usize = 16_384;
 
-/// The Zenoh configuration of a node: the file `cfg.zenoh_file` if there is one (loaded with
+/// The Zenoh configuration of a node without a file: [`zenoh_config_from`] with none.
+pub fn zenoh_config(cfg: &NodeConfig) -> Result<zenoh::Config, NodeError> {
+    zenoh_config_from(cfg, None)
+}
+
+/// The Zenoh configuration of a node: the file `zenoh_file` if there is one (loaded with
 /// Zenoh's own `Config::from_file`), else Zenoh's defaults; then the node's mode, and its
 /// endpoints where it names any (a file's endpoints stay when the node names none). Our
 /// defaults apply to what the file leaves unset: multicast scouting and gossip off (DESIGN.md
 /// set-up facts, so links are exactly the named endpoints) and timestamping on, so every
 /// sample carries its publisher's HLC time and a subscriber can measure the hop's latency.
-pub fn zenoh_config(cfg: &NodeConfig) -> Result<zenoh::Config, NodeError> {
+pub fn zenoh_config_from(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>) -> Result<zenoh::Config, NodeError> {
     let err = |what: &str, e: zenoh::Error| NodeError::Config(format!("{what}: {e}"));
     let json = |v: &[String]| serde_json::to_string(v).map_err(|e| NodeError::Config(e.to_string()));
-    let mut z = match &cfg.zenoh_file {
+    let mut z = match zenoh_file {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| err(&format!("--zenoh-config {}", path.display()), e))?,
         None => zenoh::Config::default(),
     };
-    let from_file = cfg.zenoh_file.is_some();
+    let from_file = zenoh_file.is_some();
     z.insert_json5("mode", &format!("\"{}\"", cfg.mode.as_str())).map_err(|e| err("mode", e))?;
     for (key, value) in [("scouting/multicast/enabled", "false"), ("scouting/gossip/enabled", "false"), ("timestamping/enabled", "true")] {
         let unset = z.get_json(key).map_or(true, |v| v == "null");
@@ -58,8 +63,8 @@ pub fn zenoh_file_mode(path: &std::path::Path) -> Result<Option<Mode>, NodeError
 pub struct Session(zenoh::Session);
 
 impl Session {
-    pub async fn open(cfg: &NodeConfig, stage: &str) -> Result<Session, NodeError> {
-        let z = zenoh_config(cfg)?;
+    pub async fn open(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>, stage: &str) -> Result<Session, NodeError> {
+        let z = zenoh_config_from(cfg, zenoh_file)?;
         let s = zenoh::open(z).await.map_err(|e| NodeError::Open { stage: stage.to_string(), what: e.to_string() })?;
         Ok(Session(s))
     }

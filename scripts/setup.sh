@@ -27,6 +27,13 @@ if [ ! -x "$VENV/bin/python" ] || ! "$VENV/bin/python" -c "import mcap" 2>/dev/n
   "$VENV/bin/pip" install -q --disable-pip-version-check "mcap==1.6.0"
 fi
 
+# The PyPI `eclipse-zenoh` client (same 1.10 line as our zenoh =1.10.2): a Zenoh client nobody
+# here wrote, for the interop test.
+if ! "$VENV/bin/python" -c "import zenoh" 2>/dev/null; then
+  echo "setup: installing eclipse-zenoh into $VENV"
+  "$VENV/bin/pip" install -q --disable-pip-version-check "eclipse-zenoh==1.10.2"
+fi
+
 # ONNX Runtime, loaded at run time by the `ort` crate, from the PyPI wheel (no download at build).
 ORT_LIB=$(bash "$(dirname "$0")/fetch_onnxruntime.sh" | tail -n 1)
 echo "setup: ONNX Runtime at $ORT_LIB"

@@ -147,6 +147,9 @@ async fn a_source_rekeys_a_recording_under_another_robot() {
     while t0.elapsed() < Duration::from_secs(30) && children.get("source").try_wait().unwrap().is_none() {
         let Ok(Some(s)) = tokio::time::timeout(Duration::from_millis(200), all.recv_raw()).await else { continue };
         let key = KeyExpr::parse(&s.key).unwrap_or_else(|| panic!("foreign key {}", s.key));
+        if matches!(key.topic, Topic::Health { .. }) && key.robot != "auv-9" {
+            continue; // the router's heartbeat
+        }
         assert_eq!(key.robot, "auv-9", "{}", s.key);
         let v: serde_json::Value = serde_json::from_slice(&s.payload).unwrap();
         assert_eq!(v["header"]["robot"], "auv-9", "{}", s.key);

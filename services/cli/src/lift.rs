@@ -1,0 +1,655 @@
+//! `diverwatch lift`: the 2D-to-3D lifter (SPEC section 4).
+//!
+//! - `diverwatch lift [--model DIR|FILE] [node options]`: the lift service stage. Subscribes to
+//!   every diver's `.../pose2d` and every camera's `.../info`, keeps one 27-frame buffer per
+//!   (robot, track), and publishes `Pose3d` with source `lifted` on the same track's
+//!   `.../pose3d`, which the `imu` stage reads unchanged.
+//! - `diverwatch lift train`: trains the network on recordings (2D observations, 3D truth,
+//!   calibration), exports `model.onnx` and `card.json`.
+//! - `diverwatch lift eval`: MPJPE (raw and scale-aligned) of one or more models on recordings,
+//!   through the serving path (ONNX Runtime).
+//! - `diverwatch lift run`: lifts a recording offline into a new recording whose `.../pose3d`
+//!   channels hold the lifted poses (for `features`, `source`, `demo`-style chains).
+//! - `diverwatch lift bench`: cost per frame (normalisation plus ONNX Runtime, one thread), medians.
+
+use crate::services::NodeArgs;
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Subcommand};
+use diverwatch_core::camera::PinholeCamera;
+use diverwatch_core::layout::KeypointLayout;
+use diverwatch_core::timebase::TimebaseConfig;
+use diverwatch_lifter::clip::{self, BufferEvent, ClipSet, LiftBuffer, TrackData};
+use diverwatch_lifter::train::{LiftTrainOptions, parameters};
+use diverwatch_lifter::{LifterCard, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
+use diverwatch_node::{Node, Subscription, shutdown_signal};
+use diverwatch_proto::{CameraInfo, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, RECORDING_METADATA, Topic, TrackedPose2d};
+use diverwatch_recording::{RecordingReader, RecordingWriter};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The shipped default lifter (centred).
+pub const DEFAULT_MODEL: &str = "models/default/lifter-centred";
+
+#[derive(Debug, Clone, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct LiftArgs {
+    #[command(subcommand)]
+    pub command: Option<LiftCommand>,
+    #[command(flatten)]
+    pub serve: ServeArgs,
+}
+
+#[derive(Debug, Clone, Subcommand)]
+pub enum LiftCommand {
+    /// Train a lifter on recordings with 2D observations, 3D ground truth and calibration
+    /// (e.g. from `diverwatch simulate`), export it to ONNX with its model card.
+    Train(TrainArgs),
+    /// MPJPE of lifters on recordings through ONNX Runtime: raw and after scale alignment.
+    Eval(EvalArgs),
+    /// Lift a recording offline: copy it with its `.../pose3d` channels replaced by lifted poses.
+    Run(RunArgs),
+    /// Cost per frame of lifters (clip normalisation plus ONNX Runtime, batch 1, one thread).
+    Bench(BenchArgs),
+}
+
+/// The service: `diverwatch lift --model DIR`.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    #[command(flatten)]
+    pub node: NodeArgs,
+    /// Lifter: a model directory (`model.onnx` + `card.json`) or an ONNX file with the lifter
+    /// contract (input [1, frames, 12, 2], output [1, 1, 12, 3]; see the README).
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    #[command(flatten)]
+    pub variant: VariantArg,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct VariantArg {
+    /// Which frame the model predicts, for an ONNX file without `variant` metadata (a user's own
+    /// export): `centred` (the clip's centre frame) or `causal` (its last frame).
+    #[arg(long)]
+    pub variant: Option<String>,
+}
+
+impl VariantArg {
+    fn get(&self) -> Result<Option<Variant>> {
+        self.variant.as_deref().map(|v| v.parse::<Variant>().map_err(|e| anyhow!("--variant: {e}"))).transpose()
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct TrainArgs {
+    /// Training recordings (MCAP with `.../pose2d`, `.../truth/pose3d` and camera info).
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Validation recordings (other divers); the best epoch on them is kept.
+    #[arg(long, num_args = 1..)]
+    pub validation: Vec<PathBuf>,
+    /// `centred` (predicts the centre frame, 13 frames of latency) or `causal` (the last frame).
+    #[arg(long, default_value = "centred")]
+    pub variant: String,
+    /// Hidden channels.
+    #[arg(long, default_value_t = 128)]
+    pub channels: usize,
+    #[arg(long, default_value_t = 10)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 256)]
+    pub batch_size: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub learning_rate: f64,
+    /// Keep every stride-th training clip of each continuous run (clips overlap by 26 frames).
+    #[arg(long, default_value_t = 2)]
+    pub stride: usize,
+    /// No horizontal-flip augmentation.
+    #[arg(long)]
+    pub no_flip: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output model directory.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// Lifters (directories or ONNX files), each evaluated on the same clips.
+    #[arg(long, required = true, num_args = 1..)]
+    pub model: Vec<PathBuf>,
+    /// Recordings with 2D observations, 3D truth and calibration.
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    #[command(flatten)]
+    pub variant: VariantArg,
+    /// Also write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    #[command(flatten)]
+    pub variant: VariantArg,
+    /// Input recording (its `.../pose2d` and camera info are lifted).
+    #[arg(long = "in")]
+    pub input: PathBuf,
+    /// Output recording: every message of the input except `.../pose3d`, plus the lifted poses.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchArgs {
+    /// Lifters to time.
+    #[arg(long, required = true, num_args = 1..)]
+    pub model: Vec<PathBuf>,
+    #[command(flatten)]
+    pub variant: VariantArg,
+    /// Frames timed per model (after 50 warm-up frames).
+    #[arg(long, default_value_t = 2000)]
+    pub frames: usize,
+    /// Recording whose clips are timed (default: a fixed pseudo-random clip).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+}
+
+pub fn run(a: LiftArgs) -> Result<()> {
+    match a.command {
+        None => serve(a.serve),
+        Some(LiftCommand::Train(t)) => train(t),
+        Some(LiftCommand::Eval(e)) => eval(e),
+        Some(LiftCommand::Run(r)) => run_offline(r),
+        Some(LiftCommand::Bench(b)) => bench(b),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reading recordings.
+
+/// Counted skips while reading a recording.
+#[derive(Debug, Clone, Copy, Default)]
+struct ReadStats {
+    poses_2d: u64,
+    truth: u64,
+    /// 2D poses of a camera whose calibration had not been seen yet.
+    uncalibrated: u64,
+    malformed: u64,
+}
+
+/// The canonical 12 keypoints of a tracked 2D pose, through its layout.
+fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; clip_joints::J], String> {
+    let layout = KeypointLayout::by_name(&p.layout).map_err(|e| e.to_string())?;
+    layout.to_canonical(&p.keypoints).map_err(|e| e.to_string())
+}
+
+mod clip_joints {
+    pub const J: usize = diverwatch_lifter::JOINTS;
+}
+
+fn camera_of(info: &CameraInfo) -> Option<PinholeCamera> {
+    let c = PinholeCamera::from_info(info);
+    c.validate().ok().map(|_| c)
+}
+
+/// Every diver track of one recording: undistorted 2D observations and camera-frame truth.
+fn read_tracks(path: &Path) -> Result<(BTreeMap<u32, TrackData>, ReadStats, bool)> {
+    let reader = RecordingReader::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let synthetic = reader.metadata(RECORDING_METADATA)?.is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"));
+    let mut cameras: HashMap<String, PinholeCamera> = HashMap::new();
+    let mut tracks: BTreeMap<u32, TrackData> = BTreeMap::new();
+    let mut stats = ReadStats::default();
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+        match key.topic {
+            Topic::CameraInfo { camera } => match reader.decode::<CameraInfo>(&m).ok().as_ref().and_then(camera_of) {
+                Some(c) => {
+                    cameras.insert(camera, c);
+                }
+                None => stats.malformed += 1,
+            },
+            Topic::Pose2d { track } => {
+                let Ok(p) = reader.decode::<TrackedPose2d>(&m) else {
+                    stats.malformed += 1;
+                    continue;
+                };
+                let Some(cam) = cameras.get(&p.camera) else {
+                    stats.uncalibrated += 1;
+                    continue;
+                };
+                let Ok(kp) = canonical(&p) else {
+                    stats.malformed += 1;
+                    continue;
+                };
+                stats.poses_2d += 1;
+                tracks.entry(track).or_default().observations.push(clip::undistorted(cam, p.header.capture_ns, &kp));
+            }
+            Topic::TruthPose3d { track } => {
+                let Ok(p) = reader.decode::<Pose3d>(&m) else {
+                    stats.malformed += 1;
+                    continue;
+                };
+                if p.frame != PoseFrame::Camera || p.joints.len() != clip_joints::J {
+                    stats.malformed += 1;
+                    continue;
+                }
+                stats.truth += 1;
+                let joints = std::array::from_fn(|j| p.joints[j]);
+                tracks.entry(track).or_default().truth.push((p.header.capture_ns, joints));
+            }
+            _ => {}
+        }
+    }
+    Ok((tracks, stats, synthetic))
+}
+
+/// The clips of every track of every recording, with a line per recording.
+fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, stride: usize) -> Result<(ClipSet, Vec<String>, bool)> {
+    let mut all = ClipSet::new(frames);
+    let mut names = Vec::new();
+    let mut synthetic = false;
+    for p in paths {
+        let (tracks, stats, syn) = read_tracks(p)?;
+        synthetic |= syn;
+        let before = all.len();
+        for t in tracks.values() {
+            all.extend(&clip::track_clips(t, variant, frames, stride, TimebaseConfig::default()));
+        }
+        if stats.poses_2d == 0 || stats.truth == 0 {
+            bail!(
+                "{}: {} usable 2D poses and {} ground-truth poses ({} before any camera calibration, {} malformed); lifting needs `.../pose2d`, `.../truth/pose3d` (camera frame) and `camera/<cam>/info` channels",
+                p.display(),
+                stats.poses_2d,
+                stats.truth,
+                stats.uncalibrated,
+                stats.malformed
+            );
+        }
+        eprintln!(
+            "{}: {} clips from {} tracks ({} 2D poses, {} before calibration, {} malformed)",
+            p.display(),
+            all.len() - before,
+            tracks.len(),
+            stats.poses_2d,
+            stats.uncalibrated,
+            stats.malformed
+        );
+        names.push(p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned()));
+    }
+    Ok((all, names, synthetic))
+}
+
+// ---------------------------------------------------------------------------------------------
+// train / eval / bench / run.
+
+fn train(a: TrainArgs) -> Result<()> {
+    let variant: Variant = a.variant.parse().map_err(|e| anyhow!("--variant: {e}"))?;
+    let frames = net::FRAMES;
+    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, a.stride)?;
+    let train_set = if a.no_flip { train_set } else { train_set.with_flips() };
+    let (val_set, val_names, _) = if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, 1)? };
+    let opts = LiftTrainOptions {
+        seed: a.seed,
+        epochs: a.epochs,
+        batch_size: a.batch_size,
+        learning_rate: a.learning_rate,
+        channels: a.channels,
+        ..LiftTrainOptions::default()
+    };
+    eprintln!(
+        "training a {} lifter ({} channels) on {} clips{}, validating on {} clips, {} epochs",
+        variant.name(),
+        a.channels,
+        train_set.len(),
+        if a.no_flip { "" } else { " (flips included)" },
+        val_set.len(),
+        a.epochs
+    );
+    let t0 = Instant::now();
+    let (net, epochs) = diverwatch_lifter::train::train(variant, &train_set, &val_set, &opts, &mut |e| {
+        println!(
+            "epoch {:>3}: train loss {:.1} mm, validation MPJPE {:.1} mm, {:.1} s",
+            e.epoch,
+            e.train_loss * 1e3,
+            e.validation_mpjpe * 1e3,
+            e.seconds
+        );
+    })
+    .map_err(|e| anyhow!("lift train: {e}"))?;
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let lifter = TrainedLifter { variant, net };
+    let validation = (!val_set.is_empty()).then(|| diverwatch_lifter::train::evaluate(&lifter.net, &val_set));
+    lifter.export(&a.out)?;
+    let card = LifterCard {
+        format_version: diverwatch_lifter::CARD_VERSION,
+        model: format!("tcn{}-{}", a.channels, variant.name()),
+        variant,
+        frames,
+        channels: a.channels,
+        parameters: parameters(&lifter.net),
+        input: diverwatch_lifter::INPUT_CONTRACT.into(),
+        output: diverwatch_lifter::OUTPUT_CONTRACT.into(),
+        synthetic,
+        training_data: format!(
+            "train: {} (every {}th clip{}); validation: {}",
+            train_names.join(", "),
+            a.stride,
+            if a.no_flip { "" } else { ", plus horizontal flips" },
+            if val_names.is_empty() { "none".into() } else { val_names.join(", ") }
+        ),
+        options: opts,
+        train_clips: train_set.len(),
+        validation_clips: val_set.len(),
+        epochs,
+        train_seconds,
+        validation,
+    };
+    card.save(&a.out)?;
+    match validation {
+        Some(v) => println!(
+            "wrote {} ({} parameters, {:.0} s): validation MPJPE {:.1} mm, scale-aligned {:.1} mm on {} clips",
+            a.out.display(),
+            card.parameters,
+            train_seconds,
+            v.raw_m * 1e3,
+            v.aligned_m * 1e3,
+            v.poses
+        ),
+        None => println!("wrote {} ({} parameters, {:.0} s)", a.out.display(), card.parameters, train_seconds),
+    }
+    Ok(())
+}
+
+fn load(model: &Path, variant: &VariantArg) -> Result<OnnxLifter> {
+    OnnxLifter::load(model, variant.get()?).map_err(|e| anyhow!("--model {}: {e}", model.display()))
+}
+
+/// Errors of a served lifter on clips of its own variant.
+fn served_errors(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Mpjpe> {
+    let mut pred = Vec::with_capacity(set.len());
+    for i in 0..set.len() {
+        pred.push(lifter.lift(set.input(i))?);
+    }
+    Ok(Mpjpe::of(&pred, (0..set.len()).map(|i| set.target(i))))
+}
+
+fn eval(a: EvalArgs) -> Result<()> {
+    let mut rows = Vec::new();
+    let mut cache: HashMap<(Variant, usize), ClipSet> = HashMap::new();
+    println!("| model | variant | channels | clips | MPJPE mm | scale-aligned MPJPE mm |");
+    println!("|---|---|---|---|---|---|");
+    for model in &a.model {
+        let mut lifter = load(model, &a.variant)?;
+        let key = (lifter.variant(), lifter.frames());
+        if !cache.contains_key(&key) {
+            let (set, _, _) = clips_of(&a.data, key.0, key.1, 1)?;
+            cache.insert(key, set);
+        }
+        let set = &cache[&key];
+        if set.is_empty() {
+            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", key.1);
+        }
+        let m = served_errors(&mut lifter, set)?;
+        let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
+        println!(
+            "| {} | {} | {channels} | {} | {:.1} | {:.1} |",
+            model.display(),
+            key.0.name(),
+            m.poses,
+            m.raw_m * 1e3,
+            m.aligned_m * 1e3
+        );
+        rows.push(serde_json::json!({
+            "model": model.display().to_string(),
+            "variant": key.0.name(),
+            "channels": channels,
+            "clips": m.poses,
+            "mpjpe_mm": m.raw_m * 1e3,
+            "aligned_mpjpe_mm": m.aligned_m * 1e3,
+        }));
+    }
+    if let Some(path) = &a.json {
+        let data: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();
+        let v = serde_json::json!({ "data": data, "models": rows });
+        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n").with_context(|| format!("--json {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn bench(a: BenchArgs) -> Result<()> {
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    println!("| model | channels | parameters | median ms/frame | p90 ms/frame |");
+    println!("|---|---|---|---|---|");
+    for model in &a.model {
+        let mut lifter = load(model, &a.variant)?;
+        let frames = lifter.frames();
+        // Raw 2D points of one clip: the cost timed includes the normalisation.
+        let raw: Vec<[[f64; 2]; clip_joints::J]> = match &a.data {
+            Some(p) => {
+                let (tracks, _, _) = read_tracks(p)?;
+                let obs = tracks.values().flat_map(|t| t.observations.iter()).take(frames).map(|o| o.points).collect::<Vec<_>>();
+                if obs.len() < frames || obs.iter().flatten().flatten().any(|v| !v.is_finite()) {
+                    bail!("--data {}: no {frames} consecutive complete 2D poses at its start", p.display());
+                }
+                obs
+            }
+            None => {
+                let mut rng = diverwatch_nn::train::SplitMix64::new(5);
+                (0..frames).map(|_| std::array::from_fn(|_| [rng.next_f64() - 0.5, rng.next_f64() - 0.5])).collect()
+            }
+        };
+        let target = lifter.variant().target(frames);
+        let mut times = Vec::with_capacity(a.frames);
+        for i in 0..a.frames + 50 {
+            let t0 = Instant::now();
+            let input = clip::normalise(&raw, target).ok_or_else(|| anyhow!("degenerate bench clip"))?;
+            let pose = lifter.lift(&input)?;
+            std::hint::black_box(pose);
+            if i >= 50 {
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let mut sorted = times.clone();
+        let med = median(&mut sorted);
+        let p90 = sorted[(sorted.len() * 9 / 10).min(sorted.len() - 1)];
+        let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
+        let params = LifterCard::load(model).map(|c| c.parameters.to_string()).unwrap_or_else(|_| "?".into());
+        println!("| {} | {channels} | {params} | {med:.4} | {p90:.4} |", model.display());
+    }
+    Ok(())
+}
+
+/// A lifted pose as a message.
+fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]; clip_joints::J], confidence: [f32; clip_joints::J]) -> Pose3d {
+    Pose3d {
+        header,
+        track_id: track,
+        source: PoseSource::Lifted,
+        frame: PoseFrame::Camera,
+        joints: pose.iter().map(|p| p.map(f64::from)).collect(),
+        confidence: confidence.to_vec(),
+    }
+}
+
+fn run_offline(a: RunArgs) -> Result<()> {
+    let mut lifter = load(&a.model, &a.variant)?;
+    let reader = RecordingReader::open(&a.input).with_context(|| format!("--in {}", a.input.display()))?;
+    let meta = reader.metadata(RECORDING_METADATA)?;
+    let synthetic = meta.as_ref().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"));
+    let mut w = RecordingWriter::create(&a.out, synthetic).with_context(|| format!("--out {}", a.out.display()))?;
+    let mut cameras: HashMap<(String, String), PinholeCamera> = HashMap::new();
+    let mut buffers: BTreeMap<(String, u32), LiftBuffer> = BTreeMap::new();
+    let mut seqs: HashMap<String, u64> = HashMap::new();
+    let (mut lifted, mut skipped) = (0u64, 0u64);
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+        if matches!(key.topic, Topic::Pose3d { .. }) {
+            continue;
+        }
+        let value: serde_json::Value = serde_json::from_slice(&m.data).with_context(|| format!("{}: message on {} is not JSON", a.input.display(), m.topic))?;
+        w.write_key(&key, m.log_ns as i64, &value)?;
+        match &key.topic {
+            Topic::CameraInfo { camera } => {
+                if let Some(c) = reader.decode::<CameraInfo>(&m).ok().as_ref().and_then(camera_of) {
+                    cameras.insert((key.robot.clone(), camera.clone()), c);
+                }
+            }
+            Topic::Pose2d { track } => {
+                let Ok(p) = reader.decode::<TrackedPose2d>(&m) else {
+                    skipped += 1;
+                    continue;
+                };
+                let (Some(cam), Ok(kp)) = (cameras.get(&(key.robot.clone(), p.camera.clone())), canonical(&p)) else {
+                    skipped += 1;
+                    continue;
+                };
+                let obs = clip::undistorted(cam, p.header.capture_ns, &kp);
+                let frames = lifter.frames();
+                let variant = lifter.variant();
+                let buffer = buffers
+                    .entry((key.robot.clone(), *track))
+                    .or_insert_with(|| LiftBuffer::new(variant, frames, TimebaseConfig::default()));
+                for ev in buffer.push(&obs) {
+                    let BufferEvent::Clip(c) = ev else { continue };
+                    let pose = lifter.lift(&c.input)?;
+                    let out_key = KeyExpr::new(key.robot.clone(), Topic::Pose3d { track: *track });
+                    let seq = seqs.entry(out_key.to_string()).or_insert(0);
+                    let header = diverwatch_proto::Header { robot: key.robot.clone(), seq: *seq, capture_ns: c.t_ns };
+                    *seq += 1;
+                    w.write_key(&out_key, c.t_ns, &lifted_msg(header, *track, &pose, c.confidence))?;
+                    lifted += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+    if let Some(mut meta) = meta {
+        meta.insert("lifter".into(), a.model.display().to_string());
+        meta.insert("lifter.variant".into(), lifter.variant().name().into());
+        w.write_metadata(RECORDING_METADATA, meta)?;
+    }
+    w.finish()?;
+    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), lifter.variant().name());
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------------
+// The service.
+
+fn block_on(f: impl std::future::Future<Output = Result<()>>) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
+    rt.block_on(f)
+}
+
+/// Name of the stage in heartbeats and metrics.
+pub const STAGE: &str = "lift";
+
+/// `diverwatch lift`: `.../pose2d` (+ camera info) -> one [`LiftBuffer`] per (robot, track) ->
+/// `Pose3d` (source `lifted`, camera frame, root-relative) on `.../pose3d`.
+pub fn serve(a: ServeArgs) -> Result<()> {
+    let mut lifter = load(&a.model, &a.variant)?;
+    let resolved = a.node.resolve(STAGE)?;
+    eprintln!(
+        "lift: {} ({} variant, {} frames, {} frames of latency)",
+        a.model.display(),
+        lifter.variant().name(),
+        lifter.frames(),
+        lifter.variant().latency_frames(lifter.frames())
+    );
+    block_on(async move {
+        let node = Arc::new(Node::open(&resolved.config, &resolved.robot, STAGE).await?);
+        let metrics = match resolved.metrics {
+            Some(addr) => {
+                let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())
+                    .await
+                    .with_context(|| format!("{STAGE}: cannot serve metrics on --metrics {addr}"))?;
+                eprintln!("{STAGE}: metrics on http://{bound}/metrics");
+                Some(task)
+            }
+            None => None,
+        };
+        let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose2d")).await?;
+        let infos: Subscription = node.subscribe(&format!("{}/*/camera/*/info", diverwatch_proto::keys::ROOT)).await?;
+        // Heartbeats only after the subscriptions: a heartbeat means "ready".
+        let hb = diverwatch_node::spawn_heartbeat(node.clone());
+        let mut cameras: HashMap<(String, String), PinholeCamera> = HashMap::new();
+        let mut buffers: BTreeMap<(String, u32), LiftBuffer> = BTreeMap::new();
+        let mut warned: std::collections::HashSet<(String, String)> = std::collections::HashSet::new();
+        let shutdown = shutdown_signal(STAGE);
+        tokio::pin!(shutdown);
+        let r: Result<()> = loop {
+            tokio::select! {
+                m = infos.recv::<CameraInfo>() => {
+                    let Some(m) = m else { break Ok(()) };
+                    let Topic::CameraInfo { camera } = &m.key.topic else { infos.drop_one(); continue };
+                    match camera_of(&m.msg) {
+                        Some(c) => { cameras.insert((m.key.robot.clone(), camera.clone()), c); }
+                        None => {
+                            infos.drop_one();
+                            eprintln!("{STAGE}: unusable calibration of camera {camera} dropped");
+                        }
+                    }
+                }
+                m = poses.recv::<TrackedPose2d>() => {
+                    let Some(m) = m else { break Ok(()) };
+                    let Topic::Pose2d { track } = m.key.topic else { poses.drop_one(); continue };
+                    let robot = m.key.robot.clone();
+                    let cam_key = (robot.clone(), m.msg.camera.clone());
+                    let Some(cam) = cameras.get(&cam_key) else {
+                        poses.drop_one();
+                        if warned.insert(cam_key.clone()) {
+                            eprintln!("{STAGE}: no calibration of camera {} of robot {robot} yet (diverwatch/{robot}/camera/{}/info): its 2D poses are dropped until one arrives", cam_key.1, cam_key.1);
+                        }
+                        continue;
+                    };
+                    let kp = match canonical(&m.msg) {
+                        Ok(kp) => kp,
+                        Err(e) => {
+                            poses.drop_one();
+                            eprintln!("{STAGE}: 2D pose of diver {track} dropped: {e}");
+                            continue;
+                        }
+                    };
+                    let obs = clip::undistorted(cam, m.msg.header.capture_ns, &kp);
+                    let (variant, frames) = (lifter.variant(), lifter.frames());
+                    let buffer = buffers.entry((robot.clone(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, TimebaseConfig::default()));
+                    for ev in buffer.push(&obs) {
+                        let BufferEvent::Clip(c) = ev else { continue };
+                        let pose = match lifter.lift(&c.input) {
+                            Ok(p) => p,
+                            Err(e) => {
+                                eprintln!("{STAGE}: clip of diver {track} not lifted: {e}");
+                                continue;
+                            }
+                        };
+                        let msg = lifted_msg(node.header(&robot, c.t_ns), track, &pose, c.confidence);
+                        node.publish(&KeyExpr::new(robot.clone(), Topic::Pose3d { track }), &msg).await?;
+                    }
+                }
+                r = &mut shutdown => break r.map_err(anyhow::Error::from),
+            }
+        };
+        hb.abort();
+        let _ = hb.await;
+        if let Some(t) = metrics {
+            t.abort();
+        }
+        if let Ok(node) = Arc::try_unwrap(node) {
+            node.close().await;
+        }
+        r
+    })
+}

@@ -54,8 +54,8 @@ pub fn draw_detections(img: &mut RgbImage, detections: &[Detection2d], colours: 
         for k in 0..d.keypoints.len() {
             if let Some(p) = ok(k) {
                 let centre = (p.x.round() as i32, p.y.round() as i32);
-                root.draw(&Circle::new(centre, (thick * 2 + 1) as i32, ShapeStyle::from(&WHITE).filled())).map_err(err)?;
-                root.draw(&Circle::new(centre, (thick * 2) as i32, ShapeStyle::from(&colour).filled())).map_err(err)?;
+                root.draw(&Circle::new(centre, (thick + 2) as i32, ShapeStyle::from(&WHITE).filled())).map_err(err)?;
+                root.draw(&Circle::new(centre, (thick + 1) as i32, ShapeStyle::from(&colour).filled())).map_err(err)?;
             }
         }
     }

@@ -1,0 +1,515 @@
+//! `diverwatch pose`: camera frames -> 2D pose network (ONNX Runtime) -> diver tracks, published
+//! on Zenoh or written to an MCAP file; `diverwatch bench-pose`: our pre- and post-processing
+//! against the raw inference time.
+//!
+//! Per frame: `camera/<cam>/frame` (FrameMeta), `camera/<cam>/detections` (Detections2d, every
+//! person), `diver/<track>/pose2d` (TrackedPose2d, one per confirmed track), and once at the
+//! start `camera/<cam>/info` (the calibration the lifter undistorts with).
+
+use crate::services::{NodeArgs, block_on, start, stop};
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use diverwatch_core::camera::PinholeCamera;
+use diverwatch_node::shutdown_signal;
+use diverwatch_proto::{CameraInfo, Detections2d, Distortion, FrameMeta, Header, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
+use diverwatch_recording::RecordingWriter;
+use diverwatch_vision::decode::{MoveNetConfig, YoloConfig};
+use diverwatch_vision::source::{self, Frame, FrameSource, SourceOptions};
+use diverwatch_vision::{Architecture, DetectorConfig, PoseDetector, Timings, Tracker, TrackerConfig, calib, default_movenet_path, draw};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// The pose network and its decoding.
+#[derive(Debug, Clone, Args)]
+pub struct DetectorArgs {
+    /// Network family: `movenet` (MoveNet multipose, COCO-17, up to 6 people) or `yolo` (a
+    /// YOLOv8 / YOLO11-pose ONNX export, output [1, 5 + 3K, anchors]).
+    #[arg(long, default_value = "movenet")]
+    pub detector: String,
+    /// ONNX model file. Default for movenet: the one `scripts/fetch_pose_model.sh` puts in
+    /// $DIVERWATCH_CACHE/models (default ~/.cache/diverwatch/models). Required for yolo.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// yolo: keypoint layout name of the export (`coco17`, `diver20` = the paper's 20 points,
+    /// or any other name together with --keypoints).
+    #[arg(long, default_value = "coco17")]
+    pub layout: String,
+    /// yolo: keypoints per person (K); default: the layout's count.
+    #[arg(long)]
+    pub keypoints: Option<usize>,
+    /// Network input size: movenet's longer side (multiple of 32, default 256); yolo's square
+    /// side when the export's size is dynamic (default 640).
+    #[arg(long)]
+    pub input_size: Option<u32>,
+    /// Person score threshold (default 0.2 for movenet, 0.25 for yolo).
+    #[arg(long)]
+    pub score: Option<f32>,
+    /// yolo: IoU above which non-maximum suppression drops the lower-scoring box.
+    #[arg(long, default_value_t = 0.45)]
+    pub iou: f32,
+    /// yolo: at most this many people per frame.
+    #[arg(long, default_value_t = 20)]
+    pub max_people: usize,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+}
+
+impl DetectorArgs {
+    /// The detector configuration and the model path.
+    pub fn config(&self) -> Result<(DetectorConfig, PathBuf)> {
+        let arch: Architecture = self.detector.parse().map_err(|e: String| anyhow!("--detector: {e}"))?;
+        if let Some(s) = self.score
+            && !(0.0..=1.0).contains(&s)
+        {
+            bail!("--score {s} must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.iou) {
+            bail!("--iou {} must be in [0, 1]", self.iou);
+        }
+        if self.input_size == Some(0) {
+            bail!("--input-size must be positive");
+        }
+        let mut cfg = match arch {
+            Architecture::MoveNet => {
+                if self.keypoints.is_some_and(|k| k != 17) || self.layout != "coco17" {
+                    bail!("movenet emits the 17 COCO keypoints: --layout and --keypoints are for yolo");
+                }
+                let mut c = DetectorConfig::movenet();
+                c.movenet = MoveNetConfig { score_threshold: self.score.unwrap_or(MoveNetConfig::default().score_threshold) };
+                c
+            }
+            Architecture::Yolo => {
+                let known = diverwatch_core::layout::KeypointLayout::by_name(&self.layout).ok();
+                let k = match (known, self.keypoints) {
+                    (Some(l), Some(k)) if k != l.points => bail!("--layout {} has {} keypoints, not --keypoints {k}", l.name, l.points),
+                    (Some(l), _) => l.points,
+                    (None, Some(k)) if k > 0 => k,
+                    (None, _) => bail!("--layout {} is not a known layout (coco17, diver20, blazepose33, canonical12): give --keypoints K too", self.layout),
+                };
+                DetectorConfig::yolo(YoloConfig {
+                    keypoints: k,
+                    layout: self.layout.clone(),
+                    score_threshold: self.score.unwrap_or(YoloConfig::default().score_threshold),
+                    iou_threshold: self.iou,
+                    max_detections: self.max_people.max(1),
+                })
+            }
+        };
+        cfg.input_size = self.input_size;
+        cfg.threads = self.threads.max(1);
+        let model = match (&self.model, arch) {
+            (Some(m), _) => m.clone(),
+            (None, Architecture::MoveNet) => default_movenet_path(),
+            (None, Architecture::Yolo) => bail!("--detector yolo needs --model FILE (your YOLOv8/YOLO11-pose ONNX export)"),
+        };
+        Ok((cfg, model))
+    }
+}
+
+/// The diver tracker.
+#[derive(Debug, Clone, Args)]
+pub struct TrackerArgs {
+    /// Consecutive detections before a person gets a track identity.
+    #[arg(long, default_value_t = 3)]
+    pub birth_hits: u32,
+    /// Consecutive frames without a detection after which a track ends (its identity is not reused).
+    #[arg(long, default_value_t = 5)]
+    pub death_misses: u32,
+    /// Largest assignment cost accepted (0 = same place, 1 = nothing in common).
+    #[arg(long, default_value_t = 0.8)]
+    pub max_cost: f32,
+}
+
+impl TrackerArgs {
+    pub fn config(&self) -> Result<TrackerConfig> {
+        let c = TrackerConfig { birth_hits: self.birth_hits, death_misses: self.death_misses, max_cost: self.max_cost, ..TrackerConfig::default() };
+        c.validate().map_err(|e| anyhow!("tracker: {e}"))?;
+        Ok(c)
+    }
+}
+
+/// Where frames come from.
+#[derive(Debug, Clone, Args)]
+pub struct SourceArgs {
+    /// Frames: a directory of PNG/JPEG images (file-name order), a video file (decoded by the
+    /// ffmpeg command), an MCAP file with foxglove.CompressedImage or foxglove.RawImage
+    /// channels, or /dev/videoN (needs the `v4l2` build feature; not implemented yet).
+    #[arg(long)]
+    pub source: PathBuf,
+    /// Frame rate of image directories; with --resample, the rate a video is resampled to.
+    #[arg(long, default_value_t = 10.0)]
+    pub fps: f64,
+    /// Resample a video to --fps (the method runs at 10 Hz).
+    #[arg(long)]
+    pub resample: bool,
+    /// MCAP sources: only this image topic.
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Stop after this many frames.
+    #[arg(long)]
+    pub max_frames: Option<u64>,
+}
+
+impl SourceArgs {
+    fn open(&self) -> Result<FrameSource> {
+        let opts = SourceOptions { fps: self.fps, resample: self.resample, topic: self.topic.clone() };
+        source::open(&self.source, &opts).with_context(|| format!("--source {}", self.source.display()))
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct PoseArgs {
+    #[command(flatten)]
+    pub source: SourceArgs,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+    #[command(flatten)]
+    pub tracker: TrackerArgs,
+    /// Camera name in the keys (`diverwatch/<robot>/camera/<cam>/...`).
+    #[arg(long, default_value = "front")]
+    pub camera: String,
+    /// Calibration: a Kalibr camchain or ROS camera_info YAML, published as the camera info
+    /// (the lifter undistorts with it). Without it: a nominal pinhole, no distortion, fx = fy =
+    /// the frame width (about 53 degrees across), principal point at the centre.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    /// Kalibr camchains: which camera (default: the first, cam0).
+    #[arg(long)]
+    pub calibration_camera: Option<String>,
+    /// Write to this MCAP file instead of publishing on Zenoh.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Also draw every frame's skeletons (colour = track) as PNGs into this directory.
+    #[arg(long)]
+    pub draw: Option<PathBuf>,
+    /// Zenoh: publish at the pace of the capture times instead of as fast as frames are processed.
+    #[arg(long)]
+    pub realtime: bool,
+    #[command(flatten)]
+    pub node: NodeArgs,
+}
+
+/// What one frame produced.
+struct FrameOutput {
+    capture_ns: i64,
+    frame: FrameMeta,
+    detections: Detections2d,
+    poses: Vec<TrackedPose2d>,
+}
+
+/// Counts and timings of a run.
+#[derive(Default)]
+struct Summary {
+    frames: u64,
+    detections: u64,
+    poses: u64,
+    timings: Vec<Timings>,
+    tracking: Vec<Duration>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// The camera info for frames of `w x h`.
+fn camera_info(a: &PoseArgs, w: u32, h: u32) -> Result<PinholeCamera> {
+    match &a.calibration {
+        Some(p) => {
+            let cam = calib::read_calibration(p, a.calibration_camera.as_deref()).with_context(|| format!("--calibration {}", p.display()))?;
+            if (cam.width, cam.height) != (w, h) {
+                bail!("--calibration {} is for {} x {} frames, the source's are {w} x {h}", p.display(), cam.width, cam.height);
+            }
+            Ok(cam)
+        }
+        None => Ok(PinholeCamera { width: w, height: h, fx: f64::from(w), fy: f64::from(w), cx: f64::from(w) / 2.0, cy: f64::from(h) / 2.0, distortion: Distortion::None }),
+    }
+}
+
+/// Runs source -> detector -> tracker, handing every frame's output to `emit` (the camera info
+/// first). Stops when the source ends, at --max-frames, or when `emit` says so (returns false).
+fn run_frames(a: &PoseArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -> Result<bool>, mut emit: impl FnMut(FrameOutput) -> Result<bool>) -> Result<Summary> {
+    let (dcfg, model) = a.detector.config()?;
+    let tcfg = a.tracker.config()?;
+    let mut detector = PoseDetector::load(&model, dcfg)?;
+    let layout = detector.layout().to_string();
+    let mut tracker = Tracker::new(tcfg);
+    let mut frames = a.source.open()?;
+    if let Some(dir) = &a.draw {
+        std::fs::create_dir_all(dir).with_context(|| format!("--draw {}", dir.display()))?;
+    }
+    eprintln!("pose: {} through {} ({})", frames.describe(), model.display(), a.detector.detector);
+    let total = match (frames.len_hint(), a.source.max_frames) {
+        (Some(n), Some(m)) => Some(n.min(m)),
+        (n, m) => n.or(m),
+    };
+    let bar = ProgressBar::new(total.unwrap_or(0)).with_style(
+        ProgressStyle::with_template("pose {bar:30} {pos}/{len} frames {per_sec} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut s = Summary::default();
+    let mut seq = 0u64;
+    let mut header = |capture_ns: i64| {
+        seq += 1;
+        Header { robot: robot.to_string(), seq: seq - 1, capture_ns }
+    };
+    let mut info_sent = false;
+    for frame in frames.by_ref() {
+        if a.source.max_frames.is_some_and(|m| s.frames >= m) {
+            break;
+        }
+        let Frame { index, capture_ns, mut image, origin } = frame?;
+        let (w, h) = image.dimensions();
+        if !info_sent {
+            let cam = camera_info(a, w, h)?;
+            if !emit_info(cam.to_info(header(capture_ns), &a.camera))? {
+                break;
+            }
+            info_sent = true;
+        }
+        let (detections, t) = detector.detect(&image).with_context(|| format!("frame {origin}"))?;
+        let t0 = Instant::now();
+        let assigned = tracker.update(&detections);
+        s.tracking.push(t0.elapsed());
+        s.timings.push(t);
+        s.frames += 1;
+        s.detections += detections.len() as u64;
+        s.poses += assigned.len() as u64;
+        let poses = assigned
+            .iter()
+            .map(|x| {
+                let d = &detections[x.detection];
+                TrackedPose2d { header: header(capture_ns), camera: a.camera.clone(), track_id: x.track_id, layout: layout.clone(), bbox: d.bbox, score: d.score, keypoints: d.keypoints.clone() }
+            })
+            .collect();
+        if let Some(dir) = &a.draw {
+            let colours: Vec<usize> = (0..detections.len())
+                .map(|i| assigned.iter().find(|x| x.detection == i).map_or(i, |x| x.track_id as usize))
+                .collect();
+            draw::draw_detections(&mut image, &detections, Some(&colours), 0.3).map_err(|e| anyhow!("{e}"))?;
+            let p = dir.join(format!("frame_{index:06}.png"));
+            image.save(&p).with_context(|| format!("cannot write {}", p.display()))?;
+        }
+        let out = FrameOutput {
+            capture_ns,
+            frame: FrameMeta { header: header(capture_ns), camera: a.camera.clone(), width: w, height: h, frame_index: index },
+            detections: Detections2d { header: header(capture_ns), camera: a.camera.clone(), layout: layout.clone(), detections },
+            poses,
+        };
+        bar.inc(1);
+        bar.set_message(format!("{} people, {} tracks alive", out.detections.detections.len(), tracker.live()));
+        if !emit(out)? {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    let pre = median(s.timings.iter().map(|t| ms(t.preprocess)).collect());
+    let inf = median(s.timings.iter().map(|t| ms(t.inference)).collect());
+    let post = median(s.timings.iter().map(|t| ms(t.decode)).collect());
+    let trk = median(s.tracking.iter().map(|&d| ms(d)).collect());
+    eprintln!(
+        "pose: {} frames, {} detections, {} tracked poses, {} track identities; median ms per frame: letterbox {pre:.3}, inference {inf:.2}, decode {post:.3}, tracking {trk:.3}",
+        s.frames,
+        s.detections,
+        s.poses,
+        tracker.identities()
+    );
+    Ok(s)
+}
+
+/// `diverwatch pose`.
+pub fn run(a: PoseArgs) -> Result<()> {
+    // Fail on bad settings before anything is opened or created.
+    a.detector.config()?;
+    a.tracker.config()?;
+    match a.out.clone() {
+        Some(out) => run_to_mcap(&a, &out),
+        None => run_to_zenoh(a),
+    }
+}
+
+fn run_to_mcap(a: &PoseArgs, out: &Path) -> Result<()> {
+    let w = std::cell::RefCell::new(RecordingWriter::create(out, false).with_context(|| format!("--out {}", out.display()))?);
+    let robot = a.node.resolve("pose")?.robot;
+    let key = |t: Topic| KeyExpr::new(robot.clone(), t);
+    let cam = || a.camera.clone();
+    let summary = run_frames(
+        a,
+        &robot,
+        |i| {
+            w.borrow_mut().write_key(&key(Topic::CameraInfo { camera: cam() }), i.header.capture_ns.max(0), &i)?;
+            Ok(true)
+        },
+        |o| {
+            let t = o.capture_ns.max(0);
+            let mut w = w.borrow_mut();
+            w.write_key(&key(Topic::Frame { camera: cam() }), t, &o.frame)?;
+            w.write_key(&key(Topic::Detections { camera: cam() }), t, &o.detections)?;
+            for p in &o.poses {
+                w.write_key(&key(Topic::Pose2d { track: p.track_id }), t, p)?;
+            }
+            Ok(true)
+        },
+    )?;
+    let mut w = w.into_inner();
+    let mut meta = BTreeMap::new();
+    meta.insert("synthetic".into(), "false".into());
+    meta.insert("generator".into(), concat!("diverwatch pose ", env!("CARGO_PKG_VERSION")).into());
+    meta.insert("robot".into(), robot.clone());
+    meta.insert("source".into(), a.source.source.display().to_string());
+    meta.insert("detector".into(), a.detector.detector.clone());
+    meta.insert("frames".into(), summary.frames.to_string());
+    w.write_metadata(RECORDING_METADATA, meta)?;
+    w.finish().with_context(|| format!("cannot finish {}", out.display()))?;
+    eprintln!("pose: wrote {}", out.display());
+    Ok(())
+}
+
+enum Message {
+    Info(CameraInfo),
+    Frame(FrameOutput),
+}
+
+fn run_to_zenoh(a: PoseArgs) -> Result<()> {
+    let robot = a.node.resolve("pose")?.robot;
+    block_on(async move {
+        let (node, hb) = start(&a.node, "pose").await?;
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<Message>(4);
+        let args = a.clone();
+        let worker_robot = robot.clone();
+        // Inference is CPU work: it runs on its own thread and hands frames over.
+        let worker = std::thread::spawn(move || {
+            let info_tx = tx.clone();
+            run_frames(&args, &worker_robot, move |i| Ok(info_tx.blocking_send(Message::Info(i)).is_ok()), move |o| Ok(tx.blocking_send(Message::Frame(o)).is_ok())).map(|_| ())
+        });
+        let key = |t: Topic| KeyExpr::new(robot.clone(), t);
+        let publish = async {
+            let t0 = tokio::time::Instant::now();
+            let mut first_ns: Option<i64> = None;
+            while let Some(m) = rx.recv().await {
+                match m {
+                    Message::Info(i) => node.publish(&key(Topic::CameraInfo { camera: a.camera.clone() }), &i).await?,
+                    Message::Frame(o) => {
+                        if a.realtime {
+                            let first = *first_ns.get_or_insert(o.capture_ns);
+                            let due = Duration::from_nanos(o.capture_ns.saturating_sub(first).max(0) as u64);
+                            tokio::time::sleep_until(t0 + due).await;
+                        }
+                        node.publish(&key(Topic::Frame { camera: a.camera.clone() }), &o.frame).await?;
+                        node.publish(&key(Topic::Detections { camera: a.camera.clone() }), &o.detections).await?;
+                        for p in &o.poses {
+                            node.publish(&key(Topic::Pose2d { track: p.track_id }), p).await?;
+                        }
+                        // The heartbeat's clock: the newest capture time this stage produced.
+                        node.counters().newest_capture_ns.fetch_max(o.capture_ns, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            }
+            // Puts are queued: let them drain before the session closes.
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            anyhow::Ok(())
+        };
+        let r = tokio::select! {
+            r = publish => r,
+            r = shutdown_signal("pose") => r.map_err(anyhow::Error::from),
+        };
+        // Closing the channel stops the worker at its next frame.
+        drop(rx);
+        let w = tokio::task::spawn_blocking(move || worker.join()).await;
+        stop(node, hb).await;
+        r?;
+        match w {
+            Ok(Ok(r)) => r,
+            Ok(Err(_)) => Err(anyhow!("the pose worker panicked")),
+            Err(e) => Err(anyhow!("the pose worker could not be joined: {e}")),
+        }
+    })
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchPoseArgs {
+    /// Frames to time (any source `diverwatch pose` reads; default: Debian opencv-doc's
+    /// pedestrian video vtest.avi).
+    #[arg(long, default_value = "/usr/share/doc/opencv-doc/examples/data/vtest.avi")]
+    pub source: PathBuf,
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+    /// Frames timed (after --warmup untimed ones).
+    #[arg(long, default_value_t = 200)]
+    pub frames: u64,
+    /// Untimed frames first (ONNX Runtime's first runs allocate).
+    #[arg(long, default_value_t = 10)]
+    pub warmup: u64,
+    /// Also write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `diverwatch bench-pose`: median letterbox, inference, decode and tracking time per frame and
+/// the share of our pre + post-processing in the raw inference time.
+pub fn bench(a: BenchPoseArgs) -> Result<()> {
+    let (cfg, model) = a.detector.config()?;
+    let mut detector = PoseDetector::load(&model, cfg.clone())?;
+    let mut tracker = Tracker::new(TrackerConfig::default());
+    let src = source::open(&a.source, &SourceOptions::default()).with_context(|| format!("--source {}", a.source.display()))?;
+    let mut pre = Vec::new();
+    let mut inf = Vec::new();
+    let mut post = Vec::new();
+    let mut trk = Vec::new();
+    let mut size = (0, 0);
+    for (i, f) in src.enumerate() {
+        let f = f?;
+        if i as u64 >= a.warmup + a.frames {
+            break;
+        }
+        let (d, t) = detector.detect(&f.image)?;
+        let t0 = Instant::now();
+        tracker.update(&d);
+        let tt = t0.elapsed();
+        if (i as u64) < a.warmup {
+            continue;
+        }
+        size = f.image.dimensions();
+        pre.push(ms(t.preprocess));
+        inf.push(ms(t.inference));
+        post.push(ms(t.decode));
+        trk.push(ms(tt));
+    }
+    if pre.is_empty() {
+        bail!("--source {} gave no frames after {} warm-up frames", a.source.display(), a.warmup);
+    }
+    let n = pre.len();
+    // Share per frame, then the median, so one slow inference does not hide a slow decode.
+    let share: Vec<f64> = (0..n).map(|i| 100.0 * (pre[i] + post[i]) / inf[i]).collect();
+    let share_trk: Vec<f64> = (0..n).map(|i| 100.0 * (pre[i] + post[i] + trk[i]) / inf[i]).collect();
+    let lb = detector.letterbox_for(size.0, size.1);
+    let (mp, mi, mo, mt, ms_, mst) = (median(pre), median(inf), median(post), median(trk), median(share), median(share_trk));
+    println!("bench-pose: {} ({} x {} frames -> {} x {} input), {n} frames, {} ONNX Runtime threads", model.display(), size.0, size.1, lb.width, lb.height, cfg.threads);
+    println!("| step | median ms per frame |");
+    println!("|---|---|");
+    println!("| letterbox + tensor fill (ours) | {mp:.3} |");
+    println!("| ONNX Runtime inference | {mi:.2} |");
+    println!("| decode + NMS (ours) | {mo:.3} |");
+    println!("| tracking (ours) | {mt:.3} |");
+    println!("pre + post-processing = {ms_:.2} % of inference (median of per-frame ratios); with tracking {mst:.2} %");
+    if let Some(p) = &a.json {
+        let v = serde_json::json!({
+            "model": model.display().to_string(), "detector": a.detector.detector, "frames": n,
+            "frame_size": [size.0, size.1], "input_size": [lb.width, lb.height], "threads": cfg.threads,
+            "median_ms": {"preprocess": mp, "inference": mi, "decode": mo, "tracking": mt},
+            "pre_post_percent_of_inference": ms_, "with_tracking_percent": mst,
+        });
+        std::fs::write(p, serde_json::to_string_pretty(&v)?).with_context(|| format!("--json {}", p.display()))?;
+    }
+    Ok(())
+}

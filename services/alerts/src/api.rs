@@ -146,8 +146,10 @@ pub struct StatusParams {
 async fn webhook_status(State(s): State<ApiState>, Query(p): Query<StatusParams>) -> Result<Json<serde_json::Value>, AppError> {
     let (receivers, recent) = blocking(move || {
         let st = s.store.delivery_status(&s.receivers)?;
-        let recent: Vec<DeliverySummary> =
-            s.store.deliveries(None, None, p.recent.unwrap_or(50))?.into_iter().map(DeliverySummary::from).collect();
+        let recent: Vec<DeliverySummary> = match p.recent.unwrap_or(50) {
+            0 => Vec::new(),
+            n => s.store.deliveries(None, None, n)?.into_iter().map(DeliverySummary::from).collect(),
+        };
         Ok((st, recent))
     })
     .await?;

@@ -225,7 +225,11 @@ async fn a_stop_reaches_alertmanager_and_the_signed_generic_receiver() {
     assert!(signature_valid(&got2[1]));
     assert_eq!(got2[1].json()["event"], "resolve");
 
-    wait_for("delivered counts", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 2).await;
+    // The receiver saw the requests before the worker read the answers: wait for both marks.
+    wait_for("delivered counts", Duration::from_secs(5), || {
+        status_of(&outbox, "am").delivered == 2 && status_of(&outbox, "ops").delivered == 2
+    })
+    .await;
     let s = status_of(&outbox, "ops");
     assert_eq!((s.pending, s.delivered, s.failed), (0, 2, 0));
     assert_eq!(s.last_status, Some(200));
@@ -297,7 +301,8 @@ async fn pending_deliveries_go_out_after_a_restart() {
     assert_eq!(ids, queued, "the deliveries queued before the restart, not new ones");
     assert!(signature_valid(&got[1]));
     assert_eq!(got[1].json()["alert"]["kind"], "lost");
-    wait_for("delivered", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 1).await;
+    wait_for("delivered", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 1 && status_of(&outbox, "ops").delivered == 1)
+        .await;
     let s = status_of(&outbox, "ops");
     assert_eq!((s.pending, s.delivered), (0, 1));
     // The history survived too.
@@ -451,6 +456,9 @@ async fn history_and_acknowledgements_survive_reopen_and_are_served() {
     assert_eq!(st, 200);
     let v: Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(v["receivers"].as_array().unwrap().len(), 0);
+    let (_, body) = get("/api/webhooks/status?recent=0").await;
+    let v: Value = serde_json::from_slice(&body).unwrap();
+    assert_eq!(v["recent"].as_array().unwrap().len(), 0);
     let (st, _) = get("/api/alerts?limit=lots").await;
     assert_eq!(st, 400);
     let (st, _) = get("/api/alerts?colour=red").await;

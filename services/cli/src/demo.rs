@@ -1,22 +1,29 @@
-//! `diverwatch demo`: a simulated dive in which a diver stops, through the parts of the chain
-//! that exist so far: simulate -> record (MCAP) -> pseudo-IMU windows -> classifier ->
-//! consistency check and diver state. It prints the ground-truth timeline, a summary of the
-//! features either side of the stop, the diver states and the alert with the seconds since the
-//! true stop.
+//! `diverwatch demo`: a simulated dive (synthetic) in which diver 0 stops, through the whole
+//! chain as services in one process over in-process Zenoh: a router, then the features,
+//! classify and monitor stages as clients of it (the same loops `diverwatch imu | classify |
+//! monitor` run), fed at `--speed` by a source, everything recorded to MCAP. It prints the
+//! ground-truth timeline, the diver states and alerts as they come, with the seconds since the
+//! true stop, and a verdict per stop (alerted / MISSED / FALSE ALARM).
 
-use crate::chain;
 use crate::features::{PoseChoice, extract};
-use crate::zoo::LoadedModel;
-use diverwatch_core::monitor::{MonitorConfig, MonitorEvent};
+use crate::replay::state_name;
+use crate::services::{run_classify, run_features, run_monitor};
 use crate::simulate::{SimulateArgs, write_dive};
-use anyhow::{Context, Result};
+use crate::stages::{ClassifyStage, FeaturesStage, MonitorStage};
+use crate::zoo::LoadedModel;
+use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
+use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_core::window::WindowConfig;
-use diverwatch_proto::{DatasetWindow, GroundTruthLabel, KeyExpr, Topic};
-use diverwatch_recording::RecordingReader;
-use std::collections::BTreeMap;
+use diverwatch_node::{Mode, Node, NodeConfig, NodeError, spawn_heartbeat};
+use diverwatch_proto::{Alert, AlertStatus, DatasetWindow, DiverState, GroundTruthLabel, Heartbeat, KeyExpr, Topic};
+use diverwatch_recording::{RecordingReader, RecordingWriter};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::watch;
 
 #[derive(Debug, Clone, Args)]
 pub struct DemoArgs {
@@ -35,6 +42,20 @@ pub struct DemoArgs {
     /// Classifier (a directory from `diverwatch train`); the default ships in the repository.
     #[arg(long, default_value = DEFAULT_MODEL)]
     pub model: PathBuf,
+    /// Play the dive this many times faster than real time.
+    #[arg(long, default_value_t = 5.0)]
+    pub speed: f64,
+    /// Serve the supervisor dashboard on this address (e.g. 127.0.0.1:8080) and keep serving
+    /// after the dive until Ctrl-C (or --exit-after-s), so a browser can watch and acknowledge.
+    #[arg(long)]
+    pub http: Option<std::net::SocketAddr>,
+    /// Tokens of the dashboard (as `diverwatch topside --tokens-file`); without it anyone on
+    /// this machine may watch, and a supervisor token for this run is printed.
+    #[arg(long, requires = "http")]
+    pub tokens_file: Option<PathBuf>,
+    /// With --http: stop this many seconds after the dive ends instead of at Ctrl-C.
+    #[arg(long, requires = "http")]
+    pub exit_after_s: Option<f64>,
 }
 
 /// The model shipped with the repository, relative to its root.
@@ -82,6 +103,11 @@ fn rms(windows: &[&DatasetWindow], channels: std::ops::Range<usize>) -> f64 {
 }
 
 pub fn run(args: DemoArgs) -> Result<()> {
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        return Err(anyhow!("--speed must be a positive number, got {}", args.speed));
+    }
+    let model = LoadedModel::load(&args.model)
+        .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
     std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
     let dive = args.out_dir.join("dive.mcap");
     let sim = SimulateArgs {
@@ -90,76 +116,206 @@ pub fn run(args: DemoArgs) -> Result<()> {
         duration: args.duration,
         scenario: "dive".into(),
         stop_at: None,
-        robot: "sim-auv".into(),
+        robot: ROBOT.into(),
         out: dive.clone(),
     };
     println!("SYNTHETIC DATA: simulated dive, seed {}, {} divers, {:.0} s", args.seed, args.divers, args.duration);
     let summary = write_dive(sim.config()?, &sim.robot, &dive)?;
     println!("recorded {} ({} frames, {} messages)", dive.display(), summary.frames, summary.messages);
     report(&dive)?;
-    monitor(&dive, &args.model, &summary.stops)?;
     let plot = args.out_dir.join("dive.png");
     crate::plot::run(crate::plot::PlotArgs { input: dive.clone(), track: 0, source: PoseChoice::Observed, out: plot })?;
-    println!("\nThe same chain runs as Zenoh services (diverwatch router, source, imu, classify, monitor, recorder: see the README); the supervisor dashboard is next.");
+    let recording = args.out_dir.join("demo-run.mcap");
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
+    let alerts = rt.block_on(live(&args, model, &dive, &recording, &summary.stops))?;
+    verdict(&alerts, &summary.stops);
+    println!("\neverything the stages published is in {} (`diverwatch inspect`, or open it in Foxglove)", recording.display());
     Ok(())
 }
 
-fn state_name(s: diverwatch_proto::DiverStateKind) -> &'static str {
-    use diverwatch_proto::DiverStateKind::*;
-    match s {
-        Unknown => "UNKNOWN",
-        Swimming => "SWIMMING",
-        NotSwimming => "NOT_SWIMMING",
-        Lost => "LOST",
-        Stale => "STALE",
-    }
-}
+const ROBOT: &str = "sim-auv";
 
 fn secs(ns: i64) -> f64 {
     ns as f64 * 1e-9
 }
 
-/// Runs the classifier and the monitor over the recording and prints what they decided.
-fn monitor(dive: &Path, model_dir: &Path, stops: &[(u32, i64)]) -> Result<()> {
-    let mut model = LoadedModel::load(model_dir)
-        .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
+/// A future that ends when the demo says stop.
+fn stopped(rx: &watch::Receiver<bool>) -> impl std::future::Future<Output = Result<(), NodeError>> + use<> {
+    let mut rx = rx.clone();
+    async move {
+        let _ = rx.wait_for(|stop| *stop).await;
+        Ok(())
+    }
+}
+
+/// The chain as services over Zenoh on loopback; returns every stop alert raised.
+async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path, stops: &[(u32, i64)]) -> Result<Vec<Alert>> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).context("no free loopback port")?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let router = Node::open(&NodeConfig { mode: Mode::Router, listen: vec![endpoint.clone()], ..NodeConfig::default() }, ROBOT, "router").await?;
+    let client = NodeConfig { mode: Mode::Client, connect: vec![endpoint.clone()], ..NodeConfig::default() };
+    println!("\nZenoh router of the demo on {endpoint} (`diverwatch topside --connect {endpoint}` can join it)");
     println!(
-        "\nclassifier {} ({} layout, trained on {} data) -> consistency check (G = 15, delta = 7):",
-        model.card.model,
+        "chain: source -> features ({} layout, N = {}) -> classify ({}) -> monitor (G = 15, delta = 7), at {}x real time:",
         model.card.layout.name(),
-        if model.card.training.synthetic { "SYNTHETIC" } else { "real" }
+        model.card.n,
+        model.card.model,
+        args.speed
     );
+    let (tx, rx) = watch::channel(false);
+    let features = FeaturesStage::new(model.card.layout, model.card.n)?;
+    let monitor_cfg = MonitorConfig::default();
+    let monitor = MonitorStage::new(monitor_cfg)?;
+    let classify = ClassifyStage::new(model);
+    let mut stages = Vec::new();
+    let mut nodes = Vec::new();
+    for stage in ["features", "classify", "monitor"] {
+        nodes.push(Arc::new(Node::open(&client, ROBOT, stage).await?));
+    }
+    // The stages subscribe first, then report in: a heartbeat means "ready".
+    {
+        let (n, down) = (nodes[0].clone(), stopped(&rx));
+        stages.push(tokio::spawn(async move { run_features(&n, features, down).await }));
+        let (n, down) = (nodes[1].clone(), stopped(&rx));
+        stages.push(tokio::spawn(async move { run_classify(&n, classify, down).await }));
+        let (n, down) = (nodes[2].clone(), stopped(&rx));
+        stages.push(tokio::spawn(async move { run_monitor(&n, monitor, Duration::from_millis(1500), down).await }));
+    }
+    let console = Node::open(&client, ROBOT, "demo").await?;
+    let topside = match args.http {
+        Some(addr) => Some(crate::topside::demo_topside(addr, args.tokens_file.as_deref(), &args.out_dir, &client, ROBOT).await?),
+        None => None,
+    };
+    let all = console.subscribe(&KeyExpr::all()).await?;
+    let hbs: Vec<_> = nodes.iter().map(|n| spawn_heartbeat(n.clone())).collect();
+    let mut writer = RecordingWriter::create(recording, true).with_context(|| format!("cannot record to {}", recording.display()))?;
+    // Wait for the three stages' heartbeats, recording whatever comes.
+    let mut ready = BTreeSet::new();
+    let t0 = tokio::time::Instant::now();
+    while ready.len() < 3 {
+        let left = Duration::from_secs(20).checked_sub(t0.elapsed()).ok_or_else(|| anyhow!("the demo's stages did not start within 20 s (saw {ready:?})"))?;
+        let Ok(Some(s)) = tokio::time::timeout(left, all.recv_raw()).await else { continue };
+        if let Some(KeyExpr { topic: Topic::Health { stage }, .. }) = KeyExpr::parse(&s.key)
+            && serde_json::from_slice::<Heartbeat>(&s.payload).is_ok()
+        {
+            ready.insert(stage);
+        }
+    }
+    // Source: the dive's poses, labels and frames at --speed.
+    let source = Node::open(&client, ROBOT, "source").await?;
     let reader = RecordingReader::open(dive)?;
-    let out = chain::run(&reader, &mut model, MonitorConfig::default())?;
-    for e in &out.events {
-        match &e.event {
-            MonitorEvent::StateChanged { from, to, at_ns, reason } => {
-                println!("  t = {:6.1} s  diver {}  {} -> {}  ({reason})", secs(*at_ns), e.track_id, state_name(*from), state_name(*to));
+    let speed = args.speed;
+    let raised = {
+    let play = async {
+        let t0 = tokio::time::Instant::now();
+        let mut first: Option<u64> = None;
+        for m in reader.messages()? {
+            let m = m?;
+            let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+            if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Pose2d { .. } | Topic::Label { .. } | Topic::Frame { .. } | Topic::CameraInfo { .. }) {
+                continue;
             }
-            MonitorEvent::AlertRaised { kind, at_ns, reason } => {
-                let since = stops
-                    .iter()
-                    .filter(|(t, s)| *t == e.track_id && s <= at_ns)
-                    .map(|(_, s)| format!(", {:.1} s after the true stop at {:.1} s", secs(at_ns - s), secs(*s)))
-                    .last()
-                    .unwrap_or_else(|| ", no true stop before it: a FALSE ALARM".to_string());
-                println!("  t = {:6.1} s  diver {}  ALERT {:?} raised{since}  ({reason})", secs(*at_ns), e.track_id, kind);
+            let first = *first.get_or_insert(m.log_ns);
+            tokio::time::sleep_until(t0 + Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed)).await;
+            source.publish_raw(&m.topic, m.data.into_owned()).await?;
+        }
+        anyhow::Ok(())
+    };
+    tokio::pin!(play);
+    let mut played = false;
+    let mut drain_until: Option<tokio::time::Instant> = None;
+    let mut last_state: BTreeMap<u32, String> = BTreeMap::new();
+    let mut raised = Vec::new();
+    loop {
+        let deadline = drain_until.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_secs(3600));
+        tokio::select! {
+            r = &mut play, if !played => {
+                r?;
+                played = true;
+                // Let the last windows through the chain; with a dashboard, keep serving it.
+                let linger = match (&topside, args.exit_after_s) {
+                    (None, _) => Duration::from_millis(1500),
+                    (Some(_), Some(s)) => Duration::from_secs_f64(s.max(0.0)),
+                    (Some(_), None) => Duration::from_secs(365 * 24 * 3600),
+                };
+                if topside.is_some() {
+                    println!("the dive is over; the dashboard stays up {}", if args.exit_after_s.is_some() { format!("for {} s", linger.as_secs()) } else { "until Ctrl-C".into() });
+                }
+                drain_until = Some(tokio::time::Instant::now() + linger);
             }
-            MonitorEvent::AlertResolved { kind, at_ns, .. } => {
-                println!("  t = {:6.1} s  diver {}  alert {:?} condition ended (still latched until acknowledged)", secs(*at_ns), e.track_id, kind);
+            s = all.recv_raw() => {
+                let Some(s) = s else { break };
+                let Some(key) = KeyExpr::parse(&s.key) else { continue };
+                let Ok(value) = serde_json::from_slice::<serde_json::Value>(&s.payload) else { continue };
+                let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
+                writer.write_key(&key, log_ns, &value)?;
+                match key.topic {
+                    Topic::State { track } => {
+                        let Ok(st) = serde_json::from_value::<DiverState>(value) else { continue };
+                        let name = state_name(st.state).to_string();
+                        if last_state.get(&track) != Some(&name) {
+                            let from = last_state.insert(track, name.clone()).unwrap_or_else(|| "UNKNOWN".into());
+                            println!("  t = {:6.1} s  diver {track}  {from} -> {name}  ({})", secs(st.since_ns), st.reason);
+                        }
+                    }
+                    Topic::Alert => {
+                        let Ok(a) = serde_json::from_value::<Alert>(value) else { continue };
+                        if a.status == AlertStatus::Raised {
+                            println!("  t = {:6.1} s  diver {}  ALERT {:?} raised{}  ({})", secs(a.raised_ns), a.track_id, a.kind, since_stop(stops, a.track_id, a.raised_ns), a.reason);
+                            raised.push(a);
+                        }
+                    }
+                    _ => {}
+                }
             }
-            MonitorEvent::AlertAcknowledged { .. } => {}
+            _ = tokio::time::sleep_until(deadline), if drain_until.is_some() => break,
+            _ = tokio::signal::ctrl_c(), if topside.is_some() => break,
         }
     }
+    raised
+    };
+    let _ = tx.send(true);
+    for h in hbs {
+        h.abort();
+    }
+    for s in stages {
+        s.await.context("a stage of the demo panicked")??;
+    }
+    writer.finish()?;
+    if let Some(t) = topside {
+        t.stop().await?;
+    }
+    drop(nodes);
+    source.close().await;
+    console.close().await;
+    router.close().await;
+    Ok(raised)
+}
+
+fn since_stop(stops: &[(u32, i64)], track: u32, at_ns: i64) -> String {
+    stops
+        .iter()
+        .filter(|(t, s)| *t == track && *s <= at_ns)
+        .map(|(_, s)| format!(", {:.1} s after the true stop at {:.1} s", secs(at_ns - s), secs(*s)))
+        .last()
+        .unwrap_or_else(|| ", no true stop before it: a FALSE ALARM".to_string())
+}
+
+/// One line per true stop: alerted after how long, or MISSED.
+fn verdict(alerts: &[Alert], stops: &[(u32, i64)]) {
+    use diverwatch_proto::AlertKind::{NeverSwimming, Stopped};
+    println!("\nverdict:");
     for (track, stop) in stops {
-        let raised = out.events.iter().any(|e| {
-            e.track_id == *track && matches!(e.event, MonitorEvent::AlertRaised { at_ns, .. } if at_ns >= *stop)
-        });
-        if !raised {
-            println!("  diver {track}: the stop at {:.1} s was MISSED (no alert)", secs(*stop));
+        match alerts.iter().filter(|a| a.track_id == *track && matches!(a.kind, Stopped | NeverSwimming) && a.raised_ns >= *stop).map(|a| a.raised_ns).min() {
+            Some(at) => println!("  diver {track}: stopped at {:.1} s, alert {:.1} s later", secs(*stop), secs(at - stop)),
+            None => println!("  diver {track}: the stop at {:.1} s was MISSED (no alert)", secs(*stop)),
         }
     }
-    Ok(())
+    let false_alarms = alerts
+        .iter()
+        .filter(|a| matches!(a.kind, Stopped | NeverSwimming) && !stops.iter().any(|(t, s)| *t == a.track_id && *s <= a.raised_ns))
+        .count();
+    println!("  false alarms: {false_alarms}");
 }
 
 fn report(dive: &Path) -> Result<()> {

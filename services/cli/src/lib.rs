@@ -2,17 +2,29 @@
 //! thin shell over the pure core (`diverwatch-core`), the simulator (`diverwatch-sim`) and the
 //! recording format (`diverwatch-recording`).
 
+pub mod alerts;
 pub mod bench;
-pub mod chain;
+pub mod chain_bench;
+pub mod config;
 pub mod dataset;
 pub mod demo;
+pub mod eval;
 pub mod features;
 pub mod inspect;
+pub mod logs;
+pub mod lift;
 pub mod plot;
+pub mod pose;
+pub mod recorder;
+pub mod recover;
+pub mod scale;
 pub mod score;
+pub mod replay;
 pub mod services;
+pub mod stages;
 pub mod simulate;
 pub mod train;
+pub mod topside;
 pub mod zoo;
 
 use clap::{Parser, Subcommand};
@@ -49,9 +61,22 @@ pub enum Command {
     Plot(plot::PlotArgs),
     /// List the channels, schemas, message counts and metadata of an MCAP file.
     Inspect(inspect::InspectArgs),
-    /// Run a simulated dive in which a diver stops: simulate, record, compute the pseudo-IMU
-    /// and print the features' summary and the ground-truth timeline.
+    /// Run a simulated dive (synthetic) in which a diver stops through the whole chain as
+    /// services over in-process Zenoh, recorded to MCAP; prints the states and the alert with
+    /// the seconds since the stop.
     Demo(demo::DemoArgs),
+    /// Benchmark one frame of one diver through features, classify and monitor (the stage
+    /// code the services run), one thread: medians and p99.
+    BenchChain(chain_bench::ChainBenchArgs),
+    /// The safety figures: held-out simulated dives (synthetic) replayed through the chain;
+    /// time from stop to alert, missed stops, false alarms per diver-hour, time to LOST.
+    Eval(eval::EvalArgs),
+    /// Replay a recording through the downstream stages (features, classify, monitor) as fast
+    /// as possible or at --speed; the outputs are the same, message for message, every run.
+    Replay(replay::ReplayArgs),
+    /// The topside's alert database: `alerts history | acks | deliveries --db FILE` (alert
+    /// history, acknowledgements, webhook delivery status); `alerts check WEBHOOKS.toml`.
+    Alerts(alerts::AlertsArgs),
     /// Service: a Zenoh router inside this binary (the topside's role), until Ctrl-C / SIGTERM.
     Router(services::RouterArgs),
     /// Service: replay a recording's poses, labels and camera frames onto Zenoh, then exit.
@@ -62,8 +87,35 @@ pub enum Command {
     Classify(services::ClassifyArgs),
     /// Service: predictions and sightings -> diver state, alerts and the robot's LED.
     Monitor(services::MonitorArgs),
-    /// Service: record every `diverwatch/**` message into an MCAP file until Ctrl-C / SIGTERM.
-    Recorder(services::RecorderArgs),
+    /// Service: record every `diverwatch/**` message into MCAP until Ctrl-C / SIGTERM: synced
+    /// every --flush-ms (a kill -9 loses at most that), rotated with --dir by --rotate-mb and
+    /// --rotate-s, with Foxglove display channels (skeletons, keypoints, images).
+    Recorder(recorder::RecorderArgs),
+    /// Rebuild an MCAP file that a crash left without its summary (up to its last complete
+    /// record) into a valid, indexed file.
+    Recover(recover::RecoverArgs),
+    /// Recordings from afar: `logs list`, `logs get NAME [--start-s --end-s --channels]` over
+    /// the topside's HTTP API (bearer token) or over Zenoh; `logs serve --dir` answers over Zenoh.
+    Logs(logs::LogsArgs),
+    /// The 2D-to-3D lifter: `lift --model DIR` is the service (`.../pose2d` -> `.../pose3d`,
+    /// source lifted); `lift train | eval | run | bench` train, score, apply and time lifters.
+    Lift(lift::LiftArgs),
+    /// Service: camera frames (image directory, video file, MCAP images) -> 2D pose network
+    /// (MoveNet multipose, or a YOLOv8/YOLO11-pose export) -> diver tracks on `.../pose2d`,
+    /// or into an MCAP file with --out.
+    Pose(pose::PoseArgs),
+    /// Benchmark the pose front end: our letterbox and decoding against ONNX Runtime's raw
+    /// inference time on the same frames (medians).
+    BenchPose(pose::BenchPoseArgs),
+    /// Service: the supervisor's dashboard and its API over HTTP (live streams of every robot,
+    /// acknowledgements with a supervisor token, alert history, recordings), until Ctrl-C.
+    Topside(topside::TopsideArgs),
+    /// Benchmark the dashboard's fan-out: N event-stream clients, a robot publishing at a rate;
+    /// server CPU and delivery latency.
+    BenchTopside(topside::BenchTopsideArgs),
+    /// Benchmark: N robots (separate source processes, 2 simulated divers each) into one
+    /// topside router; per-hop latency p50/p99 and CPU per stage for each N, as a table and JSON.
+    BenchScale(scale::BenchScaleArgs),
 }
 
 /// Runs one parsed command line.
@@ -78,11 +130,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Plot(a) => plot::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::BenchChain(a) => chain_bench::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Replay(a) => replay::run(a),
+        Command::Alerts(a) => alerts::run(a),
         Command::Router(a) => services::router(a),
         Command::Source(a) => services::source(a),
         Command::Imu(a) => services::imu(a),
         Command::Classify(a) => services::classify(a),
         Command::Monitor(a) => services::monitor(a),
-        Command::Recorder(a) => services::recorder(a),
+        Command::Recorder(a) => recorder::recorder(a),
+        Command::Recover(a) => recover::run(a),
+        Command::Logs(a) => logs::run(a),
+        Command::Lift(a) => lift::run(a),
+        Command::Pose(a) => pose::run(a),
+        Command::BenchPose(a) => pose::bench(a),
+        Command::Topside(a) => topside::run(a),
+        Command::BenchTopside(a) => topside::bench(a),
+        Command::BenchScale(a) => scale::run(a),
     }
 }

@@ -6,28 +6,33 @@
 //! names it. The features service is `diverwatch imu` because `diverwatch features` already
 //! names the offline dataset extraction; its heartbeat stage is still `features`.
 
-use crate::features::observation;
 use crate::zoo::LoadedModel;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
-use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
-use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
-use diverwatch_node::{Mode, Node, NodeConfig, Subscription, shutdown_signal, spawn_heartbeat};
-use diverwatch_proto::{
-    Alert, AlertKind, AlertStatus, DiverState, FeatureLayout, ImuWindow, KeyExpr, LedColor, LedCommand, Pose3d, Prediction,
-    Topic,
-};
-use diverwatch_recording::{RecordingReader, RecordingWriter};
+use crate::stages::{ClassifyStage, FeaturesStage, MonitorStage, Output};
+use diverwatch_core::monitor::MonitorConfig;
+use crate::config::{self, Config};
+use diverwatch_node::{Mode, Node, NodeConfig, NodeError, Subscription, heartbeat_loop, shutdown_signal};
+use std::net::SocketAddr;
+use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, ImuWindow, KeyExpr, Pose3d, Prediction, Topic};
+use diverwatch_recording::RecordingReader;
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// How every service joins the network, flattened into each subcommand.
+/// How every service joins the network, flattened into each subcommand. Each option falls
+/// back to the `--config` file (`[<stage>.node]`, then `[node]`), then to the `--zenoh-config`
+/// file, then to the default shown. `mode` and `robot` keep their field types for the callers
+/// that read them directly; [`NodeArgs::resolve`] is what merges the sources.
 #[derive(Debug, Clone, Args)]
 pub struct NodeArgs {
-    /// Zenoh mode: `peer`, `client` (through a router) or `router`.
+    /// Configuration file (TOML, see deploy/diverwatch.example.toml); flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Zenoh mode: `peer`, `client` (through a router) or `router`. The default does not
+    /// override the --config or --zenoh-config file; any other value does.
     #[arg(long, default_value = "peer", value_parser = parse_mode)]
     pub mode: Mode,
     /// Endpoint to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
@@ -37,17 +42,58 @@ pub struct NodeArgs {
     #[arg(long)]
     pub listen: Vec<String>,
     /// Robot this process reports for (its heartbeat key `diverwatch/<robot>/health/<stage>`).
-    #[arg(long, default_value = "sim-auv")]
+    /// The default does not override the --config file; any other name does.
+    #[arg(long, default_value = DEFAULT_ROBOT)]
     pub robot: String,
+    /// Serve Prometheus metrics on `GET http://<addr>/metrics`, e.g. `127.0.0.1:9464`.
+    #[arg(long)]
+    pub metrics: Option<SocketAddr>,
+    /// Zenoh configuration file (JSON5, e.g. deploy/zenoh/robot-client.json5) to start from;
+    /// scouting stays off and timestamping on unless it sets them.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
 }
+
+/// The robot name a process reports for when nothing names one.
+pub const DEFAULT_ROBOT: &str = "sim-auv";
 
 fn parse_mode(s: &str) -> Result<Mode, String> {
     s.parse::<Mode>().map_err(|e| e.to_string())
 }
 
+/// What a stage's node options come to, all sources merged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedNode {
+    pub config: NodeConfig,
+    pub zenoh_file: Option<PathBuf>,
+    pub robot: String,
+    pub metrics: Option<SocketAddr>,
+}
+
 impl NodeArgs {
-    fn config(&self) -> NodeConfig {
-        NodeConfig { mode: self.mode, connect: self.connect.clone(), listen: self.listen.clone() }
+    /// The `--config` file, or the empty configuration without one.
+    pub fn file(&self) -> Result<Config> {
+        config::load_opt(self.config.as_deref())
+    }
+
+    /// Flags over the file's `[<stage>.node]` and `[node]` over the Zenoh file over defaults.
+    pub fn resolve(&self, stage: &str) -> Result<ResolvedNode> {
+        let file = self.file()?.node_for(stage);
+        let zenoh_file = self.zenoh_config.clone().or(file.zenoh_config.clone());
+        let file_mode = file.mode().with_context(|| format!("--config: [{stage}.node] or [node]"))?;
+        let zenoh_mode = match &zenoh_file {
+            Some(p) => diverwatch_node::zenoh_file_mode(p)?,
+            None => None,
+        };
+        let pick = |flag: &[String], file: &Option<Vec<String>>| if flag.is_empty() { file.clone().unwrap_or_default() } else { flag.to_vec() };
+        let mode = if self.mode != Mode::default() { self.mode } else { file_mode.or(zenoh_mode).unwrap_or_default() };
+        let robot = if self.robot != DEFAULT_ROBOT { self.robot.clone() } else { file.robot.clone().unwrap_or_else(|| DEFAULT_ROBOT.to_string()) };
+        Ok(ResolvedNode {
+            config: NodeConfig { mode, connect: pick(&self.connect, &file.connect), listen: pick(&self.listen, &file.listen) },
+            zenoh_file,
+            robot,
+            metrics: self.metrics.or(file.metrics),
+        })
     }
 }
 
@@ -61,15 +107,32 @@ pub struct RouterArgs {
 pub struct SourceArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Recording to replay (its pose3d, label and camera frame messages).
+    /// Recording to replay (its pose3d, label and camera frame messages); or `[source]
+    /// recording` in the --config file.
     #[arg(long)]
-    pub recording: PathBuf,
-    /// Replay this many times faster than recorded.
-    #[arg(long, default_value_t = 1.0)]
-    pub speed: f64,
+    pub recording: Option<PathBuf>,
+    /// Replay this many times faster than recorded (default 1).
+    #[arg(long)]
+    pub speed: Option<f64>,
     /// Replay as fast as possible, ignoring recorded times.
     #[arg(long, conflicts_with = "speed")]
     pub fast: bool,
+    /// Re-key the recording under this robot name: keys `diverwatch/<NAME>/...` and every
+    /// message header's robot (several sources from one recording act as several robots).
+    #[arg(long)]
+    pub as_robot: Option<String>,
+}
+
+/// A recorded payload re-keyed under robot `robot`: its key and its header's robot. `None`
+/// for a payload that is not a JSON object with a header (sent as recorded).
+fn rekey(key: &KeyExpr, payload: &[u8], robot: &str) -> (String, Option<Vec<u8>>) {
+    let new_key = KeyExpr::new(robot, key.topic.clone()).to_string();
+    let Ok(mut v) = serde_json::from_slice::<serde_json::Value>(payload) else { return (new_key, None) };
+    match v.pointer_mut("/header/robot") {
+        Some(r) => *r = serde_json::Value::String(robot.to_string()),
+        None => return (new_key, None),
+    }
+    (new_key, serde_json::to_vec(&v).ok())
 }
 
 #[derive(Debug, Clone, Args)]
@@ -97,35 +160,52 @@ pub struct ClassifyArgs {
 pub struct MonitorArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct RecorderArgs {
-    #[command(flatten)]
-    pub node: NodeArgs,
-    /// MCAP file to write; finished cleanly on Ctrl-C or SIGTERM.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Mark every channel synthetic (recording a simulated dive).
-    #[arg(long)]
-    pub synthetic: bool,
+    /// With no heartbeat from the features or the classify stage for this long, seconds, the
+    /// divers in view are STALE (nobody is watching them) and an alert is raised.
+    #[arg(long, default_value_t = 1.5)]
+    pub stale_after_s: f64,
 }
 
 /// Runs a service on a multi-threaded tokio runtime (Zenoh needs one).
-fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
+pub(crate) fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
     rt.block_on(f)
 }
 
-/// Opens a stage's node and starts its heartbeat.
-async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
-    let node = Arc::new(Node::open(&args.config(), &args.robot, stage).await?);
-    let hb = spawn_heartbeat(node.clone());
+/// Opens a stage's node, serves its metrics if asked, and starts its heartbeat. Aborting the
+/// returned task (see [`stop`]) also stops the metrics server.
+pub(crate) async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
+    let r = args.resolve(stage)?;
+    let node = Arc::new(Node::open_from(&r.config, r.zenoh_file.as_deref(), &r.robot, stage).await?);
+    let server = match r.metrics {
+        Some(addr) => {
+            let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())
+                .await
+                .with_context(|| format!("{stage}: cannot serve metrics on --metrics {addr}"))?;
+            eprintln!("{stage}: metrics on http://{bound}/metrics");
+            Some(task)
+        }
+        None => None,
+    };
+    let hb_node = node.clone();
+    let hb = tokio::spawn(async move {
+        let _server = server.map(AbortOnDrop);
+        heartbeat_loop(hb_node).await;
+    });
     Ok((node, hb))
 }
 
+/// Aborts a task when dropped: the metrics server ends with the heartbeat task that owns it.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 /// Stops the heartbeat and closes the session.
-async fn stop(node: Arc<Node>, hb: tokio::task::JoinHandle<()>) {
+pub(crate) async fn stop(node: Arc<Node>, hb: tokio::task::JoinHandle<()>) {
     hb.abort();
     let _ = hb.await; // cancelled: its clone of the node is dropped now
     if let Ok(node) = Arc::try_unwrap(node) {
@@ -139,7 +219,7 @@ pub fn router(a: RouterArgs) -> Result<()> {
         let mut node = a.node.clone();
         node.mode = Mode::Router;
         let (n, hb) = start(&node, "router").await?;
-        eprintln!("router: listening on {:?}", node.listen);
+        eprintln!("router: listening on {:?}", node.resolve("router")?.config.listen);
         let r = shutdown_signal("router").await;
         stop(n, hb).await;
         Ok(r?)
@@ -148,12 +228,29 @@ pub fn router(a: RouterArgs) -> Result<()> {
 
 /// `diverwatch source`: replays a recording's poses, labels and frames onto Zenoh, then exits.
 pub fn source(a: SourceArgs) -> Result<()> {
-    if !(a.speed.is_finite() && a.speed > 0.0) {
-        return Err(anyhow!("--speed must be a positive number, got {}", a.speed));
+    let file = a.node.file()?.source;
+    let speed = a.speed.or(file.speed).unwrap_or(1.0);
+    let fast = a.fast || (a.speed.is_none() && file.fast.unwrap_or(false));
+    let as_robot = a.as_robot.clone().or(file.as_robot);
+    if !(speed.is_finite() && speed > 0.0) {
+        return Err(anyhow!("--speed must be a positive number, got {speed}"));
     }
-    let reader = RecordingReader::open(&a.recording).with_context(|| format!("--recording {}", a.recording.display()))?;
+    if let Some(r) = &as_robot
+        && (r.is_empty() || r.contains(['/', '*', '$', '#', '?']))
+    {
+        return Err(anyhow!("--as-robot `{r}`: a robot name must be non-empty, without / * $ # ?"));
+    }
+    let recording = a.recording.clone().or(file.recording).ok_or_else(|| anyhow!("--recording is required (or `[source] recording` in --config)"))?;
+    let reader = RecordingReader::open(&recording).with_context(|| format!("--recording {}", recording.display()))?;
+    let mut node_args = a.node.clone();
+    if let Some(r) = &as_robot
+        && node_args.robot == DEFAULT_ROBOT
+    {
+        // A source playing robot NAME reports its heartbeat as NAME too, unless told otherwise.
+        node_args.robot = r.clone();
+    }
     block_on(async move {
-        let (node, hb) = start(&a.node, "source").await?;
+        let (node, hb) = start(&node_args, "source").await?;
         let replay = async {
             let t0 = tokio::time::Instant::now();
             let mut first: Option<u64> = None;
@@ -164,17 +261,23 @@ pub fn source(a: SourceArgs) -> Result<()> {
                 if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Label { .. } | Topic::Frame { .. }) {
                     continue;
                 }
-                if !a.fast {
+                if !fast {
                     let first = *first.get_or_insert(m.log_ns);
-                    let due = Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / a.speed);
+                    let due = Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed);
                     tokio::time::sleep_until(t0 + due).await;
                 }
-                node.publish_raw(&m.topic, m.data.into_owned()).await?;
+                match &as_robot {
+                    Some(robot) => {
+                        let (k, payload) = rekey(&key, &m.data, robot);
+                        node.publish_raw(&k, payload.unwrap_or_else(|| m.data.into_owned())).await?;
+                    }
+                    None => node.publish_raw(&m.topic, m.data.into_owned()).await?,
+                }
                 sent += 1;
             }
             // Puts are queued: give the transmission queue time to drain before closing.
             tokio::time::sleep(Duration::from_millis(500)).await;
-            eprintln!("source: replayed {sent} messages from {}", a.recording.display());
+            eprintln!("source: replayed {sent} messages from {}", recording.display());
             anyhow::Ok(())
         };
         let r = tokio::select! {
@@ -186,286 +289,199 @@ pub fn source(a: SourceArgs) -> Result<()> {
     })
 }
 
-/// `diverwatch imu` (the features stage): poses -> one window builder per (robot, track) ->
-/// `ImuWindow` on `.../imu`.
-pub fn imu(a: ImuArgs) -> Result<()> {
-    let layout: FeatureLayout = a.layout.parse().map_err(|e| anyhow!("--layout: {e}"))?;
-    let cfg = WindowConfig { layout, n: a.n, stride: 1, ..WindowConfig::default() };
-    cfg.validate().context("--n")?;
-    block_on(async move {
-        let (node, hb) = start(&a.node, "features").await?;
-        let poses = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
-        let mut builders: BTreeMap<(String, u32), WindowBuilder> = BTreeMap::new();
-        let shutdown = shutdown_signal("features");
-        tokio::pin!(shutdown);
-        let r = loop {
-            let m = tokio::select! {
-                m = poses.recv::<Pose3d>() => m,
-                r = &mut shutdown => break r.map_err(anyhow::Error::from),
-            };
-            let Some(m) = m else { break Ok(()) };
-            let (Topic::Pose3d { track }, Some(obs)) = (&m.key.topic, observation(&m.msg)) else {
-                poses.drop_one();
-                continue;
-            };
-            let robot = m.key.robot.clone();
-            let b = match builders.entry((robot.clone(), *track)) {
-                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
-                std::collections::btree_map::Entry::Vacant(e) => e.insert(WindowBuilder::new(cfg)?),
-            };
-            for ev in b.push(&obs) {
-                let WindowEvent::Window(w) = ev else { continue };
-                let msg = ImuWindow {
-                    header: node.header(&robot, w.newest_ns),
-                    track_id: *track,
-                    layout,
-                    n: cfg.n,
-                    dt: cfg.dt_s(),
-                    start_ns: w.start_ns,
-                    end_ns: w.end_ns,
-                    data: w.data,
-                };
-                node.publish(&KeyExpr::new(robot.clone(), Topic::Imu { track: *track }), &msg).await?;
-            }
-        };
-        stop(node, hb).await;
-        r
-    })
-}
-
-/// `diverwatch classify`: `ImuWindow` -> the model -> `Prediction` on `.../prediction`.
-pub fn classify(a: ClassifyArgs) -> Result<()> {
-    let mut model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
-    block_on(async move {
-        let (node, hb) = start(&a.node, "classify").await?;
-        let windows = node.subscribe(&KeyExpr::any_diver("imu")).await?;
-        let shutdown = shutdown_signal("classify");
-        tokio::pin!(shutdown);
-        let r = loop {
-            let m = tokio::select! {
-                m = windows.recv::<ImuWindow>() => m,
-                r = &mut shutdown => break r.map_err(anyhow::Error::from),
-            };
-            let Some(m) = m else { break Ok(()) };
-            let Topic::Imu { track } = m.key.topic else {
-                windows.drop_one();
-                continue;
-            };
-            let w = m.msg;
-            // A window of another layout or length (a misconfigured features stage) is refused
-            // by the card check inside predict_raw: dropped and counted, not fatal.
-            let p = match model.predict_raw(&w.data) {
-                Ok(p) => p,
-                Err(e) => {
-                    windows.drop_one();
-                    eprintln!("classify: window of diver {track} dropped: {e}");
-                    continue;
-                }
-            };
-            let msg = Prediction {
-                header: node.header(&m.key.robot, w.header.capture_ns),
-                track_id: track,
-                model: model.card.model.clone(),
-                label: diverwatch_models::label_of(&p),
-                probabilities: p,
-                window_end_ns: w.end_ns,
-            };
-            node.publish(&KeyExpr::new(m.key.robot, Topic::Prediction { track }), &msg).await?;
-        };
-        stop(node, hb).await;
-        r
-    })
-}
-
-/// What the monitor stage keeps per robot.
-#[derive(Default)]
-struct Robot {
-    divers: BTreeMap<u32, DiverMonitor>,
-    /// Newest capture time seen from this robot: the monitor's clock, so replays at any speed
-    /// decide the same.
-    newest_ns: i64,
-    led: Option<(LedColor, bool)>,
-}
-
-impl Robot {
-    fn diver(&mut self, track: u32) -> Result<&mut DiverMonitor> {
-        Ok(match self.divers.entry(track) {
-            std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::btree_map::Entry::Vacant(e) => e.insert(DiverMonitor::new(MonitorConfig::default())?),
-        })
-    }
-
-    /// The robot's one LED: the most urgent of its divers' colours, blinking if any blinks.
-    fn led(&self) -> (LedColor, bool) {
-        let rank = |c: LedColor| match c {
-            LedColor::Red => 3,
-            LedColor::Amber => 2,
-            LedColor::Green => 1,
-            LedColor::Off => 0,
-        };
-        self.divers.values().map(|d| d.led()).fold((LedColor::Off, false), |(c, b), (c2, b2)| {
-            (if rank(c2) > rank(c) { c2 } else { c }, b || b2)
-        })
-    }
-}
-
-fn kind_name(kind: AlertKind) -> String {
-    serde_json::to_value(kind).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_else(|| format!("{kind:?}"))
-}
-
-fn state_msg(node: &Node, robot: &str, now_ns: i64, track: u32, d: &DiverMonitor) -> DiverState {
-    DiverState {
-        header: node.header(robot, now_ns),
-        track_id: track,
-        state: d.state(),
-        since_ns: d.since_ns(),
-        reason: d.reason().to_string(),
-        recent_predictions: d.recent_predictions(),
-        alert_latched: !d.latched_alerts().is_empty(),
-    }
-}
-
-/// Publishes what one diver's events mean: its state on a change, alerts, and the LED if the
-/// robot's colour changed.
-async fn publish_events(node: &Node, robot: &str, r: &mut Robot, track: u32, events: Vec<MonitorEvent>) -> Result<()> {
-    let now = r.newest_ns;
-    let mut changed = false;
-    for ev in events {
-        let alert = |kind: AlertKind, status: AlertStatus, raised_ns: i64, at_ns: i64, reason: String, by: Option<String>| Alert {
-            header: node.header(robot, at_ns),
-            alert_id: format!("{robot}/{track}/{}/{raised_ns}", kind_name(kind)),
-            track_id: track,
-            kind,
-            status,
-            raised_ns,
-            reason,
-            by,
-        };
-        let msg = match ev {
-            MonitorEvent::StateChanged { .. } => {
-                changed = true;
-                continue;
-            }
-            MonitorEvent::AlertRaised { kind, at_ns, reason } => alert(kind, AlertStatus::Raised, at_ns, at_ns, reason, None),
-            MonitorEvent::AlertResolved { kind, raised_ns, at_ns, reason } => {
-                alert(kind, AlertStatus::Resolved, raised_ns, at_ns, reason, None)
-            }
-            MonitorEvent::AlertAcknowledged { kind, raised_ns, at_ns, by } => {
-                alert(kind, AlertStatus::Acknowledged, raised_ns, at_ns, String::new(), Some(by))
-            }
-        };
-        changed = true;
-        node.publish(&KeyExpr::new(robot, Topic::Alert), &msg).await?;
-    }
-    if changed && let Some(d) = r.divers.get(&track) {
-        let msg = state_msg(node, robot, now, track, d);
-        node.publish(&KeyExpr::new(robot, Topic::State { track }), &msg).await?;
-    }
-    let led = r.led();
-    if r.led != Some(led) {
-        r.led = Some(led);
-        let msg = LedCommand { header: node.header(robot, now), color: led.0, blink: led.1 };
-        node.publish(&KeyExpr::new(robot, Topic::Led), &msg).await?;
+/// Publishes what a stage decided.
+async fn publish_all(node: &Node, outputs: Vec<Output>) -> Result<()> {
+    for o in outputs {
+        let key = o.key().clone();
+        match &o {
+            Output::Imu(_, m) => node.publish(&key, m).await?,
+            Output::Prediction(_, m) => node.publish(&key, m).await?,
+            Output::State(_, m) => node.publish(&key, m).await?,
+            Output::Alert(_, m) => node.publish(&key, m).await?,
+            Output::Led(_, m) => node.publish(&key, m).await?,
+        }
     }
     Ok(())
 }
 
-/// `diverwatch monitor`: predictions and sightings -> one `DiverMonitor` per (robot, track) ->
-/// `DiverState`, `Alert` and `LedCommand`.
-pub fn monitor(a: MonitorArgs) -> Result<()> {
+/// `diverwatch imu` (the features stage): poses -> `FeaturesStage` -> `ImuWindow` on `.../imu`.
+pub fn imu(a: ImuArgs) -> Result<()> {
+    let layout: FeatureLayout = a.layout.parse().map_err(|e| anyhow!("--layout: {e}"))?;
+    let stage = FeaturesStage::new(layout, a.n).context("--n")?;
     block_on(async move {
-        let (node, hb) = start(&a.node, "monitor").await?;
-        let preds: Subscription = node.subscribe(&KeyExpr::any_diver("prediction")).await?;
-        let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
-        let mut robots: BTreeMap<String, Robot> = BTreeMap::new();
-        let mut tick = tokio::time::interval(Duration::from_millis(100));
-        let mut every_second = tokio::time::interval(Duration::from_secs(1));
-        let shutdown = shutdown_signal("monitor");
-        tokio::pin!(shutdown);
-        let r: Result<()> = loop {
-            tokio::select! {
-                m = preds.recv::<Prediction>() => {
-                    let Some(m) = m else { break Ok(()) };
-                    let Topic::Prediction { track } = m.key.topic else { preds.drop_one(); continue };
-                    let robot = m.key.robot;
-                    let r = robots.entry(robot.clone()).or_default();
-                    let t = m.msg.header.capture_ns;
-                    r.newest_ns = r.newest_ns.max(t);
-                    let events = r.diver(track)?.on_prediction(t, m.msg.label);
-                    publish_events(&node, &robot, r, track, events).await?;
-                }
-                m = poses.recv::<Pose3d>() => {
-                    let Some(m) = m else { break Ok(()) };
-                    let Topic::Pose3d { track } = m.key.topic else { poses.drop_one(); continue };
-                    let robot = m.key.robot;
-                    let r = robots.entry(robot.clone()).or_default();
-                    let t = m.msg.header.capture_ns;
-                    r.newest_ns = r.newest_ns.max(t);
-                    let events = r.diver(track)?.on_seen(t);
-                    publish_events(&node, &robot, r, track, events).await?;
-                }
-                _ = tick.tick() => {
-                    for (robot, r) in robots.iter_mut() {
-                        let tracks: Vec<u32> = r.divers.keys().copied().collect();
-                        for track in tracks {
-                            let now = r.newest_ns;
-                            let events = r.diver(track)?.on_tick(now);
-                            publish_events(&node, robot, r, track, events).await?;
-                        }
-                    }
-                }
-                _ = every_second.tick() => {
-                    // Late joiners (a dashboard) learn every diver's state within a second.
-                    for (robot, r) in robots.iter() {
-                        for (&track, d) in &r.divers {
-                            let msg = state_msg(&node, robot, r.newest_ns, track, d);
-                            node.publish(&KeyExpr::new(robot.clone(), Topic::State { track }), &msg).await?;
-                        }
-                        let (color, blink) = r.led();
-                        let msg = LedCommand { header: node.header(robot, r.newest_ns), color, blink };
-                        node.publish(&KeyExpr::new(robot.clone(), Topic::Led), &msg).await?;
-                    }
-                }
-                r = &mut shutdown => break r.map_err(anyhow::Error::from),
-            }
-        };
+        let (node, hb) = start(&a.node, "features").await?;
+        let shutdown = shutdown_signal("features");
+        let r = run_features(&node, stage, shutdown).await;
         stop(node, hb).await;
         r
     })
 }
 
-/// `diverwatch recorder`: every message under `diverwatch/**` into one MCAP file, finished
-/// cleanly on Ctrl-C / SIGTERM.
-pub fn recorder(a: RecorderArgs) -> Result<()> {
-    let mut writer = RecordingWriter::create(&a.out, a.synthetic).with_context(|| format!("--out {}", a.out.display()))?;
-    block_on(async move {
-        let (node, hb) = start(&a.node, "recorder").await?;
-        let all = node.subscribe(&KeyExpr::all()).await?;
-        let shutdown = shutdown_signal("recorder");
-        tokio::pin!(shutdown);
-        let mut written = 0u64;
-        let r: Result<()> = loop {
-            let s = tokio::select! {
-                s = all.recv_raw() => s,
-                r = &mut shutdown => break r.map_err(anyhow::Error::from),
-            };
-            let Some(s) = s else { break Ok(()) };
-            // Keys outside the scheme or payloads that are not JSON would make a file no
-            // reader can decode: dropped and counted instead.
-            let (Some(key), Ok(value)) = (KeyExpr::parse(&s.key), serde_json::from_slice::<serde_json::Value>(&s.payload)) else {
-                all.drop_one();
-                continue;
-            };
-            // Log time is the capture time, so the recording of a replay keeps the dive's clock.
-            let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
-            if let Err(e) = writer.write_key(&key, log_ns, &value) {
-                break Err(e.into());
-            }
-            written += 1;
+/// The features stage's loop on `node` until `shutdown` or the session closes.
+pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
+    let poses = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
+    tokio::pin!(shutdown);
+    loop {
+        let m = tokio::select! {
+            m = poses.recv::<Pose3d>() => m,
+            r = &mut shutdown => return r.map_err(anyhow::Error::from),
         };
+        let Some(m) = m else { return Ok(()) };
+        match stage.on_pose(&m.key, &m.msg) {
+            Ok(out) => publish_all(node, out).await?,
+            Err(_) => poses.drop_one(),
+        }
+    }
+}
+
+/// `diverwatch classify`: `ImuWindow` -> `ClassifyStage` -> `Prediction` on `.../prediction`.
+pub fn classify(a: ClassifyArgs) -> Result<()> {
+    let model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    block_on(async move {
+        let (node, hb) = start(&a.node, "classify").await?;
+        let r = run_classify(&node, ClassifyStage::new(model), shutdown_signal("classify")).await;
         stop(node, hb).await;
-        writer.finish().with_context(|| format!("cannot finish {}", a.out.display()))?;
-        eprintln!("recorder: wrote {written} messages to {}", a.out.display());
         r
     })
+}
+
+/// The classify stage's loop on `node` until `shutdown` or the session closes.
+pub async fn run_classify(node: &Node, mut stage: ClassifyStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
+    let windows = node.subscribe(&KeyExpr::any_diver("imu")).await?;
+    tokio::pin!(shutdown);
+    loop {
+        let m = tokio::select! {
+            m = windows.recv::<ImuWindow>() => m,
+            r = &mut shutdown => return r.map_err(anyhow::Error::from),
+        };
+        let Some(m) = m else { return Ok(()) };
+        match stage.on_window(&m.key, &m.msg) {
+            Ok(p) => publish_all(node, vec![p]).await?,
+            Err(e) => {
+                windows.drop_one();
+                eprintln!("classify: dropped: {e}");
+            }
+        }
+    }
+}
+
+/// `diverwatch monitor`: predictions, sightings and acknowledgements -> `MonitorStage` ->
+/// `DiverState`, `Alert` and `LedCommand`.
+pub fn monitor(a: MonitorArgs) -> Result<()> {
+    if !(a.stale_after_s.is_finite() && a.stale_after_s > 0.0) {
+        return Err(anyhow!("--stale-after-s must be a positive number of seconds, got {}", a.stale_after_s));
+    }
+    let stage = MonitorStage::new(MonitorConfig::default())?;
+    let stale_after = Duration::from_secs_f64(a.stale_after_s);
+    block_on(async move {
+        let (node, hb) = start(&a.node, "monitor").await?;
+        let r = run_monitor(&node, stage, stale_after, shutdown_signal("monitor")).await;
+        stop(node, hb).await;
+        r
+    })
+}
+
+/// Which upstream stages are alive, from their heartbeats (wall clock: the pipeline's health
+/// is about processes, not the dive's clock).
+pub struct PipelineWatch {
+    required: Vec<&'static str>,
+    last: BTreeMap<String, tokio::time::Instant>,
+    started: tokio::time::Instant,
+    silent_after: Duration,
+    down: Option<String>,
+}
+
+impl PipelineWatch {
+    pub fn new(silent_after: Duration) -> Self {
+        PipelineWatch {
+            required: vec!["features", "classify"],
+            last: BTreeMap::new(),
+            started: tokio::time::Instant::now(),
+            silent_after,
+            down: None,
+        }
+    }
+
+    pub fn heartbeat(&mut self, stage: &str) {
+        self.last.insert(stage.to_string(), tokio::time::Instant::now());
+    }
+
+    /// `Some(Some(reason))` when the pipeline just went down, `Some(None)` when it just came
+    /// back, `None` when nothing changed.
+    pub fn check(&mut self) -> Option<Option<String>> {
+        let now = tokio::time::Instant::now();
+        let silent: Vec<String> = self
+            .required
+            .iter()
+            .filter_map(|stage| {
+                let since = now - self.last.get(*stage).copied().unwrap_or(self.started);
+                (since > self.silent_after).then(|| format!("no heartbeat from the {stage} stage for {:.1} s", since.as_secs_f64()))
+            })
+            .collect();
+        let down = (!silent.is_empty()).then(|| silent.join("; "));
+        match (&self.down, &down) {
+            (None, Some(_)) | (Some(_), None) => {
+                self.down = down.clone();
+                Some(down)
+            }
+            _ => None,
+        }
+    }
+}
+
+/// The monitor stage's loop on `node` until `shutdown` or the session closes. Its clock is the
+/// newest capture time seen from each robot, ticked every 100 ms of wall time; the features and
+/// classify stages' heartbeats tell it whether predictions can come at all.
+pub async fn run_monitor(
+    node: &Node,
+    mut stage: MonitorStage,
+    stale_after: Duration,
+    shutdown: impl Future<Output = Result<(), NodeError>>,
+) -> Result<()> {
+    let preds: Subscription = node.subscribe(&KeyExpr::any_diver("prediction")).await?;
+    let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
+    let acks: Subscription = node.subscribe(&format!("{}/*/ack", diverwatch_proto::keys::ROOT)).await?;
+    let health: Subscription = node.subscribe(&format!("{}/*/health/*", diverwatch_proto::keys::ROOT)).await?;
+    let mut watch = PipelineWatch::new(stale_after);
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let mut every_second = tokio::time::interval(Duration::from_secs(1));
+    let mut decisions = Vec::new();
+    tokio::pin!(shutdown);
+    loop {
+        let out = tokio::select! {
+            m = preds.recv::<Prediction>() => {
+                let Some(m) = m else { return Ok(()) };
+                stage.on_prediction(&m.key, &m.msg, &mut decisions).inspect_err(|_| preds.drop_one()).unwrap_or_default()
+            }
+            m = poses.recv::<Pose3d>() => {
+                let Some(m) = m else { return Ok(()) };
+                stage.on_pose(&m.key, &m.msg, &mut decisions).inspect_err(|_| poses.drop_one()).unwrap_or_default()
+            }
+            m = acks.recv::<AlertAck>() => {
+                let Some(m) = m else { return Ok(()) };
+                eprintln!("monitor: acknowledgement by {} for {} diver {}", m.msg.by, m.key.robot, m.msg.track_id);
+                stage.on_ack(&m.key, &m.msg, &mut decisions).inspect_err(|_| acks.drop_one()).unwrap_or_default()
+            }
+            m = health.recv::<Heartbeat>() => {
+                let Some(m) = m else { return Ok(()) };
+                watch.heartbeat(&m.msg.stage);
+                Vec::new()
+            }
+            _ = tick.tick() => {
+                let mut out = stage.on_tick(&mut decisions);
+                if let Some(change) = watch.check() {
+                    if let Some(reason) = &change {
+                        eprintln!("monitor: pipeline down: {reason}");
+                    }
+                    out.extend(stage.on_pipeline(change.as_deref(), &mut decisions));
+                }
+                out
+            }
+            // Late joiners (a dashboard) learn every diver's state within a second.
+            _ = every_second.tick() => stage.snapshot(),
+            r = &mut shutdown => return r.map_err(anyhow::Error::from),
+        };
+        decisions.clear();
+        publish_all(node, out).await?;
+    }
 }

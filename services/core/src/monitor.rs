@@ -30,6 +30,8 @@ pub enum MonitorConfigError {
     Window { g: usize, delta: usize },
     #[error("monitor: lost_alert_after ({alert_ns} ns) must not be shorter than lost_after ({lost_ns} ns), and both positive")]
     Lost { lost_ns: i64, alert_ns: i64 },
+    #[error("monitor: the vote interval must not be negative, got {0} ns")]
+    VoteInterval(i64),
 }
 
 impl ConsistencyConfig {
@@ -73,6 +75,11 @@ pub struct MonitorConfig {
     pub lost_after_ns: i64,
     /// A diver LOST for this long (since last observed) raises an alert, ns.
     pub lost_alert_after_ns: i64,
+    /// The consistency check takes one vote per this interval: the majority of the window
+    /// predictions in it (a tie votes not swimming). 0 = every prediction votes, as in the
+    /// paper. Votes spaced in time make G = 15 span seconds, not 1.5 s of correlated windows
+    /// (measured with `diverwatch eval`), ns.
+    pub vote_interval_ns: i64,
 }
 
 impl Default for MonitorConfig {
@@ -81,6 +88,7 @@ impl Default for MonitorConfig {
             consistency: ConsistencyConfig::default(),
             lost_after_ns: 1_000_000_000,
             lost_alert_after_ns: 10_000_000_000,
+            vote_interval_ns: 0,
         }
     }
 }
@@ -88,6 +96,9 @@ impl Default for MonitorConfig {
 impl MonitorConfig {
     pub fn validate(&self) -> Result<(), MonitorConfigError> {
         self.consistency.validate()?;
+        if self.vote_interval_ns < 0 {
+            return Err(MonitorConfigError::VoteInterval(self.vote_interval_ns));
+        }
         if self.lost_after_ns <= 0 || self.lost_alert_after_ns < self.lost_after_ns {
             return Err(MonitorConfigError::Lost { lost_ns: self.lost_after_ns, alert_ns: self.lost_alert_after_ns });
         }
@@ -126,6 +137,10 @@ pub struct DiverMonitor {
     /// Recent (window end time, prediction), oldest first, at most G.
     history: VecDeque<(i64, u8)>,
     last_seen_ns: Option<i64>,
+    /// The open vote: (start ns, predictions, of which swimming).
+    vote: Option<(i64, u32, u32)>,
+    /// Why the pipeline upstream is down (no predictions can come), if it is.
+    pipeline_down: Option<String>,
     alerts: Vec<LatchedAlert>,
 }
 
@@ -143,6 +158,8 @@ impl DiverMonitor {
             reason: "no predictions yet".to_string(),
             history: VecDeque::with_capacity(cfg.consistency.g),
             last_seen_ns: None,
+            vote: None,
+            pipeline_down: None,
             alerts: Vec::new(),
         })
     }
@@ -207,6 +224,7 @@ impl DiverMonitor {
         self.last_seen_ns = Some(self.last_seen_ns.map_or(t_ns, |s| s.max(t_ns)));
         if self.state == DiverStateKind::Lost {
             self.history.clear();
+            self.vote = None;
             self.transition(DiverStateKind::Unknown, t_ns, "back in view".to_string(), &mut out);
             self.resolve(&[AlertKind::Lost], t_ns, "back in view", &mut out);
         }
@@ -216,11 +234,31 @@ impl DiverMonitor {
     /// A window prediction (1 swimming, 0 not) for the window ending at `t_ns`.
     pub fn on_prediction(&mut self, t_ns: i64, label: u8) -> Vec<MonitorEvent> {
         let mut out = self.on_seen(t_ns);
+        if self.pipeline_down.is_some() {
+            return out; // stragglers of a pipeline that is down decide nothing
+        }
+        // One vote per interval: the majority of its predictions, a tie votes not swimming.
+        let swim = u32::from(label != 0);
+        let vote = match self.vote {
+            Some((start, n, ones)) if t_ns - start < self.cfg.vote_interval_ns => {
+                self.vote = Some((start, n + 1, ones + swim));
+                return out;
+            }
+            Some((_, n, ones)) if self.cfg.vote_interval_ns > 0 => {
+                self.vote = Some((t_ns, 1, swim));
+                u8::from(2 * ones > n)
+            }
+            _ if self.cfg.vote_interval_ns > 0 => {
+                self.vote = Some((t_ns, 1, swim));
+                return out;
+            }
+            _ => u8::from(label != 0),
+        };
         let ConsistencyConfig { g, delta } = self.cfg.consistency;
         if self.history.len() == g {
             self.history.pop_front();
         }
-        self.history.push_back((t_ns, u8::from(label != 0)));
+        self.history.push_back((t_ns, vote));
         let labels = self.recent_predictions();
         match self.state {
             DiverStateKind::Unknown | DiverStateKind::Lost | DiverStateKind::Stale => {
@@ -268,6 +306,31 @@ impl DiverMonitor {
         if self.state == DiverStateKind::Lost && unseen > self.cfg.lost_alert_after_ns {
             let reason = format!("diver out of view for {:.1} s", secs(unseen));
             self.raise(AlertKind::Lost, now_ns, reason, &mut out);
+        }
+        out
+    }
+
+    /// The pipeline upstream (features, classify) went down (`Some(reason)`) or came back
+    /// (`None`): a diver still in view is STALE meanwhile, with an alert, since nobody watches.
+    pub fn on_pipeline(&mut self, down: Option<&str>, now_ns: i64) -> Vec<MonitorEvent> {
+        let mut out = Vec::new();
+        match down {
+            Some(reason) => {
+                self.pipeline_down = Some(reason.to_string());
+                if !matches!(self.state, DiverStateKind::Lost | DiverStateKind::Stale) && self.last_seen_ns.is_some() {
+                    self.history.clear();
+                    self.vote = None;
+                    self.transition(DiverStateKind::Stale, now_ns, reason.to_string(), &mut out);
+                    self.raise(AlertKind::PipelineStale, now_ns, reason.to_string(), &mut out);
+                }
+            }
+            None => {
+                self.pipeline_down = None;
+                if self.state == DiverStateKind::Stale {
+                    self.transition(DiverStateKind::Unknown, now_ns, "pipeline back".to_string(), &mut out);
+                    self.resolve(&[AlertKind::PipelineStale], now_ns, "pipeline back", &mut out);
+                }
+            }
         }
         out
     }
@@ -425,7 +488,47 @@ mod tests {
     }
 
     #[test]
+    fn a_pipeline_going_down_makes_seen_divers_stale_until_it_is_back() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        feed(&mut m, 0.0, "111111111");
+        let ev = m.on_pipeline(Some("no heartbeat from features for 1.6 s"), S);
+        assert_eq!(m.state(), Stale);
+        assert_eq!(raised(&ev), vec![AlertKind::PipelineStale]);
+        assert_eq!(m.led().0, LedColor::Amber);
+        // Stragglers decide nothing while it is down; it stays one alert.
+        assert!(feed(&mut m, 1.0, "0000000000000000").is_empty());
+        assert!(raised(&m.on_pipeline(Some("still down"), 2 * S)).is_empty());
+        let ev = m.on_pipeline(None, 3 * S);
+        assert_eq!(m.state(), Unknown);
+        assert!(ev.iter().any(|e| matches!(e, MonitorEvent::AlertResolved { kind: AlertKind::PipelineStale, .. })));
+        // A diver never seen is not stale.
+        let mut fresh = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        assert!(fresh.on_pipeline(Some("down"), S).is_empty());
+    }
+
+    #[test]
+    fn votes_take_the_majority_of_each_interval() {
+        let cfg = MonitorConfig { vote_interval_ns: S / 2, ..Default::default() };
+        let mut m = DiverMonitor::new(cfg).unwrap();
+        // 0.1 s predictions, 5 per vote: "11011" votes 1, "00100" votes 0.
+        feed(&mut m, 0.0, &"11011".repeat(8));
+        assert_eq!(m.recent_predictions(), vec![1; 7], "the open interval has not voted yet");
+        assert_eq!(m.state(), Swimming);
+        let ev = feed(&mut m, 4.0, &"00100".repeat(6));
+        assert_eq!(m.state(), Swimming, "8 one votes and 6 zero votes (one open): not yet, {ev:?}");
+        let ev = feed(&mut m, 7.0, "00000");
+        assert_eq!(m.state(), NotSwimming, "8 ones then 7 zeros: {ev:?}");
+        // A tie (even count) votes not swimming.
+        let mut t = DiverMonitor::new(cfg).unwrap();
+        feed(&mut t, 0.0, "1010");
+        feed(&mut t, 0.5, "1");
+        assert_eq!(t.recent_predictions(), vec![0]);
+    }
+
+    #[test]
     fn bad_configurations_are_refused() {
+        let bad = MonitorConfig { vote_interval_ns: -1, ..Default::default() };
+        assert!(DiverMonitor::new(bad).is_err());
         let bad = MonitorConfig { consistency: ConsistencyConfig { g: 14, delta: 7 }, ..Default::default() };
         assert!(DiverMonitor::new(bad).is_err());
         let bad = MonitorConfig { consistency: ConsistencyConfig { g: 15, delta: 0 }, ..Default::default() };

@@ -1,0 +1,140 @@
+//! `diverwatch bench-chain`: what one frame of one diver costs in the downstream stages
+//! (features -> classify -> monitor), measured through the stage objects the services run
+//! (`crate::stages`), on one thread (ONNX Runtime with one intra-op thread), over a simulated
+//! dive (synthetic). Medians and p99 per stage and in total, per frame and diver.
+
+use crate::demo::DEFAULT_MODEL;
+use crate::eval::percentile;
+use crate::simulate::{SimulateArgs, write_dive};
+use crate::stages::{ClassifyStage, Decision, FeaturesStage, MonitorStage, Output};
+use crate::zoo::LoadedModel;
+use anyhow::{Context, Result};
+use clap::Args;
+use diverwatch_core::monitor::MonitorConfig;
+use diverwatch_proto::{KeyExpr, Pose3d, Topic};
+use diverwatch_recording::RecordingReader;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Args)]
+pub struct ChainBenchArgs {
+    /// Classifier to run.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Length of the simulated dive, seconds (2 divers, 10 frames/s).
+    #[arg(long, default_value_t = 120.0)]
+    pub duration: f64,
+    /// Seed of the simulated dive.
+    #[arg(long, default_value_t = 11)]
+    pub seed: u64,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageCost {
+    pub stage: String,
+    pub median_ms: f64,
+    pub p99_ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChainBenchReport {
+    pub synthetic: bool,
+    pub model: String,
+    pub frames_and_divers: usize,
+    pub stages: Vec<StageCost>,
+    pub goal_total_median_ms: f64,
+}
+
+fn cost(stage: &str, mut v: Vec<f64>) -> StageCost {
+    v.sort_by(f64::total_cmp);
+    StageCost { stage: stage.to_string(), median_ms: percentile(&v, 0.5).unwrap_or(f64::NAN), p99_ms: percentile(&v, 0.99).unwrap_or(f64::NAN) }
+}
+
+pub fn run(a: ChainBenchArgs) -> Result<()> {
+    let model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model_name = model.card.model.clone();
+    let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
+    let sim = SimulateArgs {
+        seed: a.seed,
+        divers: 2,
+        duration: a.duration,
+        scenario: "dive".into(),
+        stop_at: None,
+        robot: "sim-auv".into(),
+        out: dir.path().join("dive.mcap"),
+    };
+    write_dive(sim.config()?, &sim.robot, &sim.out)?;
+    let reader = RecordingReader::open(&sim.out)?;
+    let mut poses: Vec<(KeyExpr, Pose3d)> = Vec::new();
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+        if let Topic::Pose3d { .. } = key.topic {
+            poses.push((key, reader.decode(&m)?));
+        }
+    }
+    let mut features = FeaturesStage::new(model.card.layout, model.card.n)?;
+    let mut monitor = MonitorStage::new(MonitorConfig::default())?;
+    let mut classify = ClassifyStage::new(model);
+    let mut decisions: Vec<Decision> = Vec::new();
+    let (mut t_features, mut t_classify, mut t_monitor, mut t_total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (key, pose) in &poses {
+        let start = Instant::now();
+        let windows = features.on_pose(key, pose).unwrap_or_default();
+        let after_features = Instant::now();
+        let mut predictions = Vec::with_capacity(windows.len());
+        for w in &windows {
+            if let Output::Imu(k, msg) = w
+                && let Ok(p) = classify.on_window(k, msg)
+            {
+                predictions.push(p);
+            }
+        }
+        let after_classify = Instant::now();
+        let _ = monitor.on_pose(key, pose, &mut decisions);
+        for p in &predictions {
+            if let Output::Prediction(k, msg) = p {
+                let _ = monitor.on_prediction(k, msg, &mut decisions);
+            }
+        }
+        let _ = monitor.on_tick(&mut decisions);
+        let end = Instant::now();
+        decisions.clear();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        t_features.push(ms(start, after_features));
+        // Frames before the first window (warm-up) have no classification: count only the
+        // frames that produced one, so the classifier's median is its real cost.
+        if !windows.is_empty() {
+            t_classify.push(ms(after_features, after_classify));
+            t_total.push(ms(start, end));
+        }
+        t_monitor.push(ms(after_classify, end));
+    }
+    let report = ChainBenchReport {
+        synthetic: true,
+        model: model_name,
+        frames_and_divers: poses.len(),
+        stages: vec![
+            cost("features (time base + pseudo-IMU window)", t_features),
+            cost("classify", t_classify),
+            cost("monitor (consistency check + state)", t_monitor),
+            cost("total, frames with a window", t_total),
+        ],
+        goal_total_median_ms: 0.2,
+    };
+    println!("SYNTHETIC DATA: {} poses (frames x divers) of a simulated dive, one thread, model {}", report.frames_and_divers, report.model);
+    println!("{:<44} {:>12} {:>12}", "stage, per frame and diver", "median ms", "p99 ms");
+    for s in &report.stages {
+        println!("{:<44} {:>12.4} {:>12.4}", s.stage, s.median_ms, s.p99_ms);
+    }
+    let total = report.stages.last().map_or(f64::NAN, |s| s.median_ms);
+    println!("goal: total median <= {} ms: {}", report.goal_total_median_ms, if total <= report.goal_total_median_ms { "met" } else { "NOT MET" });
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,336 @@
+//! `diverwatch eval`: the safety figures the paper never measured. Held-out simulated dives
+//! (synthetic; seeds far from the training seeds, so divers never seen in training) are
+//! recorded to MCAP and replayed through the full downstream chain (`crate::replay`, the same
+//! stage objects the services run); the alerts are scored against the ground truth:
+//!
+//! - time from the true stop to the alert (median, p95, max) and stops missed;
+//! - false alarms (a stop alert for a diver who had not stopped) per diver-hour of swimming;
+//! - time from a diver leaving view to LOST;
+//! - stale-pipeline decisions (there should be none: the pipeline is whole).
+
+use crate::demo::DEFAULT_MODEL;
+use crate::replay::{ReplayOutcome, replay_file};
+use crate::simulate::{SimulateArgs, write_dive};
+use crate::zoo::LoadedModel;
+use anyhow::{Context, Result, anyhow};
+use clap::Args;
+use diverwatch_core::monitor::{AlertKind, MonitorEvent};
+use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
+use diverwatch_recording::RecordingReader;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// Classifier to evaluate.
+    #[arg(long, default_value = DEFAULT_MODEL)]
+    pub model: PathBuf,
+    /// Simulated dives; diver 0 of each stops once (so this many stops).
+    #[arg(long, default_value_t = 50)]
+    pub dives: usize,
+    /// Divers per dive (the others swim throughout, hard negatives included).
+    #[arg(long, default_value_t = 3)]
+    pub divers: usize,
+    /// Length of each dive, seconds.
+    #[arg(long, default_value_t = 180.0)]
+    pub duration: f64,
+    /// Seed of the first dive; dive i uses seed + i. The default is far from the training
+    /// seeds (scripts/train_default_models.sh uses 1000-1044).
+    #[arg(long, default_value_t = 900_000)]
+    pub seed: u64,
+    /// Interval of the consistency check's votes, seconds (0: every prediction votes; default:
+    /// the monitor's).
+    #[arg(long)]
+    pub vote_interval_s: Option<f64>,
+    /// Write the figures (and every stop's delay) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Keep the simulated dives and the replays' outputs here (otherwise a temporary dir).
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+}
+
+/// One true stop and what the chain did about it.
+#[derive(Debug, Clone, Serialize)]
+pub struct StopResult {
+    pub seed: u64,
+    pub track: u32,
+    pub stop_s: f64,
+    /// Seconds from the true stop to the stop alert; `None`: missed.
+    pub alert_after_s: Option<f64>,
+}
+
+/// A stop alert for a diver who had not stopped.
+#[derive(Debug, Clone, Serialize)]
+pub struct FalseAlarm {
+    pub seed: u64,
+    pub track: u32,
+    pub at_s: f64,
+    /// What the diver was doing then (ground truth).
+    pub activity: String,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct EvalReport {
+    pub model: String,
+    pub synthetic: bool,
+    pub dives: usize,
+    pub divers_per_dive: usize,
+    pub dive_s: f64,
+    pub vote_interval_s: f64,
+    pub seeds: (u64, u64),
+    pub stops: usize,
+    pub missed: usize,
+    pub alert_delay_median_s: Option<f64>,
+    pub alert_delay_p95_s: Option<f64>,
+    pub alert_delay_max_s: Option<f64>,
+    pub swimming_diver_hours: f64,
+    pub false_alarms: usize,
+    pub false_alarms_per_diver_hour: f64,
+    /// Episodes of a diver leaving view for longer than the LOST time.
+    pub left_view: usize,
+    pub lost_delay_median_s: Option<f64>,
+    pub lost_delay_max_s: Option<f64>,
+    pub stale_decisions: usize,
+    /// Window predictions that match the ground truth at the window's end.
+    pub window_accuracy: f64,
+    /// Of the windows labelled not swimming, the fraction predicted so.
+    pub window_recall_not_swimming: f64,
+    #[serde(skip)]
+    window_counts: [[u64; 2]; 2],
+    #[serde(skip)]
+    lost_delays: Vec<f64>,
+    pub stop_results: Vec<StopResult>,
+    pub false_alarm_list: Vec<FalseAlarm>,
+}
+
+/// Per-diver ground truth: (capture ns, swimming, in view, activity) per frame.
+type Truth = BTreeMap<u32, Vec<(i64, bool, bool, String)>>;
+
+fn truth(reader: &RecordingReader) -> Result<Truth> {
+    let mut out = Truth::new();
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(KeyExpr { topic: Topic::Label { track }, .. }) = KeyExpr::parse(&m.topic) else { continue };
+        let l: GroundTruthLabel = reader.decode(&m)?;
+        out.entry(track).or_default().push((l.header.capture_ns, l.swimming == 1, l.in_view, l.activity));
+    }
+    Ok(out)
+}
+
+/// Linear-interpolated percentile `q` in [0, 1] of sorted `v`.
+pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64))
+}
+
+fn secs(ns: i64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+/// Scores one dive's decisions against its ground truth, adding to `r`.
+fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
+    let is_stop_alert = |k: &AlertKind| matches!(k, AlertKind::Stopped | AlertKind::NeverSwimming);
+    for (&track, frames) in truth {
+        let stop = stops.iter().find(|(t, _)| *t == track).map(|&(_, s)| s);
+        // Swimming time: frames labelled swimming, each worth the time to the next frame.
+        for w in frames.windows(2) {
+            if w[0].1 {
+                r.swimming_diver_hours += secs(w[1].0 - w[0].0) / 3600.0;
+            }
+        }
+        let alerts: Vec<i64> = outcome
+            .decisions
+            .iter()
+            .filter(|d| d.track_id == track)
+            .filter_map(|d| match &d.event {
+                MonitorEvent::AlertRaised { kind, at_ns, .. } if is_stop_alert(kind) => Some(*at_ns),
+                _ => None,
+            })
+            .collect();
+        for &at in alerts.iter().filter(|&&at| stop.is_none_or(|s| at < s)) {
+            let activity = frames.iter().rev().find(|f| f.0 <= at).map(|f| f.3.clone()).unwrap_or_default();
+            r.false_alarms += 1;
+            r.false_alarm_list.push(FalseAlarm { seed, track, at_s: secs(at), activity });
+        }
+        if let Some(s) = stop {
+            let first = alerts.iter().copied().filter(|&at| at >= s).min();
+            r.stops += 1;
+            r.stop_results.push(StopResult { seed, track, stop_s: secs(s), alert_after_s: first.map(|a| secs(a - s)) });
+        }
+        // Leaving view: a run of out-of-view frames longer than the LOST time + 1 s.
+        let mut i = 0;
+        while i < frames.len() {
+            if frames[i].2 {
+                i += 1;
+                continue;
+            }
+            let left = frames[i].0;
+            let mut j = i;
+            while j < frames.len() && !frames[j].2 {
+                j += 1;
+            }
+            let back = frames.get(j).map_or(outcome.end_ns, |f| f.0);
+            if secs(back - left) > lost_after_s + 1.0 {
+                r.left_view += 1;
+                let lost = outcome.decisions.iter().find_map(|d| match &d.event {
+                    MonitorEvent::StateChanged { to: DiverStateKind::Lost, at_ns, .. }
+                        if d.track_id == track && *at_ns >= left && *at_ns <= back =>
+                    {
+                        Some(secs(at_ns - left))
+                    }
+                    _ => None,
+                });
+                if let Some(l) = lost {
+                    r.lost_delays.push(l);
+                }
+            }
+            i = j;
+        }
+    }
+    for (_, track, end_ns, label) in &outcome.predictions {
+        let Some(frames) = truth.get(track) else { continue };
+        let Some(f) = frames.iter().rev().find(|f| f.0 <= *end_ns) else { continue };
+        r.window_counts[usize::from(f.1)][usize::from(*label != 0)] += 1;
+    }
+    r.stale_decisions += outcome
+        .decisions
+        .iter()
+        .filter(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Stale, .. }))
+        .count();
+}
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    if a.dives == 0 {
+        return Err(anyhow!("--dives must be at least 1"));
+    }
+    let probe = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model_name = format!("{} ({})", probe.card.model, a.model.display());
+    drop(probe);
+    let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
+    let dir = match &a.keep {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+            d.clone()
+        }
+        None => tmp.path().to_path_buf(),
+    };
+    let mut r = EvalReport {
+        model: model_name,
+        synthetic: true,
+        dives: a.dives,
+        divers_per_dive: a.divers,
+        dive_s: a.duration,
+        seeds: (a.seed, a.seed + a.dives as u64 - 1),
+        ..EvalReport::default()
+    };
+    let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
+    r.vote_interval_s = secs(monitor.vote_interval_ns);
+    let lost_after_s = secs(monitor.lost_after_ns);
+    let bar = ProgressBar::new(a.dives as u64);
+    bar.set_style(ProgressStyle::with_template("eval {bar:30} {pos}/{len} dives, {elapsed} [{msg}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
+    for i in 0..a.dives {
+        let seed = a.seed + i as u64;
+        let sim = SimulateArgs {
+            seed,
+            divers: a.divers,
+            duration: a.duration,
+            scenario: "dive".into(),
+            stop_at: None,
+            robot: "sim-auv".into(),
+            out: dir.join(format!("dive-{seed}.mcap")),
+        };
+        let summary = write_dive(sim.config()?, &sim.robot, &sim.out)?;
+        let model = LoadedModel::load(&a.model)?;
+        let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
+        let outcome = replay_file(&sim.out, model, monitor, out.as_deref())?;
+        let reader = RecordingReader::open(&sim.out)?;
+        score_dive(&mut r, seed, &summary.stops, &truth(&reader)?, &outcome, lost_after_s);
+        if a.keep.is_none() {
+            let _ = std::fs::remove_file(&sim.out);
+        }
+        bar.set_message(format!("{} stops, {} missed, {} false alarms", r.stops, r.stop_results.iter().filter(|s| s.alert_after_s.is_none()).count(), r.false_alarms));
+        bar.inc(1);
+    }
+    bar.finish();
+    let mut delays: Vec<f64> = r.stop_results.iter().filter_map(|s| s.alert_after_s).collect();
+    delays.sort_by(f64::total_cmp);
+    r.missed = r.stops - delays.len();
+    r.alert_delay_median_s = percentile(&delays, 0.5);
+    r.alert_delay_p95_s = percentile(&delays, 0.95);
+    r.alert_delay_max_s = delays.last().copied();
+    r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
+    let c = r.window_counts;
+    let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
+    r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
+    r.window_recall_not_swimming = c[0][0] as f64 / (c[0][0] + c[0][1]).max(1) as f64;
+    let mut lost = std::mem::take(&mut r.lost_delays);
+    lost.sort_by(f64::total_cmp);
+    r.lost_delay_median_s = percentile(&lost, 0.5);
+    r.lost_delay_max_s = lost.last().copied();
+    print_report(&r);
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(&r)?).with_context(|| format!("cannot write {}", p.display()))?;
+        println!("figures written to {}", p.display());
+    }
+    Ok(())
+}
+
+fn fmt_s(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.1} s"))
+}
+
+fn print_report(r: &EvalReport) {
+    let verdict = |ok: bool| if ok { "met" } else { "NOT MET" };
+    println!("\nSYNTHETIC DATA: {} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
+    println!("{:<44} {:>12} {:>12} {:>8}", "figure", "measured", "goal", "");
+    let med = r.alert_delay_median_s;
+    let p95 = r.alert_delay_p95_s;
+    println!("{:<44} {:>12} {:>12} {:>8}", "stops", r.stops, ">= 50", verdict(r.stops >= 50));
+    println!("{:<44} {:>12} {:>12} {:>8}", "stops missed", r.missed, "0", verdict(r.missed == 0));
+    println!("{:<44} {:>12} {:>12} {:>8}", "time from stop to alert, median", fmt_s(med), "<= 4 s", verdict(med.is_some_and(|m| m <= 4.0)));
+    println!("{:<44} {:>12} {:>12} {:>8}", "time from stop to alert, p95", fmt_s(p95), "<= 7 s", verdict(p95.is_some_and(|m| m <= 7.0)));
+    println!("{:<44} {:>12} {:>12}", "time from stop to alert, max", fmt_s(r.alert_delay_max_s), "");
+    println!("{:<44} {:>12.2} {:>12} {:>8}", "swimming, diver-hours", r.swimming_diver_hours, ">= 5", verdict(r.swimming_diver_hours >= 5.0));
+    println!("{:<44} {:>12} {:>12}", "false alarms", r.false_alarms, "");
+    println!(
+        "{:<44} {:>12.2} {:>12} {:>8}",
+        "false alarms per diver-hour",
+        r.false_alarms_per_diver_hour,
+        "< 0.1",
+        verdict(r.false_alarms_per_diver_hour < 0.1)
+    );
+    println!("{:<44} {:>12} {:>12}", "divers leaving view (> LOST time + 1 s)", r.left_view, "");
+    println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, median", fmt_s(r.lost_delay_median_s), "");
+    println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, max", fmt_s(r.lost_delay_max_s), "");
+    println!("{:<44} {:>12} {:>12}", "stale-pipeline decisions", r.stale_decisions, "0");
+    println!("{:<44} {:>11.1}% {:>12}", "window accuracy vs ground truth", 100.0 * r.window_accuracy, "");
+    println!("{:<44} {:>11.1}% {:>12}", "window recall of not swimming", 100.0 * r.window_recall_not_swimming, "");
+    let mut by_activity: BTreeMap<&str, usize> = BTreeMap::new();
+    for f in &r.false_alarm_list {
+        *by_activity.entry(f.activity.as_str()).or_default() += 1;
+    }
+    if !by_activity.is_empty() {
+        println!("false alarms by what the diver was doing: {by_activity:?}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::percentile;
+
+    #[test]
+    fn percentiles_interpolate() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(percentile(&v, 0.5), Some(3.0));
+        assert_eq!(percentile(&v, 0.95), Some(4.8));
+        assert_eq!(percentile(&v, 1.0), Some(5.0));
+        assert_eq!(percentile(&[], 0.5), None);
+    }
+}

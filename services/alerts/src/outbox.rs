@@ -89,7 +89,8 @@ async fn attempt(client: &reqwest::Client, receiver: &Receiver, d: &Delivery, ct
                 permanent: status.is_client_error() && code != 408 && code != 429,
             })
         }
-        Err(e) => Err(Failure { status: None, error: error_chain(&e), permanent: false }),
+        // Without the URL: its path may hold a token, and errors are shown on the dashboard.
+        Err(e) => Err(Failure { status: None, error: error_chain(&e.without_url()), permanent: false }),
     }
 }
 

@@ -254,6 +254,7 @@ async fn an_alert_sent_while_the_receiver_is_down_for_30_s_arrives_when_it_is_ba
     assert!(s.head_attempts <= 60, "{} attempts in 30 s: backoff not applied", s.head_attempts);
     let err = s.last_error.clone().unwrap();
     assert!(err.to_lowercase().contains("connect"), "{err}");
+    assert!(!err.contains("/generic"), "the URL path stays out of errors: {err}");
 
     let l = TcpListener::bind(("127.0.0.1", port)).await.unwrap();
     let back = Instant::now();

@@ -7,7 +7,8 @@ use support::*;
 #[test]
 fn the_demo_runs_the_chain_from_simulation_to_diver_state() {
     let dir = tempfile::tempdir().unwrap();
-    let out = diverwatch_ok(&["demo", "--out-dir", path_str(dir.path())]);
+    // Through the services over in-process Zenoh, at 20x (6 s for the 120 s dive).
+    let out = diverwatch_ok(&["demo", "--out-dir", path_str(dir.path()), "--speed", "20"]);
     assert!(out.contains("SYNTHETIC DATA"), "{out}");
     // Ground truth: diver 0 stops.
     assert!(out.contains("NOT SWIMMING"), "{out}");
@@ -17,7 +18,14 @@ fn the_demo_runs_the_chain_from_simulation_to_diver_state() {
     }
     // The stop is either alerted (with the delay) or reported missed: never silent.
     assert!(out.contains("after the true stop") || out.contains("was MISSED"), "{out}");
+    assert!(out.contains("verdict:") && out.contains("false alarms:"), "{out}");
     assert!(dir.path().join("dive.mcap").exists() && dir.path().join("dive.png").exists());
+    // Everything the stages published was recorded: states and predictions of both divers.
+    let r = diverwatch_recording::RecordingReader::open(&dir.path().join("demo-run.mcap")).unwrap();
+    let topics: Vec<String> = r.channels().unwrap().into_iter().map(|c| c.topic).collect();
+    for t in ["diver/0/state", "diver/1/state", "diver/0/prediction", "diver/0/imu", "led"] {
+        assert!(topics.iter().any(|k| k.ends_with(t)), "nothing recorded on .../{t}: {topics:?}");
+    }
 }
 
 #[test]

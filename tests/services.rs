@@ -152,3 +152,62 @@ async fn garbage_on_a_pose_key_is_dropped_and_counted_and_the_features_stage_liv
     assert!(status.success(), "features exited with {status}");
     test.close().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive.mcap");
+    diverwatch_ok(&["simulate", "--duration", "120", "--out", path_str(&dive)]);
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let c = ["--mode", "client", "--connect", ep.as_str()];
+    let with = |args: &[&str]| -> Vec<String> { args.iter().chain(c.iter()).map(|s| s.to_string()).collect() };
+    for (name, args) in [
+        ("monitor", with(&["monitor"])),
+        ("classify", with(&["classify", "--model", path_str(&model)])),
+        ("features", with(&["imu"])),
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        children.spawn(name, &args);
+    }
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let states = test.subscribe("diverwatch/*/diver/*/state").await.unwrap();
+    wait_for_stages(&health, &["monitor", "classify", "features"], Duration::from_secs(90)).await;
+    // Real time (speed 1), so the pipeline's lag is what it would be on the robot.
+    let source = with(&["source", "--recording", path_str(&dive)]);
+    let source: Vec<&str> = source.iter().map(String::as_str).collect();
+    children.spawn("source", &source);
+
+    // Wait until a diver is judged (predictions flow through every stage).
+    tokio::time::timeout(Duration::from_secs(60), async {
+        loop {
+            let m = states.recv::<DiverState>().await.expect("test session open");
+            if matches!(m.msg.state, DiverStateKind::Swimming | DiverStateKind::NotSwimming) {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("a diver judged SWIMMING or NOT_SWIMMING while the pipeline is whole");
+
+    let killed = Instant::now();
+    let pid = children.get("features").id().to_string();
+    assert!(Command::new("kill").args(["-KILL", &pid]).status().unwrap().success());
+    let stale = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let m = states.recv::<DiverState>().await.expect("test session open");
+            if m.msg.state == DiverStateKind::Stale {
+                return (killed.elapsed(), m.msg);
+            }
+        }
+    })
+    .await
+    .expect("a STALE diver state after the features stage was killed");
+    eprintln!("STALE {:?} after SIGKILL of the features stage: {}", stale.0, stale.1.reason);
+    assert!(stale.0 <= Duration::from_secs(2), "STALE only {:?} after the kill", stale.0);
+    assert!(stale.1.reason.contains("features"), "the reason names the stage: {}", stale.1.reason);
+    assert!(children.get("monitor").try_wait().unwrap().is_none(), "the monitor lives on");
+    test.close().await;
+}

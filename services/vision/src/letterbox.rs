@@ -139,9 +139,11 @@ pub fn fill_nhwc_i32(img: &RgbImage, lb: &Letterbox, pad: u8, out: &mut Vec<i32>
     let w = lb.width as usize;
     resample(img, lb, |x, y, px| {
         let i = (y * w + x) * 3;
-        out[i] = px[0].round() as i32;
-        out[i + 1] = px[1].round() as i32;
-        out[i + 2] = px[2].round() as i32;
+        // Values are in [0, 255]: adding a half and truncating rounds them (f32::round is a
+        // libm call on baseline x86-64, three per pixel).
+        out[i] = (px[0] + 0.5) as i32;
+        out[i + 1] = (px[1] + 0.5) as i32;
+        out[i + 2] = (px[2] + 0.5) as i32;
     });
 }
 

@@ -78,7 +78,7 @@ fn finds_both_basketball_players_with_their_joints_in_place() {
     assert!(near((left.keypoints[0].x, left.keypoints[0].y), (94.0, 112.0), 20.0), "{:?}", left.keypoints[0]);
     assert!(near(mid(left, 11, 12), (90.0, 281.0), 25.0), "{:?}", mid(left, 11, 12));
     assert!(near(mid(left, 15, 16), (88.0, 455.0), 30.0), "{:?}", mid(left, 15, 16));
-    // The right player's head: eyes and ears near (530, 83).
+    // The right player's eyes, measured once: their midpoint near (516, 78).
     assert!(near(mid(right, 1, 2), (516.0, 78.0), 25.0), "{:?}", mid(right, 1, 2));
 }
 

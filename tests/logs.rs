@@ -197,8 +197,7 @@ async fn over_zenoh_the_recorder_lists_and_slices_its_own_recordings() {
     tokio::time::sleep(Duration::from_millis(1200)).await;
 
     let list = with(&["list", "--from", "auv2", "--json"]);
-    let list: Vec<&str> = list.iter().map(String::as_str).collect();
-    let listed = tokio::task::spawn_blocking(move || logs_ok(&list)).await.unwrap();
+    let listed = tokio::task::spawn_blocking(move || logs_ok(&list.iter().map(String::as_str).collect::<Vec<_>>())).await.unwrap();
     let listed: serde_json::Value = serde_json::from_str(&listed).unwrap();
     let r = &listed[0];
     let name = r["name"].as_str().unwrap().to_string();

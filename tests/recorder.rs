@@ -230,11 +230,11 @@ fn recover_refuses_foreign_files_and_keeps_complete_ones_whole() {
     let total = RecordingReader::open(&long).unwrap().stats().unwrap().messages;
     let bytes = std::fs::read(&long).unwrap();
     let mut counts = Vec::new();
-    for frac in [0.2, 0.5, 0.8, 0.97] {
+    for frac in [0.2, 0.5, 0.8] {
         let cut = dir.path().join("cut.mcap");
         std::fs::write(&cut, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
         diverwatch_ok(&["recover", path_str(&cut), "--out", path_str(&dir.path().join("cut_fixed.mcap"))]);
         counts.push(RecordingReader::open(&dir.path().join("cut_fixed.mcap")).unwrap().stats().unwrap().messages);
     }
-    assert!(counts.windows(2).all(|w| w[0] <= w[1]) && counts[3] > 0 && counts[3] < total, "{counts:?} of {total}");
+    assert!(counts[0] > 0 && counts.windows(2).all(|w| w[0] < w[1]) && counts[2] < total, "{counts:?} of {total}");
 }

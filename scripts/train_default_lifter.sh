@@ -5,7 +5,7 @@
 # the classifiers use 1000-1044 and the tests 6100-6104, so no lifter ever saw those divers.
 #
 #   bash scripts/train_default_lifter.sh            # the two shipped models (128 channels)
-#   WIDE=1 bash scripts/train_default_lifter.sh     # also the 1024-channel comparison (slow)
+#   WIDE=1 bash scripts/train_default_lifter.sh     # also the 1024-channel centred comparison (slow)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
@@ -23,7 +23,7 @@ for s in $(seq 6000 6004); do sim test "$s"; done
 TRAIN=("$DATA"/train-50[0-2]?.mcap)
 VAL=("$DATA"/val-590?.mcap)
 TEST=("$DATA"/test-600?.mcap)
-EPOCHS="${EPOCHS:-8}"
+EPOCHS="${EPOCHS:-20}"
 STRIDE="${STRIDE:-3}"
 for v in centred causal; do
   "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant "$v" --channels 128 \
@@ -31,11 +31,10 @@ for v in centred causal; do
 done
 MODELS=(models/default/lifter-centred models/default/lifter-causal)
 if [ "${WIDE:-0}" = 1 ]; then
-  for v in centred causal; do
-    "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant "$v" --channels 1024 \
-      --epochs "${WIDE_EPOCHS:-2}" --stride "$STRIDE" --seed 0 --out "$OUT/lifter1024-$v" | tee "$OUT/train1024-$v.txt"
-  done
-  MODELS+=("$OUT/lifter1024-centred" "$OUT/lifter1024-causal")
+  # One epoch: about 23 minutes here (an epoch of the 128-channel network: 15-45 s).
+  "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant centred --channels 1024 \
+    --epochs "${WIDE_EPOCHS:-1}" --stride "$STRIDE" --seed 0 --out "$OUT/lifter1024-centred" | tee "$OUT/train1024-centred.txt"
+  MODELS+=("$OUT/lifter1024-centred")
 fi
 "$BIN" lift eval --model "${MODELS[@]}" --data "${TEST[@]}" --json "$OUT/eval.json" | tee "$OUT/eval.txt"
 "$BIN" lift bench --model "${MODELS[@]}" --data "${TEST[0]}" | tee "$OUT/bench.txt"

@@ -1,0 +1,226 @@
+//! `diverwatch lift` end to end: the shipped lifters on a held-out simulated dive (synthetic,
+//! a seed never used in their training), a user's own ONNX with the lifter contract, clear
+//! errors for the wrong shape, a tiny training and the offline run, and the lift service
+//! between real processes on a Zenoh router, feeding the unchanged `imu` stage.
+
+mod support;
+use support::procs::*;
+use support::*;
+
+use diverwatch_nn::onnx::{GraphBuilder, attr_i, attr_ints};
+use diverwatch_proto::{ImuWindow, KeyExpr, Pose3d, PoseSource, Topic};
+use diverwatch_recording::RecordingReader;
+use prost::Message;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+/// A held-out simulated dive: seed 6100+ was never used to train or validate the shipped
+/// lifters (training 5000-5029, validation 5900-5901, evaluation 6000-6004).
+fn held_out(dir: &Path, seed: u64, duration: &str) -> PathBuf {
+    let p = dir.join(format!("held-out-{seed}.mcap"));
+    diverwatch_ok(&["simulate", "--seed", &seed.to_string(), "--divers", "1", "--duration", duration, "--scenario", "trials", "--out", path_str(&p)]);
+    p
+}
+
+/// The figures of `lift eval --json`: (variant, clips, raw mm, aligned mm) per model.
+fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64, f64)> {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("eval.json");
+    let mut args = vec!["lift", "eval", "--data", path_str(data), "--json", path_str(&json), "--model"];
+    args.extend(models.iter().map(|m| path_str(m)));
+    args.extend_from_slice(extra);
+    diverwatch_ok(&args);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    v["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| {
+            (
+                m["variant"].as_str().unwrap().to_string(),
+                m["clips"].as_u64().unwrap(),
+                m["mpjpe_mm"].as_f64().unwrap(),
+                m["aligned_mpjpe_mm"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn help_names_every_lift_command() {
+    let help = diverwatch_ok(&["lift", "--help"]);
+    for word in ["train", "eval", "run", "bench", "--model", "--variant", "--connect"] {
+        assert!(help.contains(word), "lift --help lacks {word}:\n{help}");
+    }
+}
+
+#[test]
+fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(dir.path(), 6100, "60");
+    let centred = repo("models/default/lifter-centred");
+    let causal = repo("models/default/lifter-causal");
+    let rows = eval(&[&centred, &causal], &data, &[]);
+    eprintln!("{rows:?}");
+    assert_eq!(rows.len(), 2);
+    // Measured on this dive when the models were trained (README): centred 121.40 mm,
+    // causal 140.66 mm scale-aligned. The tolerance covers ONNX Runtime builds, nothing else.
+    for ((variant, clips, raw, aligned), (want_variant, want_aligned)) in rows.iter().zip([("centred", CENTRED_MM), ("causal", CAUSAL_MM)]) {
+        assert_eq!(variant, want_variant);
+        assert!(*clips > 300, "{variant}: {clips} clips");
+        assert!((aligned - want_aligned).abs() <= 0.5, "{variant}: scale-aligned MPJPE {aligned:.2} mm, measured {want_aligned} mm");
+        assert!(raw >= aligned, "{variant}: raw {raw} < aligned {aligned}");
+    }
+    // Far better than a "lifter" that learned nothing: the 2D clip's mean pose with z = 0.
+    let naive = dir.path().join("naive.onnx");
+    user_onnx(&naive, 12);
+    let baseline = eval(&[&naive], &data, &["--variant", "centred"]);
+    eprintln!("naive: {baseline:?}");
+    // Measured: 0.52 (centred) and 0.60 (causal) of the baseline's 234.3 mm.
+    assert!(rows.iter().all(|r| r.3 < 0.7 * baseline[0].3), "{rows:?} vs {baseline:?}");
+}
+
+/// Scale-aligned MPJPE (mm) of the shipped lifters on the dive of seed 6100 (measured).
+const CENTRED_MM: f64 = 121.40;
+const CAUSAL_MM: f64 = 140.66;
+
+/// A user's VideoPose3D-style export: input `[1, 27, joints, 2]`, output the mean over time of
+/// the 2D input with z = 0 (`[1, 1, 12, 3]`), no metadata. `joints` other than 12 makes the
+/// wrong shape.
+fn user_onnx(path: &Path, joints: usize) {
+    let mut g = GraphBuilder::new();
+    let m = g.node("ReduceMean", &["keypoints"], vec![attr_ints("axes", &[1]), attr_i("keepdims", 1)]); // [1, 1, J, 2]
+    let pads = g.constant_i64("pads", &[0, 0, 0, 0, 0, 0, 0, 1]);
+    let y = g.node("Pad", &[&m, &pads], vec![]); // [1, 1, J, 3]
+    let model = g.finish_io(("keypoints", &[Some(1), Some(27), Some(joints), Some(2)]), &y, ("pose", &[Some(1), Some(1), Some(joints), Some(3)]), &[]);
+    std::fs::write(path, model.encode_to_vec()).unwrap();
+}
+
+#[test]
+fn a_users_own_onnx_with_the_contract_runs_and_the_wrong_shape_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(dir.path(), 6102, "20");
+    let user = dir.path().join("user.onnx");
+    user_onnx(&user, 12);
+    // Without metadata, the variant must be given.
+    let err = diverwatch_err(&["lift", "eval", "--model", path_str(&user), "--data", path_str(&data)]);
+    assert!(err.contains("variant") && err.contains("user.onnx"), "{err}");
+    let rows = eval(&[&user], &data, &["--variant", "causal"]);
+    assert_eq!(rows[0].0, "causal");
+    assert!(rows[0].1 > 50 && rows[0].3.is_finite(), "{rows:?}");
+
+    let wrong = dir.path().join("coco17.onnx");
+    user_onnx(&wrong, 17);
+    for args in [
+        vec!["lift", "eval", "--variant", "causal", "--model", path_str(&wrong), "--data", path_str(&data)],
+        vec!["lift", "bench", "--variant", "causal", "--model", path_str(&wrong)],
+        vec!["lift", "--variant", "causal", "--model", path_str(&wrong)],
+    ] {
+        let err = diverwatch_err(&args);
+        assert!(err.contains("[1, 27, 17, 2]") && err.contains("12 canonical joints") && err.contains("coco17.onnx"), "{args:?}: {err}");
+    }
+    let junk = dir.path().join("junk.onnx");
+    std::fs::write(&junk, b"definitely not protobuf \xff\xff").unwrap();
+    let err = diverwatch_err(&["lift", "bench", "--model", path_str(&junk)]);
+    assert!(err.contains("not an ONNX model"), "{err}");
+    let err = diverwatch_err(&["lift", "eval", "--model", path_str(&repo("models/default/lifter-centred")), "--data", path_str(&junk)]);
+    assert!(err.contains("junk.onnx"), "{err}");
+    let err = diverwatch_err(&["lift", "eval", "--model", path_str(&repo("models/default/lifter-centred")), "--variant", "sideways", "--data", path_str(&data)]);
+    assert!(err.contains("sideways"), "{err}");
+}
+
+#[test]
+fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(dir.path(), 6103, "30");
+    let model = dir.path().join("tiny");
+    let out = diverwatch_ok(&["lift", "train", "--data", path_str(&data), "--validation", path_str(&data), "--variant", "causal", "--channels", "16", "--epochs", "2", "--out", path_str(&model)]);
+    assert!(out.contains("epoch   2"), "{out}");
+    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["variant"], "causal");
+    assert_eq!(card["synthetic"], true);
+    let lifted = dir.path().join("lifted.mcap");
+    let out = diverwatch_ok(&["lift", "run", "--model", path_str(&model), "--in", path_str(&data), "--out", path_str(&lifted)]);
+    assert!(out.contains("lifted poses"), "{out}");
+    let r = RecordingReader::open(&lifted).unwrap();
+    let (mut poses, mut truth) = (0, 0);
+    for m in r.messages().unwrap() {
+        let m = m.unwrap();
+        match KeyExpr::parse(&m.topic).map(|k| k.topic) {
+            Some(Topic::Pose3d { track: 0 }) => {
+                let p: Pose3d = r.decode(&m).unwrap();
+                assert_eq!(p.source, PoseSource::Lifted);
+                assert_eq!(p.joints[diverwatch_core::layout::ROOT], [0.0; 3]);
+                poses += 1;
+            }
+            Some(Topic::TruthPose3d { .. }) => truth += 1,
+            _ => {}
+        }
+    }
+    // Every simulated observation was replaced; the truth was copied.
+    assert!(poses > 100 && truth > 250, "{poses} lifted, {truth} truth");
+    // Bad settings are clear errors.
+    let err = diverwatch_err(&["lift", "train", "--data", path_str(&data), "--variant", "sideways", "--out", path_str(&model)]);
+    assert!(err.contains("sideways"), "{err}");
+    let err = diverwatch_err(&["lift", "train", "--data", path_str(&lifted.with_extension("missing")), "--out", path_str(&model)]);
+    assert!(err.contains("missing"), "{err}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_lift_service_feeds_lifted_poses_to_the_imu_stage() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(dir.path(), 6104, "20");
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let model = repo("models/default/lifter-causal");
+    children.spawn("lift", &["lift", "--model", path_str(&model), "--mode", "client", "--connect", &ep]);
+    children.spawn("features", &["imu", "--layout", "trans", "--n", "50", "--mode", "client", "--connect", &ep]);
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let poses = test.subscribe(&KeyExpr::any_diver("pose3d")).await.unwrap();
+    let windows = test.subscribe(&KeyExpr::any_diver("imu")).await.unwrap();
+    wait_for_stages(&health, &["lift", "features"], Duration::from_secs(90)).await;
+
+    // Publish what a pose stage would: the calibration, then every 2D pose, in recorded order.
+    let r = RecordingReader::open(&data).unwrap();
+    let mut sent = 0;
+    for m in r.messages().unwrap() {
+        let m = m.unwrap();
+        if matches!(KeyExpr::parse(&m.topic).map(|k| k.topic), Some(Topic::Pose2d { .. } | Topic::CameraInfo { .. })) {
+            test.publish_raw(&m.topic, m.data.into_owned()).await.unwrap();
+            sent += 1;
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+    assert!(sent > 150, "{sent}");
+    let (mut lifted, mut imu) = (0, 0);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(20) && (lifted < 150 || imu < 50) {
+        tokio::select! {
+            Some(p) = poses.recv::<Pose3d>() => {
+                assert_eq!(p.key.topic, Topic::Pose3d { track: 0 });
+                assert_eq!(p.msg.source, PoseSource::Lifted);
+                assert_eq!(p.msg.track_id, 0);
+                assert_eq!(p.msg.joints.len(), 12);
+                lifted += 1;
+            }
+            Some(w) = windows.recv::<ImuWindow>() => {
+                assert_eq!(w.key.topic, Topic::Imu { track: 0 });
+                assert_eq!((w.msg.n, w.msg.data.len()), (50, 50 * 33));
+                assert!(w.msg.data.iter().all(|v| v.is_finite()));
+                imu += 1;
+            }
+            _ = tokio::time::sleep(Duration::from_millis(200)) => {}
+        }
+    }
+    // 20 s at 10 Hz: about 200 grid frames, 26 of them fill the buffer, 52 more the window.
+    assert!(lifted >= 150, "{lifted} lifted poses");
+    assert!(imu >= 50, "{imu} pseudo-IMU windows from lifted poses");
+    let status = children.terminate("lift", Duration::from_secs(10));
+    assert!(status.success(), "lift exited with {status:?}");
+    test.close().await;
+}

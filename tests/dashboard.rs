@@ -75,7 +75,7 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     );
     let base = format!("http://{http}");
     let t0 = Instant::now();
-    while reqwest::get(format!("{base}/healthz")).await.map(|r| r.status().is_success()).unwrap_or(false) == false {
+    while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status().is_success()) {
         assert!(t0.elapsed() < Duration::from_secs(90), "the demo's dashboard did not come up on {base}");
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
@@ -115,8 +115,25 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     assert_eq!(js(&c, "return document.body.dataset.link").await, json!("live"));
     screenshot(&c, "1-swimming.png").await;
 
-    // The simulated stop: the tile turns red and the alarm takes over, sounding.
-    wait_for(&c, tile, json!("NOT_SWIMMING"), Duration::from_secs(90), "diver 0's tile after the stop").await;
+    // The simulated stop (from the dive's ground truth, which the demo wrote before serving):
+    // the tile turns red for a state entered after it, and the alarm takes over, sounding.
+    let stop_ns = {
+        let r = diverwatch_recording::RecordingReader::open(&demo_out.join("dive.mcap")).unwrap();
+        let mut stop = None;
+        for m in r.messages().unwrap() {
+            let m = m.unwrap();
+            if let Some(diverwatch_proto::KeyExpr { topic: diverwatch_proto::Topic::Label { track: 0 }, .. }) = diverwatch_proto::KeyExpr::parse(&m.topic) {
+                let l: diverwatch_proto::GroundTruthLabel = r.decode(&m).unwrap();
+                if l.stop_ns.is_some() {
+                    stop = l.stop_ns;
+                    break;
+                }
+            }
+        }
+        stop.expect("diver 0 stops in the demo's dive")
+    };
+    let after_stop = format!("const t = document.querySelector('#tile-sim-auv-0'); return t.dataset.state === 'NOT_SWIMMING' && Number(t.dataset.sinceNs) >= {stop_ns}");
+    wait_for(&c, &after_stop, json!(true), Duration::from_secs(90), "diver 0's tile red after the true stop").await;
     let red = js(&c, "return getComputedStyle(document.querySelector('#tile-sim-auv-0')).backgroundColor").await;
     assert_eq!(red, json!("rgb(215, 38, 61)"), "the NOT SWIMMING tile is red");
     wait_for(&c, "return document.querySelector('#alarm').hidden", json!(false), Duration::from_secs(30), "the alarm banner").await;

@@ -36,7 +36,7 @@ async fn start_topside(children: &mut Children, dir: &Path, extra: &[&str]) -> (
     children.spawn("topside", &args);
     let base = format!("http://{http}");
     let t0 = Instant::now();
-    while reqwest::get(format!("{base}/healthz")).await.map(|r| r.status()) != Ok(StatusCode::OK) {
+    while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status() == StatusCode::OK) {
         assert!(t0.elapsed() < Duration::from_secs(30), "topside did not answer on {base}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }

@@ -143,6 +143,7 @@ function drawTile(d) {
   const s = d.state;
   if (!s) return;
   tile.dataset.state = s.state;
+  tile.dataset.sinceNs = String(s.since_ns);
   $(".tile-state", d.el).textContent = STATE_NAMES[s.state] || s.state;
   $(".tile-reason", d.el).textContent = s.reason + (s.alert_latched ? " — ALERT LATCHED" : "");
 }
@@ -375,11 +376,14 @@ function drawAlarm() {
     const what = document.createElement("span");
     what.className = "what";
     const d = robots.get(v.robot)?.divers.get(v.track);
-    const kinds = v.alerts.map((a) => a.kind.replace("_", " ")).join(", ") || (d && d.state ? d.state.state.replace("_", " ").toLowerCase() : "alert");
-    what.textContent = "Diver " + v.track + " on " + v.robot + ": " + kinds.toUpperCase();
+    const kinds = [...new Set(v.alerts.map((a) => a.kind.replace("_", " ")))].join(", ") || (d && d.state ? d.state.state.replace("_", " ").toLowerCase() : "alert");
+    const n = v.alerts.length;
+    what.textContent = "Diver " + v.track + " on " + v.robot + ": " + kinds.toUpperCase() + (n > 1 ? " (" + n + " alerts latched)" : "");
     const reason = document.createElement("span");
     reason.className = "reason";
-    reason.textContent = v.alerts.map((a) => a.reason).filter(Boolean).join("; ") || (d && d.state ? d.state.reason : "");
+    const newest = v.alerts.slice().sort((a, b) => b.raised_ns - a.raised_ns)[0];
+    const now = d && d.state ? "now " + (STATE_NAMES[d.state.state] || d.state.state) + ". " : "";
+    reason.textContent = newest ? now + "Raised at t = " + (newest.raised_ns / 1e9).toFixed(1) + " s" + (newest.status === "raised" ? ": " + newest.reason : " (" + newest.status + ")") : now + (d && d.state ? d.state.reason : "");
     what.appendChild(reason);
     const b = document.createElement("button");
     b.type = "button";

@@ -127,7 +127,7 @@ pub fn build(a: &TopsideArgs, node: Arc<Node>) -> Result<(Topside, Option<Arc<di
         if !dir.is_dir() {
             bail!("--recordings {}: not a directory", dir.display());
         }
-        t = t.recordings(diverwatch_logs::router(dir.clone()));
+        t = t.recordings(diverwatch_logs::routes(dir.clone()));
     }
     Ok((t, outbox_handle))
 }

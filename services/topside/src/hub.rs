@@ -156,6 +156,7 @@ impl Hub {
             }
             Topic::Led => {
                 let m: LedCommand = decode(payload)?;
+                self.saw(&r, m.header.capture_ns);
                 (key_str.to_string(), event("led", &key, rx_ms, &m, json!({})))
             }
             Topic::Health { stage } => {
@@ -164,6 +165,7 @@ impl Hub {
             }
             Topic::Alert => {
                 let m: Alert = decode(payload)?;
+                self.saw(&r, m.header.capture_ns);
                 let prev = self.alerts.get(&m.alert_id).map(|e| e.latched);
                 let latched = match m.status {
                     AlertStatus::Raised => true,

@@ -50,8 +50,8 @@ pub struct TopsideConfig {
 /// Errors of the topside server.
 #[derive(Debug, Error)]
 pub enum TopsideError {
-    #[error("topside: cannot listen on http://{addr}: {source}")]
-    Bind { addr: SocketAddr, source: std::io::Error },
+    #[error("topside: cannot listen on http://{addr}: {what}")]
+    Bind { addr: SocketAddr, what: std::io::Error },
     #[error("topside: HTTP server failed: {0}")]
     Serve(std::io::Error),
     #[error("topside: {0}")]
@@ -140,8 +140,8 @@ impl Topside {
             metrics: Metrics::default(),
             closing: tokio::sync::watch::channel(false).0,
         });
-        let listener = tokio::net::TcpListener::bind(self.cfg.http).await.map_err(|source| TopsideError::Bind { addr: self.cfg.http, source })?;
-        let addr = listener.local_addr().map_err(|source| TopsideError::Bind { addr: self.cfg.http, source })?;
+        let listener = tokio::net::TcpListener::bind(self.cfg.http).await.map_err(|what| TopsideError::Bind { addr: self.cfg.http, what })?;
+        let addr = listener.local_addr().map_err(|what| TopsideError::Bind { addr: self.cfg.http, what })?;
         let app = http::app(state.clone(), self.recordings, self.views);
         Ok(Bound { addr, listener, app, state, sub })
     }

@@ -238,6 +238,10 @@ async fn sse_client(url: String, window: Arc<std::sync::Mutex<(i64, i64)>>, stop
                 continue;
             }
             let Some(data) = frame.strip_prefix("data: ") else { continue };
+            // The topside's own heartbeat carries the newest capture time it saw: not one of ours.
+            if data.contains("\"topic\":\"health\"") {
+                continue;
+            }
             if let Some(t) = capture_ns_of(data)
                 && t >= from
                 && t < to

@@ -131,3 +131,29 @@ fn every_systemd_unit_restarts_always_and_runs_a_real_subcommand_with_the_config
     stages.sort();
     assert_eq!(stages, ["classify", "imu", "monitor", "recorder", "router", "source", "topside"]);
 }
+
+#[test]
+fn stage_keys_of_the_file_reach_the_stages_and_flags_win() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, body: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, body).unwrap();
+        p
+    };
+    // Each stage reads its own section: a bad value there is its error, naming the key.
+    let imu = write("imu.toml", "[imu]\nlayout = \"sideways\"\n");
+    let e = diverwatch_err(&["imu", "--config", path_str(&imu)]);
+    assert!(e.contains("[imu] layout") && e.contains("sideways"), "{e}");
+    let n = write("n.toml", "[imu]\nn = 0\n");
+    let e = diverwatch_err(&["imu", "--config", path_str(&n)]);
+    assert!(e.contains("[imu] n"), "{e}");
+    let classify = write("classify.toml", "[classify]\nmodel = \"/nonexistent/model-from-file\"\n");
+    let e = diverwatch_err(&["classify", "--config", path_str(&classify)]);
+    assert!(e.contains("/nonexistent/model-from-file"), "{e}");
+    // The flag wins over the file: the model named on the command line is the one refused.
+    let e = diverwatch_err(&["classify", "--config", path_str(&classify), "--model", "/nonexistent/model-from-flag"]);
+    assert!(e.contains("/nonexistent/model-from-flag") && !e.contains("model-from-file"), "{e}");
+    let monitor = write("monitor.toml", "[monitor]\nG = 14\ndelta = 7\n");
+    let e = diverwatch_err(&["monitor", "--config", path_str(&monitor)]);
+    assert!(e.contains("[monitor]") && e.contains("G = 14"), "{e}");
+}

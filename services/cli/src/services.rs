@@ -139,21 +139,23 @@ fn rekey(key: &KeyExpr, payload: &[u8], robot: &str) -> (String, Option<Vec<u8>>
 pub struct ImuArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Channels: `trans` (33), `rot` (3) or `both` (36); must match the classifier's card.
-    #[arg(long, default_value = "trans")]
-    pub layout: String,
-    /// Steps per window; must match the classifier's card.
-    #[arg(long, default_value_t = 50)]
-    pub n: usize,
+    /// Channels: `trans` (33), `rot` (3) or `both` (36); must match the classifier's card
+    /// (default: `[imu] layout`, else `trans`).
+    #[arg(long)]
+    pub layout: Option<String>,
+    /// Steps per window; must match the classifier's card (default: `[imu] n`, else 50).
+    #[arg(long)]
+    pub n: Option<usize>,
 }
 
 #[derive(Debug, Clone, Args)]
 pub struct ClassifyArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Model directory written by `diverwatch train`.
-    #[arg(long, default_value = "models/default/cnn_cw-trans")]
-    pub model: PathBuf,
+    /// Model directory written by `diverwatch train` (default: `[classify] model`, else
+    /// `models/default/cnn_cw-trans`).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -306,8 +308,10 @@ async fn publish_all(node: &Node, outputs: Vec<Output>) -> Result<()> {
 
 /// `diverwatch imu` (the features stage): poses -> `FeaturesStage` -> `ImuWindow` on `.../imu`.
 pub fn imu(a: ImuArgs) -> Result<()> {
-    let layout: FeatureLayout = a.layout.parse().map_err(|e| anyhow!("--layout: {e}"))?;
-    let stage = FeaturesStage::new(layout, a.n).context("--n")?;
+    let file = a.node.file()?.imu;
+    let layout = a.layout.clone().or(file.layout).unwrap_or_else(|| "trans".to_string());
+    let layout: FeatureLayout = layout.parse().map_err(|e| anyhow!("--layout (or [imu] layout): {e}"))?;
+    let stage = FeaturesStage::new(layout, a.n.or(file.n).unwrap_or(50)).context("--n (or [imu] n)")?;
     block_on(async move {
         let (node, hb) = start(&a.node, "features").await?;
         let shutdown = shutdown_signal("features");
@@ -336,7 +340,8 @@ pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl 
 
 /// `diverwatch classify`: `ImuWindow` -> `ClassifyStage` -> `Prediction` on `.../prediction`.
 pub fn classify(a: ClassifyArgs) -> Result<()> {
-    let model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let dir = a.model.clone().or(a.node.file()?.classify.model).unwrap_or_else(|| PathBuf::from(crate::demo::DEFAULT_MODEL));
+    let model = LoadedModel::load(&dir).with_context(|| format!("--model (or [classify] model) {}", dir.display()))?;
     block_on(async move {
         let (node, hb) = start(&a.node, "classify").await?;
         let r = run_classify(&node, ClassifyStage::new(model), shutdown_signal("classify")).await;
@@ -371,7 +376,7 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
     if !(a.stale_after_s.is_finite() && a.stale_after_s > 0.0) {
         return Err(anyhow!("--stale-after-s must be a positive number of seconds, got {}", a.stale_after_s));
     }
-    let stage = MonitorStage::new(MonitorConfig::default())?;
+    let stage = MonitorStage::new(a.node.file()?.monitor.apply(MonitorConfig::default())?)?;
     let stale_after = Duration::from_secs_f64(a.stale_after_s);
     block_on(async move {
         let (node, hb) = start(&a.node, "monitor").await?;

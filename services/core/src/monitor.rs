@@ -185,7 +185,7 @@ impl DiverMonitor {
     /// amber while lost, green while swimming; blinking while any alert is latched.
     pub fn led(&self) -> (LedColor, bool) {
         let blink = !self.alerts.is_empty();
-        let stop_latched = self.alerts.iter().any(|a| a.kind != AlertKind::Lost);
+        let stop_latched = self.alerts.iter().any(|a| !matches!(a.kind, AlertKind::Lost | AlertKind::PipelineStale));
         let color = match self.state {
             _ if stop_latched => LedColor::Red,
             DiverStateKind::NotSwimming => LedColor::Red,
@@ -515,8 +515,8 @@ mod tests {
         assert_eq!(m.recent_predictions(), vec![1; 7], "the open interval has not voted yet");
         assert_eq!(m.state(), Swimming);
         let ev = feed(&mut m, 4.0, &"00100".repeat(6));
-        assert_eq!(m.state(), Swimming, "8 one votes and 6 zero votes (one open): not yet, {ev:?}");
-        let ev = feed(&mut m, 7.0, "00000");
+        assert_eq!(m.state(), Swimming, "8 one votes and 5 zero votes (one open): not yet, {ev:?}");
+        let ev = feed(&mut m, 7.0, "0000000000");
         assert_eq!(m.state(), NotSwimming, "8 ones then 7 zeros: {ev:?}");
         // A tie (even count) votes not swimming.
         let mut t = DiverMonitor::new(cfg).unwrap();

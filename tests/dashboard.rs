@@ -142,7 +142,9 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     screenshot(&c, "2-alarm.png").await;
 
     // Without a token the acknowledgement is refused and the alarm stays.
-    c.find(Locator::Css("#ack-sim-auv-0")).await.unwrap().click().await.unwrap();
+    // Clicked in the page, not through a found element: the banner re-renders whenever another
+    // alert arrives, which would leave a WebDriver element reference stale.
+    js(&c, "document.querySelector('#ack-sim-auv-0').click(); return null").await;
     wait_for(&c, "return document.querySelector('#ack-error').hidden", json!(false), Duration::from_secs(5), "the missing-token message").await;
     assert_eq!(js(&c, "return document.querySelector('#alarm').hidden").await, json!(false));
 

@@ -206,21 +206,7 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
     let reader = RecordingReader::open(dive)?;
     let speed = args.speed;
     let raised = {
-    let play = async {
-        let t0 = tokio::time::Instant::now();
-        let mut first: Option<u64> = None;
-        for m in reader.messages()? {
-            let m = m?;
-            let Some(key) = KeyExpr::parse(&m.topic) else { continue };
-            if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Pose2d { .. } | Topic::Label { .. } | Topic::Frame { .. } | Topic::CameraInfo { .. }) {
-                continue;
-            }
-            let first = *first.get_or_insert(m.log_ns);
-            tokio::time::sleep_until(t0 + Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed)).await;
-            source.publish_raw(&m.topic, m.data.into_owned()).await?;
-        }
-        anyhow::Ok(())
-    };
+    let play = crate::services::play_recording(&source, &reader, Some(speed), None);
     tokio::pin!(play);
     let mut played = false;
     let mut drain_until: Option<tokio::time::Instant> = None;

@@ -107,7 +107,7 @@ pub struct RouterArgs {
 pub struct SourceArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Recording to replay (its pose3d, label and camera frame messages); or `[source]
+    /// Recording to replay (its 2D and 3D poses, labels, camera info and frames); or `[source]
     /// recording` in the --config file.
     #[arg(long)]
     pub recording: Option<PathBuf>,
@@ -254,29 +254,7 @@ pub fn source(a: SourceArgs) -> Result<()> {
     block_on(async move {
         let (node, hb) = start(&node_args, "source").await?;
         let replay = async {
-            let t0 = tokio::time::Instant::now();
-            let mut first: Option<u64> = None;
-            let mut sent = 0u64;
-            for m in reader.messages()? {
-                let m = m?;
-                let Some(key) = KeyExpr::parse(&m.topic) else { continue };
-                if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Label { .. } | Topic::Frame { .. }) {
-                    continue;
-                }
-                if !fast {
-                    let first = *first.get_or_insert(m.log_ns);
-                    let due = Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed);
-                    tokio::time::sleep_until(t0 + due).await;
-                }
-                match &as_robot {
-                    Some(robot) => {
-                        let (k, payload) = rekey(&key, &m.data, robot);
-                        node.publish_raw(&k, payload.unwrap_or_else(|| m.data.into_owned())).await?;
-                    }
-                    None => node.publish_raw(&m.topic, m.data.into_owned()).await?,
-                }
-                sent += 1;
-            }
+            let sent = play_recording(&node, &reader, (!fast).then_some(speed), as_robot.as_deref()).await?;
             // Puts are queued: give the transmission queue time to drain before closing.
             tokio::time::sleep(Duration::from_millis(500)).await;
             eprintln!("source: replayed {sent} messages from {}", recording.display());
@@ -291,17 +269,41 @@ pub fn source(a: SourceArgs) -> Result<()> {
     })
 }
 
+/// Puts a recording's camera info and frames, 2D and 3D poses and labels onto Zenoh in
+/// recorded order, paced at `speed` times the recorded rate (`None`: as fast as possible),
+/// re-keyed to `as_robot` when given; returns how many messages went out. The `source`
+/// service and the demo play dives through this.
+pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option<f64>, as_robot: Option<&str>) -> Result<u64> {
+    let t0 = tokio::time::Instant::now();
+    let mut first: Option<u64> = None;
+    let mut sent = 0u64;
+    for m in reader.messages()? {
+        let m = m?;
+        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
+        if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Pose2d { .. } | Topic::Label { .. } | Topic::Frame { .. } | Topic::CameraInfo { .. }) {
+            continue;
+        }
+        if let Some(speed) = speed {
+            let first = *first.get_or_insert(m.log_ns);
+            let due = Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed);
+            tokio::time::sleep_until(t0 + due).await;
+        }
+        match as_robot {
+            Some(robot) => {
+                let (k, payload) = rekey(&key, &m.data, robot);
+                node.publish_raw(&k, payload.unwrap_or_else(|| m.data.into_owned())).await?;
+            }
+            None => node.publish_raw(&m.topic, m.data.into_owned()).await?,
+        }
+        sent += 1;
+    }
+    Ok(sent)
+}
+
 /// Publishes what a stage decided.
 async fn publish_all(node: &Node, outputs: Vec<Output>) -> Result<()> {
     for o in outputs {
-        let key = o.key().clone();
-        match &o {
-            Output::Imu(_, m) => node.publish(&key, m).await?,
-            Output::Prediction(_, m) => node.publish(&key, m).await?,
-            Output::State(_, m) => node.publish(&key, m).await?,
-            Output::Alert(_, m) => node.publish(&key, m).await?,
-            Output::Led(_, m) => node.publish(&key, m).await?,
-        }
+        node.publish(o.key(), &o.to_json()?).await?;
     }
     Ok(())
 }

@@ -101,7 +101,20 @@ pub async fn wait_for_stages(sub: &diverwatch_node::Subscription, stages: &[&str
     seen
 }
 
+/// A test client of the router at `ep`. Retried for up to 20 s: on a loaded machine the router
+/// may accept TCP before its Zenoh transport answers, and a first connect then times out.
 pub async fn client(ep: &str, stage: &str) -> Node {
-    Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], ..NodeConfig::default() }, "test", stage).await.unwrap()
+    let cfg = NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], ..NodeConfig::default() };
+    let t0 = Instant::now();
+    loop {
+        match Node::open(&cfg, "test", stage).await {
+            Ok(n) => return n,
+            Err(e) if t0.elapsed() < Duration::from_secs(20) => {
+                eprintln!("test client: {e}; retrying");
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+            Err(e) => panic!("test client cannot join the router at {ep}: {e}"),
+        }
+    }
 }
 

@@ -29,6 +29,7 @@ fn pose(seq: u64, capture_ns: i64) -> Pose3d {
         frame: PoseFrame::Camera,
         joints: (0..12).map(|j| [j as f64 * 0.05 + s, 0.1 * (j % 3) as f64, 3.0]).collect(),
         confidence: vec![0.9; 12],
+        delay_ns: 0,
     }
 }
 

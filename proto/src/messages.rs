@@ -126,6 +126,17 @@ pub struct Pose3d {
     pub joints: Vec<[f64; 3]>,
     /// Per-joint confidence in [0, 1]; 1 for ground truth.
     pub confidence: Vec<f32>,
+    /// How much later than `capture_ns` the newest camera frame this pose was made from was
+    /// captured: 1.3 s for the centred 27-frame lifter (it predicts the clip's centre frame),
+    /// 0 for ground truth, simulated observations and causal lifters. The monitor counts the
+    /// diver as seen up to `capture_ns + delay_ns`, so a delayed pose stream is not taken for
+    /// a diver who left the view.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub delay_ns: i64,
+}
+
+fn is_zero(v: &i64) -> bool {
+    *v == 0
 }
 
 /// Which pseudo-IMU channels a window holds.

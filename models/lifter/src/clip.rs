@@ -198,9 +198,18 @@ pub struct Clip {
     /// `frames x 12 x 2`, normalised (see [`normalise`]).
     pub input: Vec<f32>,
     /// Per-joint confidence of the predicted frame: the detector's, from the observation nearest
-    /// to `t_ns`; a joint the time base interpolated there gets the time base's threshold.
+    /// to `t_ns`, but never below [`ACCEPTED_CONFIDENCE`] (nor the buffer's own threshold): the
+    /// lift stage's time base already accepted or interpolated every joint of the clip, so the
+    /// stages after it must not drop a lifted joint again for a low detector score.
     pub confidence: [f32; JOINTS],
+    /// Grid time of the clip's newest frame minus `t_ns`: the latency the variant adds
+    /// (1.3 s for the centred 27-frame clip at 10 Hz, 0 for the causal one).
+    pub delay_ns: i64,
 }
+
+/// The lowest confidence a lifted joint carries: the default threshold of the time base the
+/// features stage puts 3D poses through, so a lifted joint always counts as observed there.
+pub const ACCEPTED_CONFIDENCE: f32 = 0.3;
 
 /// What a [`LiftBuffer`] gives back.
 #[derive(Debug, Clone, PartialEq)]
@@ -246,7 +255,7 @@ impl LiftBuffer {
 
     fn confidence_at(&self, t_ns: i64) -> [f32; JOINTS] {
         let nearest = self.recent.iter().min_by_key(|(t, _)| (t - t_ns).abs());
-        let floor = self.min_confidence;
+        let floor = self.min_confidence.max(ACCEPTED_CONFIDENCE);
         match nearest {
             Some((_, c)) => c.map(|c| if c >= floor { c } else { floor }),
             None => [floor; JOINTS],
@@ -279,7 +288,8 @@ impl LiftBuffer {
                     let points: Vec<[[f64; 2]; JOINTS]> = self.samples.iter().map(|s| s.1).collect();
                     let Some(input) = normalise(&points, target) else { continue };
                     let t = self.samples[target].0;
-                    out.push(BufferEvent::Clip(Clip { t_ns: t, input, confidence: self.confidence_at(t) }));
+                    let delay_ns = self.samples.back().map_or(0, |s| s.0 - t);
+                    out.push(BufferEvent::Clip(Clip { t_ns: t, input, confidence: self.confidence_at(t), delay_ns }));
                 }
             }
         }
@@ -331,7 +341,30 @@ mod tests {
             // The first clip ends at frame 26 and predicts frame 26 - latency.
             assert_eq!(clips[0].t_ns, (26 - latency) * 100_000_000, "{variant:?}");
             assert_eq!(clips[0].confidence, [0.9; JOINTS]);
+            // The delay the monitor is told about: the newest frame minus the predicted one.
+            assert!(clips.iter().all(|c| c.delay_ns == latency * 100_000_000), "{variant:?}");
         }
+    }
+
+    #[test]
+    fn a_joint_accepted_at_a_lower_threshold_is_not_dropped_downstream() {
+        // The features stage drops 3D joints below the default time base threshold; the lift
+        // stage's own (lower) one already accepted these, so they come out at that threshold.
+        assert_eq!(ACCEPTED_CONFIDENCE, TimebaseConfig::default().min_confidence);
+        let cfg = TimebaseConfig { min_confidence: 0.1, ..TimebaseConfig::default() };
+        let mut b = LiftBuffer::new(Variant::Causal, 5, cfg);
+        let mut conf = [0.9; JOINTS];
+        conf[4] = 0.15;
+        let mut clips = Vec::new();
+        for k in 0..8i64 {
+            let obs = Observation { t_ns: k * 100_000_000, points: pose(0.01 * k as f64), confidence: conf };
+            clips.extend(b.push(&obs).into_iter().filter_map(|e| match e {
+                BufferEvent::Clip(c) => Some(c),
+                BufferEvent::Reset => None,
+            }));
+        }
+        assert_eq!(clips.len(), 4, "the 0.15 joint is not missing at a 0.1 threshold");
+        assert!(clips.iter().all(|c| c.confidence[4] == ACCEPTED_CONFIDENCE && c.confidence[0] == 0.9));
     }
 
     #[test]

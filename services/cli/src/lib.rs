@@ -3,6 +3,7 @@
 //! recording format (`diverwatch-recording`).
 
 pub mod alerts;
+pub mod analyse;
 pub mod bench;
 pub mod chain_bench;
 pub mod config;
@@ -116,6 +117,13 @@ pub enum Command {
     /// Benchmark: N robots (separate source processes, 2 simulated divers each) into one
     /// topside router; per-hop latency p50/p99 and CPU per stage for each N, as a table and JSON.
     BenchScale(scale::BenchScaleArgs),
+    /// Camera frames (video, image directory, MCAP images) through the whole chain in one
+    /// process: pose network -> tracker -> lifter -> features -> classifier -> monitor; state
+    /// changes and alerts as they happen, a line per track, and each stage's cost per frame.
+    Analyse(analyse::AnalyseArgs),
+    /// Benchmark the whole chain on camera frames: what each stage costs per frame (median and
+    /// p95), source decoding and pose inference included.
+    BenchVideo(analyse::BenchVideoArgs),
 }
 
 /// Runs one parsed command line.
@@ -148,5 +156,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Topside(a) => topside::run(a),
         Command::BenchTopside(a) => topside::bench(a),
         Command::BenchScale(a) => scale::run(a),
+        Command::Analyse(a) => analyse::run(a),
+        Command::BenchVideo(a) => analyse::bench(a),
     }
 }

@@ -18,7 +18,7 @@ use clap::{Args, Subcommand};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::layout::KeypointLayout;
 use diverwatch_core::timebase::TimebaseConfig;
-use diverwatch_lifter::clip::{self, BufferEvent, ClipSet, LiftBuffer, TrackData};
+use diverwatch_lifter::clip::{self, BufferEvent, Clip, ClipSet, LiftBuffer, TrackData};
 use diverwatch_lifter::train::{LiftTrainOptions, parameters};
 use diverwatch_lifter::{LifterCard, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
 use diverwatch_node::{Node, Subscription, shutdown_signal};
@@ -65,6 +65,8 @@ pub struct ServeArgs {
     pub model: PathBuf,
     #[command(flatten)]
     pub variant: VariantArg,
+    #[command(flatten)]
+    pub timebase: TimebaseArgs,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -73,6 +75,40 @@ pub struct VariantArg {
     /// export): `centred` (the clip's centre frame) or `causal` (its last frame).
     #[arg(long)]
     pub variant: Option<String>,
+}
+
+/// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`).
+/// Training keeps the stricter default (cleaner clips). A real detector on small or distant
+/// people scores wrists and ankles low and misses whole frames: on MoveNet over vtest.avi the
+/// default kept 451 of 3807 tracked poses, this keeps 3099 (the rest are the first 26 frames of
+/// each track). 0.6 s is the longest hole a track can have (the tracker ends one after 5 missed
+/// frames), so every living track is bridged.
+pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 600_000_000, min_confidence: 0.1 };
+
+/// How 2D tracks are put on the lifter's 10 Hz grid (SPEC section 3's time base): joints and
+/// frames the detector missed are interpolated across short gaps instead of restarting the
+/// 27-frame buffer.
+#[derive(Debug, Clone, Args)]
+pub struct TimebaseArgs {
+    /// Joints below this detector confidence count as missing (interpolated across short gaps).
+    #[arg(long, default_value_t = SERVING_TIMEBASE.min_confidence)]
+    pub min_confidence: f32,
+    /// Longest gap, seconds, of a joint or a whole track that is interpolated; a longer one
+    /// restarts the track's buffer.
+    #[arg(long, default_value_t = SERVING_TIMEBASE.max_gap_ns as f64 * 1e-9)]
+    pub max_gap_s: f64,
+}
+
+impl TimebaseArgs {
+    pub fn config(&self) -> Result<TimebaseConfig> {
+        if !(0.0..=1.0).contains(&self.min_confidence) {
+            bail!("--min-confidence {} is not between 0 and 1", self.min_confidence);
+        }
+        if !(self.max_gap_s.is_finite() && (0.0..=5.0).contains(&self.max_gap_s)) {
+            bail!("--max-gap-s {} is not between 0 and 5 seconds", self.max_gap_s);
+        }
+        Ok(TimebaseConfig { max_gap_ns: (self.max_gap_s * 1e9).round() as i64, min_confidence: self.min_confidence, ..SERVING_TIMEBASE })
+    }
 }
 
 impl VariantArg {
@@ -135,6 +171,8 @@ pub struct RunArgs {
     pub model: PathBuf,
     #[command(flatten)]
     pub variant: VariantArg,
+    #[command(flatten)]
+    pub timebase: TimebaseArgs,
     /// Input recording (its `.../pose2d` and camera info are lifted).
     #[arg(long = "in")]
     pub input: PathBuf,
@@ -182,7 +220,7 @@ struct ReadStats {
 }
 
 /// The canonical 12 keypoints of a tracked 2D pose, through its layout.
-fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; clip_joints::J], String> {
+pub(crate) fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; clip_joints::J], String> {
     let layout = KeypointLayout::by_name(&p.layout).map_err(|e| e.to_string())?;
     layout.to_canonical(&p.keypoints).map_err(|e| e.to_string())
 }
@@ -191,7 +229,7 @@ mod clip_joints {
     pub const J: usize = diverwatch_lifter::JOINTS;
 }
 
-fn camera_of(info: &CameraInfo) -> Option<PinholeCamera> {
+pub(crate) fn camera_of(info: &CameraInfo) -> Option<PinholeCamera> {
     let c = PinholeCamera::from_info(info);
     c.validate().ok().map(|_| c)
 }
@@ -365,7 +403,7 @@ fn train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-fn load(model: &Path, variant: &VariantArg) -> Result<OnnxLifter> {
+pub(crate) fn load(model: &Path, variant: &VariantArg) -> Result<OnnxLifter> {
     OnnxLifter::load(model, variant.get()?).map_err(|e| anyhow!("--model {}: {e}", model.display()))
 }
 
@@ -472,18 +510,20 @@ fn bench(a: BenchArgs) -> Result<()> {
 }
 
 /// A lifted pose as a message.
-fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]; clip_joints::J], confidence: [f32; clip_joints::J]) -> Pose3d {
+pub fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]; clip_joints::J], clip: &Clip) -> Pose3d {
     Pose3d {
         header,
         track_id: track,
         source: PoseSource::Lifted,
         frame: PoseFrame::Camera,
         joints: pose.iter().map(|p| p.map(f64::from)).collect(),
-        confidence: confidence.to_vec(),
+        confidence: clip.confidence.to_vec(),
+        delay_ns: clip.delay_ns,
     }
 }
 
 fn run_offline(a: RunArgs) -> Result<()> {
+    let timebase = a.timebase.config()?;
     let mut lifter = load(&a.model, &a.variant)?;
     let reader = RecordingReader::open(&a.input).with_context(|| format!("--in {}", a.input.display()))?;
     let meta = reader.metadata(RECORDING_METADATA)?;
@@ -521,7 +561,7 @@ fn run_offline(a: RunArgs) -> Result<()> {
                 let variant = lifter.variant();
                 let buffer = buffers
                     .entry((key.robot.clone(), *track))
-                    .or_insert_with(|| LiftBuffer::new(variant, frames, TimebaseConfig::default()));
+                    .or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
                 for ev in buffer.push(&obs) {
                     let BufferEvent::Clip(c) = ev else { continue };
                     let pose = lifter.lift(&c.input)?;
@@ -529,7 +569,7 @@ fn run_offline(a: RunArgs) -> Result<()> {
                     let seq = seqs.entry(out_key.to_string()).or_insert(0);
                     let header = diverwatch_proto::Header { robot: key.robot.clone(), seq: *seq, capture_ns: c.t_ns };
                     *seq += 1;
-                    w.write_key(&out_key, c.t_ns, &lifted_msg(header, *track, &pose, c.confidence))?;
+                    w.write_key(&out_key, c.t_ns, &lifted_msg(header, *track, &pose, &c))?;
                     lifted += 1;
                 }
             }
@@ -560,6 +600,7 @@ pub const STAGE: &str = "lift";
 /// `diverwatch lift`: `.../pose2d` (+ camera info) -> one [`LiftBuffer`] per (robot, track) ->
 /// `Pose3d` (source `lifted`, camera frame, root-relative) on `.../pose3d`.
 pub fn serve(a: ServeArgs) -> Result<()> {
+    let timebase = a.timebase.config()?;
     let mut lifter = load(&a.model, &a.variant)?;
     let resolved = a.node.resolve(STAGE)?;
     eprintln!(
@@ -625,7 +666,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
                     };
                     let obs = clip::undistorted(cam, m.msg.header.capture_ns, &kp);
                     let (variant, frames) = (lifter.variant(), lifter.frames());
-                    let buffer = buffers.entry((robot.clone(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, TimebaseConfig::default()));
+                    let buffer = buffers.entry((robot.clone(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
                     for ev in buffer.push(&obs) {
                         let BufferEvent::Clip(c) = ev else { continue };
                         let pose = match lifter.lift(&c.input) {
@@ -635,7 +676,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
                                 continue;
                             }
                         };
-                        let msg = lifted_msg(node.header(&robot, c.t_ns), track, &pose, c.confidence);
+                        let msg = lifted_msg(node.header(&robot, c.t_ns), track, &pose, &c);
                         node.publish(&KeyExpr::new(robot.clone(), Topic::Pose3d { track }), &msg).await?;
                     }
                 }

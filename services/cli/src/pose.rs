@@ -160,8 +160,9 @@ impl SourceArgs {
     }
 }
 
+/// Frames -> pose network -> tracker: what `pose` and `analyse` share.
 #[derive(Debug, Clone, Args)]
-pub struct PoseArgs {
+pub struct VisionArgs {
     #[command(flatten)]
     pub source: SourceArgs,
     #[command(flatten)]
@@ -179,12 +180,18 @@ pub struct PoseArgs {
     /// Kalibr camchains: which camera (default: the first, cam0).
     #[arg(long)]
     pub calibration_camera: Option<String>,
-    /// Write to this MCAP file instead of publishing on Zenoh.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
     /// Also draw every frame's skeletons (colour = track) as PNGs into this directory.
     #[arg(long)]
     pub draw: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct PoseArgs {
+    #[command(flatten)]
+    pub vision: VisionArgs,
+    /// Write to this MCAP file instead of publishing on Zenoh.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Zenoh: publish at the pace of the capture times instead of as fast as frames are processed.
     #[arg(long)]
     pub realtime: bool,
@@ -193,21 +200,25 @@ pub struct PoseArgs {
 }
 
 /// What one frame produced.
-struct FrameOutput {
-    capture_ns: i64,
-    frame: FrameMeta,
-    detections: Detections2d,
-    poses: Vec<TrackedPose2d>,
+pub struct FrameOutput {
+    pub capture_ns: i64,
+    pub frame: FrameMeta,
+    pub detections: Detections2d,
+    pub poses: Vec<TrackedPose2d>,
 }
 
-/// Counts and timings of a run.
+/// Counts and timings of a run (one entry per frame in each vector).
 #[derive(Default)]
-struct Summary {
-    frames: u64,
-    detections: u64,
-    poses: u64,
-    timings: Vec<Timings>,
-    tracking: Vec<Duration>,
+pub struct Summary {
+    pub frames: u64,
+    pub detections: u64,
+    pub poses: u64,
+    /// Track identities given out.
+    pub identities: u64,
+    /// Reading and decoding the frame (image file, ffmpeg pipe, MCAP image).
+    pub source: Vec<Duration>,
+    pub timings: Vec<Timings>,
+    pub tracking: Vec<Duration>,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -224,7 +235,7 @@ fn ms(d: Duration) -> f64 {
 }
 
 /// The camera info for frames of `w x h`.
-fn camera_info(a: &PoseArgs, w: u32, h: u32) -> Result<PinholeCamera> {
+fn camera_info(a: &VisionArgs, w: u32, h: u32) -> Result<PinholeCamera> {
     match &a.calibration {
         Some(p) => {
             let cam = calib::read_calibration(p, a.calibration_camera.as_deref()).with_context(|| format!("--calibration {}", p.display()))?;
@@ -239,7 +250,7 @@ fn camera_info(a: &PoseArgs, w: u32, h: u32) -> Result<PinholeCamera> {
 
 /// Runs source -> detector -> tracker, handing every frame's output to `emit` (the camera info
 /// first). Stops when the source ends, at --max-frames, or when `emit` says so (returns false).
-fn run_frames(a: &PoseArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -> Result<bool>, mut emit: impl FnMut(FrameOutput) -> Result<bool>) -> Result<Summary> {
+pub fn run_frames(a: &VisionArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -> Result<bool>, mut emit: impl FnMut(FrameOutput) -> Result<bool>) -> Result<Summary> {
     let (dcfg, model) = a.detector.config()?;
     let tcfg = a.tracker.config()?;
     let mut detector = PoseDetector::load(&model, dcfg)?;
@@ -264,11 +275,14 @@ fn run_frames(a: &PoseArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -
         Header { robot: robot.to_string(), seq: seq - 1, capture_ns }
     };
     let mut info_sent = false;
-    for frame in frames.by_ref() {
+    loop {
         if a.source.max_frames.is_some_and(|m| s.frames >= m) {
             break;
         }
+        let t_read = Instant::now();
+        let Some(frame) = frames.next() else { break };
         let Frame { index, capture_ns, mut image, origin } = frame?;
+        s.source.push(t_read.elapsed());
         let (w, h) = image.dimensions();
         if !info_sent {
             let cam = camera_info(a, w, h)?;
@@ -324,14 +338,15 @@ fn run_frames(a: &PoseArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -
         s.poses,
         tracker.identities()
     );
+    s.identities = tracker.identities() as u64;
     Ok(s)
 }
 
 /// `diverwatch pose`.
 pub fn run(a: PoseArgs) -> Result<()> {
     // Fail on bad settings before anything is opened or created.
-    a.detector.config()?;
-    a.tracker.config()?;
+    a.vision.detector.config()?;
+    a.vision.tracker.config()?;
     match a.out.clone() {
         Some(out) => run_to_mcap(&a, &out),
         None => run_to_zenoh(a),
@@ -342,9 +357,9 @@ fn run_to_mcap(a: &PoseArgs, out: &Path) -> Result<()> {
     let w = std::cell::RefCell::new(RecordingWriter::create(out, false).with_context(|| format!("--out {}", out.display()))?);
     let robot = a.node.resolve("pose")?.robot;
     let key = |t: Topic| KeyExpr::new(robot.clone(), t);
-    let cam = || a.camera.clone();
+    let cam = || a.vision.camera.clone();
     let summary = run_frames(
-        a,
+        &a.vision,
         &robot,
         |i| {
             w.borrow_mut().write_key(&key(Topic::CameraInfo { camera: cam() }), i.header.capture_ns.max(0), &i)?;
@@ -366,8 +381,8 @@ fn run_to_mcap(a: &PoseArgs, out: &Path) -> Result<()> {
     meta.insert("synthetic".into(), "false".into());
     meta.insert("generator".into(), concat!("diverwatch pose ", env!("CARGO_PKG_VERSION")).into());
     meta.insert("robot".into(), robot.clone());
-    meta.insert("source".into(), a.source.source.display().to_string());
-    meta.insert("detector".into(), a.detector.detector.clone());
+    meta.insert("source".into(), a.vision.source.source.display().to_string());
+    meta.insert("detector".into(), a.vision.detector.detector.clone());
     meta.insert("frames".into(), summary.frames.to_string());
     w.write_metadata(RECORDING_METADATA, meta)?;
     w.finish().with_context(|| format!("cannot finish {}", out.display()))?;
@@ -390,7 +405,7 @@ fn run_to_zenoh(a: PoseArgs) -> Result<()> {
         // Inference is CPU work: it runs on its own thread and hands frames over.
         let worker = std::thread::spawn(move || {
             let info_tx = tx.clone();
-            run_frames(&args, &worker_robot, move |i| Ok(info_tx.blocking_send(Message::Info(i)).is_ok()), move |o| Ok(tx.blocking_send(Message::Frame(o)).is_ok())).map(|_| ())
+            run_frames(&args.vision, &worker_robot, move |i| Ok(info_tx.blocking_send(Message::Info(i)).is_ok()), move |o| Ok(tx.blocking_send(Message::Frame(o)).is_ok())).map(|_| ())
         });
         let key = |t: Topic| KeyExpr::new(robot.clone(), t);
         let publish = async {
@@ -398,15 +413,15 @@ fn run_to_zenoh(a: PoseArgs) -> Result<()> {
             let mut first_ns: Option<i64> = None;
             while let Some(m) = rx.recv().await {
                 match m {
-                    Message::Info(i) => node.publish(&key(Topic::CameraInfo { camera: a.camera.clone() }), &i).await?,
+                    Message::Info(i) => node.publish(&key(Topic::CameraInfo { camera: a.vision.camera.clone() }), &i).await?,
                     Message::Frame(o) => {
                         if a.realtime {
                             let first = *first_ns.get_or_insert(o.capture_ns);
                             let due = Duration::from_nanos(o.capture_ns.saturating_sub(first).max(0) as u64);
                             tokio::time::sleep_until(t0 + due).await;
                         }
-                        node.publish(&key(Topic::Frame { camera: a.camera.clone() }), &o.frame).await?;
-                        node.publish(&key(Topic::Detections { camera: a.camera.clone() }), &o.detections).await?;
+                        node.publish(&key(Topic::Frame { camera: a.vision.camera.clone() }), &o.frame).await?;
+                        node.publish(&key(Topic::Detections { camera: a.vision.camera.clone() }), &o.detections).await?;
                         for p in &o.poses {
                             node.publish(&key(Topic::Pose2d { track: p.track_id }), p).await?;
                         }

@@ -151,6 +151,7 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
                 frame: PoseFrame::Camera,
                 joints: d.truth_camera.to_vec(),
                 confidence: vec![1.0; d.truth_camera.len()],
+                delay_ns: 0,
             };
             w.write_key(&k, capture_ns, &truth)?;
             if let Some(kp) = &d.observed_2d {
@@ -179,6 +180,7 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
                     frame: PoseFrame::Camera,
                     joints: joints.to_vec(),
                     confidence: conf.to_vec(),
+                    delay_ns: 0,
                 };
                 w.write_key(&k, capture_ns, &obs)?;
                 messages += 1;

@@ -82,9 +82,14 @@ pub enum Refused {
     WrongKey(String),
     #[error("pose on {0} has no usable joints (short, NaN or not the 12-joint layout)")]
     MalformedPose(String),
+    #[error("pose on {key} claims a delay of {delay_ns} ns behind its newest frame (0 to 10 s accepted)")]
+    Delay { key: String, delay_ns: i64 },
     #[error("window on {key}: {reason}")]
     Window { key: String, reason: String },
 }
+
+/// The longest `Pose3d::delay_ns` the monitor accepts (10 s: far above any lifter's).
+pub const MAX_POSE_DELAY_NS: i64 = 10_000_000_000;
 
 /// The features stage: 3D poses -> one window builder per (robot, track) -> `ImuWindow`s.
 pub struct FeaturesStage {
@@ -254,7 +259,12 @@ impl MonitorStage {
 
     pub fn on_pose(&mut self, key: &KeyExpr, pose: &Pose3d, decisions: &mut Vec<Decision>) -> Result<Vec<Output>, Refused> {
         let Topic::Pose3d { track } = key.topic else { return Err(Refused::WrongKey(key.to_string())) };
-        let t = pose.header.capture_ns;
+        // A centred lifter's pose is 1.3 s older than the newest frame it was made from: the
+        // diver was seen up to that frame. A delay outside 0..=MAX_POSE_DELAY_NS is refused.
+        if !(0..=MAX_POSE_DELAY_NS).contains(&pose.delay_ns) {
+            return Err(Refused::Delay { key: key.to_string(), delay_ns: pose.delay_ns });
+        }
+        let t = pose.header.capture_ns.saturating_add(pose.delay_ns);
         let cfg = self.cfg;
         let r = self.robot(&key.robot, t);
         let events = Self::diver(cfg, r, track).on_seen(t);
@@ -379,30 +389,48 @@ fn state_msg(stamp: &mut Stamper, robot: &str, now_ns: i64, track: u32, d: &Dive
     }
 }
 
+/// Time each downstream stage spent, summed since the last [`Chain::take_spent`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    pub features: std::time::Duration,
+    pub classify: std::time::Duration,
+    pub monitor: std::time::Duration,
+}
+
 /// The three downstream stages in one process, fed in recorded order: what `replay`, `eval`,
-/// the demo's report and the per-frame benchmark run.
+/// `analyse` and the demo's report run.
 pub struct Chain {
     pub features: FeaturesStage,
     pub classify: ClassifyStage,
     pub monitor: MonitorStage,
     /// Inputs refused by a stage (malformed poses, windows the model refuses).
     pub refused: u64,
+    spent: StageTimes,
 }
 
 impl Chain {
     pub fn new(model: LoadedModel, monitor: MonitorConfig) -> Result<Self> {
         let features = FeaturesStage::new(model.card.layout, model.card.n)?;
-        Ok(Chain { features, classify: ClassifyStage::new(model), monitor: MonitorStage::new(monitor)?, refused: 0 })
+        Ok(Chain { features, classify: ClassifyStage::new(model), monitor: MonitorStage::new(monitor)?, refused: 0, spent: StageTimes::default() })
+    }
+
+    /// What each stage cost since the last call.
+    pub fn take_spent(&mut self) -> StageTimes {
+        std::mem::take(&mut self.spent)
     }
 
     /// One pose through features -> classify -> monitor, then a monitor tick; every message
     /// the stages publish, in order.
     pub fn on_pose(&mut self, key: &KeyExpr, pose: &Pose3d, decisions: &mut Vec<Decision>) -> Vec<Output> {
+        use std::time::Instant;
         let mut out = Vec::new();
+        let t = Instant::now();
         match self.monitor.on_pose(key, pose, decisions) {
             Ok(o) => out.extend(o),
             Err(_) => self.refused += 1,
         }
+        self.spent.monitor += t.elapsed();
+        let t = Instant::now();
         let windows = match self.features.on_pose(key, pose) {
             Ok(w) => w,
             Err(_) => {
@@ -410,11 +438,14 @@ impl Chain {
                 Vec::new()
             }
         };
+        self.spent.features += t.elapsed();
         for w in windows {
+            let t = Instant::now();
             let prediction = match &w {
                 Output::Imu(k, msg) => self.classify.on_window(k, msg),
                 _ => continue,
             };
+            self.spent.classify += t.elapsed();
             out.push(w);
             let p = match prediction {
                 Ok(p) => p,
@@ -423,23 +454,86 @@ impl Chain {
                     continue;
                 }
             };
+            let t = Instant::now();
             let decided = match &p {
                 Output::Prediction(k, msg) => self.monitor.on_prediction(k, msg, decisions),
                 _ => continue,
             };
+            self.spent.monitor += t.elapsed();
             out.push(p);
             match decided {
                 Ok(o) => out.extend(o),
                 Err(_) => self.refused += 1,
             }
         }
+        let t = Instant::now();
         out.extend(self.monitor.on_tick(decisions));
+        self.spent.monitor += t.elapsed();
         out
     }
 
     /// Time passes on `robot` (a camera frame in which nobody may be seen).
     pub fn on_frame(&mut self, robot: &str, capture_ns: i64, decisions: &mut Vec<Decision>) -> Vec<Output> {
+        let t = std::time::Instant::now();
         self.monitor.robot(robot, capture_ns);
-        self.monitor.on_tick(decisions)
+        let out = self.monitor.on_tick(decisions);
+        self.spent.monitor += t.elapsed();
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use diverwatch_proto::{DiverStateKind, PoseFrame, PoseSource};
+
+    fn pose(capture_ns: i64, delay_ns: i64) -> Pose3d {
+        Pose3d {
+            header: Header { robot: "r".into(), seq: 0, capture_ns },
+            track_id: 1,
+            source: PoseSource::Lifted,
+            frame: PoseFrame::Camera,
+            joints: vec![[0.0, 0.0, 2.0]; 12],
+            confidence: vec![0.9; 12],
+            delay_ns,
+        }
+    }
+
+    /// Frames every 0.1 s for 5 s; the diver's poses come `lag` behind the frames, claiming
+    /// `delay`. Whether the monitor ever turned the diver LOST.
+    fn lost_with(lag_ns: i64, delay_ns: i64) -> bool {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        let mut decisions = Vec::new();
+        for k in 0..50i64 {
+            let t = k * 100_000_000;
+            m.robot("r", t);
+            m.on_tick(&mut decisions);
+            if t >= lag_ns {
+                m.on_pose(&key, &pose(t - lag_ns, delay_ns), &mut decisions).unwrap();
+            }
+        }
+        decisions.iter().any(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Lost, .. }))
+    }
+
+    #[test]
+    fn a_centred_lifters_delay_is_not_taken_for_a_diver_leaving_view() {
+        // The centred lifter's poses are 1.3 s behind the frames: told so, the monitor keeps
+        // the diver in view; not told, it turns them LOST (lost after 1 s) at every frame.
+        assert!(!lost_with(1_300_000_000, 1_300_000_000));
+        assert!(lost_with(1_300_000_000, 0));
+        assert!(!lost_with(0, 0));
+    }
+
+    #[test]
+    fn a_pose_claiming_a_negative_or_huge_delay_is_refused() {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        let mut decisions = Vec::new();
+        for bad in [-1, MAX_POSE_DELAY_NS + 1] {
+            let err = m.on_pose(&key, &pose(0, bad), &mut decisions).unwrap_err();
+            assert!(err.to_string().contains("delay"), "{err}");
+        }
+        assert!(m.on_pose(&key, &pose(0, MAX_POSE_DELAY_NS), &mut decisions).is_ok());
     }
 }

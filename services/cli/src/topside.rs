@@ -285,6 +285,7 @@ async fn publish_tick(node: &Node, divers: u32, frame_index: u64) -> Result<u64>
                 frame: PoseFrame::Camera,
                 joints: joints.clone(),
                 confidence: vec![0.9; 12],
+                delay_ns: 0,
             },
         )
         .await?;

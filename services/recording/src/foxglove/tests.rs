@@ -15,6 +15,7 @@ fn pose3d(source: PoseSource) -> Pose3d {
         frame: PoseFrame::Camera,
         joints: (0..12).map(|i| [i as f64 * 0.1, 0.2, 3.0]).collect(),
         confidence: vec![0.9; 12],
+        delay_ns: 0,
     }
 }
 

@@ -1,0 +1,424 @@
+//! `diverwatch analyse`: camera frames through the whole chain in one process, with the stage
+//! objects the services run: source -> pose network -> tracker -> lifter -> features ->
+//! classifier -> monitor. Prints the monitor's state changes and alerts as they happen, then
+//! one line per track and what every stage cost per frame (`--json` writes both); `--out`
+//! records every message for `replay`. `bench-video` is the same run with only the costs.
+//!
+//! What a robotics engineer runs on their own footage before putting the services on a robot,
+//! and what `tests/vision.rs` runs over the pedestrian video vtest.avi.
+
+use crate::eval::percentile;
+use crate::lift::{self, TimebaseArgs, VariantArg};
+use crate::pose::{self, FrameOutput, VisionArgs};
+use crate::replay::{print_decisions, state_name};
+use crate::stages::{Chain, Decision, Output, monitor_config};
+use crate::zoo::LoadedModel;
+use anyhow::{Context, Result, anyhow};
+use clap::Args;
+use diverwatch_core::camera::PinholeCamera;
+use diverwatch_core::monitor::MonitorEvent;
+use diverwatch_lifter::clip::{self, BufferEvent, LiftBuffer};
+use diverwatch_proto::{DiverStateKind, Header, KeyExpr, RECORDING_METADATA, Topic};
+use diverwatch_recording::RecordingWriter;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone, Args)]
+pub struct AnalyseArgs {
+    #[command(flatten)]
+    pub vision: VisionArgs,
+    /// Lifter: a model directory or an ONNX file with the lifter contract.
+    #[arg(long, default_value = lift::DEFAULT_MODEL)]
+    pub lifter: PathBuf,
+    #[command(flatten)]
+    pub variant: VariantArg,
+    #[command(flatten)]
+    pub timebase: TimebaseArgs,
+    /// Classifier (a model directory with `card.json`). `--model` is the pose network's.
+    #[arg(long, default_value = crate::demo::DEFAULT_MODEL)]
+    pub classifier: PathBuf,
+    /// Interval of the consistency check's votes, seconds (0: every prediction votes, the paper).
+    #[arg(long)]
+    pub vote_interval_s: Option<f64>,
+    /// Robot name in the keys and the report.
+    #[arg(long, default_value = "camera")]
+    pub robot: String,
+    /// Record every message (frames, detections, 2D and 3D poses, windows, predictions,
+    /// states, alerts) into this MCAP file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the report (tracks and stage costs) as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Print every state change (by default: alerts and changes into or out of NOT_SWIMMING,
+    /// LOST and STALE).
+    #[arg(long)]
+    pub verbose: bool,
+}
+
+/// `bench-video`: the same run, reporting only what each stage cost.
+#[derive(Debug, Clone, Args)]
+pub struct BenchVideoArgs {
+    #[command(flatten)]
+    pub run: AnalyseArgs,
+}
+
+/// What one stage cost per frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct StageCost {
+    pub stage: String,
+    pub median_ms: f64,
+    pub p95_ms: f64,
+    pub total_s: f64,
+}
+
+/// One track's outcome.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrackReport {
+    pub track: u32,
+    pub first_s: f64,
+    pub last_s: f64,
+    pub poses_2d: u64,
+    pub lifted: u64,
+    pub predictions: u64,
+    /// Predictions that said "moving" (swimming).
+    pub moving_predictions: u64,
+    /// Seconds in each monitor state while the track was in view (from its first 2D pose to
+    /// its last lifted pose).
+    pub seconds: BTreeMap<String, f64>,
+    /// Alerts raised, by kind.
+    pub alerts: BTreeMap<String, u64>,
+    /// How fast the person moves across the image: the median, over every 1 s span of the
+    /// track, of the box centre's displacement in box heights per second. Measured on the 2D
+    /// boxes alone, independent of the lifter and the classifier.
+    pub image_speed: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AnalyseReport {
+    pub source: String,
+    pub detector: String,
+    pub lifter: String,
+    pub lifter_variant: String,
+    pub model: String,
+    pub frames: u64,
+    pub detections: u64,
+    pub tracked_poses: u64,
+    pub identities: u64,
+    pub lifted_poses: u64,
+    pub windows: u64,
+    pub predictions: u64,
+    pub refused: u64,
+    pub tracks: Vec<TrackReport>,
+    /// Per frame, over every frame of the run; the lift and downstream stages summed over the
+    /// people in the frame.
+    pub stages: Vec<StageCost>,
+    pub wall_s: f64,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+fn cost(stage: &str, v: &[Duration]) -> StageCost {
+    let mut x: Vec<f64> = v.iter().map(|&d| ms(d)).collect();
+    x.sort_by(f64::total_cmp);
+    StageCost {
+        stage: stage.to_string(),
+        median_ms: percentile(&x, 0.5).unwrap_or(f64::NAN),
+        p95_ms: percentile(&x, 0.95).unwrap_or(f64::NAN),
+        total_s: v.iter().sum::<Duration>().as_secs_f64(),
+    }
+}
+
+/// Median over 1 s spans of the box centre's speed in box heights per second.
+fn image_speed(boxes: &[(i64, [f32; 4])]) -> f64 {
+    let centre = |b: &[f32; 4]| ((b[0] + b[2]) as f64 / 2.0, (b[1] + b[3]) as f64 / 2.0);
+    let mut speeds = Vec::new();
+    let mut j = 0;
+    for (i, (t0, b0)) in boxes.iter().enumerate() {
+        j = j.max(i);
+        while j < boxes.len() && boxes[j].0 - t0 < 1_000_000_000 {
+            j += 1;
+        }
+        let Some((t1, b1)) = boxes.get(j) else { break };
+        let ((x0, y0), (x1, y1)) = (centre(b0), centre(b1));
+        let height = f64::from((b0[3] - b0[1]).max(1.0));
+        speeds.push((x1 - x0).hypot(y1 - y0) / height / ((t1 - t0) as f64 * 1e-9));
+    }
+    speeds.sort_by(f64::total_cmp);
+    percentile(&speeds, 0.5).unwrap_or(f64::NAN)
+}
+
+#[derive(Default)]
+struct Costs {
+    lift: Vec<Duration>,
+    features: Vec<Duration>,
+    classify: Vec<Duration>,
+    monitor: Vec<Duration>,
+}
+
+/// Runs the chain; returns the report (and prints the decisions unless `quiet`).
+pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
+    let timebase = a.timebase.config()?;
+    let mut lifter = lift::load(&a.lifter, &a.variant).with_context(|| format!("--lifter {}", a.lifter.display()))?;
+    let model = LoadedModel::load(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
+    let model_name = model.card.model.clone();
+    let mut chain = Chain::new(model, monitor_config(a.vote_interval_s)?)?;
+    // Both closures below (camera info, frames) write to the recording and the camera.
+    let writer = std::cell::RefCell::new(match &a.out {
+        Some(p) => Some(RecordingWriter::create(p, false).with_context(|| format!("--out {}", p.display()))?),
+        None => None,
+    });
+    let robot = a.robot.clone();
+    let (variant, frames) = (lifter.variant(), lifter.frames());
+    let camera: std::cell::RefCell<Option<PinholeCamera>> = std::cell::RefCell::new(None);
+    let mut buffers: BTreeMap<u32, LiftBuffer> = BTreeMap::new();
+    let mut tracks: BTreeMap<u32, TrackReport> = BTreeMap::new();
+    let mut boxes: BTreeMap<u32, Vec<(i64, [f32; 4])>> = BTreeMap::new();
+    let mut decisions: Vec<Decision> = Vec::new();
+    let mut printed = 0;
+    let mut costs = Costs::default();
+    let (mut lifted_poses, mut windows, mut predictions, mut refused) = (0u64, 0u64, 0u64, 0u64);
+    let mut seq = 0u64;
+    let mut end_ns = 0i64;
+    let started = Instant::now();
+    let key = |t: Topic| KeyExpr::new(robot.clone(), t);
+    let summary = pose::run_frames(
+        &a.vision,
+        &robot,
+        |info| {
+            *camera.borrow_mut() = Some(lift::camera_of(&info).ok_or_else(|| anyhow!("the camera calibration is not usable: {info:?}"))?);
+            if let Some(w) = writer.borrow_mut().as_mut() {
+                w.write_key(&key(Topic::CameraInfo { camera: a.vision.camera.clone() }), info.header.capture_ns.max(0), &info)?;
+            }
+            Ok(true)
+        },
+        |o: FrameOutput| {
+            let camera = camera.borrow();
+            let Some(cam) = camera.as_ref() else { return Err(anyhow!("a frame came before the camera calibration")) };
+            let mut writer = writer.borrow_mut();
+            end_ns = end_ns.max(o.capture_ns);
+            if let Some(w) = writer.as_mut() {
+                let t = o.capture_ns.max(0);
+                w.write_key(&key(Topic::Frame { camera: a.vision.camera.clone() }), t, &o.frame)?;
+                w.write_key(&key(Topic::Detections { camera: a.vision.camera.clone() }), t, &o.detections)?;
+                for p in &o.poses {
+                    w.write_key(&key(Topic::Pose2d { track: p.track_id }), t, p)?;
+                }
+            }
+            // Lift every tracked person of this frame.
+            let mut spent_lifting = Duration::ZERO;
+            let mut lifted = Vec::new();
+            for p in &o.poses {
+                let t = tracks.entry(p.track_id).or_insert_with(|| TrackReport { track: p.track_id, first_s: o.capture_ns as f64 * 1e-9, ..TrackReport::default() });
+                t.poses_2d += 1;
+                t.last_s = o.capture_ns as f64 * 1e-9;
+                boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
+                let Ok(kp) = lift::canonical(p) else {
+                    refused += 1;
+                    continue;
+                };
+                let started = Instant::now();
+                let obs = clip::undistorted(cam, p.header.capture_ns, &kp);
+                let buffer = buffers.entry(p.track_id).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
+                for ev in buffer.push(&obs) {
+                    let BufferEvent::Clip(c) = ev else { continue };
+                    let pose = lifter.lift(&c.input)?;
+                    lifted.push((p.track_id, c, pose));
+                }
+                spent_lifting += started.elapsed();
+            }
+            costs.lift.push(spent_lifting);
+            let mut outputs: Vec<Output> = Vec::new();
+            for (track, c, pose) in lifted {
+                seq += 1;
+                let header = Header { robot: robot.clone(), seq, capture_ns: c.t_ns };
+                let msg = lift::lifted_msg(header, track, &pose, &c);
+                let k = key(Topic::Pose3d { track });
+                if let Some(w) = writer.as_mut() {
+                    w.write_key(&k, c.t_ns.max(0), &msg)?;
+                }
+                lifted_poses += 1;
+                if let Some(t) = tracks.get_mut(&track) {
+                    t.lifted += 1;
+                }
+                outputs.extend(chain.on_pose(&k, &msg, &mut decisions));
+            }
+            outputs.extend(chain.on_frame(&robot, o.capture_ns, &mut decisions));
+            let spent = chain.take_spent();
+            costs.features.push(spent.features);
+            costs.classify.push(spent.classify);
+            costs.monitor.push(spent.monitor);
+            for out in &outputs {
+                match out {
+                    Output::Imu(..) => windows += 1,
+                    Output::Prediction(_, p) => {
+                        predictions += 1;
+                        if let Some(t) = tracks.get_mut(&p.track_id) {
+                            t.predictions += 1;
+                            t.moving_predictions += u64::from(p.label == 1);
+                        }
+                    }
+                    _ => {}
+                }
+                if let Some(w) = writer.as_mut() {
+                    w.write_key(out.key(), out.capture_ns().max(0), &out.to_json()?)?;
+                }
+            }
+            if !quiet {
+                print_decisions(&decisions[printed..], &[], a.verbose);
+                printed = decisions.len();
+            }
+            Ok(true)
+        },
+    )?;
+    refused += chain.refused;
+    // Seconds in each state while in view: from the first 2D pose to the last lifted one
+    // (LOST and what follows is the person having left).
+    for (id, t) in tracks.iter_mut() {
+        t.image_speed = boxes.get(id).map_or(f64::NAN, |b| image_speed(b));
+        let first = (t.first_s * 1e9) as i64;
+        let mut state = (first, DiverStateKind::Unknown);
+        let add = |s: DiverStateKind, from: i64, to: i64, seconds: &mut BTreeMap<String, f64>| {
+            if to > from {
+                *seconds.entry(state_name(s).to_string()).or_insert(0.0) += (to - from) as f64 * 1e-9;
+            }
+        };
+        let mut in_view_until = (t.last_s * 1e9) as i64;
+        for d in decisions.iter().filter(|d| d.track_id == *id) {
+            match &d.event {
+                MonitorEvent::StateChanged { to, at_ns, .. } => {
+                    if *to == DiverStateKind::Lost {
+                        in_view_until = in_view_until.min(*at_ns);
+                    }
+                    add(state.1, state.0, (*at_ns).min(in_view_until), &mut t.seconds);
+                    state = (*at_ns, *to);
+                }
+                MonitorEvent::AlertRaised { kind, .. } => *t.alerts.entry(crate::stages::kind_name(*kind)).or_insert(0) += 1,
+                _ => {}
+            }
+        }
+        add(state.1, state.0, in_view_until.min(end_ns), &mut t.seconds);
+    }
+    if let Some(mut w) = writer.into_inner() {
+        let mut meta = BTreeMap::new();
+        meta.insert("synthetic".into(), "false".into());
+        meta.insert("generator".into(), concat!("diverwatch analyse ", env!("CARGO_PKG_VERSION")).into());
+        meta.insert("source".into(), a.vision.source.source.display().to_string());
+        meta.insert("lifter".into(), a.lifter.display().to_string());
+        meta.insert("classifier".into(), a.classifier.display().to_string());
+        w.write_metadata(RECORDING_METADATA, meta)?;
+        w.finish()?;
+    }
+    let per_frame = |f: &dyn Fn(&diverwatch_vision::detector::Timings) -> Duration| summary.timings.iter().map(f).collect::<Vec<_>>();
+    let mut stages = vec![
+        cost("source (read + decode frame)", &summary.source),
+        cost("letterbox (ours)", &per_frame(&|t| t.preprocess)),
+        cost("pose inference (ONNX Runtime)", &per_frame(&|t| t.inference)),
+        cost("pose decode (ours)", &per_frame(&|t| t.decode)),
+        cost("tracking", &summary.tracking),
+        cost("lift (time base + ONNX Runtime)", &costs.lift),
+        cost("features (pseudo-IMU)", &costs.features),
+        cost("classify", &costs.classify),
+        cost("monitor", &costs.monitor),
+    ];
+    let n = summary.timings.len().min(costs.lift.len()).min(summary.source.len());
+    let totals: Vec<Duration> = (0..n)
+        .map(|i| {
+            let t = &summary.timings[i];
+            summary.source[i] + t.preprocess + t.inference + t.decode + summary.tracking[i] + costs.lift[i] + costs.features[i] + costs.classify[i] + costs.monitor[i]
+        })
+        .collect();
+    stages.push(cost("total", &totals));
+    Ok(AnalyseReport {
+        source: a.vision.source.source.display().to_string(),
+        detector: a.vision.detector.detector.clone(),
+        lifter: a.lifter.display().to_string(),
+        lifter_variant: variant.name().to_string(),
+        model: model_name,
+        frames: summary.frames,
+        detections: summary.detections,
+        tracked_poses: summary.poses,
+        identities: summary.identities,
+        lifted_poses,
+        windows,
+        predictions,
+        refused,
+        tracks: tracks.into_values().collect(),
+        stages,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn print_costs(r: &AnalyseReport) {
+    println!("{:<36} {:>10} {:>10} {:>9}", "stage, per frame", "median ms", "p95 ms", "total s");
+    for s in &r.stages {
+        println!("{:<36} {:>10.3} {:>10.3} {:>9.2}", s.stage, s.median_ms, s.p95_ms, s.total_s);
+    }
+}
+
+fn write_json(a: &AnalyseArgs, r: &AnalyseReport) -> Result<()> {
+    if let Some(p) = &a.json {
+        std::fs::write(p, serde_json::to_string_pretty(r)?).with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
+}
+
+pub fn run(a: AnalyseArgs) -> Result<()> {
+    let r = analyse(&a, false)?;
+    println!(
+        "{}: {} frames, {} tracked poses in {} tracks, {} lifted ({} variant), {} windows, {} predictions by {}, {} inputs refused, {:.1} s",
+        r.source, r.frames, r.tracked_poses, r.identities, r.lifted_poses, r.lifter_variant, r.windows, r.predictions, r.model, r.refused, r.wall_s
+    );
+    println!("{:>5} {:>13} {:>6} {:>6} {:>12} {:>10}  seconds in view by state; alerts", "track", "in view s", "lifted", "preds", "moving preds", "img speed");
+    for t in &r.tracks {
+        if t.lifted == 0 {
+            continue;
+        }
+        let states: Vec<String> = t.seconds.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
+        let alerts: Vec<String> = t.alerts.iter().map(|(k, v)| format!("{k} x{v}")).collect();
+        println!(
+            "{:>5} {:>6.1}-{:<6.1} {:>6} {:>6} {:>11.0}% {:>10.2}  {}; {}",
+            t.track,
+            t.first_s,
+            t.last_s,
+            t.lifted,
+            t.predictions,
+            if t.predictions > 0 { 100.0 * t.moving_predictions as f64 / t.predictions as f64 } else { f64::NAN },
+            t.image_speed,
+            states.join(", "),
+            if alerts.is_empty() { "none".to_string() } else { alerts.join(", ") }
+        );
+    }
+    print_costs(&r);
+    write_json(&a, &r)
+}
+
+pub fn bench(a: BenchVideoArgs) -> Result<()> {
+    let r = analyse(&a.run, true)?;
+    println!(
+        "bench-video: {} ({} frames, {} tracked poses, {} lifted) through {} -> tracker -> {} ({}) -> features -> {} -> monitor, one process",
+        r.source, r.frames, r.tracked_poses, r.lifted_poses, r.detector, r.lifter, r.lifter_variant, r.model
+    );
+    print_costs(&r);
+    write_json(&a.run, &r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn image_speed_is_box_heights_per_second() {
+        // A 100 px tall box moving 50 px per 0.1 s: 5 box heights per second.
+        let moving: Vec<(i64, [f32; 4])> = (0..30).map(|i| (i * 100_000_000, [50.0 * i as f32, 0.0, 50.0 * i as f32 + 40.0, 100.0])).collect();
+        assert!((image_speed(&moving) - 5.0).abs() < 1e-6, "{}", image_speed(&moving));
+        let still: Vec<(i64, [f32; 4])> = (0..30).map(|i| (i * 100_000_000, [10.0, 0.0, 50.0, 100.0])).collect();
+        assert_eq!(image_speed(&still), 0.0);
+        // Shorter than a second: no span, no speed.
+        assert!(image_speed(&still[..5]).is_nan());
+    }
+}

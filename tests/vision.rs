@@ -288,3 +288,49 @@ fn tracks_stay_stable_on_the_pedestrian_video() {
         }
     }
 }
+
+#[test]
+fn the_pedestrian_video_runs_through_the_whole_chain() {
+    // vtest.avi's first 30 s through pose -> track -> lift -> features -> classify -> monitor in
+    // one process (`analyse`, the stage objects the services run), recorded, then replayed.
+    let dir = tempfile::tempdir().unwrap();
+    let (json, out) = (dir.path().join("report.json"), dir.path().join("run.mcap"));
+    let video = data("vtest.avi");
+    let stdout = diverwatch_ok(&["analyse", "--source", path_str(&video), "--input-size", "512", "--max-frames", "300", "--json", path_str(&json), "--out", path_str(&out)]);
+    eprintln!("{stdout}");
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let n = |v: &serde_json::Value| v.as_u64().unwrap();
+    assert_eq!(n(&r["frames"]), 300);
+    assert_eq!(n(&r["refused"]), 0);
+    // Measured: 1173 of 1439 tracked poses lifted (the rest are the first 26 frames of each
+    // track); with the training time base (0.3 confidence, 0.3 s gaps) it was 178.
+    let (tracked, lifted) = (n(&r["tracked_poses"]), n(&r["lifted_poses"]));
+    assert!(lifted * 10 >= tracked * 7, "{lifted} of {tracked} tracked poses lifted");
+    assert!(n(&r["windows"]) > 300 && n(&r["predictions"]) == n(&r["windows"]), "{r}");
+    let tracks = r["tracks"].as_array().unwrap();
+    let long: Vec<&serde_json::Value> = tracks.iter().filter(|t| n(&t["lifted"]) >= 80).collect();
+    assert!(long.len() >= 5, "{} tracks with 80 lifted poses", long.len());
+    for t in tracks {
+        // The centred lifter's poses are 1.3 s behind the frames; the monitor must not take
+        // that for the person leaving view.
+        assert_eq!(n(&t["lost_in_view"]), 0, "track {} turned LOST while in view", t["track"]);
+    }
+    for t in &long {
+        // Everyone followed long enough gets predictions and a decided state.
+        let secs = t["seconds"].as_object().unwrap();
+        let decided = secs.get("SWIMMING").and_then(|v| v.as_f64()).unwrap_or(0.0) + secs.get("NOT_SWIMMING").and_then(|v| v.as_f64()).unwrap_or(0.0);
+        assert!(n(&t["predictions"]) > 0 && decided > 0.0, "track {t}");
+    }
+    // Every stage is timed, and the pose network is the cost that dominates.
+    let stages = r["stages"].as_array().unwrap();
+    let median = |name: &str| stages.iter().find(|s| s["stage"].as_str().unwrap().starts_with(name)).unwrap()["median_ms"].as_f64().unwrap();
+    assert_eq!(stages.len(), 10);
+    assert!(stages.iter().all(|s| s["median_ms"].as_f64().is_some_and(|m| m >= 0.0)));
+    assert!(median("pose inference") > median("letterbox") && median("total") >= median("pose inference"));
+    // The recording replays to the same predictions.
+    let replayed = dir.path().join("replayed.mcap");
+    diverwatch_ok(&["replay", path_str(&out), "--out", path_str(&replayed)]);
+    let rr = RecordingReader::open(&replayed).unwrap();
+    let predictions = rr.messages().unwrap().filter(|m| m.as_ref().unwrap().topic.ends_with("/prediction")).count() as u64;
+    assert_eq!(predictions, n(&r["predictions"]));
+}

@@ -90,6 +90,9 @@ pub struct TrackReport {
     pub seconds: BTreeMap<String, f64>,
     /// Alerts raised, by kind.
     pub alerts: BTreeMap<String, u64>,
+    /// Times the monitor turned the track LOST while the tracker still saw the person (before
+    /// its last 2D pose): what a lifter delay nobody accounts for would cause.
+    pub lost_in_view: u64,
     /// How fast the person moves across the image: the median, over every 1 s span of the
     /// track, of the box centre's displacement in box heights per second. Measured on the 2D
     /// boxes alone, independent of the lifter and the classifier.
@@ -292,6 +295,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
             match &d.event {
                 MonitorEvent::StateChanged { to, at_ns, .. } => {
                     if *to == DiverStateKind::Lost {
+                        t.lost_in_view += u64::from(*at_ns < (t.last_s * 1e9) as i64);
                         in_view_until = in_view_until.min(*at_ns);
                     }
                     add(state.1, state.0, (*at_ns).min(in_view_until), &mut t.seconds);

@@ -136,7 +136,7 @@ impl TrackerArgs {
 pub struct SourceArgs {
     /// Frames: a directory of PNG/JPEG images (file-name order), a video file (decoded by the
     /// ffmpeg command), an MCAP file with foxglove.CompressedImage or foxglove.RawImage
-    /// channels, or /dev/videoN (needs the `v4l2` build feature; not implemented yet).
+    /// channels, or a V4L2 camera /dev/videoN (read through ffmpeg, frames stamped with the wall clock).
     #[arg(long)]
     pub source: PathBuf,
     /// Frame rate of image directories; with --resample, the rate a video is resampled to.

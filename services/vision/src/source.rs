@@ -1,7 +1,7 @@
 //! Where frames come from: a directory of images, a video file (decoded by the `ffmpeg` command
 //! line tool from Debian, frames piped as raw RGB), an MCAP recording with
-//! `foxglove.CompressedImage` or `foxglove.RawImage` channels, or a V4L2 camera (cargo feature
-//! `v4l2`, off by default: not implemented yet).
+//! `foxglove.CompressedImage` or `foxglove.RawImage` channels, or a V4L2 camera (`/dev/videoN`,
+//! read by the same `ffmpeg` through its `v4l2` input, stamped with the wall clock).
 //!
 //! [`open`] picks by the path: a directory, a `.mcap` file, `/dev/video*`, else a video file.
 //! Every source is an iterator of [`Frame`]s with capture times; files without their own
@@ -98,7 +98,7 @@ pub fn open(path: &Path, opts: &SourceOptions) -> Result<FrameSource, SourceErro
         return Err(SourceError::Invalid { path: path.into(), what: format!("frame rate {} must be a positive number", opts.fps) });
     }
     if path.starts_with("/dev") && path.file_name().is_some_and(|n| n.to_string_lossy().starts_with("video")) {
-        return open_v4l2(path);
+        return open_v4l2(path, opts);
     }
     if path.is_dir() {
         return ImageDir::open(path, opts.fps).map(FrameSource::Images);
@@ -112,14 +112,13 @@ pub fn open(path: &Path, opts: &SourceOptions) -> Result<FrameSource, SourceErro
     Video::open(path, opts).map(FrameSource::Video)
 }
 
-#[cfg(not(feature = "v4l2"))]
-fn open_v4l2(path: &Path) -> Result<FrameSource, SourceError> {
-    Err(SourceError::Unsupported(format!("{}: V4L2 cameras need a build with the `v4l2` feature", path.display())))
-}
-
-#[cfg(feature = "v4l2")]
-fn open_v4l2(path: &Path) -> Result<FrameSource, SourceError> {
-    Err(SourceError::Unsupported(format!("{}: the V4L2 source is not implemented yet", path.display())))
+/// A V4L2 camera through ffmpeg's `v4l2` input: no native library to build against, the same
+/// decoding path as video files; frames are stamped with the wall clock when read.
+fn open_v4l2(path: &Path, opts: &SourceOptions) -> Result<FrameSource, SourceError> {
+    if !path.exists() {
+        return Err(SourceError::Invalid { path: path.into(), what: "no such V4L2 camera (is it plugged in, and is this user in the `video` group?)".into() });
+    }
+    Video::open_input(path, opts, Input::V4l2).map(FrameSource::Video)
 }
 
 fn frame_time(index: u64, fps: f64) -> i64 {
@@ -168,7 +167,25 @@ impl Iterator for ImageDir {
 }
 
 /// A video file decoded by `ffmpeg` into raw RGB frames on a pipe.
+/// What ffmpeg reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Input {
+    File,
+    V4l2,
+}
+
+impl Input {
+    /// ffmpeg's (and ffprobe's) arguments before the path.
+    fn format_args(self) -> &'static [&'static str] {
+        match self {
+            Input::File => &[],
+            Input::V4l2 => &["-f", "v4l2"],
+        }
+    }
+}
+
 pub struct Video {
+    input: Input,
     path: PathBuf,
     width: u32,
     height: u32,
@@ -209,8 +226,13 @@ fn tool_error(path: &Path, tool: &str, e: std::io::Error) -> SourceError {
 
 impl Video {
     pub fn open(path: &Path, opts: &SourceOptions) -> Result<Video, SourceError> {
+        Self::open_input(path, opts, Input::File)
+    }
+
+    fn open_input(path: &Path, opts: &SourceOptions, input: Input) -> Result<Video, SourceError> {
         let out = Command::new("ffprobe")
             .args(["-v", "error", "-select_streams", "v:0", "-show_entries", "stream=width,height,avg_frame_rate,nb_frames", "-of", "json"])
+            .args(input.format_args())
             .arg(path)
             .stdin(Stdio::null())
             .output()
@@ -228,14 +250,14 @@ impl Video {
         let fps = if opts.resample { opts.fps } else { native };
         let frames = if opts.resample { None } else { s.nb_frames.as_deref().and_then(|n| n.parse().ok()) };
         let mut cmd = Command::new("ffmpeg");
-        cmd.args(["-v", "error", "-nostdin", "-i"]).arg(path);
+        cmd.args(["-v", "error", "-nostdin"]).args(input.format_args()).arg("-i").arg(path);
         if opts.resample {
             cmd.args(["-vf", &format!("fps={fps}")]);
         }
         cmd.args(["-an", "-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]);
         let mut child = cmd.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().map_err(|e| tool_error(path, "ffmpeg", e))?;
         let stdout = child.stdout.take();
-        Ok(Video { path: path.into(), width: s.width, height: s.height, fps, frames, child: Some(child), stdout, next: 0 })
+        Ok(Video { input, path: path.into(), width: s.width, height: s.height, fps, frames, child: Some(child), stdout, next: 0 })
     }
 
     /// Frames per second of the frames given.
@@ -279,7 +301,12 @@ impl Iterator for Video {
         let index = self.next;
         self.next += 1;
         let image = RgbImage::from_raw(self.width, self.height, buf)?;
-        Some(Ok(Frame { index, capture_ns: frame_time(index, self.fps), image, origin: format!("{}@{index}", self.path.display()) }))
+        let capture_ns = match self.input {
+            Input::File => frame_time(index, self.fps),
+            // A live camera: when the frame arrived (frames the camera dropped leave gaps).
+            Input::V4l2 => std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64),
+        };
+        Some(Ok(Frame { index, capture_ns, image, origin: format!("{}@{index}", self.path.display()) }))
     }
 }
 
@@ -384,8 +411,10 @@ mod tests {
         assert!(e.contains("no such file"), "{e}");
         let e = open(dir.path(), &SourceOptions { fps: 0.0, ..SourceOptions::default() }).err().unwrap().to_string();
         assert!(e.contains("frame rate"), "{e}");
-        let e = open(Path::new("/dev/video0"), &SourceOptions::default()).err().unwrap().to_string();
-        assert!(e.contains("V4L2"), "{e}");
+        // No camera on this machine: the V4L2 path names the device and what to check.
+        let e = open(Path::new("/dev/video97"), &SourceOptions::default()).err().unwrap().to_string();
+        assert!(e.contains("/dev/video97") && e.contains("no such V4L2 camera"), "{e}");
+        assert_eq!(Input::V4l2.format_args(), ["-f", "v4l2"]);
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"not a png").unwrap();
         let mut s = open(dir.path(), &SourceOptions::default()).unwrap();

@@ -6,4 +6,14 @@ CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CACHE/target}"
 export DIVERWATCH_PYTHON="${DIVERWATCH_PYTHON:-$CACHE/venv/bin/python}"
 bash scripts/setup.sh
+# Every checkout at a new path builds its own copies of the workspace's test binaries (hundreds
+# of MB each, linking Zenoh and ONNX Runtime) into the shared target directory; drop those not
+# rebuilt for two days so the disk does not fill. Only executables and incremental caches go:
+# cargo relinks or recompiles what it still needs.
+if [ -d "$CARGO_TARGET_DIR/debug/deps" ]; then
+  find "$CARGO_TARGET_DIR/debug/deps" -maxdepth 1 -type f -mtime +2 -size +20M \
+    ! -name '*.rlib' ! -name '*.rmeta' ! -name '*.so' ! -name '*.a' -delete || true
+  find "$CARGO_TARGET_DIR/debug/incremental" -mindepth 1 -maxdepth 1 -type d -mtime +2 \
+    -exec rm -rf {} + 2>/dev/null || true
+fi
 cargo test --workspace --quiet "$@"

@@ -60,3 +60,27 @@ fn eval_scores_held_out_dives_and_writes_its_figures() {
     assert!((0.035..0.06).contains(&hours), "{hours}");
     assert!(v["window_accuracy"].as_f64().unwrap() > 0.6, "{v}");
 }
+
+#[test]
+fn eval_with_the_lifter_scores_the_same_dives_through_lifted_poses() {
+    // The same two dives, once with the simulator's 3D observations and once with 3D poses
+    // lifted from its 2D detections: same stops and swimming time, a different chain.
+    let dir = tempfile::tempdir().unwrap();
+    let (plain, lifted) = (dir.path().join("plain.json"), dir.path().join("lifted.json"));
+    let common = ["eval", "--dives", "2", "--divers", "2", "--duration", "60", "--json"];
+    diverwatch_ok(&[&common[..], &[path_str(&plain)]].concat());
+    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-centred");
+    let out = diverwatch_ok(&[&common[..], &[path_str(&lifted), "--lifter", lifter]].concat());
+    assert!(out.contains("lifted by"), "{out}");
+    let read = |p: &std::path::Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap() };
+    let (a, b) = (read(&plain), read(&lifted));
+    assert!(a["lifter"].is_null() && b["lifter"].as_str().unwrap().ends_with("lifter-centred"), "{b}");
+    assert_eq!(a["stops"], b["stops"]);
+    assert_eq!(a["swimming_diver_hours"], b["swimming_diver_hours"]);
+    // Lifted poses make windows too (the first 26 frames of each track are the lifter's
+    // warm-up), and they are scored.
+    assert!(b["window_accuracy"].as_f64().unwrap() > 0.3, "{b}");
+    assert_ne!(a["window_accuracy"], b["window_accuracy"]);
+    let err = diverwatch_err(&["eval", "--dives", "1", "--lifter", "/nonexistent/lifter"]);
+    assert!(err.contains("--lifter /nonexistent/lifter"), "{err}");
+}

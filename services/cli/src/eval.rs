@@ -47,6 +47,13 @@ pub struct EvalArgs {
     /// Write the figures (and every stop's delay) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Lift the 3D poses from the simulated detector's 2D tracks with this lifter (a model
+    /// directory or ONNX file) instead of using the simulator's observation model: the whole
+    /// chain a camera feeds, 2D detections -> lifter -> features -> classifier -> monitor.
+    #[arg(long)]
+    pub lifter: Option<PathBuf>,
+    #[command(flatten)]
+    pub lift_timebase: crate::lift::TimebaseArgs,
     /// Keep the simulated dives and the replays' outputs here (otherwise a temporary dir).
     #[arg(long)]
     pub keep: Option<PathBuf>,
@@ -75,6 +82,8 @@ pub struct FalseAlarm {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EvalReport {
     pub model: String,
+    /// The lifter the 3D poses came from (`None`: the simulator's observation model).
+    pub lifter: Option<String>,
     pub synthetic: bool,
     pub dives: usize,
     pub divers_per_dive: usize,
@@ -231,6 +240,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
         ..EvalReport::default()
     };
     let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
+    let lift_timebase = a.lift_timebase.config()?;
+    let mut lifter = match &a.lifter {
+        Some(p) => Some(crate::lift::load(p, &crate::lift::VariantArg { variant: None }).with_context(|| format!("--lifter {}", p.display()))?),
+        None => None,
+    };
+    r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
     let lost_after_s = secs(monitor.lost_after_ns);
     let bar = ProgressBar::new(a.dives as u64);
@@ -249,7 +264,18 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let summary = write_dive(sim.config()?, &sim.robot, &sim.out)?;
         let model = LoadedModel::load(&a.model)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
-        let outcome = replay_file(&sim.out, model, monitor, out.as_deref())?;
+        let replayed = match (&mut lifter, &a.lifter) {
+            (Some(l), Some(name)) => {
+                let lifted = dir.join(format!("lifted-{seed}.mcap"));
+                crate::lift::lift_recording(l, &name.display().to_string(), lift_timebase, &sim.out, &lifted)?;
+                lifted
+            }
+            _ => sim.out.clone(),
+        };
+        let outcome = replay_file(&replayed, model, monitor, out.as_deref())?;
+        if a.keep.is_none() && replayed != sim.out {
+            let _ = std::fs::remove_file(&replayed);
+        }
         let reader = RecordingReader::open(&sim.out)?;
         score_dive(&mut r, seed, &summary.stops, &truth(&reader)?, &outcome, lost_after_s);
         if a.keep.is_none() {
@@ -289,6 +315,10 @@ fn fmt_s(v: Option<f64>) -> String {
 fn print_report(r: &EvalReport) {
     let verdict = |ok: bool| if ok { "met" } else { "NOT MET" };
     println!("\nSYNTHETIC DATA: {} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
+    match &r.lifter {
+        Some(l) => println!("3D poses: lifted by {l} from the simulated detector's 2D tracks"),
+        None => println!("3D poses: the simulator's observation model (no lifter)"),
+    }
     println!("{:<44} {:>12} {:>12} {:>8}", "figure", "measured", "goal", "");
     let med = r.alert_delay_median_s;
     let p95 = r.alert_delay_p95_s;

@@ -525,10 +525,18 @@ pub fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]
 fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
     let mut lifter = load(&a.model, &a.variant)?;
-    let reader = RecordingReader::open(&a.input).with_context(|| format!("--in {}", a.input.display()))?;
+    let (lifted, skipped) = lift_recording(&mut lifter, &a.model.display().to_string(), timebase, &a.input, &a.out)?;
+    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), lifter.variant().name());
+    Ok(())
+}
+
+/// Copies `input` to `output` with its `.../pose3d` channels replaced by `lifter`'s poses of
+/// its `.../pose2d` tracks (what `lift run` and `eval --lifter` do); (lifted, skipped).
+pub fn lift_recording(lifter: &mut OnnxLifter, model_name: &str, timebase: TimebaseConfig, input: &Path, output: &Path) -> Result<(u64, u64)> {
+    let reader = RecordingReader::open(input).with_context(|| format!("--in {}", input.display()))?;
     let meta = reader.metadata(RECORDING_METADATA)?;
     let synthetic = meta.as_ref().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"));
-    let mut w = RecordingWriter::create(&a.out, synthetic).with_context(|| format!("--out {}", a.out.display()))?;
+    let mut w = RecordingWriter::create(output, synthetic).with_context(|| format!("--out {}", output.display()))?;
     let mut cameras: HashMap<(String, String), PinholeCamera> = HashMap::new();
     let mut buffers: BTreeMap<(String, u32), LiftBuffer> = BTreeMap::new();
     let mut seqs: HashMap<String, u64> = HashMap::new();
@@ -539,7 +547,7 @@ fn run_offline(a: RunArgs) -> Result<()> {
         if matches!(key.topic, Topic::Pose3d { .. }) {
             continue;
         }
-        let value: serde_json::Value = serde_json::from_slice(&m.data).with_context(|| format!("{}: message on {} is not JSON", a.input.display(), m.topic))?;
+        let value: serde_json::Value = serde_json::from_slice(&m.data).with_context(|| format!("{}: message on {} is not JSON", input.display(), m.topic))?;
         w.write_key(&key, m.log_ns as i64, &value)?;
         match &key.topic {
             Topic::CameraInfo { camera } => {
@@ -577,13 +585,12 @@ fn run_offline(a: RunArgs) -> Result<()> {
         }
     }
     if let Some(mut meta) = meta {
-        meta.insert("lifter".into(), a.model.display().to_string());
+        meta.insert("lifter".into(), model_name.to_string());
         meta.insert("lifter.variant".into(), lifter.variant().name().into());
         w.write_metadata(RECORDING_METADATA, meta)?;
     }
     w.finish()?;
-    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), lifter.variant().name());
-    Ok(())
+    Ok((lifted, skipped))
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -166,7 +166,7 @@ struct Costs {
 /// Runs the chain; returns the report (and prints the decisions unless `quiet`).
 pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let timebase = a.timebase.config()?;
-    let mut lifter = lift::load(&a.lifter, &a.variant).with_context(|| format!("--lifter {}", a.lifter.display()))?;
+    let mut lifter = lift::load_as("--lifter", &a.lifter, &a.variant)?;
     let model = LoadedModel::load(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();
     let mut chain = Chain::new(model, monitor_config(a.vote_interval_s)?)?;

@@ -242,7 +242,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
     let lift_timebase = a.lift_timebase.config()?;
     let mut lifter = match &a.lifter {
-        Some(p) => Some(crate::lift::load(p, &crate::lift::VariantArg { variant: None }).with_context(|| format!("--lifter {}", p.display()))?),
+        Some(p) => Some(crate::lift::load_as("--lifter", p, &crate::lift::VariantArg { variant: None })?),
         None => None,
     };
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());

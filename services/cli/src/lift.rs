@@ -404,7 +404,12 @@ fn train(a: TrainArgs) -> Result<()> {
 }
 
 pub(crate) fn load(model: &Path, variant: &VariantArg) -> Result<OnnxLifter> {
-    OnnxLifter::load(model, variant.get()?).map_err(|e| anyhow!("--model {}: {e}", model.display()))
+    load_as("--model", model, variant)
+}
+
+/// [`load`] for a command whose flag for the lifter is `flag` (`--lifter` of `analyse`, `eval`).
+pub(crate) fn load_as(flag: &str, model: &Path, variant: &VariantArg) -> Result<OnnxLifter> {
+    OnnxLifter::load(model, variant.get()?).map_err(|e| anyhow!("{flag} {}: {e}", model.display()))
 }
 
 /// Errors of a served lifter on clips of its own variant.

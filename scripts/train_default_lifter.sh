@@ -31,10 +31,14 @@ for v in centred causal; do
 done
 MODELS=(models/default/lifter-centred models/default/lifter-causal)
 if [ "${WIDE:-0}" = 1 ]; then
-  # One epoch: about 23 minutes here (an epoch of the 128-channel network: 15-45 s).
-  "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant centred --channels 1024 \
-    --epochs "${WIDE_EPOCHS:-1}" --stride "$STRIDE" --seed 0 --out "$OUT/lifter1024-centred" | tee "$OUT/train1024-centred.txt"
-  MODELS+=("$OUT/lifter1024-centred")
+  # The VideoPose3D-width network against ours at the same training (data, schedule, epochs):
+  # an epoch of the 1024-channel one takes 12-23 minutes here, of the 128-channel one 19-45 s.
+  WIDE_EPOCHS="${WIDE_EPOCHS:-3}"
+  for c in 1024 128; do
+    "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant centred --channels "$c" \
+      --epochs "$WIDE_EPOCHS" --stride "$STRIDE" --seed 0 --out "$OUT/lifter$c-centred-e$WIDE_EPOCHS" | tee "$OUT/train$c-centred-e$WIDE_EPOCHS.txt"
+    MODELS+=("$OUT/lifter$c-centred-e$WIDE_EPOCHS")
+  done
 fi
 "$BIN" lift eval --model "${MODELS[@]}" --data "${TEST[@]}" --json "$OUT/eval.json" | tee "$OUT/eval.txt"
 "$BIN" lift bench --model "${MODELS[@]}" --data "${TEST[0]}" | tee "$OUT/bench.txt"

@@ -8,16 +8,14 @@
 //! and what `tests/vision.rs` runs over the pedestrian video vtest.avi.
 
 use crate::eval::percentile;
-use crate::lift::{self, TimebaseArgs, VariantArg};
+use crate::lift::{self, LiftRefused, LiftStage, Lifted, TimebaseArgs, VariantArg};
 use crate::pose::{self, FrameOutput, VisionArgs};
 use crate::replay::{print_decisions, state_name};
 use crate::stages::{Chain, Decision, Output, monitor_config};
 use crate::zoo::LoadedModel;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
-use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::monitor::MonitorEvent;
-use diverwatch_lifter::clip::{self, BufferEvent, LiftBuffer};
 use diverwatch_proto::{DiverStateKind, Header, KeyExpr, RECORDING_METADATA, Topic};
 use diverwatch_recording::RecordingWriter;
 use serde::Serialize;
@@ -166,19 +164,17 @@ struct Costs {
 /// Runs the chain; returns the report (and prints the decisions unless `quiet`).
 pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let timebase = a.timebase.config()?;
-    let mut lifter = lift::load_as("--lifter", &a.lifter, &a.variant)?;
+    // Both closures below (camera info, frames) feed the lift stage and write the recording.
+    let lift = std::cell::RefCell::new(LiftStage::new(lift::load_as("--lifter", &a.lifter, &a.variant)?, timebase));
     let model = LoadedModel::load(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();
     let mut chain = Chain::new(model, monitor_config(a.vote_interval_s)?)?;
-    // Both closures below (camera info, frames) write to the recording and the camera.
     let writer = std::cell::RefCell::new(match &a.out {
         Some(p) => Some(RecordingWriter::create(p, false).with_context(|| format!("--out {}", p.display()))?),
         None => None,
     });
     let robot = a.robot.clone();
-    let (variant, frames) = (lifter.variant(), lifter.frames());
-    let camera: std::cell::RefCell<Option<PinholeCamera>> = std::cell::RefCell::new(None);
-    let mut buffers: BTreeMap<u32, LiftBuffer> = BTreeMap::new();
+    let variant = lift.borrow().lifter().variant();
     let mut tracks: BTreeMap<u32, TrackReport> = BTreeMap::new();
     let mut boxes: BTreeMap<u32, Vec<(i64, [f32; 4])>> = BTreeMap::new();
     let mut decisions: Vec<Decision> = Vec::new();
@@ -193,15 +189,16 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
         &a.vision,
         &robot,
         |info| {
-            *camera.borrow_mut() = Some(lift::camera_of(&info).ok_or_else(|| anyhow!("the camera calibration is not usable: {info:?}"))?);
+            if !lift.borrow_mut().on_camera_info(&robot, &a.vision.camera, &info) {
+                return Err(anyhow!("the camera calibration is not usable: {info:?}"));
+            }
             if let Some(w) = writer.borrow_mut().as_mut() {
                 w.write_key(&key(Topic::CameraInfo { camera: a.vision.camera.clone() }), info.header.capture_ns.max(0), &info)?;
             }
             Ok(true)
         },
         |o: FrameOutput| {
-            let camera = camera.borrow();
-            let Some(cam) = camera.as_ref() else { return Err(anyhow!("a frame came before the camera calibration")) };
+            let mut lift = lift.borrow_mut();
             let mut writer = writer.borrow_mut();
             end_ns = end_ns.max(o.capture_ns);
             if let Some(w) = writer.as_mut() {
@@ -220,23 +217,17 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
                 t.poses_2d += 1;
                 t.last_s = o.capture_ns as f64 * 1e-9;
                 boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
-                let Ok(kp) = lift::canonical(p) else {
-                    refused += 1;
-                    continue;
-                };
                 let started = Instant::now();
-                let obs = clip::undistorted(cam, p.header.capture_ns, &kp);
-                let buffer = buffers.entry(p.track_id).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
-                for ev in buffer.push(&obs) {
-                    let BufferEvent::Clip(c) = ev else { continue };
-                    let pose = lifter.lift(&c.input)?;
-                    lifted.push((p.track_id, c, pose));
+                match lift.on_pose2d(&robot, p.track_id, p) {
+                    Ok(done) => lifted.extend(done.into_iter().map(|l| (p.track_id, l))),
+                    Err(e @ LiftRefused::Lift { .. }) => return Err(e.into()),
+                    Err(_) => refused += 1,
                 }
                 spent_lifting += started.elapsed();
             }
             costs.lift.push(spent_lifting);
             let mut outputs: Vec<Output> = Vec::new();
-            for (track, c, pose) in lifted {
+            for (track, Lifted { clip: c, pose }) in lifted {
                 seq += 1;
                 let header = Header { robot: robot.clone(), seq, capture_ns: c.t_ns };
                 let msg = lift::lifted_msg(header, track, &pose, &c);

@@ -1,12 +1,13 @@
 //! `diverwatch bench-chain`: what one frame of one diver costs in the downstream stages
 //! (features -> classify -> monitor), measured through the stage objects the services run
-//! (`crate::stages`), on one thread (ONNX Runtime with one intra-op thread), over a simulated
-//! dive (synthetic). Medians and p99 per stage and in total, per frame and diver.
+//! (`crate::stages::Chain`, which times each stage), on one thread (ONNX Runtime with one
+//! intra-op thread), over a simulated dive (synthetic). Medians and p99 per stage and in total,
+//! per frame and diver.
 
 use crate::demo::DEFAULT_MODEL;
 use crate::eval::percentile;
 use crate::simulate::{SimulateArgs, write_dive};
-use crate::stages::{ClassifyStage, Decision, FeaturesStage, MonitorStage, Output};
+use crate::stages::{Chain, Decision, Output};
 use crate::zoo::LoadedModel;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -15,7 +16,6 @@ use diverwatch_proto::{KeyExpr, Pose3d, Topic};
 use diverwatch_recording::RecordingReader;
 use serde::Serialize;
 use std::path::PathBuf;
-use std::time::Instant;
 
 #[derive(Debug, Clone, Args)]
 pub struct ChainBenchArgs {
@@ -77,42 +77,22 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
             poses.push((key, reader.decode(&m)?));
         }
     }
-    let mut features = FeaturesStage::new(model.card.layout, model.card.n)?;
-    let mut monitor = MonitorStage::new(MonitorConfig::default())?;
-    let mut classify = ClassifyStage::new(model);
+    let mut chain = Chain::new(model, MonitorConfig::default())?;
     let mut decisions: Vec<Decision> = Vec::new();
     let (mut t_features, mut t_classify, mut t_monitor, mut t_total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
     for (key, pose) in &poses {
-        let start = Instant::now();
-        let windows = features.on_pose(key, pose).unwrap_or_default();
-        let after_features = Instant::now();
-        let mut predictions = Vec::with_capacity(windows.len());
-        for w in &windows {
-            if let Output::Imu(k, msg) = w
-                && let Ok(p) = classify.on_window(k, msg)
-            {
-                predictions.push(p);
-            }
-        }
-        let after_classify = Instant::now();
-        let _ = monitor.on_pose(key, pose, &mut decisions);
-        for p in &predictions {
-            if let Output::Prediction(k, msg) = p {
-                let _ = monitor.on_prediction(k, msg, &mut decisions);
-            }
-        }
-        let _ = monitor.on_tick(&mut decisions);
-        let end = Instant::now();
+        let out = chain.on_pose(key, pose, &mut decisions);
+        let spent = chain.take_spent();
         decisions.clear();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        t_features.push(ms(start, after_features));
+        t_features.push(ms(spent.features));
         // Frames before the first window (warm-up) have no classification: count only the
         // frames that produced one, so the classifier's median is its real cost.
-        if !windows.is_empty() {
-            t_classify.push(ms(after_features, after_classify));
-            t_total.push(ms(start, end));
+        if out.iter().any(|o| matches!(o, Output::Imu(..))) {
+            t_classify.push(ms(spent.classify));
+            t_total.push(ms(spent.features + spent.classify + spent.monitor));
         }
-        t_monitor.push(ms(after_classify, end));
+        t_monitor.push(ms(spent.monitor));
     }
     let report = ChainBenchReport {
         synthetic: true,

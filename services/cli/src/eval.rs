@@ -241,8 +241,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
     let lift_timebase = a.lift_timebase.config()?;
-    let mut lifter = match &a.lifter {
-        Some(p) => Some(crate::lift::load_as("--lifter", p, &crate::lift::VariantArg { variant: None })?),
+    let mut lift = match &a.lifter {
+        Some(p) => Some(crate::lift::LiftStage::new(crate::lift::load_as("--lifter", p, &crate::lift::VariantArg { variant: None })?, lift_timebase)),
         None => None,
     };
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
@@ -264,10 +264,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let summary = write_dive(sim.config()?, &sim.robot, &sim.out)?;
         let model = LoadedModel::load(&a.model)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
-        let replayed = match (&mut lifter, &a.lifter) {
-            (Some(l), Some(name)) => {
+        let replayed = match (&mut lift, &a.lifter) {
+            (Some(stage), Some(name)) => {
                 let lifted = dir.join(format!("lifted-{seed}.mcap"));
-                crate::lift::lift_recording(l, &name.display().to_string(), lift_timebase, &sim.out, &lifted)?;
+                crate::lift::lift_recording(stage, &name.display().to_string(), &sim.out, &lifted)?;
                 lifted
             }
             _ => sim.out.clone(),

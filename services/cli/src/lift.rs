@@ -527,23 +527,90 @@ pub fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]
     }
 }
 
+/// Why the lift stage dropped a 2D pose.
+#[derive(Debug, thiserror::Error)]
+pub enum LiftRefused {
+    #[error("no calibration of camera {camera} of robot {robot} yet (diverwatch/{robot}/camera/{camera}/info): its 2D poses are dropped until one arrives")]
+    Uncalibrated { robot: String, camera: String },
+    #[error("2D pose of diver {track} dropped: {reason}")]
+    Malformed { track: u32, reason: String },
+    #[error("clip of diver {track} not lifted: {reason}")]
+    Lift { track: u32, reason: String },
+}
+
+/// One lifted pose: the clip it came from (time, confidences, delay) and the network's output.
+pub struct Lifted {
+    pub clip: Clip,
+    pub pose: [[f32; 3]; clip_joints::J],
+}
+
+/// The lift stage without transport: camera calibrations and one [`LiftBuffer`] per (robot,
+/// track) -> lifted poses. The service, `lift run`, `eval --lifter` and `analyse` all run it.
+pub struct LiftStage {
+    lifter: OnnxLifter,
+    timebase: TimebaseConfig,
+    cameras: HashMap<(String, String), PinholeCamera>,
+    buffers: BTreeMap<(String, u32), LiftBuffer>,
+}
+
+impl LiftStage {
+    pub fn new(lifter: OnnxLifter, timebase: TimebaseConfig) -> Self {
+        LiftStage { lifter, timebase, cameras: HashMap::new(), buffers: BTreeMap::new() }
+    }
+
+    pub fn lifter(&self) -> &OnnxLifter {
+        &self.lifter
+    }
+
+    /// Forgets every calibration and track (a new recording starts from nothing).
+    pub fn clear(&mut self) {
+        self.cameras.clear();
+        self.buffers.clear();
+    }
+
+    /// A camera's calibration; false (and ignored) when it is not usable.
+    pub fn on_camera_info(&mut self, robot: &str, camera: &str, info: &CameraInfo) -> bool {
+        let Some(c) = camera_of(info) else { return false };
+        self.cameras.insert((robot.to_string(), camera.to_string()), c);
+        true
+    }
+
+    /// A 2D pose of `track`: the poses it completes (none while the track's buffer fills).
+    pub fn on_pose2d(&mut self, robot: &str, track: u32, pose: &TrackedPose2d) -> Result<Vec<Lifted>, LiftRefused> {
+        let cam = self
+            .cameras
+            .get(&(robot.to_string(), pose.camera.clone()))
+            .ok_or_else(|| LiftRefused::Uncalibrated { robot: robot.to_string(), camera: pose.camera.clone() })?;
+        let kp = canonical(pose).map_err(|reason| LiftRefused::Malformed { track, reason })?;
+        let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
+        let (variant, frames, timebase) = (self.lifter.variant(), self.lifter.frames(), self.timebase);
+        let buffer = self.buffers.entry((robot.to_string(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
+        let mut out = Vec::new();
+        for ev in buffer.push(&obs) {
+            let BufferEvent::Clip(clip) = ev else { continue };
+            let pose = self.lifter.lift(&clip.input).map_err(|e| LiftRefused::Lift { track, reason: e.to_string() })?;
+            out.push(Lifted { clip, pose });
+        }
+        Ok(out)
+    }
+}
+
 fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
-    let mut lifter = load(&a.model, &a.variant)?;
-    let (lifted, skipped) = lift_recording(&mut lifter, &a.model.display().to_string(), timebase, &a.input, &a.out)?;
-    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), lifter.variant().name());
+    let mut stage = LiftStage::new(load(&a.model, &a.variant)?, timebase);
+    let (lifted, skipped) = lift_recording(&mut stage, &a.model.display().to_string(), &a.input, &a.out)?;
+    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), stage.lifter().variant().name());
     Ok(())
 }
 
-/// Copies `input` to `output` with its `.../pose3d` channels replaced by `lifter`'s poses of
+/// Copies `input` to `output` with its `.../pose3d` channels replaced by the stage's poses of
 /// its `.../pose2d` tracks (what `lift run` and `eval --lifter` do); (lifted, skipped).
-pub fn lift_recording(lifter: &mut OnnxLifter, model_name: &str, timebase: TimebaseConfig, input: &Path, output: &Path) -> Result<(u64, u64)> {
+pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, output: &Path) -> Result<(u64, u64)> {
+    stage.clear();
     let reader = RecordingReader::open(input).with_context(|| format!("--in {}", input.display()))?;
     let meta = reader.metadata(RECORDING_METADATA)?;
     let synthetic = meta.as_ref().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"));
     let mut w = RecordingWriter::create(output, synthetic).with_context(|| format!("--out {}", output.display()))?;
-    let mut cameras: HashMap<(String, String), PinholeCamera> = HashMap::new();
-    let mut buffers: BTreeMap<(String, u32), LiftBuffer> = BTreeMap::new();
     let mut seqs: HashMap<String, u64> = HashMap::new();
     let (mut lifted, mut skipped) = (0u64, 0u64);
     for m in reader.messages()? {
@@ -556,8 +623,8 @@ pub fn lift_recording(lifter: &mut OnnxLifter, model_name: &str, timebase: Timeb
         w.write_key(&key, m.log_ns as i64, &value)?;
         match &key.topic {
             Topic::CameraInfo { camera } => {
-                if let Some(c) = reader.decode::<CameraInfo>(&m).ok().as_ref().and_then(camera_of) {
-                    cameras.insert((key.robot.clone(), camera.clone()), c);
+                if let Ok(info) = reader.decode::<CameraInfo>(&m) {
+                    stage.on_camera_info(&key.robot, camera, &info);
                 }
             }
             Topic::Pose2d { track } => {
@@ -565,19 +632,15 @@ pub fn lift_recording(lifter: &mut OnnxLifter, model_name: &str, timebase: Timeb
                     skipped += 1;
                     continue;
                 };
-                let (Some(cam), Ok(kp)) = (cameras.get(&(key.robot.clone(), p.camera.clone())), canonical(&p)) else {
-                    skipped += 1;
-                    continue;
+                let done = match stage.on_pose2d(&key.robot, *track, &p) {
+                    Ok(done) => done,
+                    Err(LiftRefused::Lift { reason, .. }) => bail!("{}: {reason}", input.display()),
+                    Err(_) => {
+                        skipped += 1;
+                        continue;
+                    }
                 };
-                let obs = clip::undistorted(cam, p.header.capture_ns, &kp);
-                let frames = lifter.frames();
-                let variant = lifter.variant();
-                let buffer = buffers
-                    .entry((key.robot.clone(), *track))
-                    .or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
-                for ev in buffer.push(&obs) {
-                    let BufferEvent::Clip(c) = ev else { continue };
-                    let pose = lifter.lift(&c.input)?;
+                for Lifted { clip: c, pose } in done {
                     let out_key = KeyExpr::new(key.robot.clone(), Topic::Pose3d { track: *track });
                     let seq = seqs.entry(out_key.to_string()).or_insert(0);
                     let header = diverwatch_proto::Header { robot: key.robot.clone(), seq: *seq, capture_ns: c.t_ns };
@@ -591,7 +654,7 @@ pub fn lift_recording(lifter: &mut OnnxLifter, model_name: &str, timebase: Timeb
     }
     if let Some(mut meta) = meta {
         meta.insert("lifter".into(), model_name.to_string());
-        meta.insert("lifter.variant".into(), lifter.variant().name().into());
+        meta.insert("lifter.variant".into(), stage.lifter().variant().name().into());
         w.write_metadata(RECORDING_METADATA, meta)?;
     }
     w.finish()?;
@@ -613,7 +676,7 @@ pub const STAGE: &str = "lift";
 /// `Pose3d` (source `lifted`, camera frame, root-relative) on `.../pose3d`.
 pub fn serve(a: ServeArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
-    let mut lifter = load(&a.model, &a.variant)?;
+    let lifter = load(&a.model, &a.variant)?;
     let resolved = a.node.resolve(STAGE)?;
     eprintln!(
         "lift: {} ({} variant, {} frames, {} frames of latency)",
@@ -638,8 +701,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         let infos: Subscription = node.subscribe(&format!("{}/*/camera/*/info", diverwatch_proto::keys::ROOT)).await?;
         // Heartbeats only after the subscriptions: a heartbeat means "ready".
         let hb = diverwatch_node::spawn_heartbeat(node.clone());
-        let mut cameras: HashMap<(String, String), PinholeCamera> = HashMap::new();
-        let mut buffers: BTreeMap<(String, u32), LiftBuffer> = BTreeMap::new();
+        let mut stage = LiftStage::new(lifter, timebase);
         let mut warned: std::collections::HashSet<(String, String)> = std::collections::HashSet::new();
         let shutdown = shutdown_signal(STAGE);
         tokio::pin!(shutdown);
@@ -648,46 +710,33 @@ pub fn serve(a: ServeArgs) -> Result<()> {
                 m = infos.recv::<CameraInfo>() => {
                     let Some(m) = m else { break Ok(()) };
                     let Topic::CameraInfo { camera } = &m.key.topic else { infos.drop_one(); continue };
-                    match camera_of(&m.msg) {
-                        Some(c) => { cameras.insert((m.key.robot.clone(), camera.clone()), c); }
-                        None => {
-                            infos.drop_one();
-                            eprintln!("{STAGE}: unusable calibration of camera {camera} dropped");
-                        }
+                    if !stage.on_camera_info(&m.key.robot, camera, &m.msg) {
+                        infos.drop_one();
+                        eprintln!("{STAGE}: unusable calibration of camera {camera} dropped");
                     }
                 }
                 m = poses.recv::<TrackedPose2d>() => {
                     let Some(m) = m else { break Ok(()) };
                     let Topic::Pose2d { track } = m.key.topic else { poses.drop_one(); continue };
                     let robot = m.key.robot.clone();
-                    let cam_key = (robot.clone(), m.msg.camera.clone());
-                    let Some(cam) = cameras.get(&cam_key) else {
-                        poses.drop_one();
-                        if warned.insert(cam_key.clone()) {
-                            eprintln!("{STAGE}: no calibration of camera {} of robot {robot} yet (diverwatch/{robot}/camera/{}/info): its 2D poses are dropped until one arrives", cam_key.1, cam_key.1);
-                        }
-                        continue;
-                    };
-                    let kp = match canonical(&m.msg) {
-                        Ok(kp) => kp,
+                    let done = match stage.on_pose2d(&robot, track, &m.msg) {
+                        Ok(done) => done,
                         Err(e) => {
-                            poses.drop_one();
-                            eprintln!("{STAGE}: 2D pose of diver {track} dropped: {e}");
+                            // A clip the network refused is not a dropped input: the pose is in the buffer.
+                            if !matches!(e, LiftRefused::Lift { .. }) {
+                                poses.drop_one();
+                            }
+                            let first = match &e {
+                                LiftRefused::Uncalibrated { robot, camera } => warned.insert((robot.clone(), camera.clone())),
+                                _ => true,
+                            };
+                            if first {
+                                eprintln!("{STAGE}: {e}");
+                            }
                             continue;
                         }
                     };
-                    let obs = clip::undistorted(cam, m.msg.header.capture_ns, &kp);
-                    let (variant, frames) = (lifter.variant(), lifter.frames());
-                    let buffer = buffers.entry((robot.clone(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
-                    for ev in buffer.push(&obs) {
-                        let BufferEvent::Clip(c) = ev else { continue };
-                        let pose = match lifter.lift(&c.input) {
-                            Ok(p) => p,
-                            Err(e) => {
-                                eprintln!("{STAGE}: clip of diver {track} not lifted: {e}");
-                                continue;
-                            }
-                        };
+                    for Lifted { clip: c, pose } in done {
                         let msg = lifted_msg(node.header(&robot, c.t_ns), track, &pose, &c);
                         node.publish(&KeyExpr::new(robot.clone(), Topic::Pose3d { track }), &msg).await?;
                     }

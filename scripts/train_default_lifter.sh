@@ -25,9 +25,12 @@ VAL=("$DATA"/val-590?.mcap)
 TEST=("$DATA"/test-600?.mcap)
 EPOCHS="${EPOCHS:-20}"
 STRIDE="${STRIDE:-3}"
+# The acceleration loss (MPJPE + 1 x second-difference error): the pseudo-IMU reads the lifted
+# poses' second differences, which MPJPE training alone leaves 6-7 times the true motion.
+MOTION_WEIGHT="${MOTION_WEIGHT:-1}"
 for v in centred causal; do
   "$BIN" lift train --data "${TRAIN[@]}" --validation "${VAL[@]}" --variant "$v" --channels 128 \
-    --epochs "$EPOCHS" --stride "$STRIDE" --seed 0 --out "models/default/lifter-$v" | tee "$OUT/train-$v.txt"
+    --epochs "$EPOCHS" --stride "$STRIDE" --seed 0 --motion-weight "$MOTION_WEIGHT" --out "models/default/lifter-$v" | tee "$OUT/train-$v.txt"
 done
 MODELS=(models/default/lifter-centred models/default/lifter-causal)
 if [ "${WIDE:-0}" = 1 ]; then

@@ -190,6 +190,50 @@ pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: u
     set
 }
 
+/// Training clips in consecutive triples, for the lifter's motion loss: for every stride-th clip
+/// `k` of each continuous run, the clips of grid times `k - 1`, `k` and `k + 1` (in that order,
+/// clips `3i`, `3i + 1`, `3i + 2` of the set), when all three have ground truth. The pseudo-IMU
+/// reads the second difference of the lifted poses, so training compares the second difference of
+/// three predictions with the truth's (see [`crate::train`]).
+pub fn track_motion_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
+    let mut set = ClipSet::new(frames);
+    let mut buffer = LiftBuffer::new(variant, frames, timebase);
+    // The current continuous run: (input, root-relative truth) per grid time, None without truth.
+    let mut run: Vec<Option<(Vec<f32>, [[f32; 3]; JOINTS])>> = Vec::new();
+    let flush = |run: &mut Vec<Option<(Vec<f32>, [[f32; 3]; JOINTS])>>, set: &mut ClipSet| {
+        for k in (1..run.len().saturating_sub(1)).step_by(stride.max(1)) {
+            if let (Some(a), Some(b), Some(c)) = (&run[k - 1], &run[k], &run[k + 1]) {
+                for (input, target) in [a, b, c] {
+                    set.push(input, target);
+                }
+            }
+        }
+        run.clear();
+    };
+    let mut last_t: Option<i64> = None;
+    for obs in &track.observations {
+        for req in buffer.push(obs) {
+            match req {
+                BufferEvent::Reset => {
+                    flush(&mut run, &mut set);
+                    last_t = None;
+                }
+                BufferEvent::Clip(clip) => {
+                    // A degenerate pose gives no clip: the next one is not the neighbour.
+                    if last_t.is_some_and(|t| clip.t_ns - t != timebase.dt_ns) {
+                        flush(&mut run, &mut set);
+                    }
+                    last_t = Some(clip.t_ns);
+                    let target = truth_at(&track.truth, clip.t_ns).map(|truth| root_relative(&truth).map(|p| p.map(|v| v as f32)));
+                    run.push(target.map(|t| (clip.input, t)));
+                }
+            }
+        }
+    }
+    flush(&mut run, &mut set);
+    set
+}
+
 /// One clip ready for the network.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Clip {
@@ -379,6 +423,34 @@ mod tests {
         assert!(events.contains(&BufferEvent::Reset));
         // 6 clips before the gap (frames 4..9), none after it: 3 samples < 5 frames.
         assert_eq!(clips, 6);
+    }
+
+    #[test]
+    fn motion_clips_come_in_consecutive_triples() {
+        let cfg = TimebaseConfig::default();
+        let dt = cfg.dt_ns;
+        let observations: Vec<_> =
+            (0..40i64).map(|k| Observation { t_ns: k * dt, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] }).collect();
+        let truth: Vec<_> = (0..40i64).map(|k| (k * dt, std::array::from_fn(|j| [k as f64 * j as f64, 0.0, 0.0]))).collect();
+        let track = TrackData { observations, truth };
+        let set = track_motion_clips(&track, Variant::Causal, 5, 2, cfg);
+        // Clips for grid times 4..=39 (36 of them); centres 5, 7, ..., 37: 17 triples.
+        assert_eq!(set.len(), 3 * 17);
+        let plain = track_clips(&track, Variant::Causal, 5, 1, cfg);
+        for i in 0..set.len() / 3 {
+            // Triple i is centred on grid time 5 + 2i: the plain clips 2i, 2i + 1, 2i + 2.
+            for d in 0..3 {
+                assert_eq!(set.input(3 * i + d), plain.input(2 * i + d), "triple {i} clip {d}");
+                assert_eq!(set.target(3 * i + d), plain.target(2 * i + d), "triple {i} clip {d}");
+            }
+        }
+        // A gap longer than the time base's breaks a run: no triple spans it.
+        let mut gappy = track.clone();
+        gappy.observations.retain(|o| !(20 * dt..25 * dt).contains(&o.t_ns));
+        let set = track_motion_clips(&gappy, Variant::Causal, 5, 1, cfg);
+        let before_gap = 20 - 4 - 2; // clips 4..=19, triples centred 5..=18
+        let after_gap = 40 - 29 - 2; // clips 29..=39, triples centred 30..=38
+        assert_eq!(set.len(), 3 * (before_gap + after_gap));
     }
 
     #[test]

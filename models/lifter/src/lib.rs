@@ -18,7 +18,7 @@ pub mod serve;
 pub mod train;
 
 pub use clip::{ClipSet, LiftBuffer, TrackData};
-pub use metrics::Mpjpe;
+pub use metrics::{MotionError, Mpjpe};
 pub use serve::{ONNX_FILE, OnnxLifter};
 
 use diverwatch_core::layout;

@@ -54,6 +54,43 @@ pub fn pose_errors(pred: &[[f32; 3]; JOINTS], target: &[f32]) -> (f64, f64) {
     (raw / joints, aligned / joints)
 }
 
+/// Errors of the lifted motion, the quantity the pseudo-IMU reads (SPEC section 5: second
+/// differences of root-relative positions), over triples of consecutive poses: per non-root joint
+/// `|p[k-1] - 2 p[k] + p[k+1]| / dt^2`, of predictions, of targets and of their difference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct MotionError {
+    /// Triples compared.
+    pub triples: usize,
+    /// Mean per-joint acceleration error, m/s^2.
+    pub accel_error_ms2: f64,
+    /// Mean per-joint acceleration of the predictions, m/s^2.
+    pub predicted_accel_ms2: f64,
+    /// Mean per-joint acceleration of the targets, m/s^2.
+    pub true_accel_ms2: f64,
+}
+
+impl MotionError {
+    /// Over predictions and targets in consecutive triples (`3i`, `3i + 1`, `3i + 2`), `dt_s`
+    /// apart; a trailing incomplete triple is ignored.
+    pub fn of(pred: &[[[f32; 3]; JOINTS]], targets: &[&[f32]], dt_s: f64) -> MotionError {
+        let (mut err, mut pa, mut ta, mut n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        for (p, t) in pred.chunks_exact(3).zip(targets.chunks_exact(3)) {
+            for j in (0..JOINTS).filter(|&j| j != ROOT) {
+                let second = |v: &dyn Fn(usize, usize) -> f64| -> [f64; 3] { std::array::from_fn(|d| v(0, d) - 2.0 * v(1, d) + v(2, d)) };
+                let ap = second(&|k, d| f64::from(p[k][j][d]));
+                let at = second(&|k, d| f64::from(t[k][3 * j + d]));
+                let norm = |a: [f64; 3]| a.iter().map(|v| v * v).sum::<f64>().sqrt();
+                err += norm(std::array::from_fn(|d| ap[d] - at[d]));
+                pa += norm(ap);
+                ta += norm(at);
+            }
+            n += 1;
+        }
+        let mean = |s: f64| if n == 0 { f64::NAN } else { s / (n * (JOINTS - 1)) as f64 / (dt_s * dt_s) };
+        MotionError { triples: n, accel_error_ms2: mean(err), predicted_accel_ms2: mean(pa), true_accel_ms2: mean(ta) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -71,5 +108,29 @@ mod tests {
         let m = Mpjpe::of(&[pred, off], [target.as_slice(), target.as_slice()]);
         assert_eq!(m.poses, 2);
         assert!((m.raw_m - (raw + 0.01) / 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn motion_error_is_the_second_difference_per_joint_over_dt_squared() {
+        // Joint 3 (not the root) moves 0, 1 cm, 4 cm along z: second difference 2 cm, at
+        // dt = 0.1 s an acceleration of 2 m/s^2 for one joint of 11.
+        let still = [[0.0f32; 3]; JOINTS];
+        let at = |z: f32| {
+            let mut p = still;
+            p[3][2] = z;
+            p
+        };
+        let truth: Vec<Vec<f32>> = [0.0, 0.01, 0.04].iter().map(|&z| at(z).iter().flatten().copied().collect()).collect();
+        let targets: Vec<&[f32]> = truth.iter().map(|t| t.as_slice()).collect();
+        let m = MotionError::of(&[still, still, still], &targets, 0.1);
+        assert_eq!(m.triples, 1);
+        assert!((m.true_accel_ms2 - 2.0 / 11.0).abs() < 1e-6, "{m:?}");
+        assert_eq!(m.predicted_accel_ms2, 0.0);
+        assert!((m.accel_error_ms2 - 2.0 / 11.0).abs() < 1e-6);
+        // The truth itself has no error; a constant velocity has no acceleration.
+        let same = [at(0.0), at(0.01), at(0.04)];
+        assert!(MotionError::of(&same, &targets, 0.1).accel_error_ms2 < 1e-6);
+        let steady = [at(0.0), at(0.01), at(0.02)];
+        assert!(MotionError::of(&steady, &targets, 0.1).predicted_accel_ms2 < 1e-6);
     }
 }

@@ -22,7 +22,7 @@ use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Dropout, DropoutConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Distribution, Tensor};
 use diverwatch_nn::onnx::{GraphBuilder, attr_f, attr_i, attr_ints};
 
 /// Filter width of every layer.
@@ -97,18 +97,39 @@ impl Tcn {
 
     /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, 27, 12, 2]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<3> {
+        self.forward_grouped(x, 1)
+    }
+
+    /// [`Tcn::forward`] where, in training, each run of `group` consecutive clips of the batch
+    /// shares one dropout mask: the clips of a motion triple then differ only by their input, and
+    /// the second difference the motion loss compares is not dropout noise (which the network
+    /// could only reduce by ignoring its input). `batch` must be a multiple of `group`.
+    pub fn forward_grouped(&self, x: Tensor<4>, group: usize) -> Tensor<3> {
         let [b, t, j, d] = x.dims();
         let x = x.reshape([b, t, j * d]).swap_dims(1, 2); // [b, 24, 27]
-        let mut x = self.dropout.forward(relu(self.bn_expand.forward(self.expand.forward(x)))); // [b, C, 9]
+        let mut x = self.drop(relu(self.bn_expand.forward(self.expand.forward(x))), group); // [b, C, 9]
         for block in &self.blocks {
             let [b, c, len] = x.dims();
             let res = x.clone().reshape([b, c, len / WIDTH, WIDTH]).narrow(3, self.offset, 1).reshape([b, c, len / WIDTH]);
-            let y = self.dropout.forward(relu(block.bn.forward(block.conv.forward(x))));
-            let y = self.dropout.forward(relu(block.bn_pointwise.forward(block.pointwise.forward(y))));
+            let y = self.drop(relu(block.bn.forward(block.conv.forward(x))), group);
+            let y = self.drop(relu(block.bn_pointwise.forward(block.pointwise.forward(y))), group);
             x = res + y;
         }
         let y = self.shrink.forward(x); // [b, 36, 1]
         y.reshape([b, JOINTS, 3])
+    }
+
+    /// Dropout with one mask per `group` consecutive batch entries (burn's `Dropout` draws one
+    /// per entry); the identity outside training, like burn's.
+    fn drop(&self, x: Tensor<3>, group: usize) -> Tensor<3> {
+        if group <= 1 || self.dropout.prob == 0.0 || !self.dropout.training.is_enabled() || !x.device().is_autodiff() {
+            return self.dropout.forward(x);
+        }
+        let [b, c, len] = x.dims();
+        let keep = 1.0 - self.dropout.prob;
+        let mask = Tensor::<3>::random([b / group, c, len], Distribution::Bernoulli(keep), &x.device());
+        let mask = mask.reshape([b / group, 1, c, len]).repeat_dim(1, group).reshape([b, c, len]);
+        x * mask.mul_scalar(1.0 / keep)
     }
 
     /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, 27, 12, 2]` and
@@ -187,4 +208,29 @@ fn export_bn(g: &mut GraphBuilder, x: &str, bn: &BatchNorm) -> String {
     let mean = g.constant("bn_mean", &[k], &floats(bn.running_mean.value()));
     let var = g.constant("bn_var", &[k], &floats(bn.running_var.value()));
     g.node("BatchNormalization", &[x, &scale, &bias, &mean, &var], vec![attr_f("epsilon", bn.epsilon as f32)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn grouped_clips_share_their_dropout_masks_in_training() {
+        let device = Device::default().autodiff();
+        device.seed(3);
+        let net = Tcn::new(Variant::Centred, 16, &device);
+        // Six identical clips: in training only dropout can tell their outputs apart.
+        let clip: Vec<f32> = (0..FRAMES * JOINTS * 2).map(|k| ((k * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let x = Tensor::<4>::from_data(TensorData::new(clip.repeat(6), [6, FRAMES, JOINTS, 2]), &device);
+        let out = |group: usize| -> Vec<f32> { net.forward_grouped(x.clone(), group).into_data().iter::<f32>().collect() };
+        let pose = |v: &[f32], i: usize| v[i * JOINTS * 3..(i + 1) * JOINTS * 3].to_vec();
+        let grouped = out(3);
+        assert_eq!(pose(&grouped, 0), pose(&grouped, 1));
+        assert_eq!(pose(&grouped, 1), pose(&grouped, 2));
+        assert_eq!(pose(&grouped, 3), pose(&grouped, 5));
+        assert_ne!(pose(&grouped, 0), pose(&grouped, 3), "each triple draws its own mask");
+        let single = out(1);
+        assert_ne!(pose(&single, 0), pose(&single, 1), "ungrouped, every clip draws its own");
+    }
 }

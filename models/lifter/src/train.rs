@@ -1,8 +1,14 @@
 //! Training the lifter: Adam on the MPJPE loss of root-relative poses (VideoPose3D's loss),
 //! exponential learning-rate decay, the best validation epoch's weights kept.
+//!
+//! With a motion weight, the clips come in triples of consecutive frames
+//! ([`crate::clip::track_motion_clips`]) and the loss adds the mean per-joint error of the
+//! predicted second difference: what the pseudo-IMU computes from the lifted poses. A network
+//! trained on MPJPE alone errs independently frame by frame, and a second difference at 10 Hz
+//! multiplies that jitter by about 250 (sqrt(6) / dt^2), drowning the limb motion it is to show.
 
 use crate::clip::ClipSet;
-use crate::metrics::Mpjpe;
+use crate::metrics::{MotionError, Mpjpe};
 use crate::net::Tcn;
 use crate::{JOINTS, ROOT, Variant};
 use burn::module::Module;
@@ -25,11 +31,15 @@ pub struct LiftTrainOptions {
     pub lr_decay: f64,
     /// Hidden channels of the network.
     pub channels: usize,
+    /// Weight of the second-difference (acceleration) error against the MPJPE, both in metres;
+    /// 0 trains on MPJPE alone. Above 0 the clips must come in consecutive triples.
+    #[serde(default)]
+    pub motion_weight: f64,
 }
 
 impl Default for LiftTrainOptions {
     fn default() -> Self {
-        LiftTrainOptions { seed: 0, epochs: 10, batch_size: 256, learning_rate: 1e-3, lr_decay: 0.95, channels: 128 }
+        LiftTrainOptions { seed: 0, epochs: 10, batch_size: 256, learning_rate: 1e-3, lr_decay: 0.95, channels: 128, motion_weight: 0.0 }
     }
 }
 
@@ -41,6 +51,9 @@ pub struct LiftEpoch {
     pub train_loss: f64,
     /// Validation MPJPE of the eval-mode network, metres (NaN without a validation set).
     pub validation_mpjpe: f64,
+    /// Validation mean per-joint acceleration error, m/s^2 (motion training only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_accel_error_ms2: Option<f64>,
     pub seconds: f64,
 }
 
@@ -64,11 +77,30 @@ fn rooted(pose: Tensor<3>) -> Tensor<3> {
     pose - root
 }
 
-/// Mean per-joint Euclidean error (metres) between root-relative predictions and targets.
-fn mpjpe_loss(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
-    let d = rooted(pred) - target;
+/// Mean per-joint Euclidean norm of `[.., 3]` differences.
+fn mean_distance(d: Tensor<3>) -> Tensor<1> {
     // The epsilon keeps the gradient of the root joint's zero distance finite.
     d.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt().mean()
+}
+
+/// Second differences `p[3i] - 2 p[3i + 1] + p[3i + 2]` of poses `[3 b, 12, 3]` in triples.
+fn second_difference(poses: Tensor<3>) -> Tensor<3> {
+    let [n, j, d] = poses.dims();
+    let p = poses.reshape([n / 3, 3, j, d]);
+    let (a, b, c) = (p.clone().narrow(1, 0, 1), p.clone().narrow(1, 1, 1), p.narrow(1, 2, 1));
+    (a - b.mul_scalar(2.0) + c).reshape([n / 3, j, d])
+}
+
+/// The training loss: MPJPE, plus `motion_weight` times the mean per-joint second-difference
+/// error (metres per frame squared) when the clips come in triples.
+fn training_loss(pred: Tensor<3>, target: Tensor<3>, motion_weight: f64) -> Tensor<1> {
+    let pred = rooted(pred);
+    let position = mean_distance(pred.clone() - target.clone());
+    if motion_weight > 0.0 {
+        position + mean_distance(second_difference(pred) - second_difference(target)).mul_scalar(motion_weight)
+    } else {
+        position
+    }
 }
 
 fn scalar(t: Tensor<1>) -> f64 {
@@ -95,17 +127,31 @@ pub fn evaluate(model: &Tcn, set: &ClipSet) -> Mpjpe {
     Mpjpe::of(&pred, (0..set.len()).map(|i| set.target(i)))
 }
 
+/// Position and motion errors of the eval-mode network on `set`, clips in consecutive triples
+/// `dt_s` apart.
+pub fn evaluate_motion(model: &Tcn, set: &ClipSet, dt_s: f64) -> (Mpjpe, MotionError) {
+    let pred = predict(model, set);
+    let targets: Vec<&[f32]> = (0..set.len()).map(|i| set.target(i)).collect();
+    (Mpjpe::of(&pred, targets.iter().copied()), MotionError::of(&pred, &targets, dt_s))
+}
+
 /// Trains a fresh network of `opts.channels` channels for `variant` on `train`; returns the
 /// eval-mode network of the best validation epoch (the last epoch's when `validation` is empty)
 /// and every epoch's figures. `on_epoch` hears each epoch as it ends.
 ///
 /// burn's CPU backend has one random generator per process, seeded here: two trainings at once
 /// in one process are not reproducible.
+///
+/// With `opts.motion_weight > 0` both sets must hold consecutive triples of clips `dt_s` apart
+/// ([`crate::clip::track_motion_clips`]); the kept epoch is then the one of the lowest validation
+/// loss (MPJPE plus the weighted second-difference error), and a batch is `batch_size / 3`
+/// triples.
 pub fn train(
     variant: Variant,
     train: &ClipSet,
     validation: &ClipSet,
     opts: &LiftTrainOptions,
+    dt_s: f64,
     on_epoch: &mut dyn FnMut(&LiftEpoch),
 ) -> Result<(Tcn, Vec<LiftEpoch>), String> {
     if train.frames != crate::net::FRAMES || (!validation.is_empty() && validation.frames != train.frames) {
@@ -117,6 +163,20 @@ pub fn train(
     if opts.channels == 0 || opts.batch_size < 2 {
         return Err(format!("channels {} and batch size {} must be at least 1 and 2", opts.channels, opts.batch_size));
     }
+    let motion = opts.motion_weight > 0.0;
+    if !(opts.motion_weight.is_finite() && opts.motion_weight >= 0.0) {
+        return Err(format!("motion weight {} must be 0 or more", opts.motion_weight));
+    }
+    if motion && (train.len() % 3 != 0 || validation.len() % 3 != 0 || opts.batch_size < 6 || !(dt_s.is_finite() && dt_s > 0.0)) {
+        return Err(format!(
+            "motion training needs clips in triples (got {} training and {} validation clips), a batch of at least 6 clips (got {}) and a positive frame interval (got {dt_s} s)",
+            train.len(),
+            validation.len(),
+            opts.batch_size
+        ));
+    }
+    // Clips drawn together: one, or a triple of consecutive frames.
+    let group = if motion { 3 } else { 1 };
     if let Some(i) = train.inputs.iter().chain(&train.targets).chain(&validation.inputs).chain(&validation.targets).position(|v| !v.is_finite()) {
         return Err(format!("non-finite value at index {i} of the clips"));
     }
@@ -125,7 +185,7 @@ pub fn train(
     let mut model = Tcn::new(variant, opts.channels, &device);
     let mut optim: ModuleOptimizer = AdamConfig::new().init();
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
-    let mut order: Vec<usize> = (0..train.len()).collect();
+    let mut order: Vec<usize> = (0..train.len() / group).collect();
     let mut lr = opts.learning_rate;
     let mut history = Vec::new();
     let mut best: Option<(f64, Tcn)> = None;
@@ -133,13 +193,14 @@ pub fn train(
         let t0 = std::time::Instant::now();
         rng.shuffle(&mut order);
         let (mut loss_sum, mut seen) = (0.0, 0usize);
-        for idx in order.chunks(opts.batch_size) {
+        for groups in order.chunks((opts.batch_size / group).max(1)) {
+            let idx: Vec<usize> = groups.iter().flat_map(|g| g * group..(g + 1) * group).collect();
             // A batch of one has no batch statistics.
             if idx.len() < 2 {
                 continue;
             }
-            let (x, y) = batch(train, idx, &device);
-            let loss = mpjpe_loss(model.forward(x), y);
+            let (x, y) = batch(train, &idx, &device);
+            let loss = training_loss(model.forward_grouped(x, group), y, opts.motion_weight);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -147,21 +208,31 @@ pub fn train(
         }
         lr *= opts.lr_decay;
         let eval = model.valid();
-        let validation_mpjpe = if validation.is_empty() { f64::NAN } else { evaluate(&eval, validation).raw_m };
+        let (validation_mpjpe, validation_accel, objective) = if validation.is_empty() {
+            (f64::NAN, None, f64::NAN)
+        } else if motion {
+            let (m, a) = evaluate_motion(&eval, validation, dt_s);
+            // The accel error back in metres per frame squared, as in the loss.
+            (m.raw_m, Some(a.accel_error_ms2), m.raw_m + opts.motion_weight * a.accel_error_ms2 * dt_s * dt_s)
+        } else {
+            let m = evaluate(&eval, validation).raw_m;
+            (m, None, m)
+        };
         let report = LiftEpoch {
             epoch: epoch + 1,
             train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
             validation_mpjpe,
+            validation_accel_error_ms2: validation_accel,
             seconds: t0.elapsed().as_secs_f64(),
         };
         on_epoch(&report);
         history.push(report);
         let better = match &best {
             None => true,
-            Some((b, _)) => validation_mpjpe < *b || validation.is_empty(),
+            Some((b, _)) => objective < *b || validation.is_empty(),
         };
         if better {
-            best = Some((validation_mpjpe, eval));
+            best = Some((objective, eval));
         }
     }
     let model = best.map(|(_, m)| m).unwrap_or_else(|| model.valid());

@@ -27,8 +27,8 @@ fn ensure_runtime() {
     assert!(runtime::library_path().is_file(), "no ONNX Runtime at {}", runtime::library_path().display());
 }
 
-/// Clips of every diver of a simulated dive (synthetic).
-fn sim_clips(seed: u64, duration_s: f64, variant: Variant, stride: usize) -> ClipSet {
+/// The one diver of a simulated dive (synthetic).
+fn sim_track(seed: u64, duration_s: f64) -> TrackData {
     let cfg = SimConfig { seed, divers: 1, duration_s, scenario: Scenario::Trials, ..SimConfig::default() };
     let sim = Simulator::new(cfg).unwrap();
     let camera = sim.camera().clone();
@@ -41,7 +41,12 @@ fn sim_clips(seed: u64, duration_s: f64, variant: Variant, stride: usize) -> Cli
             track.observations.push(clip::undistorted(&camera, frame.capture_ns, &kp));
         }
     }
-    clip::track_clips(&track, variant, net::FRAMES, stride, TimebaseConfig::default())
+    track
+}
+
+/// Clips of the one diver of a simulated dive (synthetic).
+fn sim_clips(seed: u64, duration_s: f64, variant: Variant, stride: usize) -> ClipSet {
+    clip::track_clips(&sim_track(seed, duration_s), variant, net::FRAMES, stride, TimebaseConfig::default())
 }
 
 fn opts(epochs: usize, channels: usize) -> LiftTrainOptions {
@@ -78,7 +83,7 @@ fn a_short_training_lowers_the_loss() {
     let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     let train_set = sim_clips(31, 40.0, Variant::Centred, 1);
     let val = sim_clips(32, 20.0, Variant::Centred, 2);
-    let (_, history) = train(Variant::Centred, &train_set, &val, &opts(6, 32), &mut |_| {}).unwrap();
+    let (_, history) = train(Variant::Centred, &train_set, &val, &opts(6, 32), 0.1, &mut |_| {}).unwrap();
     assert_eq!(history.len(), 6);
     let (first, last) = (history[0], history[5]);
     eprintln!("loss {:.4} -> {:.4} m, validation {:.4} -> {:.4} m", first.train_loss, last.train_loss, first.validation_mpjpe, last.validation_mpjpe);
@@ -89,12 +94,37 @@ fn a_short_training_lowers_the_loss() {
 }
 
 #[test]
+fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let motion = |seed, duration, stride| clip::track_motion_clips(&sim_track(seed, duration), Variant::Centred, net::FRAMES, stride, TimebaseConfig::default());
+    let (train_set, val) = (motion(31, 120.0, 1), motion(32, 30.0, 3));
+    assert!(train_set.len() % 3 == 0 && val.len() % 3 == 0 && val.len() > 150, "{} {}", train_set.len(), val.len());
+    let with_weight = |w: f64| {
+        let o = LiftTrainOptions { motion_weight: w, ..opts(10, 32) };
+        let (net, _) = train(Variant::Centred, &train_set, &val, &o, 0.1, &mut |_| {}).unwrap();
+        diverwatch_lifter::train::evaluate_motion(&net, &val, 0.1)
+    };
+    let (plain_pos, plain_motion) = with_weight(0.0);
+    let (pos, motion) = with_weight(4.0);
+    eprintln!("MPJPE-only: {plain_pos:?} {plain_motion:?}\nwith motion loss: {pos:?} {motion:?}");
+    // Measured: acceleration error 5.87 -> 1.59 m/s^2 (truth's own acceleration 0.75 m/s^2);
+    // MPJPE 214 -> 280 mm at this weight and tiny training (the shipped weight is 1, not 4).
+    assert!(motion.accel_error_ms2 < 0.7 * plain_motion.accel_error_ms2, "{motion:?} vs {plain_motion:?}");
+    // Clips not in triples are refused for motion training, with the counts.
+    let odd = sim_clips(31, 20.0, Variant::Centred, 5);
+    let odd = if odd.len() % 3 == 0 { let mut o = odd.clone(); o.push(odd.input(0), &[[0.0; 3]; JOINTS]); o } else { odd };
+    let o = LiftTrainOptions { motion_weight: 1.0, ..opts(1, 8) };
+    let err = train(Variant::Centred, &odd, &ClipSet::new(net::FRAMES), &o, 0.1, &mut |_| {}).unwrap_err();
+    assert!(err.contains("triples"), "{err}");
+}
+
+#[test]
 fn burn_and_onnx_runtime_agree_for_both_variants() {
     ensure_runtime();
     for variant in [Variant::Centred, Variant::Causal] {
         let set = sim_clips(41, 20.0, variant, 3);
         let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
-        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &opts(1, 48), &mut |_| {}).unwrap();
+        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &opts(1, 48), 0.1, &mut |_| {}).unwrap();
         let lifter = TrainedLifter { variant, net };
         let dir = tempfile::tempdir().unwrap();
         lifter.export(dir.path()).unwrap();

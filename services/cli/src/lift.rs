@@ -6,8 +6,9 @@
 //!   `.../pose3d`, which the `imu` stage reads unchanged.
 //! - `diverwatch lift train`: trains the network on recordings (2D observations, 3D truth,
 //!   calibration), exports `model.onnx` and `card.json`.
-//! - `diverwatch lift eval`: MPJPE (raw and scale-aligned) of one or more models on recordings,
-//!   through the serving path (ONNX Runtime).
+//! - `diverwatch lift eval`: MPJPE (raw and scale-aligned) and the error of the lifted
+//!   acceleration (what the pseudo-IMU reads) of one or more models on recordings, through the
+//!   serving path (ONNX Runtime).
 //! - `diverwatch lift run`: lifts a recording offline into a new recording whose `.../pose3d`
 //!   channels hold the lifted poses (for `features`, `source`, `demo`-style chains).
 //! - `diverwatch lift bench`: cost per frame (normalisation plus ONNX Runtime, one thread), medians.
@@ -20,7 +21,7 @@ use diverwatch_core::layout::KeypointLayout;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, BufferEvent, Clip, ClipSet, LiftBuffer, TrackData};
 use diverwatch_lifter::train::{LiftTrainOptions, parameters};
-use diverwatch_lifter::{LifterCard, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
+use diverwatch_lifter::{LifterCard, MotionError, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
 use diverwatch_node::{Node, Subscription, shutdown_signal};
 use diverwatch_proto::{CameraInfo, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
@@ -143,6 +144,11 @@ pub struct TrainArgs {
     /// No horizontal-flip augmentation.
     #[arg(long)]
     pub no_flip: bool,
+    /// Weight of the acceleration loss: the error of the second difference of three consecutive
+    /// predictions against the truth's, added to the MPJPE (both metres). 0: MPJPE alone.
+    /// Above 0 every stride-th clip comes with its two grid neighbours.
+    #[arg(long, default_value_t = 0.0)]
+    pub motion_weight: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output model directory.
@@ -286,8 +292,18 @@ fn read_tracks(path: &Path) -> Result<(BTreeMap<u32, TrackData>, ReadStats, bool
     Ok((tracks, stats, synthetic))
 }
 
+/// Which clips [`clips_of`] takes from each track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Clips {
+    /// Every stride-th clip of each continuous run.
+    Single { stride: usize },
+    /// Every stride-th clip with its two grid neighbours, in triples
+    /// ([`clip::track_motion_clips`]).
+    Triples { stride: usize },
+}
+
 /// The clips of every track of every recording, with a line per recording.
-fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, stride: usize) -> Result<(ClipSet, Vec<String>, bool)> {
+fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, which: Clips) -> Result<(ClipSet, Vec<String>, bool)> {
     let mut all = ClipSet::new(frames);
     let mut names = Vec::new();
     let mut synthetic = false;
@@ -296,7 +312,10 @@ fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, stride: usize) -
         synthetic |= syn;
         let before = all.len();
         for t in tracks.values() {
-            all.extend(&clip::track_clips(t, variant, frames, stride, TimebaseConfig::default()));
+            all.extend(&match which {
+                Clips::Single { stride } => clip::track_clips(t, variant, frames, stride, TimebaseConfig::default()),
+                Clips::Triples { stride } => clip::track_motion_clips(t, variant, frames, stride, TimebaseConfig::default()),
+            });
         }
         if stats.poses_2d == 0 || stats.truth == 0 {
             bail!(
@@ -328,17 +347,31 @@ fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, stride: usize) -
 fn train(a: TrainArgs) -> Result<()> {
     let variant: Variant = a.variant.parse().map_err(|e| anyhow!("--variant: {e}"))?;
     let frames = net::FRAMES;
-    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, a.stride)?;
+    if !(a.motion_weight.is_finite() && a.motion_weight >= 0.0) {
+        bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
+    }
+    let motion = a.motion_weight > 0.0;
+    let (train_which, val_which) = if motion {
+        // Validation triples at stride 3 tile each run: every clip counted once.
+        (Clips::Triples { stride: a.stride }, Clips::Triples { stride: 3 })
+    } else {
+        (Clips::Single { stride: a.stride }, Clips::Single { stride: 1 })
+    };
+    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, train_which)?;
+    // Flipped clips are appended in the same order: triples stay triples.
     let train_set = if a.no_flip { train_set } else { train_set.with_flips() };
-    let (val_set, val_names, _) = if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, 1)? };
+    let (val_set, val_names, _) =
+        if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, val_which)? };
     let opts = LiftTrainOptions {
         seed: a.seed,
         epochs: a.epochs,
         batch_size: a.batch_size,
         learning_rate: a.learning_rate,
         channels: a.channels,
+        motion_weight: a.motion_weight,
         ..LiftTrainOptions::default()
     };
+    let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
     eprintln!(
         "training a {} lifter ({} channels) on {} clips{}, validating on {} clips, {} epochs",
         variant.name(),
@@ -349,9 +382,10 @@ fn train(a: TrainArgs) -> Result<()> {
         a.epochs
     );
     let t0 = Instant::now();
-    let (net, epochs) = diverwatch_lifter::train::train(variant, &train_set, &val_set, &opts, &mut |e| {
+    let (net, epochs) = diverwatch_lifter::train::train(variant, &train_set, &val_set, &opts, dt_s, &mut |e| {
+        let accel = e.validation_accel_error_ms2.map_or(String::new(), |a| format!(", acceleration error {a:.2} m/s^2"));
         println!(
-            "epoch {:>3}: train loss {:.1} mm, validation MPJPE {:.1} mm, {:.1} s",
+            "epoch {:>3}: train loss {:.1} mm, validation MPJPE {:.1} mm{accel}, {:.1} s",
             e.epoch,
             e.train_loss * 1e3,
             e.validation_mpjpe * 1e3,
@@ -374,9 +408,10 @@ fn train(a: TrainArgs) -> Result<()> {
         output: diverwatch_lifter::OUTPUT_CONTRACT.into(),
         synthetic,
         training_data: format!(
-            "train: {} (every {}th clip{}); validation: {}",
+            "train: {} (every {}th clip{}{}); validation: {}",
             train_names.join(", "),
             a.stride,
+            if motion { format!(" with its two neighbours, acceleration loss weight {}", a.motion_weight) } else { String::new() },
             if a.no_flip { "" } else { ", plus horizontal flips" },
             if val_names.is_empty() { "none".into() } else { val_names.join(", ") }
         ),
@@ -412,40 +447,44 @@ pub(crate) fn load_as(flag: &str, model: &Path, variant: &VariantArg) -> Result<
     OnnxLifter::load(model, variant.get()?).map_err(|e| anyhow!("{flag} {}: {e}", model.display()))
 }
 
-/// Errors of a served lifter on clips of its own variant.
-fn served_errors(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Mpjpe> {
-    let mut pred = Vec::with_capacity(set.len());
-    for i in 0..set.len() {
-        pred.push(lifter.lift(set.input(i))?);
-    }
-    Ok(Mpjpe::of(&pred, (0..set.len()).map(|i| set.target(i))))
+/// A served lifter's poses of every clip of `set`.
+fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; clip_joints::J]>> {
+    (0..set.len()).map(|i| Ok(lifter.lift(set.input(i))?)).collect()
 }
 
 fn eval(a: EvalArgs) -> Result<()> {
     let mut rows = Vec::new();
-    let mut cache: HashMap<(Variant, usize), ClipSet> = HashMap::new();
-    println!("| model | variant | channels | clips | MPJPE mm | scale-aligned MPJPE mm |");
-    println!("|---|---|---|---|---|---|");
+    // Per (variant, frames): every clip, and the clips in triples for the acceleration figures.
+    let mut cache: HashMap<(Variant, usize), (ClipSet, ClipSet)> = HashMap::new();
+    let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
+    println!("| model | variant | channels | clips | MPJPE mm | scale-aligned MPJPE mm | acceleration error m/s^2 | lifted / true acceleration m/s^2 |");
+    println!("|---|---|---|---|---|---|---|---|");
     for model in &a.model {
         let mut lifter = load(model, &a.variant)?;
         let key = (lifter.variant(), lifter.frames());
         if !cache.contains_key(&key) {
-            let (set, _, _) = clips_of(&a.data, key.0, key.1, 1)?;
-            cache.insert(key, set);
+            let (set, _, _) = clips_of(&a.data, key.0, key.1, Clips::Single { stride: 1 })?;
+            let (triples, _, _) = clips_of(&a.data, key.0, key.1, Clips::Triples { stride: 1 })?;
+            cache.insert(key, (set, triples));
         }
-        let set = &cache[&key];
-        if set.is_empty() {
-            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", key.1);
+        let (set, triples) = &cache[&key];
+        if set.is_empty() || triples.is_empty() {
+            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", key.1 + 2);
         }
-        let m = served_errors(&mut lifter, set)?;
+        let m = Mpjpe::of(&served_poses(&mut lifter, set)?, (0..set.len()).map(|i| set.target(i)));
+        let targets: Vec<&[f32]> = (0..triples.len()).map(|i| triples.target(i)).collect();
+        let motion = MotionError::of(&served_poses(&mut lifter, triples)?, &targets, dt_s);
         let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
         println!(
-            "| {} | {} | {channels} | {} | {:.1} | {:.1} |",
+            "| {} | {} | {channels} | {} | {:.1} | {:.1} | {:.2} | {:.2} / {:.2} |",
             model.display(),
             key.0.name(),
             m.poses,
             m.raw_m * 1e3,
-            m.aligned_m * 1e3
+            m.aligned_m * 1e3,
+            motion.accel_error_ms2,
+            motion.predicted_accel_ms2,
+            motion.true_accel_ms2
         );
         rows.push(serde_json::json!({
             "model": model.display().to_string(),
@@ -454,6 +493,10 @@ fn eval(a: EvalArgs) -> Result<()> {
             "clips": m.poses,
             "mpjpe_mm": m.raw_m * 1e3,
             "aligned_mpjpe_mm": m.aligned_m * 1e3,
+            "accel_error_ms2": motion.accel_error_ms2,
+            "lifted_accel_ms2": motion.predicted_accel_ms2,
+            "true_accel_ms2": motion.true_accel_ms2,
+            "accel_triples": motion.triples,
         }));
     }
     if let Some(path) = &a.json {

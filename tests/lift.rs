@@ -26,8 +26,8 @@ fn held_out(dir: &Path, seed: u64, duration: &str) -> PathBuf {
     p
 }
 
-/// The figures of `lift eval --json`: (variant, clips, raw mm, aligned mm) per model.
-fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64, f64)> {
+/// The rows of `lift eval --json`, one per model.
+fn eval_rows(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("eval.json");
     let mut args = vec!["lift", "eval", "--data", path_str(data), "--json", path_str(&json), "--model"];
@@ -35,9 +35,12 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
     args.extend_from_slice(extra);
     diverwatch_ok(&args);
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    v["models"]
-        .as_array()
-        .unwrap()
+    v["models"].as_array().unwrap().clone()
+}
+
+/// The figures of `lift eval --json`: (variant, clips, raw mm, aligned mm) per model.
+fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64, f64)> {
+    eval_rows(models, data, extra)
         .iter()
         .map(|m| {
             (
@@ -48,6 +51,13 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
             )
         })
         .collect()
+}
+
+/// The motion figures of `lift eval --json`: (variant, acceleration error, lifted and true mean
+/// acceleration, m/s^2) per model.
+fn accel(models: &[&Path], data: &Path) -> Vec<(String, f64, f64, f64)> {
+    let f = |m: &serde_json::Value, k: &str| m[k].as_f64().unwrap();
+    eval_rows(models, data, &[]).iter().map(|m| (m["variant"].as_str().unwrap().to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2"))).collect()
 }
 
 #[test]
@@ -67,13 +77,22 @@ fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
     let rows = eval(&[&centred, &causal], &data, &[]);
     eprintln!("{rows:?}");
     assert_eq!(rows.len(), 2);
-    // Measured on this dive when the models were trained (README): centred 121.40 mm,
-    // causal 140.66 mm scale-aligned. The tolerance covers ONNX Runtime builds, nothing else.
+    // Measured on this dive when the models were trained (README): centred 140.06 mm,
+    // causal 144.10 mm scale-aligned. The tolerance covers ONNX Runtime builds, nothing else.
     for ((variant, clips, raw, aligned), (want_variant, want_aligned)) in rows.iter().zip([("centred", CENTRED_MM), ("causal", CAUSAL_MM)]) {
         assert_eq!(variant, want_variant);
         assert!(*clips > 300, "{variant}: {clips} clips");
         assert!((aligned - want_aligned).abs() <= 0.5, "{variant}: scale-aligned MPJPE {aligned:.2} mm, measured {want_aligned} mm");
         assert!(raw >= aligned, "{variant}: raw {raw} < aligned {aligned}");
+    }
+    // The lifted motion, what the pseudo-IMU reads: trained with the acceleration loss, the
+    // lifters' second differences err by 1.45 (centred) and 1.68 m/s^2 (causal) on this dive,
+    // where the truth's own acceleration is 0.72 m/s^2 (the MPJPE-only lifters they replace:
+    // 5.7 m/s^2 on the evaluation dives, README).
+    let motion = accel(&[&centred, &causal], &data);
+    for ((variant, err, lifted, truth), want) in motion.iter().zip([1.4513, 1.6801]) {
+        assert!((err - want).abs() <= 0.01, "{variant}: acceleration error {err:.4} m/s^2, measured {want}");
+        assert!(lifted < &(2.5 * truth), "{variant}: lifted acceleration {lifted} m/s^2 against the truth's {truth}");
     }
     // Far better than a "lifter" that learned nothing: the 2D clip's mean pose with z = 0.
     let naive = dir.path().join("naive.onnx");
@@ -85,8 +104,8 @@ fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
 }
 
 /// Scale-aligned MPJPE (mm) of the shipped lifters on the dive of seed 6100 (measured).
-const CENTRED_MM: f64 = 121.40;
-const CAUSAL_MM: f64 = 140.66;
+const CENTRED_MM: f64 = 140.06;
+const CAUSAL_MM: f64 = 144.10;
 
 /// A user's VideoPose3D-style export: input `[1, 27, joints, 2]`, output the mean over time of
 /// the 2D input with z = 0 (`[1, 1, 12, 3]`), no metadata. `joints` other than 12 makes the

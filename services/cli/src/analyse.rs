@@ -97,6 +97,42 @@ pub struct TrackReport {
     pub image_speed: f64,
 }
 
+/// Image speed (box heights per second) from which a track counts as crossing the scene: a
+/// walking person at any distance from the camera; standing or shuffling people stay below.
+pub const CROSSING_SPEED: f64 = 0.3;
+
+/// The tracks with predictions of one speed class, summed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SpeedGroup {
+    /// `crossing` (image speed >= [`CROSSING_SPEED`]) or `slower`.
+    pub group: String,
+    pub tracks: u64,
+    pub predictions: u64,
+    pub moving_predictions: u64,
+    /// Seconds SWIMMING and NOT_SWIMMING (the decided time).
+    pub seconds_swimming: f64,
+    pub seconds_not_swimming: f64,
+    pub alerts: BTreeMap<String, u64>,
+}
+
+/// The tracks with at least one prediction and a known image speed, in two classes: people
+/// crossing the image and slower ones.
+pub fn speed_groups(tracks: &[TrackReport]) -> [SpeedGroup; 2] {
+    let mut groups = [SpeedGroup { group: "crossing".into(), ..SpeedGroup::default() }, SpeedGroup { group: "slower".into(), ..SpeedGroup::default() }];
+    for t in tracks.iter().filter(|t| t.predictions > 0 && t.image_speed.is_finite()) {
+        let g = &mut groups[usize::from(t.image_speed < CROSSING_SPEED)];
+        g.tracks += 1;
+        g.predictions += t.predictions;
+        g.moving_predictions += t.moving_predictions;
+        g.seconds_swimming += t.seconds.get("SWIMMING").copied().unwrap_or(0.0);
+        g.seconds_not_swimming += t.seconds.get("NOT_SWIMMING").copied().unwrap_or(0.0);
+        for (k, v) in &t.alerts {
+            *g.alerts.entry(k.clone()).or_default() += v;
+        }
+    }
+    groups
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct AnalyseReport {
     pub source: String,
@@ -113,6 +149,8 @@ pub struct AnalyseReport {
     pub predictions: u64,
     pub refused: u64,
     pub tracks: Vec<TrackReport>,
+    /// The tracks with predictions by image speed (see [`speed_groups`]).
+    pub by_image_speed: [SpeedGroup; 2],
     /// Per frame, over every frame of the run; the lift and downstream stages summed over the
     /// people in the frame.
     pub stages: Vec<StageCost>,
@@ -328,6 +366,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
         })
         .collect();
     stages.push(cost("total", &totals));
+    let tracks: Vec<TrackReport> = tracks.into_values().collect();
     Ok(AnalyseReport {
         source: a.vision.source.source.display().to_string(),
         detector: a.vision.detector.detector.clone(),
@@ -342,7 +381,8 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
         windows,
         predictions,
         refused,
-        tracks: tracks.into_values().collect(),
+        by_image_speed: speed_groups(&tracks),
+        tracks,
         stages,
         wall_s: started.elapsed().as_secs_f64(),
     })
@@ -388,6 +428,21 @@ pub fn run(a: AnalyseArgs) -> Result<()> {
             if alerts.is_empty() { "none".to_string() } else { alerts.join(", ") }
         );
     }
+    for g in &r.by_image_speed {
+        let alerts: Vec<String> = g.alerts.iter().map(|(k, v)| format!("{k} x{v}")).collect();
+        let pct = |a: f64, b: f64| if b > 0.0 { format!("{:.0} %", 100.0 * a / b) } else { "-".into() };
+        println!(
+            "{} tracks ({} {CROSSING_SPEED} box heights/s): {}, moving predictions {} of {} ({}), SWIMMING {} of the decided time; alerts: {}",
+            g.group,
+            if g.group == "crossing" { ">=" } else { "<" },
+            g.tracks,
+            g.moving_predictions,
+            g.predictions,
+            pct(g.moving_predictions as f64, g.predictions as f64),
+            pct(g.seconds_swimming, g.seconds_swimming + g.seconds_not_swimming),
+            if alerts.is_empty() { "none".to_string() } else { alerts.join(", ") }
+        );
+    }
     print_costs(&r);
     write_json(&a, &r)
 }
@@ -415,5 +470,24 @@ mod tests {
         assert_eq!(image_speed(&still), 0.0);
         // Shorter than a second: no span, no speed.
         assert!(image_speed(&still[..5]).is_nan());
+    }
+
+    #[test]
+    fn tracks_are_summed_by_image_speed() {
+        let track = |speed: f64, predictions: u64, moving: u64, swimming: f64| TrackReport {
+            predictions,
+            moving_predictions: moving,
+            image_speed: speed,
+            seconds: [("SWIMMING".to_string(), swimming), ("NOT_SWIMMING".to_string(), 1.0), ("UNKNOWN".to_string(), 7.0)].into(),
+            alerts: [("stopped".to_string(), 1)].into(),
+            ..TrackReport::default()
+        };
+        let tracks = [track(0.5, 10, 9, 4.0), track(0.3, 20, 10, 2.0), track(0.1, 5, 1, 0.0), track(f64::NAN, 5, 5, 3.0), track(0.9, 0, 0, 0.0)];
+        let [crossing, slower] = speed_groups(&tracks);
+        // The NaN-speed track and the one without predictions are left out.
+        assert_eq!((crossing.tracks, crossing.predictions, crossing.moving_predictions), (2, 30, 19));
+        assert_eq!((crossing.seconds_swimming, crossing.seconds_not_swimming), (6.0, 2.0));
+        assert_eq!(crossing.alerts["stopped"], 2);
+        assert_eq!((slower.tracks, slower.predictions, slower.moving_predictions, slower.group.as_str()), (1, 5, 1, "slower"));
     }
 }

@@ -96,7 +96,7 @@ pub struct TimebaseArgs {
     pub min_confidence: f32,
     /// Longest gap, seconds, of a joint or a whole track that is interpolated; a longer one
     /// restarts the track's buffer.
-    #[arg(long, default_value_t = SERVING_TIMEBASE.max_gap_ns as f64 * 1e-9)]
+    #[arg(long, default_value_t = SERVING_TIMEBASE.max_gap_ns as f64 / 1e9)]
     pub max_gap_s: f64,
 }
 

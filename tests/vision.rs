@@ -321,6 +321,16 @@ fn the_pedestrian_video_runs_through_the_whole_chain() {
         let decided = secs.get("SWIMMING").and_then(|v| v.as_f64()).unwrap_or(0.0) + secs.get("NOT_SWIMMING").and_then(|v| v.as_f64()).unwrap_or(0.0);
         assert!(n(&t["predictions"]) > 0 && decided > 0.0, "track {t}");
     }
+    // The walking people are reported as moving. Measured with the shipped lifters (trained with
+    // the acceleration loss): 6 crossing tracks, 370 of 408 predictions moving (91 %), SWIMMING
+    // 95 % of their decided time; the MPJPE-only lifter before them gave about half.
+    let crossing = &r["by_image_speed"][0];
+    assert_eq!(crossing["group"], "crossing");
+    let (preds, moving) = (n(&crossing["predictions"]), n(&crossing["moving_predictions"]));
+    assert!(n(&crossing["tracks"]) >= 5 && preds > 300, "{crossing}");
+    assert!(moving * 10 >= preds * 8, "walkers called moving in {moving} of {preds} predictions");
+    let (swimming, not_swimming) = (crossing["seconds_swimming"].as_f64().unwrap(), crossing["seconds_not_swimming"].as_f64().unwrap());
+    assert!(swimming >= 0.85 * (swimming + not_swimming), "walkers SWIMMING {swimming} s, NOT_SWIMMING {not_swimming} s");
     // Every stage is timed, and the pose network is the cost that dominates.
     let stages = r["stages"].as_array().unwrap();
     let median = |name: &str| stages.iter().find(|s| s["stage"].as_str().unwrap().starts_with(name)).unwrap()["median_ms"].as_f64().unwrap();

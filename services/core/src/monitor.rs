@@ -264,7 +264,11 @@ impl DiverMonitor {
             DiverStateKind::Unknown | DiverStateKind::Lost | DiverStateKind::Stale => {
                 if labels.len() >= delta && rounded_mean(&labels[labels.len() - delta..]) == Some(1) {
                     let reason = format!("{delta} most recent predictions mostly swimming");
-                    self.transition(DiverStateKind::Swimming, t_ns, reason, &mut out);
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), &mut out);
+                    // Swimming again, by whatever path (a stopped diver who drifted out of view
+                    // and came back swimming): the stop condition ended. Left open, it would
+                    // swallow the next stop's alert (`raise` keeps one per open condition).
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, &mut out);
                 } else if labels.len() == g && rounded_mean(&labels) == Some(0) {
                     let reason = format!("never seen swimming: {g} predictions mostly not swimming");
                     self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), &mut out);
@@ -433,6 +437,23 @@ mod tests {
         assert!(matches!(ev[..], [MonitorEvent::AlertAcknowledged { kind: AlertKind::Stopped, .. }]));
         assert!(m.latched_alerts().is_empty());
         assert_eq!(m.led(), (LedColor::Green, false));
+    }
+
+    #[test]
+    fn a_stopped_diver_back_in_view_swimming_ends_the_condition_and_a_new_stop_alerts_again() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let ev = feed(&mut m, 0.0, "11111111 00000000");
+        assert_eq!((m.state(), raised(&ev)), (NotSwimming, vec![AlertKind::Stopped]));
+        // Out of view (LOST), then back and swimming: through UNKNOWN, not NOT_SWIMMING.
+        m.on_tick(10 * S);
+        assert_eq!(m.state(), DiverStateKind::Lost);
+        let ev = feed(&mut m, 12.0, "11111111");
+        assert_eq!(m.state(), Swimming);
+        assert!(ev.iter().any(|e| matches!(e, MonitorEvent::AlertResolved { kind: AlertKind::Stopped, .. })), "{ev:?}");
+        // Not acknowledged yet, so still latched; a new stop is a new alert all the same.
+        let ev = feed(&mut m, 13.0, "11111111 00000000");
+        assert_eq!((m.state(), raised(&ev)), (NotSwimming, vec![AlertKind::Stopped]), "{ev:?}");
+        assert_eq!(m.latched_alerts().iter().filter(|a| a.kind == AlertKind::Stopped).count(), 2);
     }
 
     #[test]

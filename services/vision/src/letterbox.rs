@@ -90,27 +90,64 @@ fn taps(inner: u32, src: u32, scale_src_per_dst: f32) -> Taps {
 
 /// Calls `put(dst_x, dst_y, [r, g, b])` for every pixel of the scaled frame area (padding is the
 /// caller's, written beforehand).
+/// The bilinear resampling, separated, vertical pass first: for each output row the two source
+/// rows are blended over their whole width (`p + wy (u - p)`, contiguous, so the compiler
+/// vectorises it), then that blended row is sampled horizontally (`l + wx (r - l)`). The same
+/// bilinear interpolation as the direct per-pixel formula up to float rounding
+/// (`matches_the_direct_formula` below), at less than half its cost: the per-column gathers read
+/// floats of one row instead of converting four bytes per channel. `put` gets each output row
+/// (inside the letterbox, interleaved RGB) with its row index in the network input.
 #[inline(always)]
-fn resample(img: &RgbImage, lb: &Letterbox, mut put: impl FnMut(usize, usize, [f32; 3])) {
+fn resample(img: &RgbImage, lb: &Letterbox, mut put: impl FnMut(usize, &[f32])) {
     let (sw, sh) = img.dimensions();
     let tx = taps(lb.inner_width, sw, sw as f32 / lb.inner_width as f32);
     let ty = taps(lb.inner_height, sh, sh as f32 / lb.inner_height as f32);
-    // Byte offsets of the two taps of every output column.
+    // Offsets of the two taps of every output column, in values of a row.
     let cols: Vec<(usize, usize, f32)> = tx.lo.iter().zip(&tx.hi).zip(&tx.w).map(|((&a, &b), &w)| (a as usize * 3, b as usize * 3, w)).collect();
     let raw = img.as_raw();
     let stride = sw as usize * 3;
-    let (px0, py0) = (lb.pad_x as usize, lb.pad_y as usize);
+    let mut blended = vec![0.0f32; stride];
+    let mut out = vec![0.0f32; cols.len() * 3];
     for (dy, ((&y0, &y1), &wy)) in ty.lo.iter().zip(&ty.hi).zip(&ty.w).enumerate() {
         let r0 = &raw[y0 as usize * stride..][..stride];
         let r1 = &raw[y1 as usize * stride..][..stride];
-        for (dx, &(a, b, wx)) in cols.iter().enumerate() {
-            let (p, q, u, v) = (&r0[a..a + 3], &r0[b..b + 3], &r1[a..a + 3], &r1[b..b + 3]);
-            let lerp = |c: usize| {
-                let top = p[c] as f32 + wx * (q[c] as f32 - p[c] as f32);
-                let bottom = u[c] as f32 + wx * (v[c] as f32 - u[c] as f32);
-                top + wy * (bottom - top)
-            };
-            put(dx + px0, dy + py0, [lerp(0), lerp(1), lerp(2)]);
+        for ((v, &p), &u) in blended.iter_mut().zip(r0).zip(r1) {
+            let p = p as f32;
+            *v = p + wy * (u as f32 - p);
+        }
+        for (o, &(a, b, wx)) in out.chunks_exact_mut(3).zip(&cols) {
+            let (l, r) = (&blended[a..a + 3], &blended[b..b + 3]);
+            o[0] = l[0] + wx * (r[0] - l[0]);
+            o[1] = l[1] + wx * (r[1] - l[1]);
+            o[2] = l[2] + wx * (r[2] - l[2]);
+        }
+        put(dy + lb.pad_y as usize, &out);
+    }
+}
+
+/// Sizes `out` for the letterbox's `3 x width x height` values and writes `pad` into the padding
+/// (`group` values per pixel run: 3 for interleaved NHWC, 1 for planar NCHW, whose three planes
+/// have the same padding). The inside is left for the caller, which overwrites all of it: a
+/// buffer reused frame after frame is not cleared again (at 512 x 384 that memset alone cost a
+/// tenth of the fill).
+fn prepare<T: Copy + PartialEq>(out: &mut Vec<T>, lb: &Letterbox, group: usize, pad: T) {
+    let n = lb.width as usize * lb.height as usize * 3;
+    if out.len() != n {
+        out.clear();
+        out.resize(n, pad);
+        return;
+    }
+    let (w, h) = (lb.width as usize, lb.height as usize);
+    let (x0, x1) = (lb.pad_x as usize, lb.pad_x as usize + lb.inner_width as usize);
+    let (y0, y1) = (lb.pad_y as usize, lb.pad_y as usize + lb.inner_height as usize);
+    let row = w * group;
+    for (k, line) in out.chunks_exact_mut(row).enumerate() {
+        let y = k % h;
+        if y < y0 || y >= y1 {
+            line.fill(pad);
+        } else {
+            line[..x0 * group].fill(pad);
+            line[x1 * group..].fill(pad);
         }
     }
 }
@@ -119,31 +156,30 @@ fn resample(img: &RgbImage, lb: &Letterbox, mut put: impl FnMut(usize, usize, [f
 /// YOLOv8/YOLO11 input), padding with `pad / 255`.
 pub fn fill_nchw_unit(img: &RgbImage, lb: &Letterbox, pad: u8, out: &mut Vec<f32>) {
     let plane = lb.width as usize * lb.height as usize;
-    out.clear();
-    out.resize(plane * 3, pad as f32 / 255.0);
-    let w = lb.width as usize;
-    resample(img, lb, |x, y, px| {
-        let i = y * w + x;
-        out[i] = px[0] / 255.0;
-        out[plane + i] = px[1] / 255.0;
-        out[2 * plane + i] = px[2] / 255.0;
+    prepare(out, lb, 1, pad as f32 / 255.0);
+    let (w, px0) = (lb.width as usize, lb.pad_x as usize);
+    resample(img, lb, |y, row| {
+        let start = y * w + px0;
+        for (c, chunk) in out.chunks_exact_mut(plane).enumerate() {
+            for (o, px) in chunk[start..start + row.len() / 3].iter_mut().zip(row.chunks_exact(3)) {
+                *o = px[c] / 255.0;
+            }
+        }
     });
 }
 
 /// Fills `out` with the letterboxed frame as `[1, height, width, 3]` integers in 0..=255 (the
 /// MoveNet input), padding with `pad`.
 pub fn fill_nhwc_i32(img: &RgbImage, lb: &Letterbox, pad: u8, out: &mut Vec<i32>) {
-    let n = lb.width as usize * lb.height as usize * 3;
-    out.clear();
-    out.resize(n, pad as i32);
-    let w = lb.width as usize;
-    resample(img, lb, |x, y, px| {
-        let i = (y * w + x) * 3;
+    prepare(out, lb, 3, pad as i32);
+    let (w, px0) = (lb.width as usize, lb.pad_x as usize);
+    resample(img, lb, |y, row| {
+        let start = (y * w + px0) * 3;
         // Values are in [0, 255]: adding a half and truncating rounds them (f32::round is a
         // libm call on baseline x86-64, three per pixel).
-        out[i] = (px[0] + 0.5) as i32;
-        out[i + 1] = (px[1] + 0.5) as i32;
-        out[i + 2] = (px[2] + 0.5) as i32;
+        for (o, &v) in out[start..start + row.len()].iter_mut().zip(row) {
+            *o = (v + 0.5) as i32;
+        }
     });
 }
 
@@ -197,6 +233,68 @@ mod tests {
         assert!((f[4 + 1] - 63.75 / 255.0).abs() < 1e-6);
         assert!((f[16 + 4 + 3] - 1.0).abs() < 1e-6, "green plane");
         assert!((f[2 * 16] - 114.0 / 255.0).abs() < 1e-6, "blue plane padding");
+    }
+
+    #[test]
+    fn matches_the_direct_formula() {
+        // The separated resampler against the direct per-pixel bilinear formula, on a 768 x 576
+        // frame (vtest.avi's size) scaled into MoveNet's 512 x 384, YOLO's 640 and an upscale:
+        // equal up to float rounding (measured: at most 3e-5 of a level; an int32 value off by
+        // one only where the value sits on a rounding boundary).
+        let (sw, sh) = (768u32, 576u32);
+        let data: Vec<u8> = (0..sw * sh * 3).map(|v| (v.wrapping_mul(2654435761) >> 24) as u8).collect();
+        let img = RgbImage::from_raw(sw, sh, data).unwrap();
+        for lb in [Letterbox::fit_longer_side(sw, sh, 512, 32), Letterbox::fit(sw, sh, 640, 640), Letterbox::fit(sw, sh, 1000, 900)] {
+            let tx = taps(lb.inner_width, sw, sw as f32 / lb.inner_width as f32);
+            let ty = taps(lb.inner_height, sh, sh as f32 / lb.inner_height as f32);
+            let at = |x: u32, y: u32, c: usize| f64::from(img.get_pixel(x, y)[c]);
+            let mut ints = Vec::new();
+            fill_nhwc_i32(&img, &lb, 0, &mut ints);
+            let mut floats = Vec::new();
+            fill_nchw_unit(&img, &lb, 114, &mut floats);
+            let plane = (lb.width * lb.height) as usize;
+            let (mut worst, mut off_by_one) = (0.0f64, 0usize);
+            for dy in 0..lb.inner_height as usize {
+                for dx in 0..lb.inner_width as usize {
+                    let (x0, x1, wx, y0, y1, wy) = (tx.lo[dx], tx.hi[dx], f64::from(tx.w[dx]), ty.lo[dy], ty.hi[dy], f64::from(ty.w[dy]));
+                    for c in 0..3 {
+                        let top = at(x0, y0, c) + wx * (at(x1, y0, c) - at(x0, y0, c));
+                        let bottom = at(x0, y1, c) + wx * (at(x1, y1, c) - at(x0, y1, c));
+                        let v = top + wy * (bottom - top);
+                        let i = (dy + lb.pad_y as usize) * lb.width as usize + dx + lb.pad_x as usize;
+                        worst = worst.max((f64::from(floats[c * plane + i]) * 255.0 - v).abs());
+                        let want = (v + 0.5).floor() as i32;
+                        assert!((ints[i * 3 + c] - want).abs() <= 1, "{lb:?} ({dx}, {dy}) channel {c}: {} vs {v}", ints[i * 3 + c]);
+                        off_by_one += usize::from(ints[i * 3 + c] != want);
+                    }
+                }
+            }
+            let n = (lb.inner_width * lb.inner_height * 3) as usize;
+            eprintln!("{lb:?}: worst {worst:e} levels, {off_by_one} of {n} int values off by one");
+            assert!(worst < 1e-3, "{lb:?}: {worst}");
+            assert!(off_by_one * 1000 < n, "{lb:?}: {off_by_one} of {n}");
+        }
+    }
+
+    #[test]
+    fn a_reused_buffer_gives_what_a_fresh_one_does() {
+        // The padding is rewritten, the inside overwritten: the previous frame leaves no trace.
+        let frame = |seed: u32| RgbImage::from_raw(60, 40, (0..60 * 40 * 3).map(|v: u32| (v.wrapping_mul(seed) >> 3) as u8).collect()).unwrap();
+        let (a, b) = (frame(2654435761), frame(40503));
+        for lb in [Letterbox::fit(60, 40, 64, 64), Letterbox::fit(60, 40, 96, 32), Letterbox::fit(60, 40, 60, 40)] {
+            let (mut reused, mut fresh) = (Vec::new(), Vec::new());
+            fill_nhwc_i32(&a, &lb, 7, &mut reused);
+            reused.iter_mut().for_each(|v| *v = -1);
+            fill_nhwc_i32(&b, &lb, 7, &mut reused);
+            fill_nhwc_i32(&b, &lb, 7, &mut fresh);
+            assert_eq!(reused, fresh, "{lb:?}");
+            let (mut reused, mut fresh) = (Vec::new(), Vec::new());
+            fill_nchw_unit(&a, &lb, 114, &mut reused);
+            reused.iter_mut().for_each(|v| *v = -1.0);
+            fill_nchw_unit(&b, &lb, 114, &mut reused);
+            fill_nchw_unit(&b, &lb, 114, &mut fresh);
+            assert_eq!(reused, fresh, "{lb:?}");
+        }
     }
 
     #[test]

@@ -111,15 +111,27 @@ fn resample(img: &RgbImage, lb: &Letterbox, mut put: impl FnMut(usize, &[f32])) 
     for (dy, ((&y0, &y1), &wy)) in ty.lo.iter().zip(&ty.hi).zip(&ty.w).enumerate() {
         let r0 = &raw[y0 as usize * stride..][..stride];
         let r1 = &raw[y1 as usize * stride..][..stride];
-        for ((v, &p), &u) in blended.iter_mut().zip(r0).zip(r1) {
-            let p = p as f32;
-            *v = p + wy * (u as f32 - p);
-        }
-        for (o, &(a, b, wx)) in out.chunks_exact_mut(3).zip(&cols) {
-            let (l, r) = (&blended[a..a + 3], &blended[b..b + 3]);
-            o[0] = l[0] + wx * (r[0] - l[0]);
-            o[1] = l[1] + wx * (r[1] - l[1]);
-            o[2] = l[2] + wx * (r[2] - l[2]);
+        if wy == 0.0 {
+            // The output row falls on a source row (every row of an integer downscale such as
+            // 768 x 576 -> 256 x 192): `p + 0 (u - p)` is `p`, so sample that row directly
+            // instead of blending all of it.
+            for (o, &(a, b, wx)) in out.chunks_exact_mut(3).zip(&cols) {
+                for c in 0..3 {
+                    let l = r0[a + c] as f32;
+                    o[c] = if wx == 0.0 { l } else { l + wx * (r0[b + c] as f32 - l) };
+                }
+            }
+        } else {
+            for ((v, &p), &u) in blended.iter_mut().zip(r0).zip(r1) {
+                let p = p as f32;
+                *v = p + wy * (u as f32 - p);
+            }
+            for (o, &(a, b, wx)) in out.chunks_exact_mut(3).zip(&cols) {
+                let (l, r) = (&blended[a..a + 3], &blended[b..b + 3]);
+                o[0] = l[0] + wx * (r[0] - l[0]);
+                o[1] = l[1] + wx * (r[1] - l[1]);
+                o[2] = l[2] + wx * (r[2] - l[2]);
+            }
         }
         put(dy + lb.pad_y as usize, &out);
     }
@@ -238,13 +250,15 @@ mod tests {
     #[test]
     fn matches_the_direct_formula() {
         // The separated resampler against the direct per-pixel bilinear formula, on a 768 x 576
-        // frame (vtest.avi's size) scaled into MoveNet's 512 x 384, YOLO's 640 and an upscale:
+        // frame (vtest.avi's size) scaled into MoveNet's 512 x 384 and 256 x 192, YOLO's 640 and
+        // an upscale:
         // equal up to float rounding (measured: at most 3e-5 of a level; an int32 value off by
         // one only where the value sits on a rounding boundary).
         let (sw, sh) = (768u32, 576u32);
         let data: Vec<u8> = (0..sw * sh * 3).map(|v| (v.wrapping_mul(2654435761) >> 24) as u8).collect();
         let img = RgbImage::from_raw(sw, sh, data).unwrap();
-        for lb in [Letterbox::fit_longer_side(sw, sh, 512, 32), Letterbox::fit(sw, sh, 640, 640), Letterbox::fit(sw, sh, 1000, 900)] {
+        // 256 x 192 is an exact third: every weight is 0, the rows are sampled, not blended.
+        for lb in [Letterbox::fit_longer_side(sw, sh, 512, 32), Letterbox::fit_longer_side(sw, sh, 256, 32), Letterbox::fit(sw, sh, 640, 640), Letterbox::fit(sw, sh, 1000, 900)] {
             let tx = taps(lb.inner_width, sw, sw as f32 / lb.inner_width as f32);
             let ty = taps(lb.inner_height, sh, sh as f32 / lb.inner_height as f32);
             let at = |x: u32, y: u32, c: usize| f64::from(img.get_pixel(x, y)[c]);

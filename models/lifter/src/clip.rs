@@ -164,27 +164,45 @@ fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JO
     Some(std::array::from_fn(|j| std::array::from_fn(|d| a[j][d] + (b[j][d] - a[j][d]) * w)))
 }
 
-/// Every training clip of one track: the 2D observations go through the same time base and the
-/// same [`LiftBuffer`] as in serving; each clip's target is the ground truth at the predicted
-/// frame's grid time, root-relative. `stride` keeps every stride-th clip of each continuous run.
-pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
-    let mut set = ClipSet::new(frames);
+/// One grid time of a continuous run: the clip's input and its root-relative truth, `None`
+/// where no truth brackets the predicted frame.
+type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS])>;
+
+/// The clips of one track in continuous runs: the 2D observations go through the same time base
+/// and the same [`LiftBuffer`] as in serving; a run ends where the time base resets or a grid
+/// time gives no clip (a degenerate pose), so neighbours in a run are one grid step apart.
+fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: TimebaseConfig) -> Vec<Vec<RunClip>> {
+    let mut runs: Vec<Vec<RunClip>> = vec![Vec::new()];
     let mut buffer = LiftBuffer::new(variant, frames, timebase);
-    let mut k = 0usize;
+    let mut last_t: Option<i64> = None;
     for obs in &track.observations {
         for req in buffer.push(obs) {
-            match req {
-                BufferEvent::Reset => k = 0,
-                BufferEvent::Clip(clip) => {
-                    k += 1;
-                    if (k - 1) % stride.max(1) != 0 {
-                        continue;
-                    }
-                    let Some(truth) = truth_at(&track.truth, clip.t_ns) else { continue };
-                    let target = root_relative(&truth).map(|p| p.map(|v| v as f32));
-                    set.push(&clip.input, &target);
-                }
+            let clip = match req {
+                BufferEvent::Reset => None,
+                BufferEvent::Clip(clip) => Some(clip),
+            };
+            let next = clip.as_ref().map(|c| c.t_ns);
+            if next.is_none() || last_t.is_some_and(|t| next != Some(t + timebase.dt_ns)) {
+                runs.push(Vec::new());
             }
+            last_t = next;
+            if let (Some(clip), Some(run)) = (clip, runs.last_mut()) {
+                let target = truth_at(&track.truth, clip.t_ns).map(|truth| root_relative(&truth).map(|p| p.map(|v| v as f32)));
+                run.push(target.map(|t| (clip.input, t)));
+            }
+        }
+    }
+    runs
+}
+
+/// Every training clip of one track ([`track_runs`]); each clip's target is the ground truth at
+/// the predicted frame's grid time, root-relative. `stride` keeps every stride-th clip of each
+/// continuous run.
+pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
+    let mut set = ClipSet::new(frames);
+    for run in track_runs(track, variant, frames, timebase) {
+        for (input, target) in run.iter().step_by(stride.max(1)).flatten() {
+            set.push(input, target);
         }
     }
     set
@@ -197,10 +215,7 @@ pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: u
 /// three predictions with the truth's (see [`crate::train`]).
 pub fn track_motion_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
     let mut set = ClipSet::new(frames);
-    let mut buffer = LiftBuffer::new(variant, frames, timebase);
-    // The current continuous run: (input, root-relative truth) per grid time, None without truth.
-    let mut run: Vec<Option<(Vec<f32>, [[f32; 3]; JOINTS])>> = Vec::new();
-    let flush = |run: &mut Vec<Option<(Vec<f32>, [[f32; 3]; JOINTS])>>, set: &mut ClipSet| {
+    for run in track_runs(track, variant, frames, timebase) {
         for k in (1..run.len().saturating_sub(1)).step_by(stride.max(1)) {
             if let (Some(a), Some(b), Some(c)) = (&run[k - 1], &run[k], &run[k + 1]) {
                 for (input, target) in [a, b, c] {
@@ -208,29 +223,7 @@ pub fn track_motion_clips(track: &TrackData, variant: Variant, frames: usize, st
                 }
             }
         }
-        run.clear();
-    };
-    let mut last_t: Option<i64> = None;
-    for obs in &track.observations {
-        for req in buffer.push(obs) {
-            match req {
-                BufferEvent::Reset => {
-                    flush(&mut run, &mut set);
-                    last_t = None;
-                }
-                BufferEvent::Clip(clip) => {
-                    // A degenerate pose gives no clip: the next one is not the neighbour.
-                    if last_t.is_some_and(|t| clip.t_ns - t != timebase.dt_ns) {
-                        flush(&mut run, &mut set);
-                    }
-                    last_t = Some(clip.t_ns);
-                    let target = truth_at(&track.truth, clip.t_ns).map(|truth| root_relative(&truth).map(|p| p.map(|v| v as f32)));
-                    run.push(target.map(|t| (clip.input, t)));
-                }
-            }
-        }
     }
-    flush(&mut run, &mut set);
     set
 }
 

@@ -39,6 +39,13 @@ if ! "$VENV/bin/python" -c "import zenoh" 2>/dev/null; then
   "$VENV/bin/pip" install -q --disable-pip-version-check "eclipse-zenoh==1.10.2"
 fi
 
+# The PyPI `prometheus-client` text-format parser: the topside's /metrics must parse with a
+# parser nobody here wrote (services/topside/tests/metrics_text.rs).
+if ! "$VENV/bin/python" -c "import prometheus_client" 2>/dev/null; then
+  echo "setup: installing prometheus-client into $VENV"
+  "$VENV/bin/pip" install -q --disable-pip-version-check "prometheus-client==0.27.0"
+fi
+
 # ONNX Runtime, loaded at run time by the `ort` crate, from the PyPI wheel (no download at build).
 ORT_LIB=$(bash "$(dirname "$0")/fetch_onnxruntime.sh" | tail -n 1)
 echo "setup: ONNX Runtime at $ORT_LIB"

@@ -60,6 +60,10 @@ pub struct ModelCard {
     pub metrics: BTreeMap<String, f64>,
     /// Architecture settings, as trained.
     pub hyperparameters: BTreeMap<String, serde_json::Value>,
+    /// Probability calibration fitted on the validation divers (`diverwatch calibrate`); the
+    /// served probabilities are the calibrated ones. Absent: the raw probabilities are served.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<crate::calibration::Calibration>,
 }
 
 impl ModelCard {

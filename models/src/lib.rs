@@ -6,15 +6,21 @@
 //! statistics (the caller does it with `diverwatch_core::norm`), and serves through
 //! [`Classifier`]. [`LoadedModel`] wraps one with its card and normalises raw windows itself.
 
+pub mod calibration;
 pub mod card;
+pub mod loaded;
 pub mod metrics;
 pub mod split;
 pub mod minirocket;
+pub mod model_file;
+pub mod multiset;
 pub mod ridge;
+pub mod ts;
 pub mod tsf;
 pub mod uea;
 
 pub use card::{ModelCard, ModelError};
+pub use loaded::LoadedModel;
 pub use metrics::Metrics;
 
 /// Label of "swimming".

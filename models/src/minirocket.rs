@@ -21,7 +21,8 @@
 //! and the paper's 6114 in about 9 minutes (measured on noise windows; the TSF takes about 3).
 
 use crate::ridge;
-use crate::uea::{MultiSet, check_class_weights, check_window, read_model_file, write_model_file};
+use crate::model_file::{read_model_file, write_model_file};
+use crate::multiset::{MultiSet, check_class_weights, check_window};
 use crate::{Classifier, ModelError, TrainOptions, WindowSet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -107,7 +108,7 @@ struct MiniRocketFile {
 /// chosen by leave-one-out on the training set, so the validation set is not needed; when
 /// given, only its shape is checked.
 pub fn train(train: &WindowSet, validation: Option<&WindowSet>, opts: &TrainOptions) -> Result<MiniRocket, ModelError> {
-    let (set, weights) = crate::uea::binary_set(NAME, train, validation, opts)?;
+    let (set, weights) = crate::multiset::binary_set(NAME, train, validation, opts)?;
     train_multiclass(&set, &weights, opts)
 }
 

@@ -15,7 +15,8 @@
 //! Windows are time-major (`t * channels + c`); the reference implementation fed the forest
 //! (time, channel) transposed, which a test here guards against.
 
-use crate::uea::{MultiSet, check_class_weights, check_window, read_model_file, write_model_file};
+use crate::model_file::{read_model_file, write_model_file};
+use crate::multiset::{MultiSet, check_class_weights, check_window};
 use crate::{Classifier, ModelError, TrainOptions, WindowSet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -90,7 +91,7 @@ struct TsfFile {
 /// `opts.seed`, with `opts.class_weights` in the entropy. The validation set is not needed
 /// (the forest has no early stopping); when given, only its shape is checked.
 pub fn train(train: &WindowSet, validation: Option<&WindowSet>, opts: &TrainOptions) -> Result<Tsf, ModelError> {
-    let (set, weights) = crate::uea::binary_set(NAME, train, validation, opts)?;
+    let (set, weights) = crate::multiset::binary_set(NAME, train, validation, opts)?;
     train_multiclass(&set, &weights, opts)
 }
 

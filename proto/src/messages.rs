@@ -272,6 +272,22 @@ pub struct AlertAck {
     pub kind: Option<AlertKind>,
     /// Who acknowledged (the supervisor's name from the token).
     pub by: String,
+    /// The topside's signature, where it holds the robot's acknowledgement key (issue 14: any
+    /// client that reached the router could silence a latched alarm). It covers the robot,
+    /// track, kind, `by`, `header.capture_ns` (the issue time, on the robot's clock) and the
+    /// nonce; `diverwatch_node::ack_auth` makes and checks it. Absent in recordings made
+    /// before signing existed, and from a topside without keys.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signature: Option<AckSignature>,
+}
+
+/// HMAC-SHA256 over an acknowledgement's canonical bytes, with the robot's shared key.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct AckSignature {
+    /// 16 random bytes, hex: a robot accepts each (issue time, nonce) once.
+    pub nonce: String,
+    /// The 32-byte MAC, hex.
+    pub mac: String,
 }
 
 /// Life cycle of an alert.

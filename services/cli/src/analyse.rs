@@ -1,24 +1,27 @@
 //! `diverwatch analyse`: camera frames through the whole chain in one process, with the stage
-//! objects the services run: source -> pose network -> tracker -> lifter -> features ->
-//! classifier -> monitor. Prints the monitor's state changes and alerts as they happen, then
-//! one line per track and what every stage cost per frame (`--json` writes both); `--out`
-//! records every message for `replay`. `bench-video` is the same run with only the costs.
+//! objects the services run (`diverwatch_pipeline`'s chain, fed by its driver): source -> pose
+//! network -> tracker -> lifter -> features -> classifier -> monitor. Prints the monitor's
+//! state changes and alerts as they happen, then one line per track and what every stage cost
+//! per frame (`--json` writes both); `--out` records every message for `replay`. `bench-video`
+//! is the same run with only the costs.
 //!
 //! What a robotics engineer runs on their own footage before putting the services on a robot,
 //! and what `tests/vision.rs` runs over the pedestrian video vtest.avi.
 
-use crate::eval::percentile;
-use crate::lift::{self, LiftRefused, LiftStage, Lifted, TimebaseArgs, VariantArg};
+use crate::lift::{self, TimebaseArgs, VariantArg};
 use crate::pose::{self, FrameOutput, VisionArgs};
-use crate::replay::{print_decisions, state_name};
-use crate::stages::{Chain, Decision, Output, monitor_config};
-use crate::zoo::LoadedModel;
-use anyhow::{Context, Result, anyhow};
+use crate::replay::print_decisions;
+use crate::shared::{DEFAULT_LIFTER, DEFAULT_MODEL, WallClock, monitor_config, percentile, state_name};
+use crate::zoo::load_model;
+use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::monitor::MonitorEvent;
-use diverwatch_proto::{DiverStateKind, Header, KeyExpr, RECORDING_METADATA, Topic};
+use diverwatch_pipeline::monitor::kind_name;
+use diverwatch_pipeline::{Chain, Decision, Driver, Input, LiftStage, Output, Pacing, StageTimes, Step};
+use diverwatch_proto::{DiverStateKind, KeyExpr, RECORDING_METADATA, Topic};
 use diverwatch_recording::RecordingWriter;
 use serde::Serialize;
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -28,18 +31,20 @@ pub struct AnalyseArgs {
     #[command(flatten)]
     pub vision: VisionArgs,
     /// Lifter: a model directory or an ONNX file with the lifter contract.
-    #[arg(long, default_value = lift::DEFAULT_MODEL)]
+    #[arg(long, default_value = DEFAULT_LIFTER)]
     pub lifter: PathBuf,
     #[command(flatten)]
     pub variant: VariantArg,
     #[command(flatten)]
     pub timebase: TimebaseArgs,
     /// Classifier (a model directory with `card.json`). `--model` is the pose network's.
-    #[arg(long, default_value = crate::demo::DEFAULT_MODEL)]
+    #[arg(long, default_value = DEFAULT_MODEL)]
     pub classifier: PathBuf,
     /// Interval of the consistency check's votes, seconds (0: every prediction votes, the paper).
     #[arg(long)]
     pub vote_interval_s: Option<f64>,
+    #[command(flatten)]
+    pub rule: crate::shared::RuleArgs,
     /// Robot name in the keys and the report.
     #[arg(long, default_value = "camera")]
     pub robot: String,
@@ -202,24 +207,24 @@ struct Costs {
 /// Runs the chain; returns the report (and prints the decisions unless `quiet`).
 pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let timebase = a.timebase.config()?;
-    // Both closures below (camera info, frames) feed the lift stage and write the recording.
-    let lift = std::cell::RefCell::new(LiftStage::new(lift::load_as("--lifter", &a.lifter, &a.variant)?, timebase));
-    let model = LoadedModel::load(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
+    let lift = LiftStage::new(lift::load_as("--lifter", &a.lifter, &a.variant)?, timebase);
+    let variant = lift.lifter().variant();
+    let model = load_model(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();
-    let mut chain = Chain::new(model, monitor_config(a.vote_interval_s)?)?;
-    let writer = std::cell::RefCell::new(match &a.out {
+    let chain = Chain::new(model, a.rule.apply(monitor_config(a.vote_interval_s)?)?)?.with_lift(lift).with_clock(WallClock::boxed());
+    // Both closures below (camera info, frames) feed the driver and write the recording.
+    let driver = RefCell::new(Driver::new(chain, Pacing::as_fast_as_possible()));
+    let writer = RefCell::new(match &a.out {
         Some(p) => Some(RecordingWriter::create(p, false).with_context(|| format!("--out {}", p.display()))?),
         None => None,
     });
     let robot = a.robot.clone();
-    let variant = lift.borrow().lifter().variant();
     let mut tracks: BTreeMap<u32, TrackReport> = BTreeMap::new();
     let mut boxes: BTreeMap<u32, Vec<(i64, [f32; 4])>> = BTreeMap::new();
     let mut decisions: Vec<Decision> = Vec::new();
     let mut printed = 0;
     let mut costs = Costs::default();
-    let (mut lifted_poses, mut windows, mut predictions, mut refused) = (0u64, 0u64, 0u64, 0u64);
-    let mut seq = 0u64;
+    let (mut lifted_poses, mut windows, mut predictions) = (0u64, 0u64, 0u64);
     let mut end_ns = 0i64;
     let started = Instant::now();
     let key = |t: Topic| KeyExpr::new(robot.clone(), t);
@@ -227,16 +232,16 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
         &a.vision,
         &robot,
         |info| {
-            if !lift.borrow_mut().on_camera_info(&robot, &a.vision.camera, &info) {
-                return Err(anyhow!("the camera calibration is not usable: {info:?}"));
-            }
+            let k = key(Topic::CameraInfo { camera: a.vision.camera.clone() });
+            let t = info.header.capture_ns.max(0);
+            driver.borrow_mut().feed(&Input::CameraInfo(k.clone(), info.clone()), &mut |_| {}, &mut |_| Ok::<(), anyhow::Error>(()))?;
             if let Some(w) = writer.borrow_mut().as_mut() {
-                w.write_key(&key(Topic::CameraInfo { camera: a.vision.camera.clone() }), info.header.capture_ns.max(0), &info)?;
+                w.write_key(&k, t, &info)?;
             }
             Ok(true)
         },
         |o: FrameOutput| {
-            let mut lift = lift.borrow_mut();
+            let mut driver = driver.borrow_mut();
             let mut writer = writer.borrow_mut();
             end_ns = end_ns.max(o.capture_ns);
             if let Some(w) = writer.as_mut() {
@@ -247,45 +252,45 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
                     w.write_key(&key(Topic::Pose2d { track: p.track_id }), t, p)?;
                 }
             }
-            // Lift every tracked person of this frame.
-            let mut spent_lifting = Duration::ZERO;
-            let mut lifted = Vec::new();
-            for p in &o.poses {
+            // Every tracked person of this frame through the chain (lifted, then downstream),
+            // then the frame itself; what came out and what it cost, summed over the frame.
+            let mut outputs: Vec<Output> = Vec::new();
+            let mut spent = StageTimes::default();
+            let mut sink = |step: Step<'_>| -> Result<()> {
+                outputs.extend_from_slice(step.outputs);
+                decisions.extend_from_slice(step.decisions);
+                spent.lift += step.spent.lift;
+                spent.features += step.spent.features;
+                spent.classify += step.spent.classify;
+                spent.monitor += step.spent.monitor;
+                Ok(())
+            };
+            for p in o.poses {
                 let t = tracks.entry(p.track_id).or_insert_with(|| TrackReport { track: p.track_id, first_s: o.capture_ns as f64 * 1e-9, ..TrackReport::default() });
                 t.poses_2d += 1;
                 t.last_s = o.capture_ns as f64 * 1e-9;
                 boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
-                let started = Instant::now();
-                match lift.on_pose2d(&robot, p.track_id, p) {
-                    Ok(done) => lifted.extend(done.into_iter().map(|l| (p.track_id, l))),
-                    Err(e @ LiftRefused::Lift { .. }) => return Err(e.into()),
-                    Err(_) => refused += 1,
-                }
-                spent_lifting += started.elapsed();
+                driver.feed(&Input::Pose2d(key(Topic::Pose2d { track: p.track_id }), p), &mut |_| {}, &mut sink)?;
             }
-            costs.lift.push(spent_lifting);
-            let mut outputs: Vec<Output> = Vec::new();
-            for (track, Lifted { clip: c, pose }) in lifted {
-                seq += 1;
-                let header = Header { robot: robot.clone(), seq, capture_ns: c.t_ns };
-                let msg = lift::lifted_msg(header, track, &pose, &c);
-                let k = key(Topic::Pose3d { track });
-                if let Some(w) = writer.as_mut() {
-                    w.write_key(&k, c.t_ns.max(0), &msg)?;
-                }
-                lifted_poses += 1;
-                if let Some(t) = tracks.get_mut(&track) {
-                    t.lifted += 1;
-                }
-                outputs.extend(chain.on_pose(&k, &msg, &mut decisions));
-            }
-            outputs.extend(chain.on_frame(&robot, o.capture_ns, &mut decisions));
-            let spent = chain.take_spent();
+            driver.feed(&Input::Frame(key(Topic::Frame { camera: a.vision.camera.clone() }), o.frame), &mut |_| {}, &mut sink)?;
+            costs.lift.push(spent.lift);
             costs.features.push(spent.features);
             costs.classify.push(spent.classify);
             costs.monitor.push(spent.monitor);
+            // The frame's lifted poses are recorded before what the stages made of them.
+            for out in &outputs {
+                let Output::Pose3d(k, msg) = out else { continue };
+                if let Some(w) = writer.as_mut() {
+                    w.write_key(k, msg.header.capture_ns.max(0), msg)?;
+                }
+                lifted_poses += 1;
+                if let Some(t) = tracks.get_mut(&msg.track_id) {
+                    t.lifted += 1;
+                }
+            }
             for out in &outputs {
                 match out {
+                    Output::Pose3d(..) => continue,
                     Output::Imu(..) => windows += 1,
                     Output::Prediction(_, p) => {
                         predictions += 1;
@@ -307,7 +312,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
             Ok(true)
         },
     )?;
-    refused += chain.refused;
+    let refused = driver.into_inner().chain().refused;
     // Seconds in each state while in view: from the first 2D pose to the last lifted one
     // (LOST and what follows is the person having left).
     for (id, t) in tracks.iter_mut() {
@@ -330,7 +335,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
                     add(state.1, state.0, (*at_ns).min(in_view_until), &mut t.seconds);
                     state = (*at_ns, *to);
                 }
-                MonitorEvent::AlertRaised { kind, .. } => *t.alerts.entry(crate::stages::kind_name(*kind)).or_insert(0) += 1,
+                MonitorEvent::AlertRaised { kind, .. } => *t.alerts.entry(kind_name(*kind)).or_insert(0) += 1,
                 _ => {}
             }
         }

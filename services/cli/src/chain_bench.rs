@@ -1,18 +1,17 @@
 //! `diverwatch bench-chain`: what one frame of one diver costs in the downstream stages
 //! (features -> classify -> monitor), measured through the stage objects the services run
-//! (`crate::stages::Chain`, which times each stage), on one thread (ONNX Runtime with one
-//! intra-op thread), over a simulated dive (synthetic). Medians and p99 per stage and in total,
-//! per frame and diver.
+//! (`diverwatch_pipeline::Chain` fed by its driver, timing each stage with the wall clock), on
+//! one thread (ONNX Runtime with one intra-op thread), over a simulated dive (synthetic).
+//! Medians and p99 per stage and in total, per frame and diver.
 
-use crate::demo::DEFAULT_MODEL;
-use crate::eval::percentile;
+use crate::shared::{DEFAULT_MODEL, WallClock, percentile};
 use crate::simulate::{SimulateArgs, write_dive};
-use crate::stages::{Chain, Decision, Output};
-use crate::zoo::LoadedModel;
+use crate::zoo::load_model;
 use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::monitor::MonitorConfig;
-use diverwatch_proto::{KeyExpr, Pose3d, Topic};
+use diverwatch_pipeline::{Chain, Driver, Input, Output, Pacing, Step};
+use diverwatch_proto::{KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -55,7 +54,7 @@ fn cost(stage: &str, mut v: Vec<f64>) -> StageCost {
 }
 
 pub fn run(a: ChainBenchArgs) -> Result<()> {
-    let model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
     let model_name = model.card.model.clone();
     let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
     let sim = SimulateArgs {
@@ -69,30 +68,32 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
     };
     write_dive(sim.config()?, &sim.robot, &sim.out)?;
     let reader = RecordingReader::open(&sim.out)?;
-    let mut poses: Vec<(KeyExpr, Pose3d)> = Vec::new();
+    // Decoded beforehand: only the stages are timed.
+    let mut poses: Vec<Input> = Vec::new();
     for m in reader.messages()? {
         let m = m?;
         let Some(key) = KeyExpr::parse(&m.topic) else { continue };
         if let Topic::Pose3d { .. } = key.topic {
-            poses.push((key, reader.decode(&m)?));
+            poses.push(Input::Pose3d(key, reader.decode(&m)?));
         }
     }
-    let mut chain = Chain::new(model, MonitorConfig::default())?;
-    let mut decisions: Vec<Decision> = Vec::new();
+    let chain = Chain::new(model, MonitorConfig::default())?.with_clock(WallClock::boxed());
+    let mut driver = Driver::new(chain, Pacing::as_fast_as_possible());
     let (mut t_features, mut t_classify, mut t_monitor, mut t_total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
-    for (key, pose) in &poses {
-        let out = chain.on_pose(key, pose, &mut decisions);
-        let spent = chain.take_spent();
-        decisions.clear();
-        t_features.push(ms(spent.features));
-        // Frames before the first window (warm-up) have no classification: count only the
-        // frames that produced one, so the classifier's median is its real cost.
-        if out.iter().any(|o| matches!(o, Output::Imu(..))) {
-            t_classify.push(ms(spent.classify));
-            t_total.push(ms(spent.features + spent.classify + spent.monitor));
-        }
-        t_monitor.push(ms(spent.monitor));
+    for pose in &poses {
+        driver.feed(pose, &mut |_| {}, &mut |step: Step<'_>| -> Result<()> {
+            let spent = step.spent;
+            t_features.push(ms(spent.features));
+            // Frames before the first window (warm-up) have no classification: count only the
+            // frames that produced one, so the classifier's median is its real cost.
+            if step.outputs.iter().any(|o| matches!(o, Output::Imu(..))) {
+                t_classify.push(ms(spent.classify));
+                t_total.push(ms(spent.features + spent.classify + spent.monitor));
+            }
+            t_monitor.push(ms(spent.monitor));
+            Ok(())
+        })?;
     }
     let report = ChainBenchReport {
         synthetic: true,

@@ -6,17 +6,18 @@
 //! true stop, and a verdict per stop (alerted / MISSED / FALSE ALARM).
 
 use crate::features::{PoseChoice, extract};
-use crate::replay::state_name;
-use crate::services::{run_classify, run_features, run_monitor};
+use crate::services::{play_recording, run_classify, run_features, run_monitor};
+use crate::shared::{DEFAULT_MODEL, secs, state_name};
 use crate::simulate::{SimulateArgs, write_dive};
-use crate::stages::{ClassifyStage, FeaturesStage, MonitorStage};
-use crate::zoo::LoadedModel;
+use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_core::window::WindowConfig;
+use diverwatch_models::LoadedModel;
 use diverwatch_node::{Mode, Node, NodeConfig, NodeError, spawn_heartbeat};
+use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorStage};
 use diverwatch_proto::{Alert, AlertStatus, DatasetWindow, DiverState, GroundTruthLabel, Heartbeat, KeyExpr, Topic};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
 use std::collections::{BTreeMap, BTreeSet};
@@ -57,9 +58,6 @@ pub struct DemoArgs {
     #[arg(long, requires = "http")]
     pub exit_after_s: Option<f64>,
 }
-
-/// The model shipped with the repository, relative to its root.
-pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-trans";
 
 /// One stretch of constant ground truth.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,7 +104,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if !(args.speed.is_finite() && args.speed > 0.0) {
         return Err(anyhow!("--speed must be a positive number, got {}", args.speed));
     }
-    let model = LoadedModel::load(&args.model)
+    let model = load_model(&args.model)
         .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
     std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
     let dive = args.out_dir.join("dive.mcap");
@@ -134,10 +132,6 @@ pub fn run(args: DemoArgs) -> Result<()> {
 }
 
 const ROBOT: &str = "sim-auv";
-
-fn secs(ns: i64) -> f64 {
-    ns as f64 * 1e-9
-}
 
 /// A future that ends when the demo says stop.
 fn stopped(rx: &watch::Receiver<bool>) -> impl std::future::Future<Output = Result<(), NodeError>> + use<> {
@@ -206,7 +200,7 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
     let reader = RecordingReader::open(dive)?;
     let speed = args.speed;
     let raised = {
-    let play = crate::services::play_recording(&source, &reader, Some(speed), None);
+    let play = play_recording(&source, &reader, Some(speed), None);
     tokio::pin!(play);
     let mut played = false;
     let mut drain_until: Option<tokio::time::Instant> = None;

@@ -8,13 +8,15 @@
 //! - time from a diver leaving view to LOST;
 //! - stale-pipeline decisions (there should be none: the pipeline is whole).
 
-use crate::demo::DEFAULT_MODEL;
+use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
 use crate::replay::{ReplayOutcome, replay_file};
+use crate::shared::{DEFAULT_MODEL, monitor_config, percentile, secs};
 use crate::simulate::{SimulateArgs, write_dive};
-use crate::zoo::LoadedModel;
+use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::{AlertKind, MonitorEvent};
+use diverwatch_pipeline::LiftStage;
 use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -44,6 +46,8 @@ pub struct EvalArgs {
     /// the monitor's).
     #[arg(long)]
     pub vote_interval_s: Option<f64>,
+    #[command(flatten)]
+    pub rule: crate::shared::RuleArgs,
     /// Write the figures (and every stop's delay) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -53,7 +57,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub lifter: Option<PathBuf>,
     #[command(flatten)]
-    pub lift_timebase: crate::lift::TimebaseArgs,
+    pub lift_timebase: TimebaseArgs,
     /// Keep the simulated dives and the replays' outputs here (otherwise a temporary dir).
     #[arg(long)]
     pub keep: Option<PathBuf>,
@@ -89,6 +93,9 @@ pub struct EvalReport {
     pub divers_per_dive: usize,
     pub dive_s: f64,
     pub vote_interval_s: f64,
+    /// The decision rule when it is not the paper's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rule: Option<String>,
     pub seeds: (u64, u64),
     pub stops: usize,
     pub missed: usize,
@@ -127,20 +134,6 @@ fn truth(reader: &RecordingReader) -> Result<Truth> {
         out.entry(track).or_default().push((l.header.capture_ns, l.swimming == 1, l.in_view, l.activity));
     }
     Ok(out)
-}
-
-/// Linear-interpolated percentile `q` in [0, 1] of sorted `v`.
-pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64))
-}
-
-fn secs(ns: i64) -> f64 {
-    ns as f64 * 1e-9
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.
@@ -219,7 +212,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     if a.dives == 0 {
         return Err(anyhow!("--dives must be at least 1"));
     }
-    let probe = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let probe = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
     let model_name = format!("{} ({})", probe.card.model, a.model.display());
     drop(probe);
     let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
@@ -239,10 +232,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
         seeds: (a.seed, a.seed + a.dives as u64 - 1),
         ..EvalReport::default()
     };
-    let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
+    let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
+    r.rule = crate::shared::RuleArgs::describe(&monitor);
     let lift_timebase = a.lift_timebase.config()?;
     let mut lift = match &a.lifter {
-        Some(p) => Some(crate::lift::LiftStage::new(crate::lift::load_as("--lifter", p, &crate::lift::VariantArg { variant: None })?, lift_timebase)),
+        Some(p) => Some(LiftStage::new(load_as("--lifter", p, &VariantArg { variant: None })?, lift_timebase)),
         None => None,
     };
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
@@ -262,12 +256,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
             out: dir.join(format!("dive-{seed}.mcap")),
         };
         let summary = write_dive(sim.config()?, &sim.robot, &sim.out)?;
-        let model = LoadedModel::load(&a.model)?;
+        let model = load_model(&a.model)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
         let replayed = match (&mut lift, &a.lifter) {
             (Some(stage), Some(name)) => {
                 let lifted = dir.join(format!("lifted-{seed}.mcap"));
-                crate::lift::lift_recording(stage, &name.display().to_string(), &sim.out, &lifted)?;
+                lift_recording(stage, &name.display().to_string(), &sim.out, &lifted)?;
                 lifted
             }
             _ => sim.out.clone(),
@@ -315,6 +309,9 @@ fn fmt_s(v: Option<f64>) -> String {
 fn print_report(r: &EvalReport) {
     let verdict = |ok: bool| if ok { "met" } else { "NOT MET" };
     println!("\nSYNTHETIC DATA: {} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
+    if let Some(rule) = &r.rule {
+        println!("decided by the {rule} (not the consistency check)");
+    }
     match &r.lifter {
         Some(l) => println!("3D poses: lifted by {l} from the simulated detector's 2D tracks"),
         None => println!("3D poses: the simulator's observation model (no lifter)"),
@@ -348,19 +345,5 @@ fn print_report(r: &EvalReport) {
     }
     if !by_activity.is_empty() {
         println!("false alarms by what the diver was doing: {by_activity:?}");
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::percentile;
-
-    #[test]
-    fn percentiles_interpolate() {
-        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
-        assert_eq!(percentile(&v, 0.5), Some(3.0));
-        assert_eq!(percentile(&v, 0.95), Some(4.8));
-        assert_eq!(percentile(&v, 1.0), Some(5.0));
-        assert_eq!(percentile(&[], 0.5), None);
     }
 }

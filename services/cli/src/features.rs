@@ -6,9 +6,8 @@
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use diverwatch_core::imu::{FeatureLayout, channel_names};
-use diverwatch_core::layout::JOINTS;
-use diverwatch_core::timebase::Observation;
 use diverwatch_core::window::{Window, WindowBuilder, WindowConfig, WindowEvent};
+use diverwatch_pipeline::features::observation;
 use diverwatch_proto::{DatasetInfo, DatasetWindow, GroundTruthLabel, KeyExpr, Pose3d, PoseSource, RECORDING_METADATA, Topic};
 use diverwatch_recording::{RecordingReader, write_dataset};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -156,18 +155,6 @@ pub fn recording_name(path: &Path) -> String {
 
 fn is_synthetic(reader: &RecordingReader) -> Result<bool> {
     Ok(reader.metadata(RECORDING_METADATA)?.is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true")))
-}
-
-/// Converts a pose message to a time-base observation; `None` for a malformed one.
-pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
-    if p.joints.len() != JOINTS || p.confidence.len() != JOINTS {
-        return None;
-    }
-    Some(Observation {
-        t_ns: p.header.capture_ns,
-        points: std::array::from_fn(|j| p.joints[j]),
-        confidence: std::array::from_fn(|j| p.confidence[j]),
-    })
 }
 
 /// Every labelled window of every diver in one recording.

@@ -5,6 +5,7 @@
 pub mod alerts;
 pub mod analyse;
 pub mod bench;
+pub mod calibrate;
 pub mod chain_bench;
 pub mod config;
 pub mod dataset;
@@ -21,8 +22,9 @@ pub mod recover;
 pub mod scale;
 pub mod score;
 pub mod replay;
+pub mod service_node;
 pub mod services;
-pub mod stages;
+pub mod shared;
 pub mod simulate;
 pub mod train;
 pub mod topside;
@@ -43,7 +45,7 @@ pub struct Cli {
 pub enum Command {
     /// Simulate a dive (synthetic): divers filmed by the AUV camera, written to an MCAP file
     /// with 3D ground truth, noisy 2D and 3D observations, the calibration and per-frame labels.
-    Simulate(simulate::SimulateArgs),
+    Simulate(simulate::SimulateCommand),
     /// Compute labelled pseudo-IMU windows (translational, rotational or both) from MCAP
     /// recordings into a dataset file for training, plus an optional CSV dump for plotting.
     Features(features::FeaturesArgs),
@@ -55,6 +57,10 @@ pub enum Command {
     /// Score a saved model on a dataset through its serving path (accuracy, balanced
     /// accuracy, recall of each class).
     Score(score::ScoreArgs),
+    /// Fit a trained classifier's probability calibration (temperature scaling) on the
+    /// validation divers of its training split; writes it into the card with a reliability
+    /// diagram (reliability.png) beside it.
+    Calibrate(calibrate::CalibrateArgs),
     /// Benchmark every classifier on every layout (the paper's Table 1 protocol), or compare
     /// with aeon on the real UEA BasicMotions data (--uea).
     Bench(bench::BenchArgs),
@@ -134,6 +140,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Dataset(a) => dataset::run(a),
         Command::Train(a) => train::run(a),
         Command::Score(a) => score::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Inspect(a) => inspect::run(a),

@@ -13,25 +13,24 @@
 //!   channels hold the lifted poses (for `features`, `source`, `demo`-style chains).
 //! - `diverwatch lift bench`: cost per frame (normalisation plus ONNX Runtime, one thread), medians.
 
-use crate::services::NodeArgs;
+use crate::service_node::{NodeArgs, block_on};
+use crate::shared::DEFAULT_LIFTER;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use diverwatch_core::camera::PinholeCamera;
-use diverwatch_core::layout::KeypointLayout;
 use diverwatch_core::timebase::TimebaseConfig;
-use diverwatch_lifter::clip::{self, BufferEvent, Clip, ClipSet, LiftBuffer, TrackData};
+use diverwatch_lifter::clip::{self, ClipSet, TrackData};
 use diverwatch_lifter::train::{LiftTrainOptions, parameters};
-use diverwatch_lifter::{LifterCard, MotionError, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
+use diverwatch_lifter::{JOINTS, LifterCard, MotionError, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
 use diverwatch_node::{Node, Subscription, shutdown_signal};
-use diverwatch_proto::{CameraInfo, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, RECORDING_METADATA, Topic, TrackedPose2d};
+use diverwatch_pipeline::StageError;
+use diverwatch_pipeline::lift::{LiftStage, Lifted, SERVING_TIMEBASE, camera_of, canonical, lifted_msg};
+use diverwatch_proto::{CameraInfo, KeyExpr, Pose3d, PoseFrame, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
-
-/// The shipped default lifter (centred).
-pub const DEFAULT_MODEL: &str = "models/default/lifter-centred";
 
 #[derive(Debug, Clone, Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -62,7 +61,7 @@ pub struct ServeArgs {
     pub node: NodeArgs,
     /// Lifter: a model directory (`model.onnx` + `card.json`) or an ONNX file with the lifter
     /// contract (input [1, frames, 12, 2], output [1, 1, 12, 3]; see the README).
-    #[arg(long, default_value = DEFAULT_MODEL)]
+    #[arg(long, default_value = DEFAULT_LIFTER)]
     pub model: PathBuf,
     #[command(flatten)]
     pub variant: VariantArg,
@@ -77,14 +76,6 @@ pub struct VariantArg {
     #[arg(long)]
     pub variant: Option<String>,
 }
-
-/// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`).
-/// Training keeps the stricter default (cleaner clips). A real detector on small or distant
-/// people scores wrists and ankles low and misses whole frames: on MoveNet over vtest.avi the
-/// default kept 451 of 3807 tracked poses, this keeps 3099 (the rest are the first 26 frames of
-/// each track). 0.6 s is the longest hole a track can have (the tracker ends one after 5 missed
-/// frames), so every living track is bridged.
-pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 600_000_000, min_confidence: 0.1 };
 
 /// How 2D tracks are put on the lifter's 10 Hz grid (SPEC section 3's time base): joints and
 /// frames the detector missed are interpolated across short gaps instead of restarting the
@@ -173,7 +164,7 @@ pub struct EvalArgs {
 
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
-    #[arg(long, default_value = DEFAULT_MODEL)]
+    #[arg(long, default_value = DEFAULT_LIFTER)]
     pub model: PathBuf,
     #[command(flatten)]
     pub variant: VariantArg,
@@ -225,21 +216,6 @@ struct ReadStats {
     malformed: u64,
 }
 
-/// The canonical 12 keypoints of a tracked 2D pose, through its layout.
-pub(crate) fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; clip_joints::J], String> {
-    let layout = KeypointLayout::by_name(&p.layout).map_err(|e| e.to_string())?;
-    layout.to_canonical(&p.keypoints).map_err(|e| e.to_string())
-}
-
-mod clip_joints {
-    pub const J: usize = diverwatch_lifter::JOINTS;
-}
-
-pub(crate) fn camera_of(info: &CameraInfo) -> Option<PinholeCamera> {
-    let c = PinholeCamera::from_info(info);
-    c.validate().ok().map(|_| c)
-}
-
 /// Every diver track of one recording: undistorted 2D observations and camera-frame truth.
 fn read_tracks(path: &Path) -> Result<(BTreeMap<u32, TrackData>, ReadStats, bool)> {
     let reader = RecordingReader::open(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -278,7 +254,7 @@ fn read_tracks(path: &Path) -> Result<(BTreeMap<u32, TrackData>, ReadStats, bool
                     stats.malformed += 1;
                     continue;
                 };
-                if p.frame != PoseFrame::Camera || p.joints.len() != clip_joints::J {
+                if p.frame != PoseFrame::Camera || p.joints.len() != JOINTS {
                     stats.malformed += 1;
                     continue;
                 }
@@ -448,7 +424,7 @@ pub(crate) fn load_as(flag: &str, model: &Path, variant: &VariantArg) -> Result<
 }
 
 /// A served lifter's poses of every clip of `set`.
-fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; clip_joints::J]>> {
+fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; JOINTS]>> {
     (0..set.len()).map(|i| Ok(lifter.lift(set.input(i))?)).collect()
 }
 
@@ -522,7 +498,7 @@ fn bench(a: BenchArgs) -> Result<()> {
         let mut lifter = load(model, &a.variant)?;
         let frames = lifter.frames();
         // Raw 2D points of one clip: the cost timed includes the normalisation.
-        let raw: Vec<[[f64; 2]; clip_joints::J]> = match &a.data {
+        let raw: Vec<[[f64; 2]; JOINTS]> = match &a.data {
             Some(p) => {
                 let (tracks, _, _) = read_tracks(p)?;
                 let obs = tracks.values().flat_map(|t| t.observations.iter()).take(frames).map(|o| o.points).collect::<Vec<_>>();
@@ -555,87 +531,6 @@ fn bench(a: BenchArgs) -> Result<()> {
         println!("| {} | {channels} | {params} | {med:.4} | {p90:.4} |", model.display());
     }
     Ok(())
-}
-
-/// A lifted pose as a message.
-pub fn lifted_msg(header: diverwatch_proto::Header, track: u32, pose: &[[f32; 3]; clip_joints::J], clip: &Clip) -> Pose3d {
-    Pose3d {
-        header,
-        track_id: track,
-        source: PoseSource::Lifted,
-        frame: PoseFrame::Camera,
-        joints: pose.iter().map(|p| p.map(f64::from)).collect(),
-        confidence: clip.confidence.to_vec(),
-        delay_ns: clip.delay_ns,
-    }
-}
-
-/// Why the lift stage dropped a 2D pose.
-#[derive(Debug, thiserror::Error)]
-pub enum LiftRefused {
-    #[error("no calibration of camera {camera} of robot {robot} yet (diverwatch/{robot}/camera/{camera}/info): its 2D poses are dropped until one arrives")]
-    Uncalibrated { robot: String, camera: String },
-    #[error("2D pose of diver {track} dropped: {reason}")]
-    Malformed { track: u32, reason: String },
-    #[error("clip of diver {track} not lifted: {reason}")]
-    Lift { track: u32, reason: String },
-}
-
-/// One lifted pose: the clip it came from (time, confidences, delay) and the network's output.
-pub struct Lifted {
-    pub clip: Clip,
-    pub pose: [[f32; 3]; clip_joints::J],
-}
-
-/// The lift stage without transport: camera calibrations and one [`LiftBuffer`] per (robot,
-/// track) -> lifted poses. The service, `lift run`, `eval --lifter` and `analyse` all run it.
-pub struct LiftStage {
-    lifter: OnnxLifter,
-    timebase: TimebaseConfig,
-    cameras: HashMap<(String, String), PinholeCamera>,
-    buffers: BTreeMap<(String, u32), LiftBuffer>,
-}
-
-impl LiftStage {
-    pub fn new(lifter: OnnxLifter, timebase: TimebaseConfig) -> Self {
-        LiftStage { lifter, timebase, cameras: HashMap::new(), buffers: BTreeMap::new() }
-    }
-
-    pub fn lifter(&self) -> &OnnxLifter {
-        &self.lifter
-    }
-
-    /// Forgets every calibration and track (a new recording starts from nothing).
-    pub fn clear(&mut self) {
-        self.cameras.clear();
-        self.buffers.clear();
-    }
-
-    /// A camera's calibration; false (and ignored) when it is not usable.
-    pub fn on_camera_info(&mut self, robot: &str, camera: &str, info: &CameraInfo) -> bool {
-        let Some(c) = camera_of(info) else { return false };
-        self.cameras.insert((robot.to_string(), camera.to_string()), c);
-        true
-    }
-
-    /// A 2D pose of `track`: the poses it completes (none while the track's buffer fills).
-    pub fn on_pose2d(&mut self, robot: &str, track: u32, pose: &TrackedPose2d) -> Result<Vec<Lifted>, LiftRefused> {
-        let cam = self
-            .cameras
-            .get(&(robot.to_string(), pose.camera.clone()))
-            .ok_or_else(|| LiftRefused::Uncalibrated { robot: robot.to_string(), camera: pose.camera.clone() })?;
-        let kp = canonical(pose).map_err(|reason| LiftRefused::Malformed { track, reason })?;
-        let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
-        let (variant, frames, timebase) = (self.lifter.variant(), self.lifter.frames(), self.timebase);
-        let buffer = self.buffers.entry((robot.to_string(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
-        let mut out = Vec::new();
-        for ev in buffer.push(&obs) {
-            let BufferEvent::Clip(clip) = ev else { continue };
-            let pose = self.lifter.lift(&clip.input).map_err(|e| LiftRefused::Lift { track, reason: e.to_string() })?;
-            out.push(Lifted { clip, pose });
-        }
-        Ok(out)
-    }
 }
 
 fn run_offline(a: RunArgs) -> Result<()> {
@@ -677,7 +572,7 @@ pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, out
                 };
                 let done = match stage.on_pose2d(&key.robot, *track, &p) {
                     Ok(done) => done,
-                    Err(LiftRefused::Lift { reason, .. }) => bail!("{}: {reason}", input.display()),
+                    Err(StageError::Lift { reason, .. }) => bail!("{}: {reason}", input.display()),
                     Err(_) => {
                         skipped += 1;
                         continue;
@@ -707,15 +602,10 @@ pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, out
 // ---------------------------------------------------------------------------------------------
 // The service.
 
-fn block_on(f: impl std::future::Future<Output = Result<()>>) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
-    rt.block_on(f)
-}
-
 /// Name of the stage in heartbeats and metrics.
 pub const STAGE: &str = "lift";
 
-/// `diverwatch lift`: `.../pose2d` (+ camera info) -> one [`LiftBuffer`] per (robot, track) ->
+/// `diverwatch lift`: `.../pose2d` (+ camera info) -> one `LiftBuffer` per (robot, track) ->
 /// `Pose3d` (source `lifted`, camera frame, root-relative) on `.../pose3d`.
 pub fn serve(a: ServeArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
@@ -766,11 +656,11 @@ pub fn serve(a: ServeArgs) -> Result<()> {
                         Ok(done) => done,
                         Err(e) => {
                             // A clip the network refused is not a dropped input: the pose is in the buffer.
-                            if !matches!(e, LiftRefused::Lift { .. }) {
+                            if e.is_input_fault() {
                                 poses.drop_one();
                             }
                             let first = match &e {
-                                LiftRefused::Uncalibrated { robot, camera } => warned.insert((robot.clone(), camera.clone())),
+                                StageError::Uncalibrated { robot, camera } => warned.insert((robot.clone(), camera.clone())),
                                 _ => true,
                             };
                             if first {

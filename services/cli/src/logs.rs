@@ -3,7 +3,7 @@
 //! from the queryable `diverwatch/<robot>/recordings/**` that the recorder (`--dir`) and
 //! `diverwatch logs serve` declare.
 
-use crate::services::{NodeArgs, block_on, start, stop};
+use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use diverwatch_logs::RecordingInfo;

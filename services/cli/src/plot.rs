@@ -1,6 +1,7 @@
 //! `diverwatch plot`: one diver's pseudo-IMU and label over time, as a PNG.
 
-use crate::features::{PoseChoice, observation};
+use crate::features::PoseChoice;
+use diverwatch_pipeline::features::observation;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
@@ -29,7 +30,7 @@ pub struct PlotArgs {
     pub out: PathBuf,
 }
 
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     let path = FONTS.iter().find(|p| std::path::Path::new(p).exists()).ok_or_else(|| {
         anyhow!("no font for the plot's text: install Debian's fonts-dejavu-core (scripts/setup.sh does)")
     })?;

@@ -6,7 +6,7 @@
 //! person), `diver/<track>/pose2d` (TrackedPose2d, one per confirmed track), and once at the
 //! start `camera/<cam>/info` (the calibration the lifter undistorts with).
 
-use crate::services::{NodeArgs, block_on, start, stop};
+use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::camera::PinholeCamera;

@@ -7,7 +7,7 @@
 //! `diverwatch/<robot>/recordings/**` (list and slices, see `diverwatch logs`). Beside each
 //! pose, keypoint and image message goes its Foxglove display message (`<topic>/foxglove`).
 
-use crate::services::{NodeArgs, block_on, start, stop};
+use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_node::shutdown_signal;

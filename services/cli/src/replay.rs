@@ -1,19 +1,21 @@
 //! `diverwatch replay <file.mcap>`: a recording's observed 3D poses and camera frames through
 //! the downstream stages (features -> classify -> monitor: the objects the services run, from
-//! `crate::stages`), in recorded order, as fast as possible or paced at `--speed`. Everything
-//! the stages publish goes to an MCAP file and, with `--publish`, onto Zenoh for a dashboard.
+//! `diverwatch_pipeline`, fed by its driver), in recorded order, as fast as possible or paced
+//! at `--speed`. Everything the stages publish goes to an MCAP file and, with `--publish`, onto
+//! Zenoh for a dashboard.
 //!
 //! The stages run on the dive's clock (capture times), one message at a time, so two replays of
 //! one file give the same messages, byte for byte, whatever the pacing.
 
-use crate::demo::DEFAULT_MODEL;
-use crate::services::NodeArgs;
-use crate::stages::{Chain, Decision, Output};
-use crate::zoo::LoadedModel;
+use crate::service_node::NodeArgs;
+use crate::shared::{DEFAULT_MODEL, is_synthetic, monitor_config, secs, state_name};
+use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::{MonitorConfig, MonitorEvent};
+use diverwatch_models::LoadedModel;
 use diverwatch_node::Node;
+use diverwatch_pipeline::{Chain, Decision, Driver, Input, Output, Pacing, Step};
 use diverwatch_proto::{DiverStateKind, FrameMeta, KeyExpr, Pose3d, Topic};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
 use std::path::{Path, PathBuf};
@@ -41,6 +43,8 @@ pub struct ReplayArgs {
     /// Interval of the consistency check's votes, seconds (0: every prediction votes).
     #[arg(long)]
     pub vote_interval_s: Option<f64>,
+    #[command(flatten)]
+    pub rule: crate::shared::RuleArgs,
     /// Print every state change and alert.
     #[arg(long)]
     pub verbose: bool,
@@ -59,50 +63,56 @@ pub struct ReplayOutcome {
     pub predictions: Vec<(String, u32, i64, u8)>,
 }
 
-/// Feeds `reader` through `chain`, handing every output to `sink` in order. `pace` is called
-/// with each input's capture time before it is fed (sleeping for `--speed`).
+/// What `replay` reads of a recording, in recorded order: observed 3D poses, and camera frames
+/// (they keep the monitor's clock going when nobody is seen). A message that does not decode
+/// is counted in `undecodable` and skipped.
+pub fn recorded_inputs<'a>(reader: &'a RecordingReader, undecodable: &'a mut u64) -> Result<impl Iterator<Item = Result<Input>> + 'a> {
+    Ok(reader.messages()?.filter_map(move |m| {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => return Some(Err(e.into())),
+        };
+        let key = KeyExpr::parse(&m.topic)?;
+        let input = match &key.topic {
+            Topic::Pose3d { .. } => reader.decode::<Pose3d>(&m).ok().map(|p| Input::Pose3d(key, p)),
+            Topic::Frame { .. } => reader.decode::<FrameMeta>(&m).ok().map(|f| Input::Frame(key, f)),
+            _ => return None,
+        };
+        if input.is_none() {
+            *undecodable += 1;
+        }
+        input.map(Ok)
+    }))
+}
+
+/// Feeds `reader` through `chain` at `pacing` (`wait` sleeps until an input is due), handing
+/// every output to `sink` in order.
 pub fn feed(
     reader: &RecordingReader,
-    chain: &mut Chain,
-    mut pace: impl FnMut(i64),
+    chain: Chain,
+    pacing: Pacing,
+    wait: &mut dyn FnMut(Duration),
     mut sink: impl FnMut(&Output) -> Result<()>,
 ) -> Result<ReplayOutcome> {
     let mut out = ReplayOutcome::default();
-    for m in reader.messages()? {
-        let m = m?;
-        let Some(key) = KeyExpr::parse(&m.topic) else { continue };
-        let outputs = match &key.topic {
-            Topic::Pose3d { .. } => {
-                let Ok(pose) = reader.decode::<Pose3d>(&m) else {
-                    out.refused += 1;
-                    continue;
-                };
-                pace(pose.header.capture_ns);
-                out.poses += 1;
-                out.end_ns = out.end_ns.max(pose.header.capture_ns);
-                chain.on_pose(&key, &pose, &mut out.decisions)
-            }
-            // Frames keep the monitor's clock going when nobody is seen.
-            Topic::Frame { .. } => {
-                let Ok(meta) = reader.decode::<FrameMeta>(&m) else {
-                    out.refused += 1;
-                    continue;
-                };
-                pace(meta.header.capture_ns);
-                out.end_ns = out.end_ns.max(meta.header.capture_ns);
-                chain.on_frame(&key.robot, meta.header.capture_ns, &mut out.decisions)
-            }
-            _ => continue,
-        };
-        for o in &outputs {
+    let mut undecodable = 0;
+    let mut driver = Driver::new(chain, pacing);
+    driver.run(recorded_inputs(reader, &mut undecodable)?, wait, &mut |step: Step<'_>| {
+        if let Input::Pose3d(..) = step.input {
+            out.poses += 1;
+        }
+        out.end_ns = out.end_ns.max(step.input.capture_ns());
+        out.decisions.extend_from_slice(step.decisions);
+        for o in step.outputs {
             if let Output::Prediction(k, p) = o {
                 out.predictions.push((k.robot.clone(), p.track_id, p.window_end_ns, p.label));
             }
             sink(o)?;
         }
-        out.outputs += outputs.len() as u64;
-    }
-    out.refused += chain.refused;
+        out.outputs += step.outputs.len() as u64;
+        Ok(())
+    })?;
+    out.refused += undecodable + driver.chain().refused;
     Ok(out)
 }
 
@@ -110,12 +120,12 @@ pub fn feed(
 /// outputs to `out` when given. What `eval` and the tests run.
 pub fn replay_file(recording: &Path, model: LoadedModel, monitor: MonitorConfig, out: Option<&Path>) -> Result<ReplayOutcome> {
     let reader = RecordingReader::open(recording).with_context(|| format!("cannot replay {}", recording.display()))?;
-    let mut chain = Chain::new(model, monitor)?;
+    let chain = Chain::new(model, monitor)?;
     let mut writer = match out {
         Some(p) => Some(RecordingWriter::create(p, is_synthetic(&reader)).with_context(|| format!("--out {}", p.display()))?),
         None => None,
     };
-    let outcome = feed(&reader, &mut chain, |_| {}, |o| {
+    let outcome = feed(&reader, chain, Pacing::as_fast_as_possible(), &mut |_| {}, |o| {
         if let Some(w) = writer.as_mut() {
             w.write_key(o.key(), o.capture_ns().max(0), &o.to_json()?)?;
         }
@@ -133,11 +143,11 @@ pub fn run(a: ReplayArgs) -> Result<()> {
     {
         return Err(anyhow!("--speed must be a positive number, got {s}"));
     }
-    let model = LoadedModel::load(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
     let reader = RecordingReader::open(&a.recording).with_context(|| format!("cannot replay {}", a.recording.display()))?;
-    let monitor = crate::stages::monitor_config(a.vote_interval_s)?;
+    let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
     let model_name = model.card.model.clone();
-    let mut chain = Chain::new(model, monitor)?;
+    let chain = Chain::new(model, monitor)?;
     let mut writer = match &a.out {
         Some(p) => Some(RecordingWriter::create(p, is_synthetic(&reader)).with_context(|| format!("--out {}", p.display()))?),
         None => None,
@@ -151,18 +161,13 @@ pub fn run(a: ReplayArgs) -> Result<()> {
         None
     };
     let t0 = Instant::now();
-    let mut first: Option<i64> = None;
-    let speed = a.speed;
     let outcome = feed(
         &reader,
-        &mut chain,
-        |t| {
-            if let Some(s) = speed {
-                let first = *first.get_or_insert(t);
-                let due = Duration::from_secs_f64((t - first).max(0) as f64 * 1e-9 / s);
-                if let Some(wait) = due.checked_sub(t0.elapsed()) {
-                    std::thread::sleep(wait);
-                }
+        chain,
+        Pacing::new(a.speed),
+        &mut |due| {
+            if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                std::thread::sleep(wait);
             }
         },
         |o| {
@@ -196,30 +201,6 @@ pub fn run(a: ReplayArgs) -> Result<()> {
         println!("outputs recorded to {}", p.display());
     }
     Ok(())
-}
-
-/// Whether the recording says it is synthetic (its outputs are marked so too).
-pub fn is_synthetic(reader: &RecordingReader) -> bool {
-    reader
-        .metadata(diverwatch_proto::RECORDING_METADATA)
-        .ok()
-        .flatten()
-        .is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"))
-}
-
-pub fn state_name(s: DiverStateKind) -> &'static str {
-    use DiverStateKind::*;
-    match s {
-        Unknown => "UNKNOWN",
-        Swimming => "SWIMMING",
-        NotSwimming => "NOT_SWIMMING",
-        Lost => "LOST",
-        Stale => "STALE",
-    }
-}
-
-fn secs(ns: i64) -> f64 {
-    ns as f64 * 1e-9
 }
 
 /// Prints state changes and alerts; with `stops` (track, true stop ns) each alert says how

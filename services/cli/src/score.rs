@@ -1,7 +1,7 @@
 //! `diverwatch score`: a saved model on a dataset, through the serving path: the metrics an ML
 //! researcher checks on held-out divers.
 
-use crate::zoo::LoadedModel;
+use crate::zoo::load_model;
 use anyhow::{Result, bail};
 use clap::Args;
 use diverwatch_models::Metrics;
@@ -19,7 +19,7 @@ pub struct ScoreArgs {
 }
 
 pub fn run(args: ScoreArgs) -> Result<()> {
-    let mut model = LoadedModel::load(&args.model)?;
+    let mut model = load_model(&args.model)?;
     let (mut truth, mut predicted) = (Vec::new(), Vec::new());
     for path in &args.data {
         let (info, windows) = read_dataset(path)?;

@@ -1,101 +1,24 @@
 //! The chain as Zenoh microservices: `diverwatch router | source | imu | classify | monitor |
 //! recorder`, each one OS process joined through a Zenoh router (or as peers).
 //!
-//! Each service is a thin shell: subscribe, run the same pure core the offline chain
-//! (`crate::chain`) runs, publish. Zenoh itself is behind `diverwatch_node`; this file never
-//! names it. The features service is `diverwatch imu` because `diverwatch features` already
+//! Each service is a thin shell: subscribe, run the same stage objects the offline chain
+//! (`diverwatch_pipeline::Chain`) runs, publish. Zenoh itself is behind `diverwatch_node`; this
+//! file never names it. The features service is `diverwatch imu` because `diverwatch features` already
 //! names the offline dataset extraction; its heartbeat stage is still `features`.
 
-use crate::zoo::LoadedModel;
+use crate::service_node::{DEFAULT_ROBOT, NodeArgs, block_on, start, stop};
+use crate::shared::DEFAULT_MODEL;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
-use crate::stages::{ClassifyStage, FeaturesStage, MonitorStage, Output};
 use diverwatch_core::monitor::MonitorConfig;
-use crate::config::{self, Config};
-use diverwatch_node::{Mode, Node, NodeConfig, NodeError, Subscription, heartbeat_loop, shutdown_signal};
-use std::net::SocketAddr;
+use diverwatch_node::{Mode, Node, NodeError, Subscription, shutdown_signal};
+use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorStage, Output, Pacing, Stage};
 use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, ImuWindow, KeyExpr, Pose3d, Prediction, Topic};
 use diverwatch_recording::RecordingReader;
 use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Duration;
-
-/// How every service joins the network, flattened into each subcommand. Each option falls
-/// back to the `--config` file (`[<stage>.node]`, then `[node]`), then to the `--zenoh-config`
-/// file, then to the default shown. `mode` and `robot` keep their field types for the callers
-/// that read them directly; [`NodeArgs::resolve`] is what merges the sources.
-#[derive(Debug, Clone, Args)]
-pub struct NodeArgs {
-    /// Configuration file (TOML, see deploy/diverwatch.example.toml); flags override it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Zenoh mode: `peer`, `client` (through a router) or `router`. The default does not
-    /// override the --config or --zenoh-config file; any other value does.
-    #[arg(long, default_value = "peer", value_parser = parse_mode)]
-    pub mode: Mode,
-    /// Endpoint to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Endpoint to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Robot this process reports for (its heartbeat key `diverwatch/<robot>/health/<stage>`).
-    /// The default does not override the --config file; any other name does.
-    #[arg(long, default_value = DEFAULT_ROBOT)]
-    pub robot: String,
-    /// Serve Prometheus metrics on `GET http://<addr>/metrics`, e.g. `127.0.0.1:9464`.
-    #[arg(long)]
-    pub metrics: Option<SocketAddr>,
-    /// Zenoh configuration file (JSON5, e.g. deploy/zenoh/robot-client.json5) to start from;
-    /// scouting stays off and timestamping on unless it sets them.
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-}
-
-/// The robot name a process reports for when nothing names one.
-pub const DEFAULT_ROBOT: &str = "sim-auv";
-
-fn parse_mode(s: &str) -> Result<Mode, String> {
-    s.parse::<Mode>().map_err(|e| e.to_string())
-}
-
-/// What a stage's node options come to, all sources merged.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ResolvedNode {
-    pub config: NodeConfig,
-    pub zenoh_file: Option<PathBuf>,
-    pub robot: String,
-    pub metrics: Option<SocketAddr>,
-}
-
-impl NodeArgs {
-    /// The `--config` file, or the empty configuration without one.
-    pub fn file(&self) -> Result<Config> {
-        config::load_opt(self.config.as_deref())
-    }
-
-    /// Flags over the file's `[<stage>.node]` and `[node]` over the Zenoh file over defaults.
-    pub fn resolve(&self, stage: &str) -> Result<ResolvedNode> {
-        let file = self.file()?.node_for(stage);
-        let zenoh_file = self.zenoh_config.clone().or(file.zenoh_config.clone());
-        let file_mode = file.mode().with_context(|| format!("--config: [{stage}.node] or [node]"))?;
-        let zenoh_mode = match &zenoh_file {
-            Some(p) => diverwatch_node::zenoh_file_mode(p)?,
-            None => None,
-        };
-        let pick = |flag: &[String], file: &Option<Vec<String>>| if flag.is_empty() { file.clone().unwrap_or_default() } else { flag.to_vec() };
-        let mode = if self.mode != Mode::default() { self.mode } else { file_mode.or(zenoh_mode).unwrap_or_default() };
-        let robot = if self.robot != DEFAULT_ROBOT { self.robot.clone() } else { file.robot.clone().unwrap_or_else(|| DEFAULT_ROBOT.to_string()) };
-        Ok(ResolvedNode {
-            config: NodeConfig { mode, connect: pick(&self.connect, &file.connect), listen: pick(&self.listen, &file.listen) },
-            zenoh_file,
-            robot,
-            metrics: self.metrics.or(file.metrics),
-        })
-    }
-}
 
 #[derive(Debug, Clone, Args)]
 pub struct RouterArgs {
@@ -168,53 +91,6 @@ pub struct MonitorArgs {
     pub stale_after_s: f64,
 }
 
-/// Runs a service on a multi-threaded tokio runtime (Zenoh needs one).
-pub(crate) fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
-    rt.block_on(f)
-}
-
-/// Opens a stage's node, serves its metrics if asked, and starts its heartbeat. Aborting the
-/// returned task (see [`stop`]) also stops the metrics server.
-pub(crate) async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
-    let r = args.resolve(stage)?;
-    let node = Arc::new(Node::open_from(&r.config, r.zenoh_file.as_deref(), &r.robot, stage).await?);
-    let server = match r.metrics {
-        Some(addr) => {
-            let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())
-                .await
-                .with_context(|| format!("{stage}: cannot serve metrics on --metrics {addr}"))?;
-            eprintln!("{stage}: metrics on http://{bound}/metrics");
-            Some(task)
-        }
-        None => None,
-    };
-    let hb_node = node.clone();
-    let hb = tokio::spawn(async move {
-        let _server = server.map(AbortOnDrop);
-        heartbeat_loop(hb_node).await;
-    });
-    Ok((node, hb))
-}
-
-/// Aborts a task when dropped: the metrics server ends with the heartbeat task that owns it.
-struct AbortOnDrop(tokio::task::JoinHandle<()>);
-
-impl Drop for AbortOnDrop {
-    fn drop(&mut self) {
-        self.0.abort();
-    }
-}
-
-/// Stops the heartbeat and closes the session.
-pub(crate) async fn stop(node: Arc<Node>, hb: tokio::task::JoinHandle<()>) {
-    hb.abort();
-    let _ = hb.await; // cancelled: its clone of the node is dropped now
-    if let Ok(node) = Arc::try_unwrap(node) {
-        node.close().await;
-    }
-}
-
 /// `diverwatch router`: a Zenoh router inside our binary, until Ctrl-C / SIGTERM.
 pub fn router(a: RouterArgs) -> Result<()> {
     block_on(async move {
@@ -275,7 +151,7 @@ pub fn source(a: SourceArgs) -> Result<()> {
 /// service and the demo play dives through this.
 pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option<f64>, as_robot: Option<&str>) -> Result<u64> {
     let t0 = tokio::time::Instant::now();
-    let mut first: Option<u64> = None;
+    let mut pacing = Pacing::new(speed);
     let mut sent = 0u64;
     for m in reader.messages()? {
         let m = m?;
@@ -283,9 +159,7 @@ pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option
         if !matches!(key.topic, Topic::Pose3d { .. } | Topic::Pose2d { .. } | Topic::Label { .. } | Topic::Frame { .. } | Topic::CameraInfo { .. }) {
             continue;
         }
-        if let Some(speed) = speed {
-            let first = *first.get_or_insert(m.log_ns);
-            let due = Duration::from_secs_f64(m.log_ns.saturating_sub(first) as f64 * 1e-9 / speed);
+        if let Some(due) = pacing.due(i64::try_from(m.log_ns).unwrap_or(i64::MAX)) {
             tokio::time::sleep_until(t0 + due).await;
         }
         match as_robot {
@@ -301,7 +175,7 @@ pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option
 }
 
 /// Publishes what a stage decided.
-async fn publish_all(node: &Node, outputs: Vec<Output>) -> Result<()> {
+async fn publish_all(node: &Node, outputs: &[Output]) -> Result<()> {
     for o in outputs {
         node.publish(o.key(), &o.to_json()?).await?;
     }
@@ -326,6 +200,7 @@ pub fn imu(a: ImuArgs) -> Result<()> {
 /// The features stage's loop on `node` until `shutdown` or the session closes.
 pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
     let poses = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
+    let mut out = Vec::new();
     tokio::pin!(shutdown);
     loop {
         let m = tokio::select! {
@@ -333,8 +208,9 @@ pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl 
             r = &mut shutdown => return r.map_err(anyhow::Error::from),
         };
         let Some(m) = m else { return Ok(()) };
-        match stage.on_pose(&m.key, &m.msg) {
-            Ok(out) => publish_all(node, out).await?,
+        out.clear();
+        match stage.on_input(&m.key, &m.msg, &mut out) {
+            Ok(()) => publish_all(node, &out).await?,
             Err(_) => poses.drop_one(),
         }
     }
@@ -342,8 +218,8 @@ pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl 
 
 /// `diverwatch classify`: `ImuWindow` -> `ClassifyStage` -> `Prediction` on `.../prediction`.
 pub fn classify(a: ClassifyArgs) -> Result<()> {
-    let dir = a.model.clone().or(a.node.file()?.classify.model).unwrap_or_else(|| PathBuf::from(crate::demo::DEFAULT_MODEL));
-    let model = LoadedModel::load(&dir).with_context(|| format!("--model (or [classify] model) {}", dir.display()))?;
+    let dir = a.model.clone().or(a.node.file()?.classify.model).unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
+    let model = crate::zoo::load_model(&dir).with_context(|| format!("--model (or [classify] model) {}", dir.display()))?;
     block_on(async move {
         let (node, hb) = start(&a.node, "classify").await?;
         let r = run_classify(&node, ClassifyStage::new(model), shutdown_signal("classify")).await;
@@ -355,6 +231,7 @@ pub fn classify(a: ClassifyArgs) -> Result<()> {
 /// The classify stage's loop on `node` until `shutdown` or the session closes.
 pub async fn run_classify(node: &Node, mut stage: ClassifyStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
     let windows = node.subscribe(&KeyExpr::any_diver("imu")).await?;
+    let mut out = Vec::new();
     tokio::pin!(shutdown);
     loop {
         let m = tokio::select! {
@@ -362,8 +239,9 @@ pub async fn run_classify(node: &Node, mut stage: ClassifyStage, shutdown: impl 
             r = &mut shutdown => return r.map_err(anyhow::Error::from),
         };
         let Some(m) = m else { return Ok(()) };
-        match stage.on_window(&m.key, &m.msg) {
-            Ok(p) => publish_all(node, vec![p]).await?,
+        out.clear();
+        match stage.on_input(&m.key, &m.msg, &mut out) {
+            Ok(()) => publish_all(node, &out).await?,
             Err(e) => {
                 windows.drop_one();
                 eprintln!("classify: dropped: {e}");
@@ -452,43 +330,49 @@ pub async fn run_monitor(
     let mut watch = PipelineWatch::new(stale_after);
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
-    let mut decisions = Vec::new();
+    let mut out = Vec::new();
     tokio::pin!(shutdown);
     loop {
-        let out = tokio::select! {
+        out.clear();
+        tokio::select! {
             m = preds.recv::<Prediction>() => {
                 let Some(m) = m else { return Ok(()) };
-                stage.on_prediction(&m.key, &m.msg, &mut decisions).inspect_err(|_| preds.drop_one()).unwrap_or_default()
+                if stage.on_prediction(&m.key, &m.msg, &mut out).is_err() {
+                    preds.drop_one();
+                }
             }
             m = poses.recv::<Pose3d>() => {
                 let Some(m) = m else { return Ok(()) };
-                stage.on_pose(&m.key, &m.msg, &mut decisions).inspect_err(|_| poses.drop_one()).unwrap_or_default()
+                if stage.on_pose(&m.key, &m.msg, &mut out).is_err() {
+                    poses.drop_one();
+                }
             }
             m = acks.recv::<AlertAck>() => {
                 let Some(m) = m else { return Ok(()) };
                 eprintln!("monitor: acknowledgement by {} for {} diver {}", m.msg.by, m.key.robot, m.msg.track_id);
-                stage.on_ack(&m.key, &m.msg, &mut decisions).inspect_err(|_| acks.drop_one()).unwrap_or_default()
+                if stage.on_ack(&m.key, &m.msg, &mut out).is_err() {
+                    acks.drop_one();
+                }
             }
             m = health.recv::<Heartbeat>() => {
                 let Some(m) = m else { return Ok(()) };
                 watch.heartbeat(&m.msg.stage);
-                Vec::new()
             }
             _ = tick.tick() => {
-                let mut out = stage.on_tick(&mut decisions);
+                stage.on_tick(&mut out);
                 if let Some(change) = watch.check() {
                     if let Some(reason) = &change {
                         eprintln!("monitor: pipeline down: {reason}");
                     }
-                    out.extend(stage.on_pipeline(change.as_deref(), &mut decisions));
+                    stage.on_pipeline(change.as_deref(), &mut out);
                 }
-                out
             }
             // Late joiners (a dashboard) learn every diver's state within a second.
-            _ = every_second.tick() => stage.snapshot(),
+            _ = every_second.tick() => out = stage.snapshot(),
             r = &mut shutdown => return r.map_err(anyhow::Error::from),
         };
-        decisions.clear();
-        publish_all(node, out).await?;
+        // Nobody here reports the decisions: drop them so they do not pile up.
+        stage.clear_decisions();
+        publish_all(node, &out).await?;
     }
 }

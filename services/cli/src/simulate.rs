@@ -15,6 +15,76 @@ use std::path::{Path, PathBuf};
 /// Name of the simulated camera.
 pub const CAMERA: &str = "front";
 
+// `diverwatch simulate` on the command line (a plain comment: clap would show a doc comment in
+// --help). The flags are `Option`s so that a flag given explicitly can be told from a default
+// and win over the --config file.
+#[derive(Debug, Clone, Args)]
+#[command(after_help = "With --config, a flag given on the command line overrides the file's \
+value for that key (e.g. --seed to simulate another dive of the same scenario); the file's other \
+keys stay. Without --config the defaults are seed 1, 1 diver, 120 s, dive. The file's [eval] \
+table, if any, is only for `diverwatch eval` and is ignored here. See scenarios/ for examples.")]
+pub struct SimulateCommand {
+    /// Scenario file (TOML, see scenarios/): any field of the simulator's configuration
+    /// (camera, bodies, motion and styles, robot, detector noise). Unknown keys and values out
+    /// of range are refused, naming the key.
+    #[arg(long, value_name = "FILE.toml")]
+    pub config: Option<PathBuf>,
+    /// Seed of the simulation: the same seed gives the same file [default: 1, or the file's].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Divers in the water, 1 to 8 [default: 1, or the file's].
+    #[arg(long)]
+    pub divers: Option<usize>,
+    /// Length of the dive, seconds [default: 120, or the file's `duration_s`].
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// `dive`: diver 0 swims, then stops once and stays still; the others swim throughout.
+    /// `trials`: every diver alternates swimming and stopping (training data)
+    /// [default: dive, or the file's].
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// Force diver 0's stop to this many seconds into a `dive` [default: random in the middle
+    /// third, or the file's `stop_at_s`].
+    #[arg(long)]
+    pub stop_at: Option<f64>,
+    /// Robot name used in the key expressions.
+    #[arg(long, default_value = "sim-auv")]
+    pub robot: String,
+    /// Output MCAP file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl SimulateCommand {
+    /// The configuration: the file's (or the command line's defaults), then the flags given.
+    pub fn config(&self) -> Result<SimConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => SimConfig::from_toml_file(p).context("--config")?,
+            // The defaults `simulate` always had, not `SimConfig::default()` (a 300 s dive).
+            None => SimConfig { seed: 1, divers: 1, duration_s: 120.0, scenario: Scenario::Dive, ..SimConfig::default() },
+        };
+        if let Some(v) = self.seed {
+            cfg.seed = v;
+        }
+        if let Some(v) = self.divers {
+            cfg.divers = v;
+        }
+        if let Some(v) = self.duration {
+            cfg.duration_s = v;
+        }
+        if let Some(v) = &self.scenario {
+            cfg.scenario = v.parse::<Scenario>().map_err(|e| anyhow::anyhow!("--scenario: {e}"))?;
+        }
+        if let Some(v) = self.stop_at {
+            cfg.stop_at_s = Some(v);
+        }
+        cfg.validate().context("invalid simulation settings")?;
+        Ok(cfg)
+    }
+}
+
+// One dive as the other commands (`eval`, `demo`, `dataset`, `bench-chain`) ask for it; no
+// longer parsed from a command line itself.
 #[derive(Debug, Clone, Args)]
 pub struct SimulateArgs {
     /// Seed of the simulation: the same seed gives the same file.
@@ -66,7 +136,7 @@ pub struct DiveSummary {
     pub stops: Vec<(u32, i64)>,
 }
 
-pub fn run(args: SimulateArgs) -> Result<()> {
+pub fn run(args: SimulateCommand) -> Result<()> {
     let cfg = args.config()?;
     let s = write_dive(cfg, &args.robot, &args.out)?;
     println!(

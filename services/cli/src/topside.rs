@@ -2,7 +2,7 @@
 //! node, with the alert database and webhooks of `diverwatch-alerts` and the recordings API of
 //! `diverwatch-logs` plugged in; `diverwatch bench-topside`: its fan-out benchmark.
 
-use crate::services::{NodeArgs, block_on, start, stop};
+use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_node::{Mode, Node, NodeConfig, shutdown_signal};

@@ -197,6 +197,7 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
         },
         metrics,
         hyperparameters: hyper,
+        calibration: None,
     }
 }
 

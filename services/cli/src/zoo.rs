@@ -2,7 +2,7 @@
 //! it back through its serving path (ONNX Runtime for the networks, native Rust otherwise).
 
 use anyhow::{Context, Result, bail};
-use diverwatch_models::{Classifier, EpochReport, ModelCard, ModelError, TrainOptions, WindowSet, minirocket, tsf};
+use diverwatch_models::{Classifier, EpochReport, LoadedModel, ModelCard, TrainOptions, WindowSet, minirocket, tsf};
 use std::path::Path;
 
 /// Every classifier, in the order of the paper's Table 1, then MiniRocket.
@@ -42,31 +42,10 @@ pub fn load_files(name: &str, dir: &Path, n: usize, channels: usize) -> Result<B
     })
 }
 
-/// A model with its card: feeds it raw (un-normalised) windows.
-pub struct LoadedModel {
-    pub card: ModelCard,
-    pub classifier: Box<dyn Classifier>,
-    scratch: Vec<f32>,
-}
-
-impl LoadedModel {
-    /// Loads a model directory written by `diverwatch train`.
-    pub fn load(dir: &Path) -> Result<Self> {
-        let card = ModelCard::load(dir)?;
-        let classifier = load_files(&card.model, dir, card.n, card.layout.channels())
-            .with_context(|| format!("cannot load model {}", dir.display()))?;
-        Ok(LoadedModel { card, classifier, scratch: Vec::new() })
-    }
-
-    /// [p(not swimming), p(swimming)] of one raw window (n x channels, time-major).
-    pub fn predict_raw(&mut self, window: &[f32]) -> Result<[f32; 2], ModelError> {
-        self.card.check_window(window)?;
-        self.scratch.clear();
-        self.scratch.extend_from_slice(window);
-        self.card
-            .normalization
-            .apply(&mut self.scratch)
-            .map_err(|e| ModelError::Invalid { model: self.card.model.clone(), what: e.to_string() })?;
-        self.classifier.predict_proba(&self.scratch)
-    }
+/// Loads a model directory written by `diverwatch train`, through its serving path.
+pub fn load_model(dir: &Path) -> Result<LoadedModel> {
+    let card = ModelCard::load(dir)?;
+    let classifier = load_files(&card.model, dir, card.n, card.layout.channels())
+        .with_context(|| format!("cannot load model {}", dir.display()))?;
+    Ok(LoadedModel::new(card, classifier))
 }

@@ -5,6 +5,8 @@
 //! rounds to 0. Alerts latch until a person acknowledges them: the reference reset its flag on
 //! every window, and never alarmed for a diver never seen swimming.
 
+use crate::evidence::{Evidence, EvidenceConfig, EvidenceConfigError};
+use crate::stream_clock::{ClockEvent, StreamClock, StreamClockStats};
 pub use diverwatch_proto::{AlertKind, DiverStateKind, LedColor};
 use std::collections::VecDeque;
 use thiserror::Error;
@@ -32,15 +34,22 @@ pub enum MonitorConfigError {
     Lost { lost_ns: i64, alert_ns: i64 },
     #[error("monitor: the vote interval must not be negative, got {0} ns")]
     VoteInterval(i64),
+    #[error(transparent)]
+    Evidence(#[from] EvidenceConfigError),
 }
 
 impl ConsistencyConfig {
     pub fn validate(&self) -> Result<(), MonitorConfigError> {
-        if self.delta == 0 || 2 * self.delta + 1 > self.g {
+        if self.delta == 0 || span(self.delta).is_none_or(|span| span > self.g) {
             return Err(MonitorConfigError::Window { g: self.g, delta: self.delta });
         }
         Ok(())
     }
+}
+
+/// `2 * delta + 1`, the predictions a transition needs; `None` past `usize`.
+fn span(delta: usize) -> Option<usize> {
+    delta.checked_mul(2)?.checked_add(1)
 }
 
 /// The rounded mean of binary predictions: `Some(1)` for more than half ones, `Some(0)` for
@@ -58,7 +67,7 @@ pub fn rounded_mean(predictions: &[u8]) -> Option<u8> {
 /// Index j (oldest first) at which `history` shows a transition `from` -> `to`: the delta
 /// predictions before j round to `from`, the delta after j round to `to`. The oldest such j.
 pub fn find_transition(history: &[u8], delta: usize, from: u8, to: u8) -> Option<usize> {
-    if delta == 0 || history.len() < 2 * delta + 1 {
+    if delta == 0 || span(delta).is_none_or(|span| history.len() < span) {
         return None;
     }
     (delta..history.len() - delta).find(|&j| {
@@ -80,6 +89,18 @@ pub struct MonitorConfig {
     /// paper. Votes spaced in time make G = 15 span seconds, not 1.5 s of correlated windows
     /// (measured with `diverwatch eval`), ns.
     pub vote_interval_ns: i64,
+    /// How window predictions become a stop decision.
+    pub rule: DecisionRule,
+}
+
+/// The decision rule: the paper's consistency check (the baseline), or the evidence rule
+/// (`crate::evidence`: a CUSUM of calibrated log-likelihood ratios, its threshold set from a
+/// false-alarm budget). LOST, stale-pipeline and acknowledgement handling are the same for both.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum DecisionRule {
+    #[default]
+    Consistency,
+    Evidence(EvidenceConfig),
 }
 
 impl Default for MonitorConfig {
@@ -89,6 +110,7 @@ impl Default for MonitorConfig {
             lost_after_ns: 1_000_000_000,
             lost_alert_after_ns: 10_000_000_000,
             vote_interval_ns: 0,
+            rule: DecisionRule::Consistency,
         }
     }
 }
@@ -101,6 +123,9 @@ impl MonitorConfig {
         }
         if self.lost_after_ns <= 0 || self.lost_alert_after_ns < self.lost_after_ns {
             return Err(MonitorConfigError::Lost { lost_ns: self.lost_after_ns, alert_ns: self.lost_alert_after_ns });
+        }
+        if let DecisionRule::Evidence(e) = self.rule {
+            e.validate()?;
         }
         Ok(())
     }
@@ -142,6 +167,14 @@ pub struct DiverMonitor {
     /// Why the pipeline upstream is down (no predictions can come), if it is.
     pipeline_down: Option<String>,
     alerts: Vec<LatchedAlert>,
+    /// Guards on the sightings' and the predictions' capture times (two streams: a prediction
+    /// is as old as its window, up to a lifter's delay behind the sightings). A far-future
+    /// sighting kept the diver from ever going LOST; a far-future prediction froze the vote.
+    seen_clock: StreamClock<()>,
+    /// (label, p(not swimming)) of each prediction.
+    prediction_clock: StreamClock<(u8, f32)>,
+    /// The evidence rule's accumulator (`DecisionRule::Evidence` only).
+    evidence: Option<Evidence>,
 }
 
 fn secs(ns: i64) -> f64 {
@@ -156,11 +189,18 @@ impl DiverMonitor {
             state: DiverStateKind::Unknown,
             since_ns: 0,
             reason: "no predictions yet".to_string(),
-            history: VecDeque::with_capacity(cfg.consistency.g),
+            // G comes from a configuration: reserve what the paper's needs, grow beyond it.
+            history: VecDeque::with_capacity(cfg.consistency.g.min(64)),
             last_seen_ns: None,
             vote: None,
             pipeline_down: None,
             alerts: Vec::new(),
+            seen_clock: StreamClock::default(),
+            prediction_clock: StreamClock::default(),
+            evidence: match cfg.rule {
+                DecisionRule::Consistency => None,
+                DecisionRule::Evidence(e) => Some(Evidence::new(e)?),
+            },
         })
     }
 
@@ -176,9 +216,19 @@ impl DiverMonitor {
     pub fn latched_alerts(&self) -> &[LatchedAlert] {
         &self.alerts
     }
+    /// The evidence rule's statistics (`None` under the paper's rule).
+    pub fn evidence(&self) -> Option<&Evidence> {
+        self.evidence.as_ref()
+    }
     /// Recent predictions, oldest first.
     pub fn recent_predictions(&self) -> Vec<u8> {
         self.history.iter().map(|h| h.1).collect()
+    }
+    /// Sightings and predictions dropped for a capture time far from the diver's (see
+    /// [`crate::stream_clock`]; a held one counts once the diver went on without it), and clock
+    /// jumps followed: the two streams' counts added.
+    pub fn clock_stats(&self) -> StreamClockStats {
+        self.seen_clock.stats() + self.prediction_clock.stats()
     }
 
     /// The robot's LED: red while a stop alert is latched or the diver is not swimming,
@@ -219,38 +269,83 @@ impl DiverMonitor {
     }
 
     /// The diver was observed at `t_ns` (a pose arrived), whether or not a prediction followed.
+    /// A `t_ns` far from the diver's sightings (and from the clock of [`Self::on_tick`]) is held
+    /// until the sightings show whether the clock jumped (see [`crate::stream_clock`]).
     pub fn on_seen(&mut self, t_ns: i64) -> Vec<MonitorEvent> {
         let mut out = Vec::new();
-        self.last_seen_ns = Some(self.last_seen_ns.map_or(t_ns, |s| s.max(t_ns)));
-        if self.state == DiverStateKind::Lost {
-            self.history.clear();
-            self.vote = None;
-            self.transition(DiverStateKind::Unknown, t_ns, "back in view".to_string(), &mut out);
-            self.resolve(&[AlertKind::Lost], t_ns, "back in view", &mut out);
+        for ev in self.seen_clock.push(t_ns, ()) {
+            match ev {
+                ClockEvent::Use { t_ns, .. } => self.seen(t_ns, &mut out),
+                // The old timeline's newest sighting would keep the diver in view (forward
+                // jump: LOST at once) or out of it (backward: never LOST) on the new one.
+                ClockEvent::Resync { .. } => self.last_seen_ns = None,
+                ClockEvent::Dropped(_) => {}
+            }
         }
         out
     }
 
-    /// A window prediction (1 swimming, 0 not) for the window ending at `t_ns`.
+    fn seen(&mut self, t_ns: i64, out: &mut Vec<MonitorEvent>) {
+        self.last_seen_ns = Some(self.last_seen_ns.map_or(t_ns, |s| s.max(t_ns)));
+        if self.state == DiverStateKind::Lost {
+            self.history.clear();
+            self.vote = None;
+            self.reset_evidence();
+            self.transition(DiverStateKind::Unknown, t_ns, "back in view".to_string(), out);
+            self.resolve(&[AlertKind::Lost], t_ns, "back in view", out);
+        }
+    }
+
+    /// A window prediction (1 swimming, 0 not) for the window ending at `t_ns`. A `t_ns` far
+    /// from the diver's predictions is held like a sighting's in [`Self::on_seen`].
     pub fn on_prediction(&mut self, t_ns: i64, label: u8) -> Vec<MonitorEvent> {
-        let mut out = self.on_seen(t_ns);
+        self.on_prediction_p(t_ns, label, if label != 0 { 0.0 } else { 1.0 })
+    }
+
+    /// A window prediction with its (calibrated) probability of "not swimming": what the
+    /// evidence rule reads. The paper's rule reads only the label.
+    pub fn on_prediction_p(&mut self, t_ns: i64, label: u8, p_not_swimming: f32) -> Vec<MonitorEvent> {
+        let mut out = Vec::new();
+        for ev in self.prediction_clock.push(t_ns, (label, p_not_swimming)) {
+            match ev {
+                ClockEvent::Use { t_ns, item: (label, p) } => {
+                    self.seen(t_ns, &mut out);
+                    if self.evidence.is_some() {
+                        self.predicted_evidence(t_ns, label, p, &mut out);
+                    } else {
+                        self.predicted(t_ns, label, &mut out);
+                    }
+                }
+                // The open vote started on the old timeline; the predictions of the consistency
+                // check stay (they are in order, whatever their stamps).
+                ClockEvent::Resync { .. } => {
+                    self.vote = None;
+                    self.last_seen_ns = None;
+                }
+                ClockEvent::Dropped(_) => {}
+            }
+        }
+        out
+    }
+
+    fn predicted(&mut self, t_ns: i64, label: u8, out: &mut Vec<MonitorEvent>) {
         if self.pipeline_down.is_some() {
-            return out; // stragglers of a pipeline that is down decide nothing
+            return; // stragglers of a pipeline that is down decide nothing
         }
         // One vote per interval: the majority of its predictions, a tie votes not swimming.
         let swim = u32::from(label != 0);
         let vote = match self.vote {
-            Some((start, n, ones)) if t_ns - start < self.cfg.vote_interval_ns => {
-                self.vote = Some((start, n + 1, ones + swim));
-                return out;
+            Some((start, n, ones)) if t_ns.saturating_sub(start) < self.cfg.vote_interval_ns => {
+                self.vote = Some((start, n.saturating_add(1), ones.saturating_add(swim)));
+                return;
             }
             Some((_, n, ones)) if self.cfg.vote_interval_ns > 0 => {
                 self.vote = Some((t_ns, 1, swim));
-                u8::from(2 * ones > n)
+                u8::from(2 * u64::from(ones) > u64::from(n))
             }
             _ if self.cfg.vote_interval_ns > 0 => {
                 self.vote = Some((t_ns, 1, swim));
-                return out;
+                return;
             }
             _ => u8::from(label != 0),
         };
@@ -264,15 +359,15 @@ impl DiverMonitor {
             DiverStateKind::Unknown | DiverStateKind::Lost | DiverStateKind::Stale => {
                 if labels.len() >= delta && rounded_mean(&labels[labels.len() - delta..]) == Some(1) {
                     let reason = format!("{delta} most recent predictions mostly swimming");
-                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), &mut out);
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
                     // Swimming again, by whatever path (a stopped diver who drifted out of view
                     // and came back swimming): the stop condition ended. Left open, it would
                     // swallow the next stop's alert (`raise` keeps one per open condition).
-                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, &mut out);
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
                 } else if labels.len() == g && rounded_mean(&labels) == Some(0) {
                     let reason = format!("never seen swimming: {g} predictions mostly not swimming");
-                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), &mut out);
-                    self.raise(AlertKind::NeverSwimming, t_ns, reason, &mut out);
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
+                    self.raise(AlertKind::NeverSwimming, t_ns, reason, out);
                 }
             }
             DiverStateKind::Swimming => {
@@ -282,28 +377,95 @@ impl DiverMonitor {
                         "consistency check: swimming for {delta} predictions, then not swimming for {delta}, around t = {:.1} s",
                         secs(at)
                     );
-                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), &mut out);
-                    self.raise(AlertKind::Stopped, t_ns, reason, &mut out);
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
+                    self.raise(AlertKind::Stopped, t_ns, reason, out);
                 }
             }
             DiverStateKind::NotSwimming => {
                 if find_transition(&labels, delta, 0, 1).is_some() {
                     let reason = format!("consistency check: not swimming for {delta} predictions, then swimming for {delta}");
-                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), &mut out);
-                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, &mut out);
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
                 }
             }
         }
-        out
+    }
+
+    /// The evidence rule: the accumulator decides when a statistic crosses its threshold; the
+    /// G most recent labels are still kept for display.
+    fn predicted_evidence(&mut self, t_ns: i64, label: u8, p_not_swimming: f32, out: &mut Vec<MonitorEvent>) {
+        if self.pipeline_down.is_some() {
+            return;
+        }
+        let g = self.cfg.consistency.g;
+        if self.history.len() >= g {
+            self.history.pop_front();
+        }
+        self.history.push_back((t_ns, label));
+        let Some(e) = self.evidence.as_mut() else { return };
+        if e.push(t_ns, f64::from(p_not_swimming)).is_none() {
+            return;
+        }
+        let (stopped, swimming) = (e.stopped(), e.swimming());
+        let (stop, swim, since) = (e.stop_statistic(), e.swim_statistic(), e.stop_since_ns());
+        let threshold = e.config().stop_threshold;
+        let stop_reason = |what: &str| {
+            format!(
+                "evidence rule: {what}: {stop:.1} nats of evidence for a stop (threshold {threshold:.1}) since t = {:.1} s",
+                since.map_or(f64::NAN, secs)
+            )
+        };
+        match self.state {
+            DiverStateKind::Unknown | DiverStateKind::Lost | DiverStateKind::Stale => {
+                if swimming {
+                    let reason = format!("evidence rule: {swim:.1} nats of evidence for swimming");
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
+                    self.reset_evidence();
+                } else if stopped {
+                    let reason = stop_reason("never seen swimming");
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
+                    self.raise(AlertKind::NeverSwimming, t_ns, reason, out);
+                    self.reset_evidence();
+                }
+            }
+            DiverStateKind::Swimming => {
+                if stopped {
+                    let reason = stop_reason("stopped");
+                    self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
+                    self.raise(AlertKind::Stopped, t_ns, reason, out);
+                    self.reset_evidence();
+                }
+            }
+            DiverStateKind::NotSwimming => {
+                if swimming {
+                    let reason = format!("evidence rule: {swim:.1} nats of evidence for swimming again");
+                    self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
+                    self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
+                    self.reset_evidence();
+                }
+            }
+        }
+    }
+
+    fn reset_evidence(&mut self) {
+        if let Some(e) = self.evidence.as_mut() {
+            e.reset();
+        }
     }
 
     /// Time passes without input: goes LOST, and raises the lost alert, when due.
     pub fn on_tick(&mut self, now_ns: i64) -> Vec<MonitorEvent> {
         let mut out = Vec::new();
+        // The caller's clock runs on while the diver is out of view: a sighting soon after it is
+        // on the timeline however long the diver was away.
+        self.seen_clock.note_now(now_ns);
+        self.prediction_clock.note_now(now_ns);
         let Some(seen) = self.last_seen_ns else { return out };
-        let unseen = now_ns - seen;
+        let unseen = now_ns.saturating_sub(seen);
         if unseen > self.cfg.lost_after_ns && self.state != DiverStateKind::Lost {
             self.history.clear();
+            self.reset_evidence();
             let reason = format!("not observed for {:.1} s", secs(unseen));
             self.transition(DiverStateKind::Lost, now_ns, reason, &mut out);
         }
@@ -324,6 +486,7 @@ impl DiverMonitor {
                 if !matches!(self.state, DiverStateKind::Lost | DiverStateKind::Stale) && self.last_seen_ns.is_some() {
                     self.history.clear();
                     self.vote = None;
+                    self.reset_evidence();
                     self.transition(DiverStateKind::Stale, now_ns, reason.to_string(), &mut out);
                     self.raise(AlertKind::PipelineStale, now_ns, reason.to_string(), &mut out);
                 }
@@ -556,5 +719,66 @@ mod tests {
         assert!(DiverMonitor::new(bad).is_err());
         let bad = MonitorConfig { lost_after_ns: 5 * S, lost_alert_after_ns: S, ..Default::default() };
         assert!(DiverMonitor::new(bad).is_err());
+    }
+
+    fn evidence_monitor() -> DiverMonitor {
+        let rule = DecisionRule::Evidence(EvidenceConfig::default());
+        DiverMonitor::new(MonitorConfig { rule, ..Default::default() }).unwrap()
+    }
+
+    fn feed_p(m: &mut DiverMonitor, start_s: f64, secs_long: f64, p_not: f32) -> Vec<MonitorEvent> {
+        let n = (secs_long * 10.0).round() as usize;
+        (0..n)
+            .flat_map(|i| {
+                let t = ((start_s + i as f64 * 0.1) * S as f64) as i64;
+                m.on_prediction_p(t, u8::from(p_not < 0.5), p_not)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_evidence_rule_alarms_on_a_clear_stop_and_not_on_a_short_pause() {
+        let mut m = evidence_monitor();
+        feed_p(&mut m, 0.0, 30.0, 0.1);
+        assert_eq!(m.state(), Swimming);
+        // A 1.5 s pause of confident "not swimming" windows: 3 samples of 2.2 nats, under the
+        // 11.2-nat threshold of 0.1 alarms an hour.
+        let ev = feed_p(&mut m, 30.0, 1.5, 0.9);
+        assert!(raised(&ev).is_empty(), "{ev:?}");
+        feed_p(&mut m, 31.5, 10.0, 0.1);
+        assert_eq!(m.evidence().map(|e| e.stop_statistic()), Some(0.0), "swimming again cleared the evidence");
+        // A real stop: alarmed once the evidence reaches the threshold (about 2.5-3 s).
+        let ev = feed_p(&mut m, 41.5, 10.0, 0.9);
+        assert_eq!(raised(&ev), vec![AlertKind::Stopped], "{ev:?}");
+        let at = ev.iter().find_map(|e| if let MonitorEvent::AlertRaised { at_ns, .. } = e { Some(*at_ns) } else { None }).unwrap();
+        let after = at as f64 / S as f64 - 41.5;
+        assert!((2.0..4.0).contains(&after), "alerted {after} s after the stop");
+        assert_eq!(m.state(), NotSwimming);
+        // Swimming again resolves the condition; the alert stays latched.
+        let ev = feed_p(&mut m, 51.5, 5.0, 0.1);
+        assert_eq!(m.state(), Swimming, "{ev:?}");
+        assert_eq!(m.latched_alerts().len(), 1);
+    }
+
+    #[test]
+    fn the_evidence_rule_ignores_uncertain_windows_and_alarms_a_diver_never_seen_swimming() {
+        let mut m = evidence_monitor();
+        feed_p(&mut m, 0.0, 10.0, 0.1);
+        // An hour of predictions that are no evidence either way never alarms.
+        let ev = feed_p(&mut m, 10.0, 3600.0, 0.5);
+        assert!(raised(&ev).is_empty());
+        let mut fresh = evidence_monitor();
+        let ev = feed_p(&mut fresh, 0.0, 10.0, 0.95);
+        assert_eq!(raised(&ev), vec![AlertKind::NeverSwimming]);
+    }
+
+    #[test]
+    fn the_paper_rule_is_unchanged_when_probabilities_are_given() {
+        let mut a = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let mut b = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        for (i, l) in bits("11111111111111111 0000000000 11").into_iter().enumerate() {
+            let t = i as i64 * S / 10;
+            assert_eq!(a.on_prediction(t, l), b.on_prediction_p(t, l, if l == 1 { 0.3 } else { 0.6 }));
+        }
     }
 }

@@ -3,6 +3,11 @@
 //!
 //! Works for 2D keypoints (`D = 2`, before lifting) and 3D poses (`D = 3`). A joint below the
 //! confidence threshold, or with a non-finite coordinate, counts as missing in that frame.
+//!
+//! Any `i64` stamp is a valid input: time arithmetic saturates or is checked, so a stamp near
+//! `i64::MIN` or `i64::MAX` is judged, never a panic. The time base itself only refuses stamps
+//! that are not after the previous one; [`crate::stream_clock`] guards the stream in front of it
+//! against single far-off stamps (see [`crate::window::WindowBuilder`]).
 
 use crate::layout::{CANONICAL_NAMES, JOINTS};
 use std::collections::VecDeque;
@@ -41,6 +46,9 @@ pub enum ResetReason {
     DiverGap { gap_ns: i64 },
     /// This joint was missing or below the confidence threshold for this long.
     JointGap { joint: &'static str, gap_ns: i64 },
+    /// The stream's clock jumped (confirmed by [`crate::stream_clock`]), from its newest stamp
+    /// `from_ns` to a new timeline starting at `to_ns`.
+    ClockJump { from_ns: i64, to_ns: i64 },
 }
 
 impl std::fmt::Display for ResetReason {
@@ -49,6 +57,9 @@ impl std::fmt::Display for ResetReason {
             ResetReason::DiverGap { gap_ns } => write!(f, "diver not observed for {:.2} s", *gap_ns as f64 * 1e-9),
             ResetReason::JointGap { joint, gap_ns } => {
                 write!(f, "{joint} missing for {:.2} s", *gap_ns as f64 * 1e-9)
+            }
+            ResetReason::ClockJump { from_ns, to_ns } => {
+                write!(f, "clock jumped by {:.2} s", (*to_ns as i128 - *from_ns as i128) as f64 * 1e-9)
             }
         }
     }
@@ -101,8 +112,22 @@ impl<const D: usize> Timebase<D> {
         self.stats
     }
 
-    fn too_long(&self, gap_ns: i64) -> bool {
-        gap_ns > self.cfg.max_gap_ns + self.cfg.dt_ns / 2
+    /// Grid spacing; a non-positive one (refused by `WindowConfig::validate`, but `new` takes any)
+    /// would never advance the grid, so it counts as 1 ns.
+    fn dt_ns(&self) -> i64 {
+        self.cfg.dt_ns.max(1)
+    }
+
+    /// Whether a gap of `gap_ns` resets the buffers.
+    pub fn too_long(&self, gap_ns: i64) -> bool {
+        gap_ns > self.cfg.max_gap_ns.saturating_add(self.dt_ns() / 2)
+    }
+
+    /// Forgets everything, the previous stamp included, and counts a reset: for a stream whose
+    /// clock jumped, so that stamps before the old ones are no longer out of order.
+    pub fn restart(&mut self) {
+        self.clear();
+        self.last_t_ns = None;
     }
 
     fn clear(&mut self) {
@@ -120,9 +145,10 @@ impl<const D: usize> Timebase<D> {
                 self.stats.out_of_order += 1;
                 return out;
             }
-            if self.too_long(t - last) {
+            let gap_ns = t.saturating_sub(last);
+            if self.too_long(gap_ns) {
                 self.clear();
-                out.push(TimebaseEvent::Reset { t_ns: t, reason: ResetReason::DiverGap { gap_ns: t - last } });
+                out.push(TimebaseEvent::Reset { t_ns: t, reason: ResetReason::DiverGap { gap_ns } });
             }
         }
         self.last_t_ns = Some(t);
@@ -131,8 +157,9 @@ impl<const D: usize> Timebase<D> {
         if self.next_grid_ns.is_some() || self.joints.iter().all(|j| !j.is_empty()) {
             for (j, samples) in self.joints.iter().enumerate() {
                 if let Some(&(tj, _)) = samples.back() {
-                    if self.too_long(t - tj) {
-                        let reason = ResetReason::JointGap { joint: CANONICAL_NAMES[j], gap_ns: t - tj };
+                    let gap_ns = t.saturating_sub(tj);
+                    if self.too_long(gap_ns) {
+                        let reason = ResetReason::JointGap { joint: CANONICAL_NAMES[j], gap_ns };
                         self.clear();
                         out.push(TimebaseEvent::Reset { t_ns: t, reason });
                         break;
@@ -162,10 +189,18 @@ impl<const D: usize> Timebase<D> {
 
         let Some(mut g) = self.next_grid_ns else { return out };
         let known_until = self.joints.iter().filter_map(|s| s.back().map(|x| x.0)).min().unwrap_or(i64::MIN);
+        let dt = self.dt_ns();
         while g <= known_until {
             let points = std::array::from_fn(|j| interpolate(&self.joints[j], g));
             out.push(TimebaseEvent::Sample { t_ns: g, points });
-            g += self.cfg.dt_ns;
+            let Some(next) = g.checked_add(dt) else {
+                // The grid ran into the end of i64 time: no later grid point exists. Start over
+                // (every later stamp is after this one), rather than repeat or wrap.
+                self.joints.iter_mut().for_each(VecDeque::clear);
+                self.next_grid_ns = None;
+                return out;
+            };
+            g = next;
         }
         self.next_grid_ns = Some(g);
         for samples in &mut self.joints {
@@ -187,7 +222,8 @@ fn interpolate<const D: usize>(samples: &VecDeque<(i64, [f64; D])>, t: i64) -> [
         return b;
     }
     let (ta, a) = samples[after - 1];
-    let w = (t - ta) as f64 / (tb - ta) as f64;
+    // In i128: the stamps are any i64 (the same value as i64 arithmetic wherever that fits).
+    let w = (i128::from(t) - i128::from(ta)) as f64 / (i128::from(tb) - i128::from(ta)) as f64;
     std::array::from_fn(|d| a[d] + (b[d] - a[d]) * w)
 }
 
@@ -277,5 +313,49 @@ mod tests {
         assert!(samples(&tb.push(&o)).is_empty());
         assert_eq!(tb.stats().out_of_order, 2);
         assert_eq!(tb.stats().non_finite, 12);
+    }
+
+    #[test]
+    fn stamps_at_the_ends_of_i64_time_are_judged_never_a_panic() {
+        // Reported: a pose near i64::MIN, then one near i64::MAX, overflowed `t - last`.
+        let at = |t_ns: i64| Observation::<2> { t_ns, ..obs(0, |t| t) };
+        let mut tb = Timebase::new(TimebaseConfig::default());
+        assert_eq!(samples(&tb.push(&at(i64::MIN))).len(), 1);
+        let out = tb.push(&at(i64::MAX - 1));
+        assert_eq!(out[0], TimebaseEvent::Reset { t_ns: i64::MAX - 1, reason: ResetReason::DiverGap { gap_ns: i64::MAX } });
+        // The grid cannot go past the end of time: one sample, then it starts over.
+        assert_eq!(out.len(), 2, "{out:?}");
+        let out = tb.push(&at(i64::MAX));
+        assert!(out.iter().all(|e| matches!(e, TimebaseEvent::Sample { t_ns: i64::MAX, .. })), "{out:?}");
+        assert!(tb.push(&at(i64::MAX)).is_empty());
+        assert!(tb.push(&at(0)).is_empty());
+        assert_eq!(tb.stats().out_of_order, 2);
+        // A restart forgets the previous stamp: earlier ones are accepted again.
+        tb.restart();
+        assert_eq!(samples(&tb.push(&at(0))).len(), 1);
+    }
+
+    #[test]
+    fn a_grid_spacing_of_zero_from_a_hand_made_config_cannot_loop_forever() {
+        let at = |t_ns: i64| Observation::<2> { t_ns, ..obs(0, |t| t) };
+        let mut tb = Timebase::new(TimebaseConfig { dt_ns: 0, ..Default::default() });
+        assert_eq!(tb.push(&at(0)).len(), 1);
+        assert_eq!(tb.push(&at(1000)).len(), 1000);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn arbitrary_stamps_never_panic_and_samples_increase(stamps in proptest::collection::vec(proptest::prelude::any::<i64>(), 0..64)) {
+            let mut tb = Timebase::new(TimebaseConfig::default());
+            let mut last: Option<i64> = None;
+            for t in stamps {
+                for e in tb.push(&Observation::<2> { t_ns: t, ..obs(0, |t| t) }) {
+                    if let TimebaseEvent::Sample { t_ns, .. } = e {
+                        proptest::prop_assert!(last.is_none_or(|l| t_ns > l));
+                        last = Some(t_ns);
+                    }
+                }
+            }
+        }
     }
 }

@@ -1,8 +1,18 @@
 //! One diver's stream of 3D poses -> pseudo-IMU windows: the time base, then a buffer of
 //! N + 2 grid poses, then [`imu::window`] every `stride` grid steps. The features service and
 //! the offline dataset extraction both run exactly this.
+//!
+//! In front of the time base, a [`StreamClock`] judges each pose's capture time against the
+//! track's history (issue 14): one pose stamped an hour ahead or behind is dropped and counted
+//! ([`WindowBuilder::clock_stats`]) instead of becoming the track's newest time, after which
+//! every genuine pose was dropped as out of order; a genuine clock jump is followed after
+//! [`crate::stream_clock::RESYNC_AFTER`] poses on the new timeline, with a
+//! [`ResetReason::ClockJump`] when the time base cannot follow it by itself.
 
 use crate::imu::{self, FeatureLayout, Pose};
+use crate::stream_clock::{
+    ClockEvent, MAX_AHEAD_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockConfigError, StreamClockStats,
+};
 use crate::timebase::{Observation, ResetReason, Timebase, TimebaseConfig, TimebaseEvent};
 use std::collections::VecDeque;
 use thiserror::Error;
@@ -24,20 +34,40 @@ impl Default for WindowConfig {
     }
 }
 
+/// The longest window accepted, in steps: 10 000 (1000 s at 10 Hz, against the paper's 50). A
+/// window costs N poses of memory per track and N rows of work per step; an unchecked N from a
+/// configuration (`[imu] n = 1000000000`) made the builder allocate hundreds of gigabytes.
+pub const MAX_WINDOW_N: usize = 10_000;
+
+/// The stream clock in front of every window builder: [`MAX_AHEAD_NS`] and [`RESYNC_AFTER`], and
+/// 1 s behind. Poses reach the features stage in order (one publisher per track), so a pose more
+/// than 1 s older than the newest is no reordering; and a forged stamp up to 10 s ahead, which
+/// the stream clock cannot tell from a long gap, then freezes the track for at most about 1 s:
+/// the genuine poses behind it resynchronise the clock instead of waiting for it to catch up.
+pub const WINDOW_CLOCK: StreamClockConfig =
+    StreamClockConfig { max_ahead_ns: MAX_AHEAD_NS, max_behind_ns: 1_000_000_000, resync_after: RESYNC_AFTER };
+
 #[derive(Debug, Error, PartialEq)]
 pub enum WindowConfigError {
     #[error("window length N must be at least 1, got {0}")]
     N(usize),
+    #[error("window length N must be at most {MAX_WINDOW_N}, got {0}")]
+    TooLong(usize),
     #[error("window stride must be at least 1, got {0}")]
     Stride(usize),
     #[error("grid spacing must be positive, got {0} ns")]
     Dt(i64),
+    #[error(transparent)]
+    Clock(#[from] StreamClockConfigError),
 }
 
 impl WindowConfig {
     pub fn validate(&self) -> Result<(), WindowConfigError> {
         if self.n == 0 {
             return Err(WindowConfigError::N(self.n));
+        }
+        if self.n > MAX_WINDOW_N {
+            return Err(WindowConfigError::TooLong(self.n));
         }
         if self.stride == 0 {
             return Err(WindowConfigError::Stride(self.stride));
@@ -84,6 +114,7 @@ pub struct WindowStats {
 #[derive(Debug, Clone)]
 pub struct WindowBuilder {
     cfg: WindowConfig,
+    clock: StreamClock<Observation<3>>,
     timebase: Timebase<3>,
     poses: VecDeque<(i64, Pose)>,
     steps_since_window: usize,
@@ -92,9 +123,16 @@ pub struct WindowBuilder {
 
 impl WindowBuilder {
     pub fn new(cfg: WindowConfig) -> Result<Self, WindowConfigError> {
+        Self::with_stream_clock(cfg, WINDOW_CLOCK)
+    }
+
+    /// A builder whose poses are judged by a stream clock with `clock` bounds instead of
+    /// [`WINDOW_CLOCK`] ([`StreamClockConfig::unguarded`]: as before the guard existed).
+    pub fn with_stream_clock(cfg: WindowConfig, clock: StreamClockConfig) -> Result<Self, WindowConfigError> {
         cfg.validate()?;
         Ok(WindowBuilder {
             cfg,
+            clock: StreamClock::new(clock)?,
             timebase: Timebase::new(cfg.timebase),
             poses: VecDeque::with_capacity(cfg.n + 2),
             steps_since_window: 0,
@@ -111,10 +149,39 @@ impl WindowBuilder {
     pub fn timebase_stats(&self) -> crate::timebase::TimebaseStats {
         self.timebase.stats()
     }
+    /// Poses dropped for a capture time far from the track's (counted when the track went on
+    /// without them), and clock jumps followed.
+    pub fn clock_stats(&self) -> StreamClockStats {
+        self.clock.stats()
+    }
 
-    /// Feeds one observed pose; returns finished windows and resets.
+    /// Feeds one observed pose; returns finished windows and resets. A pose far ahead of or
+    /// behind the track is held until the track shows whether its clock jumped: dropped if not,
+    /// released with those after it if so (see [`crate::stream_clock`]).
     pub fn push(&mut self, obs: &Observation<3>) -> Vec<WindowEvent> {
         let mut out = Vec::new();
+        for ev in self.clock.push(obs.t_ns, obs.clone()) {
+            match ev {
+                ClockEvent::Use { item, .. } => self.feed(&item, &mut out),
+                ClockEvent::Resync { from_ns, to_ns } => {
+                    // A forward jump the time base takes for a long gap resets it as it always
+                    // did; a backward one (or a forward one its gap limit would interpolate
+                    // across) must restart it, or it drops the new timeline as out of order.
+                    if to_ns <= from_ns || !self.timebase.too_long(to_ns.saturating_sub(from_ns)) {
+                        self.timebase.restart();
+                        self.poses.clear();
+                        self.steps_since_window = 0;
+                        out.push(WindowEvent::Reset { t_ns: to_ns, reason: ResetReason::ClockJump { from_ns, to_ns } });
+                    }
+                }
+                // Counted in the clock's stats.
+                ClockEvent::Dropped(_) => {}
+            }
+        }
+        out
+    }
+
+    fn feed(&mut self, obs: &Observation<3>, out: &mut Vec<WindowEvent>) {
         for ev in self.timebase.push(obs) {
             match ev {
                 TimebaseEvent::Reset { t_ns, reason } => {
@@ -129,7 +196,6 @@ impl WindowBuilder {
                 }
             }
         }
-        out
     }
 
     fn on_sample(&mut self, t_ns: i64, pose: Pose) -> Option<Window> {
@@ -220,5 +286,58 @@ mod tests {
     fn bad_window_settings_are_refused() {
         assert_eq!(WindowBuilder::new(WindowConfig { n: 0, ..Default::default() }).err(), Some(WindowConfigError::N(0)));
         assert_eq!(WindowBuilder::new(WindowConfig { stride: 0, ..Default::default() }).err(), Some(WindowConfigError::Stride(0)));
+        // Reported: `[imu] n = 1000000000` allocated 296 GB, `n = i64::MAX` overflowed N + 2.
+        for n in [MAX_WINDOW_N + 1, 1_000_000_000, i64::MAX as usize, usize::MAX] {
+            assert_eq!(WindowBuilder::new(WindowConfig { n, ..Default::default() }).err(), Some(WindowConfigError::TooLong(n)));
+        }
+        assert!(WindowBuilder::new(WindowConfig { n: MAX_WINDOW_N, ..Default::default() }).is_ok());
+        let bad = StreamClockConfig { resync_after: 0, ..WINDOW_CLOCK };
+        assert!(matches!(WindowBuilder::with_stream_clock(WindowConfig::default(), bad), Err(WindowConfigError::Clock(_))));
+    }
+
+    /// Every event for `stamps` (0.1 s steps), with the given clock.
+    fn run(clock: StreamClockConfig, cfg: WindowConfig, stamps: &[i64]) -> (Vec<WindowEvent>, crate::timebase::TimebaseStats) {
+        let mut b = WindowBuilder::with_stream_clock(cfg, clock).unwrap();
+        let events = stamps.iter().flat_map(|&i| b.push(&obs(i, |t| (3.0 * t).sin()))).collect();
+        (events, b.timebase_stats())
+    }
+
+    #[test]
+    fn in_order_streams_with_ordinary_gaps_give_what_they_gave_before_the_guard() {
+        // Gaps of 0.2 s (interpolated), 1 s (reset), 15 s and 30 s (longer than the clock's
+        // bound: held, then released together), a short return between two long gaps, and a
+        // duplicate (out of order for the time base, as before).
+        let mut stamps: Vec<i64> = (0..80).collect();
+        stamps.extend([82, 83, 83]);
+        stamps.extend(93..160);
+        stamps.extend(310..313);
+        stamps.extend(420..500);
+        stamps.extend(800..880);
+        for cfg in
+            [WindowConfig { n: 5, ..Default::default() }, WindowConfig { n: 1, stride: 2, ..Default::default() }, WindowConfig::default()]
+        {
+            let before = run(StreamClockConfig::unguarded(), cfg, &stamps);
+            let after = run(WINDOW_CLOCK, cfg, &stamps);
+            assert_eq!(after, before, "n = {}", cfg.n);
+            assert!(before.0.iter().any(|e| matches!(e, WindowEvent::Window(_))));
+        }
+    }
+
+    #[test]
+    fn one_far_future_pose_no_longer_drops_every_later_pose() {
+        let cfg = WindowConfig { n: 5, ..Default::default() };
+        let clean: Vec<i64> = (0..40).collect();
+        let mut poisoned = clean.clone();
+        poisoned.insert(20, 36_000 + 20); // one hour ahead
+        poisoned.insert(30, -36_000); // one hour behind
+        let (want, _) = run(WINDOW_CLOCK, cfg, &clean);
+        let mut b = WindowBuilder::new(cfg).unwrap();
+        let got: Vec<WindowEvent> = poisoned.iter().flat_map(|&i| b.push(&obs(i, |t| (3.0 * t).sin()))).collect();
+        assert_eq!(got, want);
+        assert_eq!((b.clock_stats().far_future, b.clock_stats().far_past), (1, 1));
+        // Without the guard, as reported: nothing after the far-future pose.
+        let (unguarded, stats) = run(StreamClockConfig::unguarded(), cfg, &poisoned);
+        assert!(unguarded.len() < want.len() / 2);
+        assert_eq!(stats.out_of_order, 21);
     }
 }

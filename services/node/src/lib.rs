@@ -7,8 +7,10 @@
 //! (STYLE.md), so a version bump touches one file. Services see only [`Node`],
 //! [`Subscription`] and [`Incoming`].
 
+pub mod ack_auth;
 pub mod metrics;
 pub mod period;
+pub mod pipeline;
 mod zenoh_io;
 
 use diverwatch_proto::{Header, Heartbeat, KeyExpr, Topic};
@@ -79,6 +81,47 @@ pub struct NodeConfig {
     pub connect: Vec<String>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (empty with a file: the file's).
     pub listen: Vec<String>,
+}
+
+/// What a publish does when a link is congested (a subscriber, or a whole peer, that stops
+/// reading). Chosen per topic by [`delivery_of`], the one place that decides it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Dropped on the congested link only, after a millisecond; every other subscriber still
+    /// gets it. For streams where the next message supersedes the lost one.
+    Droppable,
+    /// Waits for room (Zenoh closes a link that stays full for its `wait_before_close`, 5 s by
+    /// default). For the rare messages whose loss would change what a person is told or what
+    /// the robot shows.
+    Reliable,
+}
+
+/// The delivery of each topic. Data streams are droppable: a slow or stalled subscriber (a
+/// dashboard, a recorder, a foreign client on `diverwatch/**`) must not freeze the chain for
+/// everyone (issue 14: poses, windows and predictions went to 0/s for about 9 s behind one
+/// client that stopped reading), and each of them is superseded within a frame or a second:
+/// the monitor runs on the newest prediction, states are republished every second, a
+/// heartbeat every second. Alerts, acknowledgements and LED commands are reliable: each is an
+/// event sent once (an alert is not repeated until its status changes), rare, and tiny.
+/// A key outside the scheme (replayed or test payloads) counts as data.
+pub fn delivery_of(key: &str) -> Delivery {
+    match KeyExpr::parse(key).map(|k| k.topic) {
+        Some(Topic::Alert | Topic::Ack | Topic::Led) => Delivery::Reliable,
+        Some(
+            Topic::CameraInfo { .. }
+            | Topic::Frame { .. }
+            | Topic::Detections { .. }
+            | Topic::Pose2d { .. }
+            | Topic::Pose3d { .. }
+            | Topic::TruthPose3d { .. }
+            | Topic::Imu { .. }
+            | Topic::Prediction { .. }
+            | Topic::State { .. }
+            | Topic::Label { .. }
+            | Topic::Health { .. },
+        )
+        | None => Delivery::Droppable,
+    }
 }
 
 /// Errors of the node runtime; each names the stage that failed.
@@ -215,10 +258,18 @@ impl Node {
     /// Publishes bytes as they are on `key` (the source replays recorded payloads; tests send
     /// garbage).
     pub async fn publish_raw(&self, key: &str, bytes: Vec<u8>) -> Result<(), NodeError> {
-        self.session.put(key, bytes).await.map_err(|what| NodeError::Publish { stage: self.stage.clone(), key: key.to_string(), what })?;
+        self.put(key, bytes).await?;
         self.counters.messages_out.fetch_add(1, Ordering::Relaxed);
         self.metrics.published(metrics::kind_of(key));
         Ok(())
+    }
+
+    /// Every put of the node goes here: the topic's [`Delivery`], and a failure counted.
+    async fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), NodeError> {
+        self.session.put(key, bytes, delivery_of(key)).await.map_err(|what| {
+            self.metrics.unsent(metrics::kind_of(key));
+            NodeError::Publish { stage: self.stage.clone(), key: key.to_string(), what }
+        })
     }
 
     /// Declares a queryable (answers `get`s) on a key expression (wildcards allowed).
@@ -273,7 +324,7 @@ impl Node {
         let hb = self.heartbeat();
         let key = self.health_key().to_string();
         let bytes = serde_json::to_vec(&hb).map_err(|source| NodeError::Encode { stage: self.stage.clone(), key: key.clone(), source })?;
-        self.session.put(&key, bytes).await.map_err(|what| NodeError::Publish { stage: self.stage.clone(), key, what })
+        self.put(&key, bytes).await
     }
 
     /// Closes the session (undeclares everything it declared).
@@ -324,6 +375,15 @@ impl Subscription {
         }
     }
 
+    /// Counts a well-formed message the stage refused, with a fixed `reason` label (e.g. an
+    /// acknowledgement refused by [`ack_auth::AckVerifier`]: `acks.refuse(e.reason())`). It is
+    /// also counted as dropped.
+    pub fn refuse(&self, reason: &'static str) {
+        self.drop_one();
+        let kind = self.last_kind.lock().map_or("foreign", |k| *k);
+        self.metrics.refused(kind, reason);
+    }
+
     /// Counts a message the stage received but could not use (e.g. a pose with the wrong
     /// number of joints).
     pub fn drop_one(&self) {
@@ -371,6 +431,26 @@ mod tests {
             assert_eq!(m.as_str().parse::<Mode>().unwrap(), m);
         }
         assert!("broker".parse::<Mode>().is_err());
+    }
+
+    #[test]
+    fn data_streams_are_droppable_events_reliable() {
+        for topic in [Topic::Alert, Topic::Ack, Topic::Led] {
+            assert_eq!(delivery_of(&KeyExpr::new("r", topic.clone()).to_string()), Delivery::Reliable, "{topic:?}");
+        }
+        let data = [
+            Topic::Pose2d { track: 1 },
+            Topic::Pose3d { track: 1 },
+            Topic::Imu { track: 1 },
+            Topic::Prediction { track: 1 },
+            Topic::State { track: 1 },
+            Topic::Health { stage: "features".into() },
+            Topic::Frame { camera: "front".into() },
+        ];
+        for topic in data {
+            assert_eq!(delivery_of(&KeyExpr::new("r", topic.clone()).to_string()), Delivery::Droppable, "{topic:?}");
+        }
+        assert_eq!(delivery_of("elsewhere/thing"), Delivery::Droppable);
     }
 
     #[test]

@@ -22,6 +22,8 @@ use std::time::Instant;
 
 /// The label set of the per-kind families: `kind="pose3d"`.
 type Kind = [(&'static str, &'static str); 1];
+/// The label set of refusals: `kind="ack",reason="replayed"`.
+type KindReason = [(&'static str, &'static str); 2];
 
 /// The kind of stream a key carries, for metric labels: the leaf of the key scheme
 /// (`pose3d`, `imu`, `state`, `health`, ...), or `foreign` for a key outside it.
@@ -52,6 +54,8 @@ pub struct Metrics {
     messages_in: Family<Kind, Counter>,
     messages_out: Family<Kind, Counter>,
     dropped: Family<Kind, Counter>,
+    unsent: Family<Kind, Counter>,
+    refused: Family<KindReason, Counter>,
     hop_latency: Family<Kind, Histogram>,
     uptime: Gauge<f64, AtomicU64>,
     started: Instant,
@@ -70,11 +74,21 @@ impl Metrics {
         let messages_in = Family::<Kind, Counter>::default();
         let messages_out = Family::<Kind, Counter>::default();
         let dropped = Family::<Kind, Counter>::default();
+        let unsent = Family::<Kind, Counter>::default();
+        let refused = Family::<KindReason, Counter>::default();
         let hop_latency = Family::<Kind, Histogram>::new_with_constructor(latency_histogram as fn() -> Histogram);
         let uptime = Gauge::<f64, AtomicU64>::default();
         registry.register("messages_in", "Messages received, by key kind", messages_in.clone());
         registry.register("messages_out", "Messages published, by key kind (heartbeats not counted)", messages_out.clone());
         registry.register("messages_dropped", "Messages received and dropped (malformed payload, foreign key, unusable content), by key kind", dropped.clone());
+        // Zenoh does not report a droppable sample it dropped on a congested link (the put
+        // answers Ok): these are the puts that failed outright.
+        registry.register("messages_unsent", "Publishes Zenoh refused with an error, by key kind", unsent.clone());
+        registry.register(
+            "messages_refused",
+            "Well-formed messages a stage refused (e.g. an unsigned or replayed acknowledgement), by key kind and reason; also counted as dropped",
+            refused.clone(),
+        );
         registry.register_with_unit(
             "hop_latency",
             "Per-hop latency: receive time minus the publisher's Zenoh timestamp, by key kind",
@@ -82,7 +96,7 @@ impl Metrics {
             hop_latency.clone(),
         );
         registry.register_with_unit("uptime", "Time since the stage opened its Zenoh session", Unit::Seconds, uptime.clone());
-        Metrics { registry, messages_in, messages_out, dropped, hop_latency, uptime, started: Instant::now() }
+        Metrics { registry, messages_in, messages_out, dropped, unsent, refused, hop_latency, uptime, started: Instant::now() }
     }
 
     pub fn received(&self, kind: &'static str) {
@@ -93,6 +107,12 @@ impl Metrics {
     }
     pub fn dropped(&self, kind: &'static str) {
         self.dropped.get_or_create(&[("kind", kind)]).inc();
+    }
+    pub fn unsent(&self, kind: &'static str) {
+        self.unsent.get_or_create(&[("kind", kind)]).inc();
+    }
+    pub fn refused(&self, kind: &'static str, reason: &'static str) {
+        self.refused.get_or_create(&[("kind", kind), ("reason", reason)]).inc();
     }
     pub fn hop_latency(&self, kind: &'static str, seconds: f64) {
         self.hop_latency.get_or_create(&[("kind", kind)]).observe(seconds);
@@ -152,12 +172,16 @@ mod tests {
         m.dropped("pose3d");
         m.published("imu");
         m.hop_latency("pose3d", 0.0007);
+        m.refused("ack", "replayed");
+        m.unsent("alert");
         let text = m.encode().unwrap();
         for line in [
             r#"diverwatch_messages_in_total{robot="auv-1",stage="features",kind="pose3d"} 2"#,
             r#"diverwatch_messages_dropped_total{robot="auv-1",stage="features",kind="pose3d"} 1"#,
             r#"diverwatch_messages_out_total{robot="auv-1",stage="features",kind="imu"} 1"#,
             r#"diverwatch_hop_latency_seconds_count{robot="auv-1",stage="features",kind="pose3d"} 1"#,
+            r#"diverwatch_messages_refused_total{robot="auv-1",stage="features",kind="ack",reason="replayed"} 1"#,
+            r#"diverwatch_messages_unsent_total{robot="auv-1",stage="features",kind="alert"} 1"#,
             r#"diverwatch_hop_latency_seconds_bucket{robot="auv-1",stage="features",kind="pose3d",le="0.0008"} 1"#,
         ] {
             assert!(text.lines().any(|l| l == line), "no line {line} in:\n{text}");

@@ -2,7 +2,7 @@
 //! this file the only one that names it. Zenoh errors become strings here, so the rest of the
 //! crate has typed errors that do not depend on Zenoh's types.
 
-use crate::{Mode, NodeConfig, NodeError, RawSample};
+use crate::{Delivery, Mode, NodeConfig, NodeError, RawSample};
 use std::time::SystemTime;
 use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::qos::CongestionControl;
@@ -59,6 +59,16 @@ pub fn zenoh_file_mode(path: &std::path::Path) -> Result<Option<Mode>, NodeError
     }
 }
 
+/// Zenoh's congestion control for a delivery class. `Drop` gives up on one congested link
+/// after `wait_before_drop` (1 ms by default) and keeps serving the others; `Block` waits for
+/// room, up to `wait_before_close` (5 s by default), after which Zenoh closes the stalled link.
+fn congestion_control(delivery: Delivery) -> CongestionControl {
+    match delivery {
+        Delivery::Droppable => CongestionControl::Drop,
+        Delivery::Reliable => CongestionControl::Block,
+    }
+}
+
 /// An open Zenoh session.
 pub struct Session(zenoh::Session);
 
@@ -69,10 +79,11 @@ impl Session {
         Ok(Session(s))
     }
 
-    /// Puts one payload. Blocking congestion control: a stage's outputs are not optional, and
-    /// a slow consumer should slow the replay rather than lose the stop of a diver.
-    pub async fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), String> {
-        self.0.put(key, bytes).congestion_control(CongestionControl::Block).await.map_err(|e| e.to_string())
+    /// Puts one payload, with the congestion control its [`Delivery`] asks for (see
+    /// [`crate::delivery_of`]). Zenoh does not report a droppable sample it dropped on a
+    /// congested link (the put still answers `Ok`): only errors come back.
+    pub async fn put(&self, key: &str, bytes: Vec<u8>, delivery: Delivery) -> Result<(), String> {
+        self.0.put(key, bytes).congestion_control(congestion_control(delivery)).await.map_err(|e| e.to_string())
     }
 
     pub async fn subscribe(&self, key_expr: &str) -> Result<Subscriber, String> {

@@ -91,6 +91,9 @@ impl std::fmt::Display for Scenario {
 
 /// Everything a simulated dive depends on. The same value always gives the same frames.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// Scenario files (`scenarios/*.toml`): an omitted key keeps today's default, a misspelt one
+// is an error rather than silently ignored.
+#[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     /// Seed of every random stream.
     pub seed: u64,
@@ -102,7 +105,10 @@ pub struct SimConfig {
     pub fps: f64,
     /// What the divers do.
     pub scenario: Scenario,
-    /// The robot's camera (default: the paper's, with radtan distortion).
+    /// The robot's camera (default: the paper's, with radtan distortion). In a scenario file
+    /// `[camera]` (width, height, fx, fy, cx, cy) and `[camera.distortion]` (`model` = `none`,
+    /// `radtan` or `equidistant`, and its coefficients).
+    #[serde(with = "crate::file::camera")]
     pub camera: PinholeCamera,
     /// Dive scenario only: force diver 0's stop onset to this time (seconds from the start)
     /// instead of a random time in the middle third.
@@ -137,6 +143,8 @@ impl Default for SimConfig {
 
 /// Ranges of body shapes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// As in `SimConfig`: omitted keys default, unknown ones are errors.
+#[serde(default, deny_unknown_fields)]
 pub struct BodyConfig {
     /// Diver height, uniform, metres.
     pub height_range_m: (f64, f64),
@@ -155,6 +163,8 @@ impl Default for BodyConfig {
 
 /// How divers swim, stop and drift. Ranges are `(min, max)`, drawn uniformly.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// As in `SimConfig`: omitted keys default, unknown ones are errors.
+#[serde(default, deny_unknown_fields)]
 pub struct MotionConfig {
     /// Forward speed while kicking, m/s.
     pub speed_range_mps: (f64, f64),
@@ -205,6 +215,8 @@ pub struct MotionConfig {
     pub floor_below_m: f64,
     /// Divers' home points are spread over a disk of this radius, metres.
     pub home_radius_m: f64,
+    /// How often each swimming style is drawn and how long its segments last.
+    pub styles: StylesConfig,
 }
 
 impl Default for MotionConfig {
@@ -234,12 +246,122 @@ impl Default for MotionConfig {
             depth_m: 3.5,
             floor_below_m: 2.5,
             home_radius_m: 1.5,
+            styles: StylesConfig::default(),
         }
+    }
+}
+
+/// One swimming style: how often it is drawn and how long a segment of it lasts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StyleConfig {
+    /// Relative weight among its group (the active styles, or the hard negatives); 0 never
+    /// draws it.
+    pub weight: f64,
+    /// Segment length, uniform, seconds.
+    pub duration_s: (f64, f64),
+}
+
+/// The swimming styles, named by their activity labels. A segment is a hard negative with
+/// probability `motion.hard_negative_fraction`; within its group the style is drawn by weight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// Read through a mirror so that a file can set one key of a style and keep that style's own
+// default for the other (no single `StyleConfig::default` fits every style).
+#[serde(from = "StylesFile")]
+pub struct StylesConfig {
+    /// Active: alternating leg kicks.
+    pub flutter_kick: StyleConfig,
+    /// Active: a frog kick every `motion.frog_period_s` with a glide between.
+    pub frog_kick: StyleConfig,
+    /// Active: hovering while sculling with the hands.
+    pub scull: StyleConfig,
+    /// Hard negative: a slow prone glide with almost no limb motion.
+    pub glide: StyleConfig,
+    /// Hard negative: hovering with tiny fin corrections every `motion.hover_correction_s`.
+    pub hover: StyleConfig,
+    /// Hard negative: a pause between kicks, limbs held (only ever drawn after a kick; a pause
+    /// drawn anywhere else becomes a glide).
+    pub pause: StyleConfig,
+    /// Hard negative: hovering, the body pivoting gently on the fins with each breath.
+    pub fin_pivot: StyleConfig,
+}
+
+impl Default for StylesConfig {
+    fn default() -> Self {
+        let s = |weight, duration_s| StyleConfig { weight, duration_s };
+        // The weights and lengths the simulator had built in before they were configurable
+        // (issue 13): changing them changes every default dive.
+        StylesConfig {
+            flutter_kick: s(0.55, (4.0, 12.0)),
+            frog_kick: s(0.3, (6.0, 14.0)),
+            scull: s(0.15, (3.0, 8.0)),
+            glide: s(0.3, (2.0, 6.0)),
+            hover: s(0.3, (3.0, 8.0)),
+            pause: s(0.25, (1.0, 3.0)),
+            fin_pivot: s(0.15, (3.0, 8.0)),
+        }
+    }
+}
+
+/// [`StyleConfig`] as a file gives it: either key may be left out.
+#[derive(Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct StyleFile {
+    weight: Option<f64>,
+    duration_s: Option<(f64, f64)>,
+}
+
+/// [`StylesConfig`] as a file gives it: any style may be left out.
+#[derive(Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+struct StylesFile {
+    flutter_kick: StyleFile,
+    frog_kick: StyleFile,
+    scull: StyleFile,
+    glide: StyleFile,
+    hover: StyleFile,
+    pause: StyleFile,
+    fin_pivot: StyleFile,
+}
+
+impl From<StylesFile> for StylesConfig {
+    fn from(f: StylesFile) -> Self {
+        let merge = |given: StyleFile, default: StyleConfig| StyleConfig {
+            weight: given.weight.unwrap_or(default.weight),
+            duration_s: given.duration_s.unwrap_or(default.duration_s),
+        };
+        let d = StylesConfig::default();
+        StylesConfig {
+            flutter_kick: merge(f.flutter_kick, d.flutter_kick),
+            frog_kick: merge(f.frog_kick, d.frog_kick),
+            scull: merge(f.scull, d.scull),
+            glide: merge(f.glide, d.glide),
+            hover: merge(f.hover, d.hover),
+            pause: merge(f.pause, d.pause),
+            fin_pivot: merge(f.fin_pivot, d.fin_pivot),
+        }
+    }
+}
+
+impl StylesConfig {
+    /// Every style with its dotted key, active ones first.
+    fn all(&self) -> [(&'static str, &StyleConfig); 7] {
+        [
+            ("flutter_kick", &self.flutter_kick),
+            ("frog_kick", &self.frog_kick),
+            ("scull", &self.scull),
+            ("glide", &self.glide),
+            ("hover", &self.hover),
+            ("pause", &self.pause),
+            ("fin_pivot", &self.fin_pivot),
+        ]
     }
 }
 
 /// The robot (AUV) carrying the camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// As in `SimConfig`: omitted keys default, unknown ones are errors.
+#[serde(default, deny_unknown_fields)]
 pub struct RigConfig {
     /// Distance the robot tries to keep from the divers, metres (slowly varying).
     pub distance_range_m: (f64, f64),
@@ -302,6 +424,8 @@ impl Default for RigConfig {
 
 /// The 2D detector, the lifter and the camera clock, as error models.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+// As in `SimConfig`: omitted keys default, unknown ones are errors.
+#[serde(default, deny_unknown_fields)]
 pub struct NoiseConfig {
     /// Per-joint pixel jitter standard deviation (canonical order), pixels.
     pub jitter_px: [f64; JOINTS],
@@ -413,13 +537,20 @@ impl Check {
         }
     }
 
+    /// A `[min, max]` pair: both ends finite and inside `[lo, hi]`, min not above max.
     fn range(name: &str, r: (f64, f64), lo: f64, hi: f64) -> Result<(), SimError> {
-        Check::finite_in(name, r.0, lo, hi)?;
-        Check::finite_in(name, r.1, lo, hi)?;
+        for (end, v) in [("min", r.0), ("max", r.1)] {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(SimError::Parameter {
+                    name: name.to_string(),
+                    reason: format!("{end} {v} is not in [{lo}, {hi}]"),
+                });
+            }
+        }
         if r.0 > r.1 {
             return Err(SimError::Parameter {
                 name: name.to_string(),
-                reason: format!("range ({}, {}) has min above max", r.0, r.1),
+                reason: format!("range [{}, {}] has min above max", r.0, r.1),
             });
         }
         Ok(())
@@ -508,6 +639,35 @@ impl SimConfig {
         Check::finite_in("motion.depth_m", m.depth_m, 1.0, 200.0)?;
         Check::finite_in("motion.floor_below_m", m.floor_below_m, 0.5, 200.0)?;
         Check::finite_in("motion.home_radius_m", m.home_radius_m, 0.0, 20.0)?;
+        for (style, c) in m.styles.all() {
+            Check::finite_in(&format!("motion.styles.{style}.weight"), c.weight, 0.0, 1e6)?;
+            // At least 0.5 s: the plan never leaves slivers shorter than a second anyway, and
+            // a zero-length segment would stall it.
+            Check::range(
+                &format!("motion.styles.{style}.duration_s"),
+                c.duration_s,
+                0.5,
+                3600.0,
+            )?;
+        }
+        let all = m.styles.all();
+        let active: f64 = all[..3].iter().map(|(_, c)| c.weight).sum();
+        let hard: f64 = all[3..].iter().map(|(_, c)| c.weight).sum();
+        if active <= 0.0 {
+            return Err(SimError::Parameter {
+                name: "motion.styles".into(),
+                reason: "the active styles (flutter_kick, frog_kick, scull) all have weight 0"
+                    .into(),
+            });
+        }
+        if hard <= 0.0 && m.hard_negative_fraction > 0.0 {
+            return Err(SimError::Parameter {
+                name: "motion.styles".into(),
+                reason: "the hard negatives (glide, hover, pause, fin_pivot) all have weight 0 \
+                         but motion.hard_negative_fraction is above 0"
+                    .into(),
+            });
+        }
 
         let r = &self.rig;
         Check::range("rig.distance_range_m", r.distance_range_m, 0.5, 50.0)?;

@@ -18,10 +18,14 @@
 //! assert!(frames.len() >= 45);
 //! # Ok::<(), diverwatch_sim::SimError>(())
 //! ```
+//!
+//! Every field can also come from a scenario file (`scenarios/*.toml` at the repository root):
+//! [`SimConfig::from_toml_file`], or [`ScenarioFile::load`] for a file's set of dives.
 
 mod body;
 mod config;
 mod diver;
+mod file;
 mod noise;
 mod rig;
 mod rng;
@@ -31,9 +35,10 @@ mod styles;
 pub use body::{Anthropometry, JOINTS, MIRROR, Posture, RIGID_BONES, joint};
 pub use config::{
     BodyConfig, MAX_DIVERS, MAX_DURATION_S, MotionConfig, NoiseConfig, RigConfig, Scenario,
-    SimConfig, SimError,
+    SimConfig, SimError, StyleConfig, StylesConfig,
 };
 pub use diver::DiverProfile;
+pub use file::{EvalDives, ScenarioError, ScenarioFile, dive_configs};
 pub use noise::DROP_CONFIDENCE;
 
 use diverwatch_core::camera::PinholeCamera;

@@ -70,13 +70,13 @@ fn fill_swim(
     let mut t = start_ns;
     let mut previous: Option<Style> = None;
     while t < end_ns {
-        let mut style = Style::sample(rng, m.hard_negative_fraction);
+        let mut style = Style::sample(rng, m);
         // A pause belongs between kicks, not after another hard negative or at the start.
         if style == Style::Pause && !matches!(previous, Some(Style::Flutter | Style::Frog)) {
             style = Style::Glide;
         }
         let params = StyleParams::sample(rng, style, pref, m);
-        let dur = ns(uniform(rng, style.duration_range_s()));
+        let dur = ns(uniform(rng, style.duration_range_s(&m.styles)));
         let mut end = t.saturating_add(dur).min(end_ns);
         // Never leave a sliver shorter than a second: stretch this segment over it.
         if end_ns - end < ns(1.0) {

@@ -9,7 +9,7 @@ use std::f64::consts::TAU;
 use rand_chacha::ChaCha8Rng;
 
 use crate::body::{Angles, ang};
-use crate::config::MotionConfig;
+use crate::config::{MotionConfig, StyleConfig, StylesConfig};
 use crate::rng::{normal, uniform, unit, weighted_index};
 
 /// What a conscious diver is doing in one segment.
@@ -31,20 +31,11 @@ pub(crate) enum Style {
     Pause,
 }
 
-/// Active styles and their weights when a segment is not a hard negative.
-const ACTIVE: [(Style, f64); 3] = [
-    (Style::Flutter, 0.55),
-    (Style::Frog, 0.3),
-    (Style::Scull, 0.15),
-];
+/// Active styles, in the order their weights are drawn from (changing it changes every dive).
+const ACTIVE: [Style; 3] = [Style::Flutter, Style::Frog, Style::Scull];
 
-/// Hard negatives and their weights.
-const HARD_NEGATIVE: [(Style, f64); 4] = [
-    (Style::Glide, 0.3),
-    (Style::Hover, 0.3),
-    (Style::Pause, 0.25),
-    (Style::FinPivot, 0.15),
-];
+/// Hard negatives, likewise in their drawing order.
+const HARD_NEGATIVE: [Style; 4] = [Style::Glide, Style::Hover, Style::Pause, Style::FinPivot];
 
 impl Style {
     /// Label string (`GroundTruthLabel::activity`).
@@ -60,27 +51,34 @@ impl Style {
         }
     }
 
-    /// Segment length range, seconds.
-    pub fn duration_range_s(self) -> (f64, f64) {
+    /// This style's entry in the configuration.
+    fn config(self, s: &StylesConfig) -> &StyleConfig {
         match self {
-            Style::Flutter => (4.0, 12.0),
-            Style::Frog => (6.0, 14.0),
-            Style::Scull => (3.0, 8.0),
-            Style::Hover | Style::FinPivot => (3.0, 8.0),
-            Style::Glide => (2.0, 6.0),
-            Style::Pause => (1.0, 3.0),
+            Style::Flutter => &s.flutter_kick,
+            Style::Frog => &s.frog_kick,
+            Style::Scull => &s.scull,
+            Style::Hover => &s.hover,
+            Style::FinPivot => &s.fin_pivot,
+            Style::Glide => &s.glide,
+            Style::Pause => &s.pause,
         }
     }
 
-    /// Draws a style: a hard negative with probability `hard_negative_fraction`.
-    pub fn sample(rng: &mut ChaCha8Rng, hard_negative_fraction: f64) -> Style {
-        let table: &[(Style, f64)] = if unit(rng) < hard_negative_fraction {
+    /// Segment length range, seconds.
+    pub fn duration_range_s(self, s: &StylesConfig) -> (f64, f64) {
+        self.config(s).duration_s
+    }
+
+    /// Draws a style: a hard negative with probability `m.hard_negative_fraction`, then one of
+    /// its group by the configured weights.
+    pub fn sample(rng: &mut ChaCha8Rng, m: &MotionConfig) -> Style {
+        let table: &[Style] = if unit(rng) < m.hard_negative_fraction {
             &HARD_NEGATIVE
         } else {
             &ACTIVE
         };
-        let weights: Vec<f64> = table.iter().map(|(_, w)| *w).collect();
-        table[weighted_index(rng, &weights)].0
+        let weights: Vec<f64> = table.iter().map(|st| st.config(&m.styles).weight).collect();
+        table[weighted_index(rng, &weights)]
     }
 
     /// Time constant with which the forward speed follows this style's target, seconds. A
@@ -433,7 +431,7 @@ mod tests {
         let hard = (0..n)
             .filter(|_| {
                 matches!(
-                    Style::sample(&mut rng, 0.35),
+                    Style::sample(&mut rng, &MotionConfig::default()),
                     Style::Glide | Style::Hover | Style::Pause | Style::FinPivot
                 )
             })

@@ -434,3 +434,159 @@ fn new_refuses_bad_configs() {
     let ids: Vec<u32> = frames[0].divers.iter().map(|d| d.track_id).collect();
     assert_eq!(ids, (0..8).collect::<Vec<u32>>());
 }
+
+/// FNV-1a over the frames' Debug text: the Debug of an f64 is its shortest exact form, so two
+/// dives have the same fingerprint exactly when every field of every frame is bit-identical.
+fn fingerprint(cfg: SimConfig) -> (usize, u64) {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut n = 0;
+    for frame in Simulator::new(cfg).expect("valid config") {
+        for b in format!("{frame:?}").bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+        n += 1;
+    }
+    (n, h)
+}
+
+#[test]
+fn default_dives_are_unchanged_since_the_config_became_a_file() {
+    // Measured on the simulator before the style weights and lengths moved from constants into
+    // `MotionConfig::styles` (issue 13): the built-in defaults must still give the same dives
+    // bit for bit, or every figure measured on them so far would silently change.
+    assert_eq!(fingerprint(SimConfig::default()), GOLDEN_DEFAULT);
+    let held_out = SimConfig {
+        seed: 900_000,
+        divers: 3,
+        duration_s: 180.0,
+        ..SimConfig::default()
+    };
+    assert_eq!(fingerprint(held_out), GOLDEN_HELD_OUT_900000);
+}
+
+const GOLDEN_DEFAULT: (usize, u64) = (2980, 12_936_411_647_172_291_634);
+const GOLDEN_HELD_OUT_900000: (usize, u64) = (1791, 15_085_828_624_745_514_020);
+
+/// `scenarios/` at the repository root.
+fn scenarios_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")
+}
+
+fn scenario_files() -> Vec<std::path::PathBuf> {
+    let mut files: Vec<_> = std::fs::read_dir(scenarios_dir())
+        .expect("scenarios/ exists")
+        .map(|e| e.expect("readable entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn every_scenario_file_loads_validates_and_says_what_it_tests() {
+    let files = scenario_files();
+    assert!(files.len() >= 4, "{files:?}");
+    for p in &files {
+        let f = ScenarioFile::load(p).unwrap_or_else(|e| panic!("{e}"));
+        let text = std::fs::read_to_string(p).expect("readable");
+        assert!(
+            text.starts_with("# "),
+            "{}: starts with a comment saying what it tests",
+            p.display()
+        );
+        assert!(
+            text.contains("SYNTHETIC"),
+            "{}: says its data is synthetic",
+            p.display()
+        );
+        assert!(f.eval.is_some(), "{}: has an [eval] table", p.display());
+        // A short dive of it runs.
+        let cfg = SimConfig {
+            duration_s: 5.0,
+            stop_at_s: None,
+            ..f.sim
+        };
+        assert!(
+            Simulator::new(cfg).expect("valid").count() >= 45,
+            "{}",
+            p.display()
+        );
+    }
+}
+
+#[test]
+fn the_held_out_scenario_is_evals_default_set() {
+    let f = ScenarioFile::load(&scenarios_dir().join("held-out.toml")).expect("loads");
+    let expected = SimConfig {
+        seed: 900_000,
+        divers: 3,
+        duration_s: 180.0,
+        scenario: Scenario::Dive,
+        ..SimConfig::default()
+    };
+    assert_eq!(f.sim, expected);
+    assert_eq!(f.seeds(), 900_000..900_050);
+    assert_eq!(f.name, "held-out");
+}
+
+/// Longest run (seconds) of `activity` over every diver of the dive.
+fn longest_run_s(cfg: SimConfig, activity: &str) -> f64 {
+    let mut start: Vec<Option<i64>> = vec![None; cfg.divers];
+    let mut best = 0i64;
+    for f in Simulator::new(cfg).expect("valid") {
+        for d in &f.divers {
+            let k = d.track_id as usize;
+            if d.activity == activity {
+                let s = *start[k].get_or_insert(f.capture_ns);
+                best = best.max(f.capture_ns - s);
+            } else {
+                start[k] = None;
+            }
+        }
+    }
+    best as f64 * 1e-9
+}
+
+#[test]
+fn hard_case_scenarios_contain_their_hard_case() {
+    // Each file's comment promises a behaviour the default dive does not have; the first dive
+    // of each must show it (and the default dive must not, or the file tests nothing new).
+    let cases = [
+        ("long-glides.toml", "glide", 8.0),
+        ("hovering.toml", "hover", 10.0),
+        ("pauses-near-threshold.toml", "pause", 3.0),
+    ];
+    for (file, activity, at_least_s) in cases {
+        let f = ScenarioFile::load(&scenarios_dir().join(file)).expect("loads");
+        let run = longest_run_s(f.sim.clone(), activity);
+        assert!(run >= at_least_s, "{file}: longest {activity} {run:.1} s");
+        let default = SimConfig {
+            seed: f.sim.seed,
+            divers: f.sim.divers,
+            duration_s: f.sim.duration_s,
+            ..SimConfig::default()
+        };
+        let default = longest_run_s(default, activity);
+        assert!(
+            run > default,
+            "{file}: {activity} {run:.1} s, default dive {default:.1} s"
+        );
+    }
+    // The slow sinker: diver 0 after its stop sinks, slowly.
+    let f = ScenarioFile::load(&scenarios_dir().join("slow-sinking.toml")).expect("loads");
+    let sim = Simulator::new(f.sim).expect("valid");
+    let stop = sim.divers()[0].stop_ns[0];
+    // From 10 to 30 s after the stop: the sink speed reached, the bottom not yet.
+    let hip_z: Vec<(i64, f64)> = sim
+        .filter(|fr| fr.capture_ns > stop + 10_000_000_000 && fr.capture_ns < stop + 30_000_000_000)
+        .map(|fr| {
+            let j = fr.divers[0].truth_world;
+            (fr.capture_ns, mid(j[joint::L_HIP], j[joint::R_HIP]).z)
+        })
+        .collect();
+    let (Some(&first), Some(&last)) = (hip_z.first(), hip_z.last()) else {
+        panic!("no frames 10-30 s after the stop at {stop} ns");
+    };
+    let vz = (last.1 - first.1) / ((last.0 - first.0) as f64 * 1e-9);
+    assert!((-0.08..-0.01).contains(&vz), "sinks at {vz:.3} m/s");
+}

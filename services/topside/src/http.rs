@@ -171,12 +171,25 @@ async fn healthz(State(state): State<Arc<AppState>>) -> Response {
 }
 
 async fn metrics(State(state): State<Arc<AppState>>) -> Response {
-    // The node's own metrics (Zenoh samples in, dropped, hop latencies) beside the server's:
-    // one exposition, one `# EOF`.
+    // The node's own metrics (Zenoh samples in, dropped, hop latencies) beside the server's,
+    // both Prometheus text 0.0.4, the format of every stage's `/metrics`.
     let node = state.node.metrics().encode().unwrap_or_default();
-    let mut text = node.trim_end().trim_end_matches("# EOF").to_string();
-    text.push_str(&state.metrics.encode());
-    ([(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")], text).into_response()
+    let text = join_expositions(&[&node, &state.metrics.encode()]);
+    ([(header::CONTENT_TYPE, prometheus_client::encoding::prometheus_text::CONTENT_TYPE)], text).into_response()
+}
+
+/// Prometheus text expositions one after the other, each ending its last line: issue 14 found
+/// `...uptime_seconds{..} 269.78# HELP ...` where a trim had taken the node's final newline
+/// and the server's text was appended to the same line, so every scrape failed.
+pub fn join_expositions(parts: &[&str]) -> String {
+    let mut out = String::with_capacity(parts.iter().map(|p| p.len() + 1).sum());
+    for p in parts.iter().filter(|p| !p.trim().is_empty()) {
+        out.push_str(p);
+        if !p.ends_with('\n') {
+            out.push('\n');
+        }
+    }
+    out
 }
 
 async fn snapshot(State(state): State<Arc<AppState>>, headers: HeaderMap) -> Response {
@@ -251,12 +264,24 @@ async fn ack(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Bytes
     if let Ok(Some(ids)) = &recorded {
         record.alert_ids = ids.clone();
     }
-    let msg = AlertAck {
-        // Stamped on the robot's own clock (its newest capture time), which its monitor runs on.
+    let mut msg = AlertAck {
+        // Stamped on the robot's own clock (its newest capture time), which its monitor runs on
+        // and judges the signed issue time against.
         header: state.node.header(&req.robot, capture_ns.unwrap_or(0)),
         track_id: req.track_id,
         kind: req.kind,
         by: who.name.clone(),
+        signature: None,
+    };
+    let signed = match state.ack_keys.get(&req.robot) {
+        Some(key) => {
+            diverwatch_node::ack_auth::sign(key, &mut msg);
+            true
+        }
+        None => {
+            state.metrics.acks_unsigned.inc();
+            false
+        }
     };
     let key = KeyExpr::new(req.robot.clone(), Topic::Ack);
     if let Err(e) = state.node.publish(&key, &msg).await {
@@ -264,10 +289,10 @@ async fn ack(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Bytes
     }
     state.metrics.acks.inc();
     match recorded {
-        Ok(_) => (StatusCode::ACCEPTED, Json(json!({ "ack": record, "published_on": key.to_string() }))).into_response(),
+        Ok(_) => (StatusCode::ACCEPTED, Json(json!({ "ack": record, "published_on": key.to_string(), "signed": signed }))).into_response(),
         Err(e) => (
             StatusCode::INTERNAL_SERVER_ERROR,
-            Json(json!({ "error": format!("the acknowledgement was sent to the robot but could not be recorded: {e}"), "ack": record })),
+            Json(json!({ "error": format!("the acknowledgement was sent to the robot but could not be recorded: {e}"), "ack": record, "signed": signed })),
         )
             .into_response(),
     }

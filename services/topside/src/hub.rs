@@ -71,10 +71,14 @@ fn event(topic: &str, key: &KeyExpr, rx_ms: i64, msg: impl Serialize, extra: Val
 
 /// The rows of a window the browser has not seen yet: all of them for the first window of a
 /// diver (or after the stream went back in time), else those after the previous window's end.
+/// Every field comes from outside: the gap is taken in f64 (`end_ns - prev` overflows i64 for
+/// stamps far apart) and the float-to-int cast saturates, so no window can panic this.
 pub fn new_rows(w: &ImuWindow, previous_end_ns: Option<i64>) -> usize {
     let step_ns = w.dt * 1e9;
     match previous_end_ns {
-        Some(prev) if w.end_ns > prev && step_ns > 0.0 => (((w.end_ns - prev) as f64 / step_ns).round() as usize).clamp(1, w.n),
+        Some(prev) if w.end_ns > prev && step_ns > 0.0 && w.n > 0 => {
+            (((w.end_ns as f64 - prev as f64) / step_ns).round() as usize).clamp(1, w.n)
+        }
         _ => w.n,
     }
 }
@@ -135,7 +139,9 @@ impl Hub {
             }
             Topic::Imu { track } => {
                 let m: ImuWindow = decode(payload)?;
-                if m.n == 0 || m.data.len() != m.n * m.layout.channels() {
+                // Checked: `n` is a number from outside (issue 14: n = 2^63 overflowed the
+                // product and panicked this loop).
+                if m.n == 0 || m.n.checked_mul(m.layout.channels()) != Some(m.data.len()) {
                     return Err(Applied::Dropped("window size does not match its layout"));
                 }
                 self.saw(&r, m.header.capture_ns);
@@ -416,6 +422,40 @@ mod tests {
         let mut bad = window(10.2, 50);
         bad.data.pop();
         assert!(matches!(hub.apply(key, &serde_json::to_vec(&bad).unwrap(), 0), Applied::Dropped(_)));
+    }
+
+    #[test]
+    fn hostile_window_sizes_and_times_are_dropped_or_bounded_never_a_panic() {
+        let mut hub = Hub::new();
+        let key = "diverwatch/auv1/diver/1/imu";
+        // n = 2^63: n x 33 overflows usize.
+        let mut huge = window(10.0, 2);
+        huge.n = 1 << 63;
+        assert_eq!(hub.apply(key, &serde_json::to_vec(&huge).unwrap(), 0), Applied::Dropped("window size does not match its layout"));
+        huge.n = usize::MAX;
+        assert!(matches!(hub.apply(key, &serde_json::to_vec(&huge).unwrap(), 0), Applied::Dropped(_)));
+        let mut empty = window(10.0, 1);
+        empty.n = 0;
+        empty.data.clear();
+        assert!(matches!(hub.apply(key, &serde_json::to_vec(&empty).unwrap(), 0), Applied::Dropped(_)));
+        // Stamps at both ends of i64, one after the other: the gap overflows i64.
+        let mut past = window(10.0, 2);
+        (past.start_ns, past.end_ns, past.header.capture_ns) = (i64::MIN, i64::MIN, i64::MIN);
+        let mut future = window(10.0, 2);
+        (future.start_ns, future.end_ns, future.header.capture_ns) = (i64::MAX, i64::MAX, i64::MAX);
+        forwarded(hub.apply(key, &serde_json::to_vec(&past).unwrap(), 0));
+        let v = forwarded(hub.apply(key, &serde_json::to_vec(&future).unwrap(), 0));
+        assert_eq!(v["msg"]["rows"].as_array().unwrap().len(), 2, "a gap wider than the window: the whole window");
+        // A tiny, huge or negative dt.
+        for dt in [f64::MIN_POSITIVE, 1e300, -1.0, 0.0] {
+            let mut w = window(10.0, 2);
+            w.dt = dt;
+            assert!((1..=2).contains(&new_rows(&w, Some(i64::MIN))), "dt {dt}");
+        }
+        // new_rows is public: a window nobody checked (n = 0) does not panic it either.
+        assert_eq!(new_rows(&empty, Some(0)), 0);
+        let snap: Value = serde_json::from_str(&hub.snapshot(0)).unwrap();
+        assert_eq!(snap["events"].as_array().unwrap().len(), 1);
     }
 
     /// A heartbeat as a stage sends it (only the fields every version has).

@@ -25,6 +25,7 @@ pub mod metrics;
 
 use acks::{AlertLog, MemoryLog};
 use auth::TokenBook;
+use diverwatch_node::ack_auth::AckKeys;
 use diverwatch_node::{Node, NodeError};
 use diverwatch_proto::{Alert, DiverState, KeyExpr, Topic};
 use hub::{Applied, Hub};
@@ -67,6 +68,8 @@ pub struct AppState {
     pub(crate) tx: broadcast::Sender<axum::body::Bytes>,
     pub(crate) tokens: TokenBook,
     pub(crate) log: Arc<dyn AlertLog>,
+    /// The robots' acknowledgement keys: an ack for a robot listed here is signed.
+    pub(crate) ack_keys: AckKeys,
     /// Alerts and states for the log, in arrival order, to its own thread.
     pub(crate) log_tx: std::sync::mpsc::Sender<LogItem>,
     pub(crate) metrics: Metrics,
@@ -86,6 +89,7 @@ pub struct Topside {
     log: Arc<dyn AlertLog>,
     recordings: Option<axum::Router>,
     views: Vec<axum::Router>,
+    ack_keys: AckKeys,
 }
 
 /// What the log thread is given.
@@ -101,7 +105,15 @@ impl Topside {
     /// A server on `node`'s session, keeping acknowledgements in memory until
     /// [`Topside::alert_log`] names a store.
     pub fn new(cfg: TopsideConfig, node: Arc<Node>) -> Self {
-        Topside { cfg, node, log: Arc::new(MemoryLog::default()), recordings: None, views: Vec::new() }
+        Topside { cfg, node, log: Arc::new(MemoryLog::default()), recordings: None, views: Vec::new(), ack_keys: AckKeys::default() }
+    }
+
+    /// The robots' acknowledgement keys ([`diverwatch_node::ack_auth`], a key file): each
+    /// acknowledgement for a robot listed is signed for the supervisor who sent it. Without a
+    /// key for the robot it goes unsigned (counted), and a monitor holding a key refuses it.
+    pub fn ack_keys(mut self, keys: AckKeys) -> Self {
+        self.ack_keys = keys;
+        self
     }
 
     /// Where alerts and acknowledgements are recorded.
@@ -136,6 +148,7 @@ impl Topside {
             tx,
             tokens: self.cfg.tokens,
             log: self.log,
+            ack_keys: self.ack_keys,
             log_tx,
             metrics: Metrics::default(),
             closing: tokio::sync::watch::channel(false).0,
@@ -208,9 +221,19 @@ fn spawn_log_thread(log: Arc<dyn AlertLog>, rx: std::sync::mpsc::Receiver<LogIte
 /// Zenoh -> hub -> every browser (and alerts and states -> the alert log).
 async fn pump(state: Arc<AppState>, sub: diverwatch_node::Subscription) {
     while let Some(s) = sub.recv_raw().await {
-        let applied = match state.hub.lock() {
-            Ok(mut hub) => hub.apply(&s.key, &s.payload, now_ms()),
-            Err(_) => return,
+        let applied = {
+            // A poisoned hub (a panic while applying) keeps serving: it holds only the newest
+            // event of each stream, and a loop that stops leaves every dashboard frozen while
+            // `/healthz` says ok (issue 14).
+            let mut hub = state.hub.lock().unwrap_or_else(|poisoned| {
+                state.hub.clear_poison();
+                poisoned.into_inner()
+            });
+            // The hub decodes outside input: whatever bug is left in it costs one sample,
+            // counted, not the loop.
+            let rx_ms = now_ms();
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| hub.apply(&s.key, &s.payload, rx_ms)))
+                .unwrap_or(Applied::Dropped("the hub panicked on this sample"))
         };
         match applied {
             Applied::Forward(ev) => {

@@ -30,6 +30,9 @@ pub struct Metrics {
     pub refused: Family<ReasonLabel, Counter>,
     /// Acknowledgements published to robots.
     pub acks: Counter,
+    /// Of those, sent unsigned: no acknowledgement key for the robot (a monitor with a key
+    /// refuses them).
+    pub acks_unsigned: Counter,
 }
 
 impl Default for Metrics {
@@ -42,12 +45,14 @@ impl Default for Metrics {
             lagged: Counter::default(),
             refused: Family::default(),
             acks: Counter::default(),
+            acks_unsigned: Counter::default(),
         };
         registry.register("clients", "Browsers connected to the event stream", m.clients.clone());
         registry.register("samples", "Zenoh samples received, by outcome", m.samples.clone());
         registry.register("lagged_events", "Events slow browsers missed", m.lagged.clone());
         registry.register("refused_requests", "Requests refused, by reason", m.refused.clone());
         registry.register("acks", "Acknowledgements published to robots", m.acks.clone());
+        registry.register("acks_unsigned", "Acknowledgements published unsigned (no key for the robot)", m.acks_unsigned.clone());
         Metrics { registry, ..m }
     }
 }
@@ -61,11 +66,12 @@ impl Metrics {
         self.refused.get_or_create(&ReasonLabel { reason: reason.to_string() }).inc();
     }
 
-    /// The Prometheus text exposition.
+    /// The Prometheus text exposition (version 0.0.4, as the node's metrics beside it: one
+    /// format per scrape, no OpenMetrics `# EOF` in the middle).
     pub fn encode(&self) -> String {
         let mut out = String::new();
         // Writing into a String cannot fail.
-        let _ = prometheus_client::encoding::text::encode(&mut out, &self.registry);
+        let _ = prometheus_client::encoding::prometheus_text::encode(&mut out, &self.registry);
         out
     }
 }

@@ -1,0 +1,134 @@
+//! How a service joins the network and runs: the node options every service flattens into its
+//! subcommand ([`NodeArgs`]), the runtime, and a stage's start (node, metrics, heartbeat) and
+//! stop. Zenoh itself is behind `diverwatch_node`; this file never names it.
+
+use crate::config::{self, Config};
+use anyhow::{Context, Result};
+use clap::Args;
+use diverwatch_node::{Mode, Node, NodeConfig, heartbeat_loop};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// How every service joins the network, flattened into each subcommand. Each option falls
+/// back to the `--config` file (`[<stage>.node]`, then `[node]`), then to the `--zenoh-config`
+/// file, then to the default shown. `mode` and `robot` keep their field types for the callers
+/// that read them directly; [`NodeArgs::resolve`] is what merges the sources.
+#[derive(Debug, Clone, Args)]
+pub struct NodeArgs {
+    /// Configuration file (TOML, see deploy/diverwatch.example.toml); flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Zenoh mode: `peer`, `client` (through a router) or `router`. The default does not
+    /// override the --config or --zenoh-config file; any other value does.
+    #[arg(long, default_value = "peer", value_parser = parse_mode)]
+    pub mode: Mode,
+    /// Endpoint to connect to, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Robot this process reports for (its heartbeat key `diverwatch/<robot>/health/<stage>`).
+    /// The default does not override the --config file; any other name does.
+    #[arg(long, default_value = DEFAULT_ROBOT)]
+    pub robot: String,
+    /// Serve Prometheus metrics on `GET http://<addr>/metrics`, e.g. `127.0.0.1:9464`.
+    #[arg(long)]
+    pub metrics: Option<SocketAddr>,
+    /// Zenoh configuration file (JSON5, e.g. deploy/zenoh/robot-client.json5) to start from;
+    /// scouting stays off and timestamping on unless it sets them.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// The robot name a process reports for when nothing names one.
+pub const DEFAULT_ROBOT: &str = "sim-auv";
+
+fn parse_mode(s: &str) -> Result<Mode, String> {
+    s.parse::<Mode>().map_err(|e| e.to_string())
+}
+
+/// What a stage's node options come to, all sources merged.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedNode {
+    pub config: NodeConfig,
+    pub zenoh_file: Option<PathBuf>,
+    pub robot: String,
+    pub metrics: Option<SocketAddr>,
+}
+
+impl NodeArgs {
+    /// The `--config` file, or the empty configuration without one.
+    pub fn file(&self) -> Result<Config> {
+        config::load_opt(self.config.as_deref())
+    }
+
+    /// Flags over the file's `[<stage>.node]` and `[node]` over the Zenoh file over defaults.
+    pub fn resolve(&self, stage: &str) -> Result<ResolvedNode> {
+        let file = self.file()?.node_for(stage);
+        let zenoh_file = self.zenoh_config.clone().or(file.zenoh_config.clone());
+        let file_mode = file.mode().with_context(|| format!("--config: [{stage}.node] or [node]"))?;
+        let zenoh_mode = match &zenoh_file {
+            Some(p) => diverwatch_node::zenoh_file_mode(p)?,
+            None => None,
+        };
+        let pick = |flag: &[String], file: &Option<Vec<String>>| if flag.is_empty() { file.clone().unwrap_or_default() } else { flag.to_vec() };
+        let mode = if self.mode != Mode::default() { self.mode } else { file_mode.or(zenoh_mode).unwrap_or_default() };
+        let robot = if self.robot != DEFAULT_ROBOT { self.robot.clone() } else { file.robot.clone().unwrap_or_else(|| DEFAULT_ROBOT.to_string()) };
+        Ok(ResolvedNode {
+            config: NodeConfig { mode, connect: pick(&self.connect, &file.connect), listen: pick(&self.listen, &file.listen) },
+            zenoh_file,
+            robot,
+            metrics: self.metrics.or(file.metrics),
+        })
+    }
+}
+
+/// Runs a service on a multi-threaded tokio runtime (Zenoh needs one).
+pub fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
+    rt.block_on(f)
+}
+
+/// Opens a stage's node, serves its metrics if asked, and starts its heartbeat. Aborting the
+/// returned task (see [`stop`]) also stops the metrics server.
+pub async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
+    let r = args.resolve(stage)?;
+    let node = Arc::new(Node::open_from(&r.config, r.zenoh_file.as_deref(), &r.robot, stage).await?);
+    let server = match r.metrics {
+        Some(addr) => {
+            let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())
+                .await
+                .with_context(|| format!("{stage}: cannot serve metrics on --metrics {addr}"))?;
+            eprintln!("{stage}: metrics on http://{bound}/metrics");
+            Some(task)
+        }
+        None => None,
+    };
+    let hb_node = node.clone();
+    let hb = tokio::spawn(async move {
+        let _server = server.map(AbortOnDrop);
+        heartbeat_loop(hb_node).await;
+    });
+    Ok((node, hb))
+}
+
+/// Aborts a task when dropped: the metrics server ends with the heartbeat task that owns it.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Stops the heartbeat and closes the session.
+pub async fn stop(node: Arc<Node>, hb: tokio::task::JoinHandle<()>) {
+    hb.abort();
+    let _ = hb.await; // cancelled: its clone of the node is dropped now
+    if let Ok(node) = Arc::try_unwrap(node) {
+        node.close().await;
+    }
+}

@@ -1,0 +1,145 @@
+//! What several subcommands share: the shipped models, the monitor's settings from flags, how
+//! states and numbers are put on screen. Subcommands import this, never each other's modules
+//! for it, so no two modules depend on each other.
+
+use anyhow::{Context, Result};
+use diverwatch_core::evidence::EvidenceConfig;
+use diverwatch_core::monitor::{DecisionRule, MonitorConfig};
+use diverwatch_proto::DiverStateKind;
+use diverwatch_pipeline::Clock;
+use diverwatch_recording::RecordingReader;
+use std::time::{Duration, Instant};
+
+/// The classifier shipped with the repository, relative to its root.
+pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-trans";
+
+/// The shipped default lifter (centred).
+pub const DEFAULT_LIFTER: &str = "models/default/lifter-centred";
+
+/// The monitor's settings, with the consistency check's vote interval overridden when given.
+pub fn monitor_config(vote_interval_s: Option<f64>) -> Result<MonitorConfig> {
+    let mut cfg = MonitorConfig::default();
+    if let Some(v) = vote_interval_s {
+        if !(v.is_finite() && v >= 0.0) {
+            anyhow::bail!("--vote-interval-s must be a number of seconds >= 0, got {v}");
+        }
+        cfg.vote_interval_ns = (v * 1e9).round() as i64;
+    }
+    cfg.validate().context("monitor configuration")?;
+    Ok(cfg)
+}
+
+/// How window predictions become a stop decision (flattened into replay, eval and analyse).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RuleArgs {
+    /// Decision rule: `paper` (the G = 15 / delta = 7 consistency check, the baseline) or
+    /// `evidence` (a CUSUM of the predictions' log-likelihood ratios whose threshold is set
+    /// from --false-alarms-per-hour; see diverwatch_core::evidence).
+    #[arg(long, default_value = "paper", value_parser = ["paper", "evidence"])]
+    pub rule: String,
+    /// The evidence rule's false-alarm budget, alarms per diver-hour of swimming: its stop
+    /// threshold is ln(samples per hour / budget) nats.
+    #[arg(long, default_value_t = diverwatch_core::evidence::DEFAULT_FALSE_ALARMS_PER_HOUR)]
+    pub false_alarms_per_hour: f64,
+    /// The evidence rule's sampling interval, seconds (one evidence sample per interval).
+    #[arg(long, default_value_t = 0.5)]
+    pub evidence_interval_s: f64,
+}
+
+impl RuleArgs {
+    /// `cfg` with the chosen rule.
+    pub fn apply(&self, mut cfg: MonitorConfig) -> Result<MonitorConfig> {
+        if self.rule == "evidence" {
+            let interval = self.evidence_interval_s;
+            if !(interval.is_finite() && interval > 0.0) {
+                anyhow::bail!("--evidence-interval-s must be a number of seconds > 0, got {interval}");
+            }
+            let b = self.false_alarms_per_hour;
+            if !(b.is_finite() && b > 0.0) {
+                anyhow::bail!("--false-alarms-per-hour must be a number > 0, got {b}");
+            }
+            let e = EvidenceConfig::for_budget(b, (interval * 1e9).round() as i64).context("--rule evidence")?;
+            cfg.rule = DecisionRule::Evidence(e);
+        }
+        cfg.validate().context("monitor configuration")?;
+        Ok(cfg)
+    }
+
+    /// A line saying which rule decides, for reports.
+    pub fn describe(cfg: &MonitorConfig) -> Option<String> {
+        match cfg.rule {
+            DecisionRule::Consistency => None,
+            DecisionRule::Evidence(e) => Some(format!(
+                "evidence rule: one sample per {:.2} s, LLR clip {:.1} nats, stop threshold {:.2} nats, swimming threshold {:.1} nats",
+                e.sample_interval_ns as f64 * 1e-9,
+                e.llr_clip,
+                e.stop_threshold,
+                e.swim_threshold
+            )),
+        }
+    }
+}
+
+pub fn state_name(s: DiverStateKind) -> &'static str {
+    use DiverStateKind::*;
+    match s {
+        Unknown => "UNKNOWN",
+        Swimming => "SWIMMING",
+        NotSwimming => "NOT_SWIMMING",
+        Lost => "LOST",
+        Stale => "STALE",
+    }
+}
+
+/// Whether the recording says it is synthetic (outputs made from it are marked so too).
+pub fn is_synthetic(reader: &RecordingReader) -> bool {
+    reader
+        .metadata(diverwatch_proto::RECORDING_METADATA)
+        .ok()
+        .flatten()
+        .is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"))
+}
+
+/// Linear-interpolated percentile `q` in [0, 1] of sorted `v`.
+pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64))
+}
+
+/// The chain's clock where a subcommand reports what each stage cost: wall time since it
+/// was made.
+pub struct WallClock(Instant);
+
+impl WallClock {
+    pub fn boxed() -> Box<dyn Clock> {
+        Box::new(WallClock(Instant::now()))
+    }
+}
+
+impl Clock for WallClock {
+    fn now(&self) -> Duration {
+        self.0.elapsed()
+    }
+}
+
+pub fn secs(ns: i64) -> f64 {
+    ns as f64 * 1e-9
+}
+
+#[cfg(test)]
+mod tests {
+    use super::percentile;
+
+    #[test]
+    fn percentiles_interpolate() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(percentile(&v, 0.5), Some(3.0));
+        assert_eq!(percentile(&v, 0.95), Some(4.8));
+        assert_eq!(percentile(&v, 1.0), Some(5.0));
+        assert_eq!(percentile(&[], 0.5), None);
+    }
+}

@@ -1,0 +1,375 @@
+//! The monitor stage: predictions and sightings -> one `DiverMonitor` per (robot, track) ->
+//! `DiverState` on a change, `Alert`s, and the robot's `LedCommand` when its colour changes.
+//! What decides a diver's alarm is `diverwatch_core::monitor`; this stage keeps one per diver
+//! and says what their events mean on the wire.
+
+use crate::stage::{Output, Stage, StageError, Stamper};
+use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
+use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
+use diverwatch_proto::{
+    Alert, AlertAck, AlertKind, AlertStatus, DiverState, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic,
+};
+use std::collections::BTreeMap;
+
+/// The longest `Pose3d::delay_ns` the monitor accepts (10 s: far above any lifter's).
+pub const MAX_POSE_DELAY_NS: i64 = 10_000_000_000;
+
+/// What the monitor reads.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MonitorInput {
+    Prediction(Prediction),
+    /// A 3D pose: the diver was seen.
+    Seen(Pose3d),
+    Ack(AlertAck),
+}
+
+/// The robot clock's guard: room behind for predictions, which are as old as their window
+/// (up to MAX_POSE_DELAY_NS behind the sightings).
+const ROBOT_CLOCK: StreamClockConfig =
+    StreamClockConfig { max_ahead_ns: MAX_AHEAD_NS, max_behind_ns: MAX_BEHIND_NS + MAX_POSE_DELAY_NS, resync_after: RESYNC_AFTER };
+
+/// What the monitor keeps per robot.
+struct Robot {
+    divers: BTreeMap<u32, DiverMonitor>,
+    /// The robot's capture times judged against its history (issue 14): one far-future stamp
+    /// no longer becomes the monitor's clock.
+    clock: StreamClock<()>,
+    /// Newest capture time seen from this robot: the monitor's clock.
+    newest_ns: i64,
+    led: Option<(LedColor, bool)>,
+}
+
+impl Default for Robot {
+    fn default() -> Self {
+        Robot { divers: BTreeMap::new(), clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(), newest_ns: 0, led: None }
+    }
+}
+
+impl Robot {
+    /// The robot's one LED: the most urgent of its divers' colours, blinking if any blinks.
+    fn led(&self) -> (LedColor, bool) {
+        let rank = |c: LedColor| match c {
+            LedColor::Red => 3,
+            LedColor::Amber => 2,
+            LedColor::Green => 1,
+            LedColor::Off => 0,
+        };
+        self.divers.values().map(|d| d.led()).fold((LedColor::Off, false), |(c, b), (c2, b2)| {
+            (if rank(c2) > rank(c) { c2 } else { c }, b || b2)
+        })
+    }
+}
+
+/// The name an alert kind has on the wire (`stopped`, `lost`, ...).
+pub fn kind_name(kind: AlertKind) -> String {
+    serde_json::to_value(kind).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_else(|| format!("{kind:?}"))
+}
+
+/// The monitor stage: predictions and sightings -> one `DiverMonitor` per (robot, track) ->
+/// `DiverState` on a change, `Alert`s, and the robot's `LedCommand` when its colour changes.
+pub struct MonitorStage {
+    cfg: MonitorConfig,
+    robots: BTreeMap<String, Robot>,
+    stamp: Stamper,
+    /// What was decided since the last [`MonitorStage::clear_decisions`], for reports.
+    decisions: Vec<Decision>,
+}
+
+/// One monitor decision with the diver it concerns, for reports (`replay`, `eval`, the demo).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    pub robot: String,
+    pub track_id: u32,
+    pub event: MonitorEvent,
+}
+
+impl MonitorStage {
+    pub fn new(cfg: MonitorConfig) -> Result<Self, StageError> {
+        cfg.validate().map_err(|e| StageError::Config(format!("monitor configuration: {e}")))?;
+        Ok(MonitorStage { cfg, robots: BTreeMap::new(), stamp: Stamper::default(), decisions: Vec::new() })
+    }
+
+    /// Every decision since the last [`MonitorStage::clear_decisions`], in order. The stage
+    /// keeps them until told: a shell that does not report them clears them after each input.
+    pub fn decisions(&self) -> &[Decision] {
+        &self.decisions
+    }
+
+    pub fn clear_decisions(&mut self) {
+        self.decisions.clear();
+    }
+
+    fn robot(&mut self, robot: &str, t_ns: i64) -> &mut Robot {
+        let r = self.robots.entry(robot.to_string()).or_default();
+        for ev in r.clock.push(t_ns, ()) {
+            match ev {
+                ClockEvent::Use { t_ns, .. } => r.newest_ns = r.newest_ns.max(t_ns),
+                // A jump confirmed by RESYNC_AFTER stamps: follow it, backwards too (a Use
+                // always follows).
+                ClockEvent::Resync { .. } => r.newest_ns = i64::MIN,
+                ClockEvent::Dropped(_) => {} // counted in r.clock.stats()
+            }
+        }
+        r
+    }
+
+    /// The newest capture time of `robot` the monitor accepted (its clock), if it was seen.
+    pub fn robot_clock(&self, robot: &str) -> Option<i64> {
+        self.robots.get(robot).map(|r| r.newest_ns)
+    }
+
+    /// Capture times dropped as far from their stream, and clock jumps followed, over every
+    /// robot and diver.
+    pub fn clock_stats(&self) -> StreamClockStats {
+        self.robots
+            .values()
+            .fold(StreamClockStats::default(), |acc, r| r.divers.values().fold(acc + r.clock.stats(), |a, d| a + d.clock_stats()))
+    }
+
+    fn diver<'a>(cfg: MonitorConfig, r: &'a mut Robot, track: u32) -> &'a mut DiverMonitor {
+        r.divers.entry(track).or_insert_with(|| {
+            // Validated in `new`.
+            DiverMonitor::new(cfg).unwrap_or_else(|_| unreachable!("monitor configuration validated in MonitorStage::new"))
+        })
+    }
+
+    /// A prediction for a diver: a vote in its consistency check.
+    pub fn on_prediction(&mut self, key: &KeyExpr, p: &Prediction, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let Topic::Prediction { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
+        let t = p.header.capture_ns;
+        let cfg = self.cfg;
+        let r = self.robot(&key.robot, t);
+        // The evidence rule reads p(not swimming); the paper's rule only the label.
+        let events = Self::diver(cfg, r, track).on_prediction_p(t, p.label, p.probabilities[0]);
+        self.publish(&key.robot, track, events, out);
+        Ok(())
+    }
+
+    /// A 3D pose of a diver: the diver was seen.
+    pub fn on_pose(&mut self, key: &KeyExpr, pose: &Pose3d, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let Topic::Pose3d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
+        // A centred lifter's pose is 1.3 s older than the newest frame it was made from: the
+        // diver was seen up to that frame. A delay outside 0..=MAX_POSE_DELAY_NS is refused.
+        if !(0..=MAX_POSE_DELAY_NS).contains(&pose.delay_ns) {
+            return Err(StageError::Delay { key: key.to_string(), delay_ns: pose.delay_ns });
+        }
+        let t = pose.header.capture_ns.saturating_add(pose.delay_ns);
+        let cfg = self.cfg;
+        let r = self.robot(&key.robot, t);
+        let events = Self::diver(cfg, r, track).on_seen(t);
+        self.publish(&key.robot, track, events, out);
+        Ok(())
+    }
+
+    /// A person acknowledged a diver's alerts (from the topside). Checks of who may
+    /// acknowledge belong before the diver is looked up, refusing with a [`StageError`].
+    pub fn on_ack(&mut self, key: &KeyExpr, ack: &AlertAck, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let Topic::Ack = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
+        let Some(r) = self.robots.get_mut(&key.robot) else { return Ok(()) };
+        let now = r.newest_ns;
+        let Some(d) = r.divers.get_mut(&ack.track_id) else { return Ok(()) };
+        let events = d.acknowledge(ack.kind, &ack.by, now);
+        self.publish(&key.robot, ack.track_id, events, out);
+        Ok(())
+    }
+
+    /// Time passes on `robot` (a camera frame in which nobody may be seen): its clock moves
+    /// to `capture_ns`, then the stage ticks.
+    pub fn on_frame(&mut self, robot: &str, capture_ns: i64, out: &mut Vec<Output>) {
+        self.robot(robot, capture_ns);
+        self.tick(out);
+    }
+
+    /// Lets the robots' clocks act: LOST and stale-pipeline decisions, lost alerts.
+    fn tick(&mut self, out: &mut Vec<Output>) {
+        let robots: Vec<String> = self.robots.keys().cloned().collect();
+        for robot in robots {
+            let Some(r) = self.robots.get_mut(&robot) else { continue };
+            let now = r.newest_ns;
+            let per_diver: Vec<(u32, Vec<MonitorEvent>)> = r.divers.iter_mut().map(|(&t, d)| (t, d.on_tick(now))).collect();
+            for (track, events) in per_diver {
+                if !events.is_empty() {
+                    self.publish(&robot, track, events, out);
+                }
+            }
+        }
+    }
+
+    /// The pipeline upstream went down (`Some(reason)`) or came back (`None`): every diver in
+    /// view turns STALE meanwhile (see `DiverMonitor::on_pipeline`).
+    pub fn on_pipeline(&mut self, down: Option<&str>, out: &mut Vec<Output>) {
+        let robots: Vec<String> = self.robots.keys().cloned().collect();
+        for robot in robots {
+            let Some(r) = self.robots.get_mut(&robot) else { continue };
+            let now = r.newest_ns;
+            let per_diver: Vec<(u32, Vec<MonitorEvent>)> = r.divers.iter_mut().map(|(&t, d)| (t, d.on_pipeline(down, now))).collect();
+            for (track, events) in per_diver {
+                if !events.is_empty() {
+                    self.publish(&robot, track, events, out);
+                }
+            }
+        }
+    }
+
+    /// Every diver's state and every robot's LED, for late joiners (a dashboard).
+    pub fn snapshot(&mut self) -> Vec<Output> {
+        let mut out = Vec::new();
+        for (robot, r) in &self.robots {
+            for (&track, d) in &r.divers {
+                out.push(Output::State(KeyExpr::new(robot.clone(), Topic::State { track }), state_msg(&mut self.stamp, robot, r.newest_ns, track, d)));
+            }
+            let (color, blink) = r.led();
+            out.push(Output::Led(KeyExpr::new(robot.clone(), Topic::Led), LedCommand { header: self.stamp.header(robot, r.newest_ns), color, blink }));
+        }
+        out
+    }
+
+    /// What one diver's events mean: alerts, its state on a change, and the LED if the robot's
+    /// colour changed.
+    fn publish(&mut self, robot: &str, track: u32, events: Vec<MonitorEvent>, out: &mut Vec<Output>) {
+        let Some(r) = self.robots.get_mut(robot) else { return };
+        let now = r.newest_ns;
+        let mut changed = false;
+        for ev in events {
+            self.decisions.push(Decision { robot: robot.to_string(), track_id: track, event: ev.clone() });
+            let stamp = &mut self.stamp;
+            let mut alert = |kind: AlertKind, status: AlertStatus, raised_ns: i64, at_ns: i64, reason: String, by: Option<String>| Alert {
+                header: stamp.header(robot, at_ns),
+                alert_id: format!("{robot}/{track}/{}/{raised_ns}", kind_name(kind)),
+                track_id: track,
+                kind,
+                status,
+                raised_ns,
+                reason,
+                by,
+            };
+            let msg = match ev {
+                MonitorEvent::StateChanged { .. } => {
+                    changed = true;
+                    continue;
+                }
+                MonitorEvent::AlertRaised { kind, at_ns, reason } => alert(kind, AlertStatus::Raised, at_ns, at_ns, reason, None),
+                MonitorEvent::AlertResolved { kind, raised_ns, at_ns, reason } => {
+                    alert(kind, AlertStatus::Resolved, raised_ns, at_ns, reason, None)
+                }
+                MonitorEvent::AlertAcknowledged { kind, raised_ns, at_ns, by } => {
+                    alert(kind, AlertStatus::Acknowledged, raised_ns, at_ns, String::new(), Some(by))
+                }
+            };
+            changed = true;
+            out.push(Output::Alert(KeyExpr::new(robot, Topic::Alert), msg));
+        }
+        if changed && let Some(d) = r.divers.get(&track) {
+            out.push(Output::State(KeyExpr::new(robot, Topic::State { track }), state_msg(&mut self.stamp, robot, now, track, d)));
+        }
+        let led = r.led();
+        if r.led != Some(led) {
+            r.led = Some(led);
+            out.push(Output::Led(KeyExpr::new(robot, Topic::Led), LedCommand { header: self.stamp.header(robot, now), color: led.0, blink: led.1 }));
+        }
+    }
+}
+
+impl Stage for MonitorStage {
+    type Input = MonitorInput;
+
+    fn name(&self) -> &'static str {
+        "monitor"
+    }
+
+    fn on_input(&mut self, key: &KeyExpr, input: &MonitorInput, out: &mut Vec<Output>) -> Result<(), StageError> {
+        match input {
+            MonitorInput::Prediction(p) => self.on_prediction(key, p, out),
+            MonitorInput::Seen(pose) => self.on_pose(key, pose, out),
+            MonitorInput::Ack(ack) => self.on_ack(key, ack, out),
+        }
+    }
+
+    fn on_tick(&mut self, out: &mut Vec<Output>) {
+        self.tick(out);
+    }
+}
+
+fn state_msg(stamp: &mut Stamper, robot: &str, now_ns: i64, track: u32, d: &DiverMonitor) -> DiverState {
+    DiverState {
+        header: stamp.header(robot, now_ns),
+        track_id: track,
+        state: d.state(),
+        since_ns: d.since_ns(),
+        reason: d.reason().to_string(),
+        recent_predictions: d.recent_predictions(),
+        alert_latched: !d.latched_alerts().is_empty(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use diverwatch_proto::{DiverStateKind, Header, PoseFrame, PoseSource};
+
+    fn pose(capture_ns: i64, delay_ns: i64) -> Pose3d {
+        Pose3d {
+            header: Header { robot: "r".into(), seq: 0, capture_ns },
+            track_id: 1,
+            source: PoseSource::Lifted,
+            frame: PoseFrame::Camera,
+            joints: vec![[0.0, 0.0, 2.0]; 12],
+            confidence: vec![0.9; 12],
+            delay_ns,
+        }
+    }
+
+    /// Frames every 0.1 s for 5 s; the diver's poses come `lag` behind the frames, claiming
+    /// `delay`. Whether the monitor ever turned the diver LOST.
+    fn lost_with(lag_ns: i64, delay_ns: i64) -> bool {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        let mut out = Vec::new();
+        for k in 0..50i64 {
+            let t = k * 100_000_000;
+            m.on_frame("r", t, &mut out);
+            if t >= lag_ns {
+                m.on_pose(&key, &pose(t - lag_ns, delay_ns), &mut out).unwrap();
+            }
+        }
+        m.decisions().iter().any(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Lost, .. }))
+    }
+
+    #[test]
+    fn a_centred_lifters_delay_is_not_taken_for_a_diver_leaving_view() {
+        // The centred lifter's poses are 1.3 s behind the frames: told so, the monitor keeps
+        // the diver in view; not told, it turns them LOST (lost after 1 s) at every frame.
+        assert!(!lost_with(1_300_000_000, 1_300_000_000));
+        assert!(lost_with(1_300_000_000, 0));
+        assert!(!lost_with(0, 0));
+    }
+
+    #[test]
+    fn a_pose_claiming_a_negative_or_huge_delay_is_refused() {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        let mut out = Vec::new();
+        for bad in [-1, MAX_POSE_DELAY_NS + 1] {
+            let err = m.on_pose(&key, &pose(0, bad), &mut out).unwrap_err();
+            assert!(err.to_string().contains("delay"), "{err}");
+        }
+        assert!(m.on_pose(&key, &pose(0, MAX_POSE_DELAY_NS), &mut out).is_ok());
+    }
+
+    #[test]
+    fn the_stage_contract_reaches_the_same_methods() {
+        // Through `Stage::on_input` a sighting is what `on_pose` makes of it, and a key of
+        // another topic is refused with nothing published.
+        let (mut a, mut b) = (MonitorStage::new(MonitorConfig::default()).unwrap(), MonitorStage::new(MonitorConfig::default()).unwrap());
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        let (mut out_a, mut out_b) = (Vec::new(), Vec::new());
+        a.on_pose(&key, &pose(0, 0), &mut out_a).unwrap();
+        b.on_input(&key, &MonitorInput::Seen(pose(0, 0)), &mut out_b).unwrap();
+        assert_eq!(out_a, out_b);
+        assert_eq!(a.decisions(), b.decisions());
+        let wrong = KeyExpr::new("r", Topic::Led);
+        let before = out_b.len();
+        assert!(matches!(b.on_input(&wrong, &MonitorInput::Seen(pose(0, 0)), &mut out_b), Err(StageError::WrongKey(_))));
+        assert_eq!(out_b.len(), before);
+    }
+}

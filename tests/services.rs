@@ -211,3 +211,102 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
     assert!(children.get("monitor").try_wait().unwrap().is_none(), "the monitor lives on");
     test.close().await;
 }
+
+/// Issue 14: with `--ack-keys`, an acknowledgement that the topside did not sign with the robot's
+/// key (any client on the router can publish one) leaves a latched stop alarm latched, and is
+/// counted; the signed one silences it; the same signed one again is refused as a replay.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_signed_acknowledgement_silences_the_alarm() {
+    use diverwatch_node::ack_auth::{AckKey, sign};
+    use diverwatch_proto::{AlertAck, Header, Prediction};
+    const KEY: &str = "0b1c2d3e4f5a6b7c8d9e0f1a2b3c4d5e6f7a8b9c0d1e2f3a4b5c6d7e8f9a0b1c";
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("ack-keys.toml");
+    std::fs::write(&keys, format!("[robots.sim-auv]\nkey = \"{KEY}\"\n")).unwrap();
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&keys, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    children.spawn("monitor", &["monitor", "--ack-keys", path_str(&keys), "--mode", "client", "--connect", ep.as_str()]);
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
+    wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;
+
+    // 3 s of "swimming" predictions, then 3 s of "not swimming": the paper's rule alarms.
+    let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
+    let mut t = 0i64;
+    for k in 0..60u64 {
+        t = k as i64 * 100_000_000;
+        let label = u8::from(k < 30);
+        let p = Prediction {
+            header: Header { robot: "sim-auv".into(), seq: k, capture_ns: t },
+            track_id: 0,
+            model: "test".into(),
+            label,
+            probabilities: if label == 1 { [0.1, 0.9] } else { [0.9, 0.1] },
+            window_end_ns: t,
+        };
+        test.publish(&key, &p).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let status_of = |a: &Alert| (a.track_id, a.kind, a.status);
+    let raised = tokio::time::timeout(Duration::from_secs(20), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
+            if status_of(&m.msg) == (0, AlertKind::Stopped, AlertStatus::Raised) {
+                return m.msg;
+            }
+        }
+    })
+    .await
+    .expect("the monitor raised the stop alarm");
+
+    let ack_key = KeyExpr::new("sim-auv", Topic::Ack);
+    let ack = |by: &str| AlertAck {
+        header: Header { robot: "sim-auv".into(), seq: 1, capture_ns: t },
+        track_id: 0,
+        kind: None,
+        by: by.into(),
+        signature: None,
+    };
+    // Unsigned, and signed with another key: refused.
+    test.publish(&ack_key, &ack("mallory")).await.unwrap();
+    let mut forged = ack("mallory");
+    sign(&AckKey::from_hex("7e2f9a41c3b85d06e1f47a2c9b3d58e0a6f12c7d4e9b03a8f5c61d2e7b4a9c30").unwrap(), &mut forged);
+    test.publish(&ack_key, &forged).await.unwrap();
+    let silenced = tokio::time::timeout(Duration::from_secs(3), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { return None };
+            if m.msg.status == AlertStatus::Acknowledged {
+                return Some(m.msg);
+            }
+        }
+    })
+    .await;
+    assert!(matches!(silenced, Err(_) | Ok(None)), "a forged acknowledgement silenced the alarm: {silenced:?}");
+
+    // Signed with the robot's key: acknowledged, by the signed name.
+    let mut signed = ack("supervisor");
+    sign(&AckKey::from_hex(KEY).unwrap(), &mut signed);
+    test.publish(&ack_key, &signed).await.unwrap();
+    let acked = tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
+            if m.msg.status == AlertStatus::Acknowledged {
+                return m.msg;
+            }
+        }
+    })
+    .await
+    .expect("the signed acknowledgement was obeyed");
+    assert_eq!((acked.alert_id.as_str(), acked.by.as_deref()), (raised.alert_id.as_str(), Some("supervisor")));
+    test.close().await;
+    let status = children.terminate("monitor", Duration::from_secs(20));
+    let log = std::fs::read_to_string(dir.path().join("monitor.log")).unwrap_or_default();
+    assert!(status.success(), "monitor exited with {status}: {log}");
+    assert_eq!(log.matches("acknowledgement for sim-auv diver 0 refused").count(), 2, "both forgeries refused and said so: {log}");
+}

@@ -173,7 +173,7 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
         let (n, down) = (nodes[1].clone(), stopped(&rx));
         stages.push(tokio::spawn(async move { run_classify(&n, classify, down).await }));
         let (n, down) = (nodes[2].clone(), stopped(&rx));
-        stages.push(tokio::spawn(async move { run_monitor(&n, monitor, Duration::from_millis(1500), down).await }));
+        stages.push(tokio::spawn(async move { run_monitor(&n, monitor, None, Duration::from_millis(1500), down).await }));
     }
     let console = Node::open(&client, ROBOT, "demo").await?;
     let topside = match args.http {

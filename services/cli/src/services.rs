@@ -11,6 +11,7 @@ use crate::shared::DEFAULT_MODEL;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::MonitorConfig;
+use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckRefused, AckVerifier};
 use diverwatch_node::{Mode, Node, NodeError, Subscription, shutdown_signal};
 use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorStage, Output, Pacing, Stage};
 use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, ImuWindow, KeyExpr, Pose3d, Prediction, Topic};
@@ -89,6 +90,12 @@ pub struct MonitorArgs {
     /// divers in view are STALE (nobody is watching them) and an alert is raised.
     #[arg(long, default_value_t = 1.5)]
     pub stale_after_s: f64,
+    /// Per-robot acknowledgement keys (TOML, deploy/ack-keys.example.toml; mode 600): only
+    /// acknowledgements signed by the topside with the robot's key silence its alarms; unsigned,
+    /// forged, stale and replayed ones are refused and counted. Without it every
+    /// acknowledgement is believed (the old behaviour, with a warning).
+    #[arg(long)]
+    pub ack_keys: Option<PathBuf>,
 }
 
 /// `diverwatch router`: a Zenoh router inside our binary, until Ctrl-C / SIGTERM.
@@ -258,9 +265,16 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
     }
     let stage = MonitorStage::new(a.node.file()?.monitor.apply(MonitorConfig::default())?)?;
     let stale_after = Duration::from_secs_f64(a.stale_after_s);
+    let verifier = match &a.ack_keys {
+        Some(p) => Some(AckVerifier::new(AckKeys::load(p).with_context(|| format!("--ack-keys {}", p.display()))?, AckBounds::default())),
+        None => {
+            eprintln!("monitor: no --ack-keys: any acknowledgement on the network silences an alarm");
+            None
+        }
+    };
     block_on(async move {
         let (node, hb) = start(&a.node, "monitor").await?;
-        let r = run_monitor(&node, stage, stale_after, shutdown_signal("monitor")).await;
+        let r = run_monitor(&node, stage, verifier, stale_after, shutdown_signal("monitor")).await;
         stop(node, hb).await;
         r
     })
@@ -320,6 +334,7 @@ impl PipelineWatch {
 pub async fn run_monitor(
     node: &Node,
     mut stage: MonitorStage,
+    mut verifier: Option<AckVerifier>,
     stale_after: Duration,
     shutdown: impl Future<Output = Result<(), NodeError>>,
 ) -> Result<()> {
@@ -349,9 +364,24 @@ pub async fn run_monitor(
             }
             m = acks.recv::<AlertAck>() => {
                 let Some(m) = m else { return Ok(()) };
-                eprintln!("monitor: acknowledgement by {} for {} diver {}", m.msg.by, m.key.robot, m.msg.track_id);
-                if stage.on_ack(&m.key, &m.msg, &mut out).is_err() {
-                    acks.drop_one();
+                // With keys, only an ack the topside signed with this robot's key, fresh and not
+                // seen before, on the robot's own clock, may silence its alarms.
+                let checked = match (&mut verifier, stage.robot_clock(&m.key.robot)) {
+                    (Some(v), Some(now)) => v.verify(&m.key.robot, &m.msg, now),
+                    (Some(_), None) => Err(AckRefused::UnknownRobot(m.key.robot.clone())),
+                    (None, _) => Ok(()),
+                };
+                match checked {
+                    Ok(()) => {
+                        eprintln!("monitor: acknowledgement by {} for {} diver {}", m.msg.by, m.key.robot, m.msg.track_id);
+                        if stage.on_ack(&m.key, &m.msg, &mut out).is_err() {
+                            acks.drop_one();
+                        }
+                    }
+                    Err(e) => {
+                        eprintln!("monitor: acknowledgement for {} diver {} refused: {e}", m.key.robot, m.msg.track_id);
+                        acks.refuse(e.reason());
+                    }
                 }
             }
             m = health.recv::<Heartbeat>() => {

@@ -44,6 +44,10 @@ pub struct TopsideArgs {
     /// Directory of MCAP recordings served under /api/recordings (a token of any role).
     #[arg(long)]
     pub recordings: Option<PathBuf>,
+    /// Per-robot acknowledgement keys (TOML, deploy/ack-keys.example.toml; mode 600): each
+    /// acknowledgement is signed for its robot's monitor (started with the same file).
+    #[arg(long)]
+    pub ack_keys: Option<PathBuf>,
 }
 
 /// The alert database of `diverwatch-alerts` behind the topside's [`AlertLog`] seam.
@@ -111,6 +115,9 @@ pub fn build(a: &TopsideArgs, node: Arc<Node>) -> Result<(Topside, Option<Arc<di
         eprintln!("topside: no tokens (--tokens-file): nobody can acknowledge alerts");
     }
     let mut t = Topside::new(TopsideConfig { http: a.http, tokens }, node);
+    if let Some(p) = &a.ack_keys {
+        t = t.ack_keys(diverwatch_node::ack_auth::AckKeys::load(p).with_context(|| format!("--ack-keys {}", p.display()))?);
+    }
     let mut outbox_handle = None;
     if let Some(db) = &a.db {
         let store = diverwatch_alerts::AlertStore::open(db).with_context(|| format!("--db {}", db.display()))?;

@@ -214,7 +214,7 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
 
 /// Issue 14: with `--ack-keys`, an acknowledgement that the topside did not sign with the robot's
 /// key (any client on the router can publish one) leaves a latched stop alarm latched, and is
-/// counted; the signed one silences it; the same signed one again is refused as a replay.
+/// counted; the signed one silences it (replays, staleness and the rest: `ack_auth`'s unit tests).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_a_signed_acknowledgement_silences_the_alarm() {
     use diverwatch_node::ack_auth::{AckKey, sign};

@@ -19,6 +19,7 @@ use diverwatch_core::monitor::{AlertKind, MonitorEvent};
 use diverwatch_pipeline::LiftStage;
 use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
+use diverwatch_sim::{Scenario, ScenarioFile, SimConfig, dive_configs};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -61,6 +62,12 @@ pub struct EvalArgs {
     /// Keep the simulated dives and the replays' outputs here (otherwise a temporary dir).
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// Evaluate on the dives a scenario file describes (see scenarios/README.md): its whole
+    /// simulator configuration, one dive per seed of its `[eval] dives` (one dive without that
+    /// table). The file sets the seeds, divers and duration, so --dives, --seed, --divers and
+    /// --duration are refused with it.
+    #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["dives", "seed", "divers", "duration"])]
+    pub scenario: Option<PathBuf>,
 }
 
 /// One true stop and what the chain did about it.
@@ -86,6 +93,10 @@ pub struct FalseAlarm {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EvalReport {
     pub model: String,
+    /// The scenario file the dives came from (its name, e.g. `long-glides`); `None`: the
+    /// command line's dives.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<String>,
     /// The lifter the 3D poses came from (`None`: the simulator's observation model).
     pub lifter: Option<String>,
     pub synthetic: bool,
@@ -208,10 +219,47 @@ fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth
         .count();
 }
 
-pub fn run(a: EvalArgs) -> Result<()> {
-    if a.dives == 0 {
-        return Err(anyhow!("--dives must be at least 1"));
+/// The dives to evaluate on, one configuration each (in seed order), and the scenario's name
+/// when they come from a file.
+fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)> {
+    match &a.scenario {
+        Some(p) => {
+            let f = ScenarioFile::load(p).with_context(|| format!("--scenario {}", p.display()))?;
+            if f.sim.scenario != Scenario::Dive {
+                return Err(anyhow!(
+                    "--scenario {}: eval scores dives in which diver 0 stops once (`scenario = \"dive\"`), not `scenario = \"{}\"`",
+                    p.display(),
+                    f.sim.scenario.name()
+                ));
+            }
+            Ok((f.dives().collect(), Some(f.name)))
+        }
+        None => {
+            if a.dives == 0 {
+                return Err(anyhow!("--dives must be at least 1"));
+            }
+            let base = SimulateArgs {
+                seed: a.seed,
+                divers: a.divers,
+                duration: a.duration,
+                scenario: "dive".into(),
+                stop_at: None,
+                robot: ROBOT.into(),
+                out: PathBuf::new(),
+            }
+            .config()?;
+            Ok((dive_configs(&base, a.seed..a.seed + a.dives as u64).collect(), None))
+        }
     }
+}
+
+/// The robot name of the simulated dives' key expressions.
+const ROBOT: &str = "sim-auv";
+
+pub fn run(a: EvalArgs) -> Result<()> {
+    let (dives, scenario) = dive_set(&a)?;
+    let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
+    let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
     let probe = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
     let model_name = format!("{} ({})", probe.card.model, a.model.display());
     drop(probe);
@@ -225,11 +273,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let mut r = EvalReport {
         model: model_name,
+        scenario,
         synthetic: true,
-        dives: a.dives,
-        divers_per_dive: a.divers,
-        dive_s: a.duration,
-        seeds: (a.seed, a.seed + a.dives as u64 - 1),
+        dives: dives.len(),
+        divers_per_dive: divers,
+        dive_s,
+        seeds,
         ..EvalReport::default()
     };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
@@ -242,38 +291,30 @@ pub fn run(a: EvalArgs) -> Result<()> {
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
     let lost_after_s = secs(monitor.lost_after_ns);
-    let bar = ProgressBar::new(a.dives as u64);
+    let bar = ProgressBar::new(dives.len() as u64);
     bar.set_style(ProgressStyle::with_template("eval {bar:30} {pos}/{len} dives, {elapsed} [{msg}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
-    for i in 0..a.dives {
-        let seed = a.seed + i as u64;
-        let sim = SimulateArgs {
-            seed,
-            divers: a.divers,
-            duration: a.duration,
-            scenario: "dive".into(),
-            stop_at: None,
-            robot: "sim-auv".into(),
-            out: dir.join(format!("dive-{seed}.mcap")),
-        };
-        let summary = write_dive(sim.config()?, &sim.robot, &sim.out)?;
+    for cfg in dives {
+        let seed = cfg.seed;
+        let sim_out = dir.join(format!("dive-{seed}.mcap"));
+        let summary = write_dive(cfg, ROBOT, &sim_out)?;
         let model = load_model(&a.model)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
         let replayed = match (&mut lift, &a.lifter) {
             (Some(stage), Some(name)) => {
                 let lifted = dir.join(format!("lifted-{seed}.mcap"));
-                lift_recording(stage, &name.display().to_string(), &sim.out, &lifted)?;
+                lift_recording(stage, &name.display().to_string(), &sim_out, &lifted)?;
                 lifted
             }
-            _ => sim.out.clone(),
+            _ => sim_out.clone(),
         };
         let outcome = replay_file(&replayed, model, monitor, out.as_deref())?;
-        if a.keep.is_none() && replayed != sim.out {
+        if a.keep.is_none() && replayed != sim_out {
             let _ = std::fs::remove_file(&replayed);
         }
-        let reader = RecordingReader::open(&sim.out)?;
+        let reader = RecordingReader::open(&sim_out)?;
         score_dive(&mut r, seed, &summary.stops, &truth(&reader)?, &outcome, lost_after_s);
         if a.keep.is_none() {
-            let _ = std::fs::remove_file(&sim.out);
+            let _ = std::fs::remove_file(&sim_out);
         }
         bar.set_message(format!("{} stops, {} missed, {} false alarms", r.stops, r.stop_results.iter().filter(|s| s.alert_after_s.is_none()).count(), r.false_alarms));
         bar.inc(1);
@@ -308,7 +349,11 @@ fn fmt_s(v: Option<f64>) -> String {
 
 fn print_report(r: &EvalReport) {
     let verdict = |ok: bool| if ok { "met" } else { "NOT MET" };
-    println!("\nSYNTHETIC DATA: {} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
+    let dives = match &r.scenario {
+        Some(name) => format!("scenario {name}: {}", r.dives),
+        None => format!("{}", r.dives),
+    };
+    println!("\nSYNTHETIC DATA: {dives} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
     if let Some(rule) = &r.rule {
         println!("decided by the {rule} (not the consistency check)");
     }
@@ -345,5 +390,12 @@ fn print_report(r: &EvalReport) {
     }
     if !by_activity.is_empty() {
         println!("false alarms by what the diver was doing: {by_activity:?}");
+    }
+    if let Some(name) = &r.scenario {
+        // One scenario per run: its line of the by-scenario table.
+        println!(
+            "false alarms by scenario: {name}: {} in {:.2} swimming diver-hours ({:.2} per diver-hour)",
+            r.false_alarms, r.swimming_diver_hours, r.false_alarms_per_diver_hour
+        );
     }
 }

@@ -55,8 +55,10 @@ async fn the_pypi_zenoh_client_decodes_the_monitors_diver_states() {
     let dir = tempfile::tempdir().unwrap();
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    children.spawn("monitor", &["monitor", "--mode", "client", "--connect", &ep]);
+    // The router may accept TCP before its Zenoh transport answers, and a stage whose first
+    // connect fails exits (seen in a clean-clone CI run): the retrying test client joins first.
     let test = client(&ep, "test").await;
+    children.spawn("monitor", &["monitor", "--mode", "client", "--connect", &ep]);
     let health = test.subscribe("diverwatch/*/health/monitor").await.unwrap();
     let states = test.subscribe(&KeyExpr::any_diver("state")).await.unwrap();
     wait_for_stages(&health, &["monitor"], Duration::from_secs(60)).await;

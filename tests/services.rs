@@ -230,8 +230,9 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     }
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    children.spawn("monitor", &["monitor", "--ack-keys", path_str(&keys), "--mode", "client", "--connect", ep.as_str()]);
+    // The retrying test client joins first: a stage whose first connect fails exits.
     let test = client(&ep, "test").await;
+    children.spawn("monitor", &["monitor", "--ack-keys", path_str(&keys), "--mode", "client", "--connect", ep.as_str()]);
     let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
     let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
     wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;

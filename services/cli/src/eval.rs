@@ -355,7 +355,7 @@ fn print_report(r: &EvalReport) {
     };
     println!("\nSYNTHETIC DATA: {dives} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
     if let Some(rule) = &r.rule {
-        println!("decided by the {rule} (not the consistency check)");
+        println!("decided by the {rule} (not the consistency check above)");
     }
     match &r.lifter {
         Some(l) => println!("3D poses: lifted by {l} from the simulated detector's 2D tracks"),

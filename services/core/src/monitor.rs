@@ -409,10 +409,13 @@ impl DiverMonitor {
         let (stopped, swimming) = (e.stopped(), e.swimming());
         let (stop, swim, since) = (e.stop_statistic(), e.swim_statistic(), e.stop_since_ns());
         let threshold = e.config().stop_threshold;
+        // What a supervisor asks first: how long since the limbs last moved.
+        let still_s = e.last_moving_ns().map(|m| secs(t_ns.saturating_sub(m)));
         let stop_reason = |what: &str| {
             format!(
-                "evidence rule: {what}: {stop:.1} nats of evidence for a stop (threshold {threshold:.1}) since t = {:.1} s",
-                since.map_or(f64::NAN, secs)
+                "evidence rule: {what}: {stop:.1} nats of evidence for a stop (threshold {threshold:.1}) since t = {:.1} s; {}",
+                since.map_or(f64::NAN, secs),
+                still_s.map_or_else(|| "never seen moving".to_string(), |s| format!("last window called moving {s:.1} s ago"))
             )
         };
         match self.state {

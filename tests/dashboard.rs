@@ -109,6 +109,19 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     };
     c.goto(&base).await.unwrap();
     let tile = "return document.querySelector('#tile-sim-auv-0')?.dataset.state ?? null";
+    // Diver 0's evidence meter, sampled in the page every 100 ms (each change kept), so that
+    // the test sees it move however the dive's pace falls against the WebDriver calls.
+    js(
+        &c,
+        "window.meterLog = []; setInterval(() => { const b = document.querySelector('#diver-sim-auv-0 .evidence'); \
+         if (!b || b.hidden) return; const m = b.querySelector('meter'); \
+         const e = { value: m.value, state: document.querySelector('#tile-sim-auv-0').dataset.state, rule: b.dataset.rule, \
+         still: b.querySelector('.evidence-still').textContent, text: b.querySelector('.evidence-text').textContent, \
+         label: m.getAttribute('aria-label'), valuetext: m.getAttribute('aria-valuetext') }; \
+         const last = window.meterLog[window.meterLog.length - 1]; \
+         if (!last || last.value !== e.value || last.still !== e.still || last.state !== e.state) window.meterLog.push(e); }, 100); return null",
+    )
+    .await;
 
     // Live data arrives and diver 0 swims first.
     wait_for(&c, tile, json!("SWIMMING"), Duration::from_secs(90), "diver 0's tile").await;
@@ -140,6 +153,23 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     wait_for(&c, "return !!document.querySelector('#ack-sim-auv-0')", json!(true), Duration::from_secs(10), "diver 0 in the alarm").await;
     assert_eq!(js(&c, "return document.body.dataset.audio").await, json!("alarm"), "the WebAudio alarm is sounding");
     screenshot(&c, "2-alarm.png").await;
+
+    // The evidence meter of diver 0 was there while it swam, filled at the stop, and counted
+    // the seconds it stayed still (the demo runs the paper's rule: votes, threshold 4 of 7).
+    // Let it see a few more state messages (one a second) of the stop first.
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    let log = js(&c, "return window.meterLog").await;
+    let log = log.as_array().expect("the meter log");
+    let swimming: Vec<&Value> = log.iter().filter(|e| e["state"] == "SWIMMING").collect();
+    let stopped: Vec<&Value> = log.iter().filter(|e| e["state"] == "NOT_SWIMMING").collect();
+    assert!(!swimming.is_empty() && !stopped.is_empty(), "the meter shown while swimming and after the stop: {log:?}");
+    assert!(log.iter().all(|e| e["rule"] == "paper" && e["text"].as_str().is_some_and(|t| t.contains("votes not swimming"))), "{log:?}");
+    assert!(log.iter().all(|e| e["label"] == "diver 0: evidence of a stop" && e["valuetext"].as_str().is_some_and(|t| t.contains("% of the alarm threshold"))), "accessible text: {log:?}");
+    let value = |e: &Value| e["value"].as_f64().unwrap_or(f64::NAN);
+    assert!(swimming.iter().any(|e| value(e) < 1.0), "not full while swimming: {swimming:?}");
+    assert!(stopped.iter().any(|e| value(e) >= 1.0), "full once stopped: {stopped:?}");
+    let still_s: Vec<&str> = stopped.iter().filter_map(|e| e["still"].as_str()).filter(|s| s.starts_with("still for ")).collect();
+    assert!(still_s.iter().collect::<std::collections::BTreeSet<_>>().len() >= 2, "the seconds still counted on: {stopped:?}");
 
     // Without a token the acknowledgement is refused and the alarm stays.
     // Clicked in the page, not through a found element: the banner re-renders whenever another

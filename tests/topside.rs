@@ -52,6 +52,7 @@ fn state(robot: &str, track: u32, kind: DiverStateKind, latched: bool) -> DiverS
         reason: "test".into(),
         recent_predictions: vec![1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0],
         alert_latched: latched,
+        evidence: None,
     }
 }
 
@@ -174,6 +175,7 @@ async fn a_supervisor_ack_publishes_an_alert_ack_on_zenoh_and_is_recorded() {
         raised_ns: 49_000_000_000,
         reason: "the diver stopped".into(),
         by: None,
+        evidence: None,
     };
     publish_until_seen(&node, &KeyExpr::new("auv-t", Topic::Alert), &alert, &base, BOB, "auv-t/1/stopped/49000000000").await;
 

@@ -179,6 +179,7 @@ fn alert(status: AlertStatus, track: u32, raised_ns: i64, at_ns: i64) -> Alert {
         raised_ns,
         reason: "synthetic test alert".into(),
         by: None,
+        evidence: None,
     }
 }
 

@@ -165,6 +165,36 @@ function drawModel(d) {
   $(".confidence", d.el).textContent = (p.label === 1 ? "swimming" : "not swimming") + " " + (100 * conf).toFixed(0) + " %";
 }
 
+// "still for 12 s": seconds since a window prediction last called the diver moving.
+function stillText(e) {
+  const s = e.seconds_since_moving;
+  if (s === null || s === undefined) return "never seen moving";
+  return s < 1 ? "moving" : "still for " + fmtAge(s);
+}
+
+// The evidence meter: the decision rule's statistic as a fraction of its alarm threshold.
+function drawEvidence(d) {
+  const e = d.state && d.state.evidence;
+  const box = $(".evidence", d.el);
+  box.hidden = !e;
+  if (!e) return;
+  const frac = e.threshold > 0 ? Math.min(1, Math.max(0, e.statistic / e.threshold)) : 0;
+  const text = e.rule === "evidence"
+    ? e.statistic.toFixed(1) + " of " + e.threshold.toFixed(1) + " nats to alarm (evidence rule)"
+    : "newest votes not swimming: " + e.statistic.toFixed(0) + ", alarm at " + e.threshold.toFixed(0) + " (paper's rule)";
+  const still = stillText(e);
+  const m = $(".evidence-meter", d.el);
+  m.value = frac;
+  m.textContent = (100 * frac).toFixed(0) + " %"; // shown where meter is not supported
+  m.setAttribute("aria-label", "diver " + d.track + ": evidence of a stop");
+  m.setAttribute("aria-valuetext", (100 * frac).toFixed(0) + " % of the alarm threshold: " + text + "; " + still);
+  m.title = text;
+  box.dataset.rule = e.rule;
+  box.dataset.still = String(e.seconds_since_moving >= 1);
+  $(".evidence-text", d.el).textContent = text;
+  $(".evidence-still", d.el).textContent = still;
+}
+
 function drawStrip(d) {
   const preds = d.state ? d.state.recent_predictions : [];
   const cells = $(".strip", d.el).children;
@@ -382,7 +412,7 @@ function drawAlarm() {
     const reason = document.createElement("span");
     reason.className = "reason";
     const newest = v.alerts.slice().sort((a, b) => b.raised_ns - a.raised_ns)[0];
-    const now = d && d.state ? "now " + (STATE_NAMES[d.state.state] || d.state.state) + ". " : "";
+    const now = d && d.state ? "now " + (STATE_NAMES[d.state.state] || d.state.state) + (d.state.evidence ? ", " + stillText(d.state.evidence) : "") + ". " : "";
     reason.textContent = newest ? now + "Raised at t = " + (newest.raised_ns / 1e9).toFixed(1) + " s" + (newest.status === "raised" ? ": " + newest.reason : " (" + newest.status + ")") : now + (d && d.state ? d.state.reason : "");
     what.appendChild(reason);
     const b = document.createElement("button");
@@ -608,7 +638,7 @@ function frame(ts) {
     for (const d of r.divers.values()) {
       if (d.dirty) {
         d.dirty = false;
-        drawTile(d); drawModel(d); drawStrip(d); drawCamera(d, r); drawSkeleton(d); drawImu(d);
+        drawTile(d); drawModel(d); drawEvidence(d); drawStrip(d); drawCamera(d, r); drawSkeleton(d); drawImu(d);
       }
     }
   }

@@ -149,6 +149,10 @@ pub enum FeatureLayout {
     Rot,
     /// Translational then rotational: 36 channels.
     Both,
+    /// Beyond the paper: translational, rotational, then the posture (every joint but the left
+    /// hip, relative to it, in the body frame: 33 channels): 69. A limp diver relaxes toward a
+    /// rest pose while a gliding one holds a streamlined one; accelerations alone barely differ.
+    Cues,
 }
 
 impl FeatureLayout {
@@ -157,6 +161,20 @@ impl FeatureLayout {
             FeatureLayout::Trans => 33,
             FeatureLayout::Rot => 3,
             FeatureLayout::Both => 36,
+            FeatureLayout::Cues => 69,
+        }
+    }
+
+    /// Where this layout's channels sit inside a window of layout `of`, when `of` holds them:
+    /// each layout is a contiguous block of the next (trans, rot < both < cues).
+    pub fn range_in(self, of: FeatureLayout) -> Option<std::ops::Range<usize>> {
+        use FeatureLayout::*;
+        match (self, of) {
+            (a, b) if a == b => Some(0..a.channels()),
+            (Trans, Both | Cues) => Some(0..33),
+            (Rot, Both | Cues) => Some(33..36),
+            (Both, Cues) => Some(0..36),
+            _ => None,
         }
     }
 
@@ -165,6 +183,7 @@ impl FeatureLayout {
             FeatureLayout::Trans => "trans",
             FeatureLayout::Rot => "rot",
             FeatureLayout::Both => "both",
+            FeatureLayout::Cues => "cues",
         }
     }
 }
@@ -176,8 +195,9 @@ impl std::str::FromStr for FeatureLayout {
             "trans" => Ok(FeatureLayout::Trans),
             "rot" => Ok(FeatureLayout::Rot),
             "both" => Ok(FeatureLayout::Both),
+            "cues" => Ok(FeatureLayout::Cues),
             other => Err(format!(
-                "unknown feature layout `{other}`: expected one of trans, rot, both"
+                "unknown feature layout `{other}`: expected one of trans, rot, both, cues"
             )),
         }
     }
@@ -244,6 +264,39 @@ pub struct DiverState {
     pub recent_predictions: Vec<u8>,
     /// An alert for this diver is raised and not yet acknowledged.
     pub alert_latched: bool,
+    /// How close the decision rule is to calling a stop, and how long the diver has been still:
+    /// the dashboard's meter. Absent in recordings made before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<EvidenceReport>,
+}
+
+/// Which decision rule turns window predictions into a stop decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EvidenceRule {
+    /// The paper's consistency check (G = 15, delta = 7 by default).
+    Paper,
+    /// The evidence rule: a CUSUM of calibrated log-likelihood ratios.
+    Evidence,
+}
+
+/// The evidence behind a diver's state, at the message's time (`header.capture_ns`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct EvidenceReport {
+    pub rule: EvidenceRule,
+    /// How much the rule has seen of a stop. `evidence`: the CUSUM stop statistic, nats (not
+    /// restarted by the rule's own decisions, so it stays full while a stopped diver stays
+    /// still; capped at `threshold`). `paper`: the not-swimming votes among the delta most
+    /// recent ones (the "after" side of the consistency check).
+    pub statistic: f64,
+    /// Where `statistic` calls a stop, same unit. `evidence`: the stop threshold h, nats.
+    /// `paper`: delta / 2 + 1 votes, where the delta votes round to not swimming (the check
+    /// alarms there when the delta votes before them were mostly swimming).
+    pub threshold: f64,
+    /// Seconds since the newest window prediction that called the diver moving (up to the
+    /// message's time); `None` if none did yet.
+    #[serde(default)]
+    pub seconds_since_moving: Option<f64>,
 }
 
 /// What an alert is about.
@@ -313,6 +366,10 @@ pub struct Alert {
     pub reason: String,
     /// Who acknowledged, for `Acknowledged`.
     pub by: Option<String>,
+    /// The diver's evidence when this alert event happened (for `Raised`: what crossed the
+    /// threshold). Absent in recordings made before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<EvidenceReport>,
 }
 
 /// LED colours of the robot (paper: green swimming, red not swimming).

@@ -58,3 +58,63 @@ pub const RECORDING_METADATA: &str = "diverwatch.recording";
 pub fn dataset_window_spec() -> ChannelSpec {
     spec::<DatasetWindow>("diverwatch.DatasetWindow")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A state as recorded before the evidence block existed: it must still decode.
+    const OLD_STATE: &str = r#"{"header":{"robot":"auv1","seq":3,"capture_ns":5000000000},"track_id":0,
+        "state":"SWIMMING","since_ns":1000000000,"reason":"r","recent_predictions":[1,1,0],"alert_latched":false}"#;
+    const OLD_ALERT: &str = r#"{"header":{"robot":"auv1","seq":4,"capture_ns":5000000000},"alert_id":"auv1/0/stopped/5",
+        "track_id":0,"kind":"stopped","status":"raised","raised_ns":5,"reason":"r","by":null}"#;
+
+    #[test]
+    fn messages_without_evidence_still_decode_and_none_is_not_written() {
+        let s: DiverState = serde_json::from_str(OLD_STATE).unwrap();
+        assert_eq!(s.evidence, None);
+        let a: Alert = serde_json::from_str(OLD_ALERT).unwrap();
+        assert_eq!(a.evidence, None);
+        // Written back without the block, so old readers see the message they knew.
+        let v = serde_json::to_value(&s).unwrap();
+        assert!(v.get("evidence").is_none(), "{v}");
+    }
+
+    #[test]
+    fn the_evidence_block_round_trips_and_is_in_the_schemas() {
+        let mut s: DiverState = serde_json::from_str(OLD_STATE).unwrap();
+        s.evidence = Some(EvidenceReport {
+            rule: EvidenceRule::Evidence,
+            statistic: 4.5,
+            threshold: 11.2,
+            seconds_since_moving: Some(2.5),
+        });
+        let json = serde_json::to_string(&s).unwrap();
+        assert!(json.contains(r#""rule":"evidence""#), "{json}");
+        assert_eq!(serde_json::from_str::<DiverState>(&json).unwrap(), s);
+        // Never moving yet: null, and a missing key reads as None too.
+        let r: EvidenceReport =
+            serde_json::from_str(r#"{"rule":"paper","statistic":0,"threshold":4}"#).unwrap();
+        assert_eq!(
+            (r.rule, r.seconds_since_moving),
+            (EvidenceRule::Paper, None)
+        );
+        for spec in [
+            Topic::State { track: 0 }.channel_spec(),
+            Topic::Alert.channel_spec(),
+        ] {
+            for word in [
+                "EvidenceReport",
+                "seconds_since_moving",
+                "\"paper\"",
+                "\"evidence\"",
+            ] {
+                assert!(
+                    spec.schema_json.contains(word),
+                    "{} lacks {word}",
+                    spec.schema_name
+                );
+            }
+        }
+    }
+}

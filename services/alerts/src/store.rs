@@ -380,6 +380,7 @@ mod tests {
             raised_ns,
             reason: format!("{status:?} reason"),
             by: (status == AlertStatus::Acknowledged).then(|| "sam".to_string()),
+            evidence: None,
         }
     }
 
@@ -506,6 +507,7 @@ mod tests {
             reason: "r".into(),
             recent_predictions: vec![],
             alert_latched: false,
+            evidence: None,
         };
         // Still not swimming, or swimming from before the stop: no resolve.
         assert!(s.resolve_by_state(&state(DiverStateKind::NotSwimming, 74), &rc).unwrap().queued.is_empty());

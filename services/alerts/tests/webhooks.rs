@@ -132,6 +132,7 @@ fn alert(status: AlertStatus, kind: AlertKind, track: u32, raised_ns: i64, at_ns
             AlertStatus::Acknowledged => String::new(),
         },
         by: (status == AlertStatus::Acknowledged).then(|| "sam".to_string()),
+        evidence: None,
     }
 }
 
@@ -335,6 +336,7 @@ async fn pagerduty_gets_trigger_acknowledge_resolve_with_one_dedup_key() {
         reason: "consistency check: not swimming for 7 predictions, then swimming for 7".into(),
         recent_predictions: vec![1; 15],
         alert_latched: false,
+        evidence: None,
     };
     assert_eq!(outbox.on_state(&swimming).unwrap().queued.len(), 1);
     assert!(outbox.on_state(&swimming).unwrap().queued.is_empty(), "resolved once");

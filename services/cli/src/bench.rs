@@ -78,6 +78,8 @@ fn paper(model: &str, layout: FeatureLayout) -> Option<f64> {
         FeatureLayout::Trans => row[0],
         FeatureLayout::Rot => row[1],
         FeatureLayout::Both => row[2],
+        // Beyond the paper: no published figure.
+        FeatureLayout::Cues => return None,
     })
 }
 

@@ -2,11 +2,13 @@
 //! training and benchmark data of the classifiers.
 
 use crate::features::{PoseChoice, extract};
+use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
 use crate::simulate::{SimulateArgs, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::window::WindowConfig;
+use diverwatch_pipeline::lift::LiftStage;
 use diverwatch_proto::PoseSource;
 use diverwatch_recording::RecordingReader;
 use indicatif::ProgressBar;
@@ -30,7 +32,7 @@ pub struct DatasetArgs {
     /// `trials` (swim, stop, swim again) or `dive` (one stop).
     #[arg(long, default_value = "trials")]
     pub scenario: String,
-    /// Channels: trans, rot or both (train can pick trans or rot out of both).
+    /// Channels: trans, rot, both or cues (train picks any layout out of one that contains it: trans and rot out of both, all of them out of cues).
     #[arg(long, default_value = "both")]
     pub layout: String,
     #[arg(long, default_value_t = 50)]
@@ -38,6 +40,13 @@ pub struct DatasetArgs {
     /// Steps between windows.
     #[arg(long, default_value_t = 5)]
     pub stride: usize,
+    /// Train on what the camera path serves: lift the 3D poses from the simulated detector's 2D
+    /// tracks with this lifter (a model directory or ONNX file), as `eval --lifter` does, instead
+    /// of the simulator's observation model.
+    #[arg(long)]
+    pub lifter: Option<PathBuf>,
+    #[command(flatten)]
+    pub lift_timebase: TimebaseArgs,
     /// Keep the simulated recordings in this directory (otherwise they are deleted).
     #[arg(long)]
     pub keep_recordings: Option<PathBuf>,
@@ -53,6 +62,10 @@ pub fn run(args: DatasetArgs) -> Result<()> {
     let scratch = tempfile::tempdir().context("cannot create a scratch directory")?;
     let dir = args.keep_recordings.clone().unwrap_or_else(|| scratch.path().to_path_buf());
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut lift = match &args.lifter {
+        Some(p) => Some(LiftStage::new(load_as("--lifter", p, &VariantArg { variant: None })?, args.lift_timebase.config()?)),
+        None => None,
+    };
     let bar = ProgressBar::new(args.recordings);
     let mut windows = Vec::new();
     let mut names = Vec::new();
@@ -69,12 +82,21 @@ pub fn run(args: DatasetArgs) -> Result<()> {
             out: path.clone(),
         };
         write_dive(sim.config()?, &sim.robot, &path)?;
+        let path = match (&mut lift, &args.lifter) {
+            (Some(stage), Some(name)) => {
+                let lifted = dir.join(format!("lifted-{}-seed{seed}.mcap", args.scenario));
+                lift_recording(stage, &name.display().to_string(), &path, &lifted)?;
+                lifted
+            }
+            _ => path,
+        };
         let (w, _) = extract(&RecordingReader::open(&path)?, cfg, PoseChoice::Observed)?;
         windows.extend(w);
         names.push(crate::features::recording_name(&path));
         bar.inc(1);
     }
     bar.finish_and_clear();
-    crate::features::save_dataset(&args.out, cfg, PoseSource::SimulatedObservation, true, names, &windows)?;
+    let source = if args.lifter.is_some() { PoseSource::Lifted } else { PoseSource::SimulatedObservation };
+    crate::features::save_dataset(&args.out, cfg, source, true, names, &windows)?;
     Ok(())
 }

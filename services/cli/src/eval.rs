@@ -7,6 +7,9 @@
 //! - false alarms (a stop alert for a diver who had not stopped) per diver-hour of swimming;
 //! - time from a diver leaving view to LOST;
 //! - stale-pipeline decisions (there should be none: the pipeline is whole).
+//!
+//! `eval --sweep DIR` instead runs each decision rule over a range of thresholds on the same
+//! dives: the operating curve (`crate::sweep`).
 
 use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
 use crate::replay::{ReplayOutcome, replay_file};
@@ -55,6 +58,7 @@ pub struct EvalArgs {
     /// Lift the 3D poses from the simulated detector's 2D tracks with this lifter (a model
     /// directory or ONNX file) instead of using the simulator's observation model: the whole
     /// chain a camera feeds, 2D detections -> lifter -> features -> classifier -> monitor.
+    /// With --sweep, the camera path is swept beside the observation path (both curves).
     #[arg(long)]
     pub lifter: Option<PathBuf>,
     #[command(flatten)]
@@ -68,6 +72,8 @@ pub struct EvalArgs {
     /// --duration are refused with it.
     #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["dives", "seed", "divers", "duration"])]
     pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub sweep: crate::sweep::SweepArgs,
 }
 
 /// One true stop and what the chain did about it.
@@ -134,9 +140,9 @@ pub struct EvalReport {
 }
 
 /// Per-diver ground truth: (capture ns, swimming, in view, activity) per frame.
-type Truth = BTreeMap<u32, Vec<(i64, bool, bool, String)>>;
+pub(crate) type Truth = BTreeMap<u32, Vec<(i64, bool, bool, String)>>;
 
-fn truth(reader: &RecordingReader) -> Result<Truth> {
+pub(crate) fn truth(reader: &RecordingReader) -> Result<Truth> {
     let mut out = Truth::new();
     for m in reader.messages()? {
         let m = m?;
@@ -148,7 +154,7 @@ fn truth(reader: &RecordingReader) -> Result<Truth> {
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.
-fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
+pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
     let is_stop_alert = |k: &AlertKind| matches!(k, AlertKind::Stopped | AlertKind::NeverSwimming);
     for (&track, frames) in truth {
         let stop = stops.iter().find(|(t, _)| *t == track).map(|&(_, s)| s);
@@ -221,7 +227,7 @@ fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth
 
 /// The dives to evaluate on, one configuration each (in seed order), and the scenario's name
 /// when they come from a file.
-fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)> {
+pub(crate) fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)> {
     match &a.scenario {
         Some(p) => {
             let f = ScenarioFile::load(p).with_context(|| format!("--scenario {}", p.display()))?;
@@ -254,9 +260,12 @@ fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)> {
 }
 
 /// The robot name of the simulated dives' key expressions.
-const ROBOT: &str = "sim-auv";
+pub(crate) const ROBOT: &str = "sim-auv";
 
 pub fn run(a: EvalArgs) -> Result<()> {
+    if a.sweep.sweep.is_some() {
+        return crate::sweep::run(&a);
+    }
     let (dives, scenario) = dive_set(&a)?;
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
@@ -320,27 +329,35 @@ pub fn run(a: EvalArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish();
-    let mut delays: Vec<f64> = r.stop_results.iter().filter_map(|s| s.alert_after_s).collect();
-    delays.sort_by(f64::total_cmp);
-    r.missed = r.stops - delays.len();
-    r.alert_delay_median_s = percentile(&delays, 0.5);
-    r.alert_delay_p95_s = percentile(&delays, 0.95);
-    r.alert_delay_max_s = delays.last().copied();
-    r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
-    let c = r.window_counts;
-    let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
-    r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
-    r.window_recall_not_swimming = c[0][0] as f64 / (c[0][0] + c[0][1]).max(1) as f64;
-    let mut lost = std::mem::take(&mut r.lost_delays);
-    lost.sort_by(f64::total_cmp);
-    r.lost_delay_median_s = percentile(&lost, 0.5);
-    r.lost_delay_max_s = lost.last().copied();
+    r.finish();
     print_report(&r);
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&r)?).with_context(|| format!("cannot write {}", p.display()))?;
         println!("figures written to {}", p.display());
     }
     Ok(())
+}
+
+impl EvalReport {
+    /// The summary figures from what [`score_dive`] gathered (call once, after the last dive).
+    pub(crate) fn finish(&mut self) {
+        let r = self;
+        let mut delays: Vec<f64> = r.stop_results.iter().filter_map(|s| s.alert_after_s).collect();
+        delays.sort_by(f64::total_cmp);
+        r.missed = r.stops - delays.len();
+        r.alert_delay_median_s = percentile(&delays, 0.5);
+        r.alert_delay_p95_s = percentile(&delays, 0.95);
+        r.alert_delay_max_s = delays.last().copied();
+        r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
+        let c = r.window_counts;
+        let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
+        r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
+        r.window_recall_not_swimming = c[0][0] as f64 / (c[0][0] + c[0][1]).max(1) as f64;
+        let mut lost = std::mem::take(&mut r.lost_delays);
+        lost.sort_by(f64::total_cmp);
+        r.lost_delay_median_s = percentile(&lost, 0.5);
+        r.lost_delay_max_s = lost.last().copied();
+    }
 }
 
 fn fmt_s(v: Option<f64>) -> String {

@@ -228,7 +228,8 @@ async fn run_one(exe: &Path, work: &Path, recordings: &[PathBuf], n: usize, seco
     let with = |a: &[&str]| strings(&[a, &client[..]].concat());
     procs.spawn("features", "features", &with(&["imu", "--layout", "trans", "--n", "50"]))?;
     procs.spawn("classify", "classify", &with(&["classify", "--model", model_s]))?;
-    procs.spawn("monitor", "monitor", &with(&["monitor"]))?;
+    // The features and classify stages serve every robot under the name `topside`.
+    procs.spawn("monitor", "monitor", &with(&["monitor", "--shared-robot", "topside"]))?;
 
     let observer = Node::open(&NodeConfig { mode: Mode::Client, connect: vec![ep.clone()], ..NodeConfig::default() }, "bench", "bench")
         .await

@@ -24,12 +24,10 @@ pub fn run(args: ScoreArgs) -> Result<()> {
     for path in &args.data {
         let (info, windows) = read_dataset(path)?;
         let width = info.layout.channels();
-        // A `both` dataset serves trans and rot models too: pick their channels out.
-        let range = match (info.layout, model.card.layout) {
-            (a, b) if a == b => 0..width,
-            (diverwatch_proto::FeatureLayout::Both, diverwatch_proto::FeatureLayout::Trans) => 0..33,
-            (diverwatch_proto::FeatureLayout::Both, diverwatch_proto::FeatureLayout::Rot) => 33..36,
-            _ => {
+        // A `both` or `cues` dataset serves the layouts it contains too: pick their channels out.
+        let range = match model.card.layout.range_in(info.layout) {
+            Some(r) => r,
+            None => {
                 model.card.check_input(info.layout, info.n)?;
                 0..width
             }

@@ -5,11 +5,12 @@
 use crate::config::{self, Config};
 use anyhow::{Context, Result};
 use clap::Args;
-use diverwatch_node::{Mode, Node, NodeConfig, heartbeat_loop};
+use diverwatch_node::{ConnectRetry, Mode, Node, NodeConfig, heartbeat_loop};
 use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
 
 /// How every service joins the network, flattened into each subcommand. Each option falls
 /// back to the `--config` file (`[<stage>.node]`, then `[node]`), then to the `--zenoh-config`
@@ -41,6 +42,11 @@ pub struct NodeArgs {
     /// scouting stays off and timestamping on unless it sets them.
     #[arg(long)]
     pub zenoh_config: Option<PathBuf>,
+    /// At start, keep trying to join the Zenoh network for up to this many seconds (with
+    /// backoff, each retry on stderr) before failing with the endpoints named: the router may
+    /// come up after the stage, or accept TCP before its transport answers. 0: one try.
+    #[arg(long, default_value_t = diverwatch_node::ConnectRetry::DEFAULT_WITHIN.as_secs_f64())]
+    pub connect_retry_s: f64,
 }
 
 /// The robot name a process reports for when nothing names one.
@@ -63,6 +69,15 @@ impl NodeArgs {
     /// The `--config` file, or the empty configuration without one.
     pub fn file(&self) -> Result<Config> {
         config::load_opt(self.config.as_deref())
+    }
+
+    /// The bound of the first connect, from `--connect-retry-s`.
+    pub fn connect_retry(&self) -> Result<ConnectRetry> {
+        let s = self.connect_retry_s;
+        if !(s.is_finite() && (0.0..=3600.0).contains(&s)) {
+            anyhow::bail!("--connect-retry-s must be a number of seconds from 0 to 3600, got {s}");
+        }
+        Ok(ConnectRetry::within(Duration::from_secs_f64(s)))
     }
 
     /// Flags over the file's `[<stage>.node]` and `[node]` over the Zenoh file over defaults.
@@ -96,7 +111,8 @@ pub fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
 /// returned task (see [`stop`]) also stops the metrics server.
 pub async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
     let r = args.resolve(stage)?;
-    let node = Arc::new(Node::open_from(&r.config, r.zenoh_file.as_deref(), &r.robot, stage).await?);
+    let retry = args.connect_retry()?;
+    let node = Arc::new(Node::open_retrying(&r.config, r.zenoh_file.as_deref(), &r.robot, stage, retry).await?);
     let server = match r.metrics {
         Some(addr) => {
             let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())

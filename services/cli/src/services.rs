@@ -12,14 +12,14 @@ use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckRefused, AckVerifier};
+use diverwatch_node::pipeline::PipelineWatch;
 use diverwatch_node::{Mode, Node, NodeError, Subscription, shutdown_signal};
 use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorStage, Output, Pacing, Stage};
 use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, ImuWindow, KeyExpr, Pose3d, Prediction, Topic};
 use diverwatch_recording::RecordingReader;
-use std::collections::BTreeMap;
 use std::future::Future;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Args)]
 pub struct RouterArgs {
@@ -86,8 +86,8 @@ pub struct ClassifyArgs {
 pub struct MonitorArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// With no heartbeat from the features or the classify stage for this long, seconds, the
-    /// divers in view are STALE (nobody is watching them) and an alert is raised.
+    /// With no heartbeat from a robot's features or classify stage for this long, seconds, that
+    /// robot's divers in view are STALE (nobody is watching them) and an alert is raised.
     #[arg(long, default_value_t = 1.5)]
     pub stale_after_s: f64,
     /// Per-robot acknowledgement keys (TOML, deploy/ack-keys.example.toml; mode 600): only
@@ -96,6 +96,13 @@ pub struct MonitorArgs {
     /// acknowledgement is believed (the old behaviour, with a warning).
     #[arg(long)]
     pub ack_keys: Option<PathBuf>,
+    /// Heartbeats under this robot name count for every robot (repeatable): the name a
+    /// topside features or classify stage serving the whole fleet was started with
+    /// (`--robot NAME`). Any other heartbeat counts only for the robot in its key
+    /// (`diverwatch/<robot>/health/<stage>`), so one robot's live stage never hides another
+    /// robot's dead one.
+    #[arg(long = "shared-robot", value_name = "NAME")]
+    pub shared_robots: Vec<String>,
 }
 
 /// `diverwatch router`: a Zenoh router inside our binary, until Ctrl-C / SIGTERM.
@@ -274,58 +281,11 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
     };
     block_on(async move {
         let (node, hb) = start(&a.node, "monitor").await?;
-        let r = run_monitor(&node, stage, verifier, stale_after, shutdown_signal("monitor")).await;
+        let watch = PipelineWatch::new(&PIPELINE_STAGES, stale_after).shared(a.shared_robots.iter().cloned());
+        let r = run_monitor_with(&node, stage, verifier, watch, shutdown_signal("monitor")).await;
         stop(node, hb).await;
         r
     })
-}
-
-/// Which upstream stages are alive, from their heartbeats (wall clock: the pipeline's health
-/// is about processes, not the dive's clock).
-pub struct PipelineWatch {
-    required: Vec<&'static str>,
-    last: BTreeMap<String, tokio::time::Instant>,
-    started: tokio::time::Instant,
-    silent_after: Duration,
-    down: Option<String>,
-}
-
-impl PipelineWatch {
-    pub fn new(silent_after: Duration) -> Self {
-        PipelineWatch {
-            required: vec!["features", "classify"],
-            last: BTreeMap::new(),
-            started: tokio::time::Instant::now(),
-            silent_after,
-            down: None,
-        }
-    }
-
-    pub fn heartbeat(&mut self, stage: &str) {
-        self.last.insert(stage.to_string(), tokio::time::Instant::now());
-    }
-
-    /// `Some(Some(reason))` when the pipeline just went down, `Some(None)` when it just came
-    /// back, `None` when nothing changed.
-    pub fn check(&mut self) -> Option<Option<String>> {
-        let now = tokio::time::Instant::now();
-        let silent: Vec<String> = self
-            .required
-            .iter()
-            .filter_map(|stage| {
-                let since = now - self.last.get(*stage).copied().unwrap_or(self.started);
-                (since > self.silent_after).then(|| format!("no heartbeat from the {stage} stage for {:.1} s", since.as_secs_f64()))
-            })
-            .collect();
-        let down = (!silent.is_empty()).then(|| silent.join("; "));
-        match (&self.down, &down) {
-            (None, Some(_)) | (Some(_), None) => {
-                self.down = down.clone();
-                Some(down)
-            }
-            _ => None,
-        }
-    }
 }
 
 /// The monitor stage's loop on `node` until `shutdown` or the session closes. Its clock is the
@@ -333,16 +293,31 @@ impl PipelineWatch {
 /// classify stages' heartbeats tell it whether predictions can come at all.
 pub async fn run_monitor(
     node: &Node,
+    stage: MonitorStage,
+    verifier: Option<AckVerifier>,
+    stale_after: Duration,
+    shutdown: impl Future<Output = Result<(), NodeError>>,
+) -> Result<()> {
+    run_monitor_with(node, stage, verifier, PipelineWatch::new(&PIPELINE_STAGES, stale_after), shutdown).await
+}
+
+/// The upstream stages whose heartbeats say whether a robot's predictions can come at all.
+pub const PIPELINE_STAGES: [&str; 2] = ["features", "classify"];
+
+/// [`run_monitor`] with the pipeline watch given: heartbeats count for the robot in their key
+/// (`diverwatch/<robot>/health/<stage>`), or for every robot under a name the watch lists as
+/// shared, and each robot's divers turn STALE only when that robot's pipeline is down.
+pub async fn run_monitor_with(
+    node: &Node,
     mut stage: MonitorStage,
     mut verifier: Option<AckVerifier>,
-    stale_after: Duration,
+    mut watch: PipelineWatch,
     shutdown: impl Future<Output = Result<(), NodeError>>,
 ) -> Result<()> {
     let preds: Subscription = node.subscribe(&KeyExpr::any_diver("prediction")).await?;
     let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
     let acks: Subscription = node.subscribe(&format!("{}/*/ack", diverwatch_proto::keys::ROOT)).await?;
     let health: Subscription = node.subscribe(&format!("{}/*/health/*", diverwatch_proto::keys::ROOT)).await?;
-    let mut watch = PipelineWatch::new(stale_after);
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     let mut every_second = tokio::time::interval(Duration::from_secs(1));
     let mut out = Vec::new();
@@ -352,13 +327,17 @@ pub async fn run_monitor(
         tokio::select! {
             m = preds.recv::<Prediction>() => {
                 let Some(m) = m else { return Ok(()) };
-                if stage.on_prediction(&m.key, &m.msg, &mut out).is_err() {
+                if !watch.robot_seen(&m.key.robot, Instant::now()) {
+                    preds.refuse("robot_limit");
+                } else if stage.on_prediction(&m.key, &m.msg, &mut out).is_err() {
                     preds.drop_one();
                 }
             }
             m = poses.recv::<Pose3d>() => {
                 let Some(m) = m else { return Ok(()) };
-                if stage.on_pose(&m.key, &m.msg, &mut out).is_err() {
+                if !watch.robot_seen(&m.key.robot, Instant::now()) {
+                    poses.refuse("robot_limit");
+                } else if stage.on_pose(&m.key, &m.msg, &mut out).is_err() {
                     poses.drop_one();
                 }
             }
@@ -386,15 +365,22 @@ pub async fn run_monitor(
             }
             m = health.recv::<Heartbeat>() => {
                 let Some(m) = m else { return Ok(()) };
-                watch.heartbeat(&m.msg.stage);
+                // The key says whose stage it is; a payload naming another stage is not believed.
+                match &m.key.topic {
+                    Topic::Health { stage } if *stage == m.msg.stage => {
+                        watch.heartbeat(&m.key.robot, stage, Instant::now());
+                    }
+                    _ => health.refuse("stage_mismatch"),
+                }
             }
             _ = tick.tick() => {
                 stage.on_tick(&mut out);
-                if let Some(change) = watch.check() {
-                    if let Some(reason) = &change {
-                        eprintln!("monitor: pipeline down: {reason}");
+                for (robot, change) in watch.check(Instant::now()) {
+                    match &change {
+                        Some(reason) => eprintln!("monitor: pipeline of {robot} down: {reason}"),
+                        None => eprintln!("monitor: pipeline of {robot} back"),
                     }
-                    stage.on_pipeline(change.as_deref(), &mut out);
+                    stage.on_robot_pipeline(&robot, change.as_deref(), &mut out);
                 }
             }
             // Late joiners (a dashboard) learn every diver's state within a second.

@@ -324,6 +324,7 @@ async fn publish_tick(node: &Node, divers: u32, frame_index: u64) -> Result<u64>
                 reason: "bench".into(),
                 recent_predictions: vec![1; 15],
                 alert_latched: false,
+                evidence: None,
             },
         )
         .await?;

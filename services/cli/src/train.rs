@@ -20,7 +20,7 @@ pub struct TrainArgs {
     /// Classifier: tsf, cnn, cnn_cw, cnn_lstm_dn, cnn_lstm_lw, transformer, minirocket.
     #[arg(long)]
     pub model: String,
-    /// Channels to train on: trans, rot or both (the dataset must hold them; `both` holds all).
+    /// Channels to train on: trans, rot, both or cues (the dataset must hold them; `cues` holds all).
     #[arg(long, default_value = "trans")]
     pub layout: String,
     /// Dataset files from `diverwatch features` or `diverwatch dataset`.
@@ -60,12 +60,10 @@ pub struct Prepared {
 
 /// Channels of `to` inside a window of `from`, or an error when `from` lacks them.
 fn channel_range(from: FeatureLayout, to: FeatureLayout) -> Result<std::ops::Range<usize>> {
-    Ok(match (from, to) {
-        (a, b) if a == b => 0..a.channels(),
-        (FeatureLayout::Both, FeatureLayout::Trans) => 0..33,
-        (FeatureLayout::Both, FeatureLayout::Rot) => 33..36,
-        (a, b) => bail!("the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {} or both", a.name(), b.name(), b.name()),
-    })
+    match to.range_in(from) {
+        Some(r) => Ok(r),
+        None => bail!("the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {} or cues", from.name(), to.name(), to.name()),
+    }
 }
 
 /// Reads datasets, splits them by diver (validation and test fractions of the divers), keeps

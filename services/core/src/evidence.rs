@@ -142,6 +142,8 @@ pub struct Evidence {
     stop_since_ns: Option<i64>,
     /// The newest window whose prediction was "moving" (p(swimming) > 0.5), ns.
     last_moving_ns: Option<i64>,
+    /// The stop statistic as the dashboard's meter shows it (see [`Evidence::stop_level`]).
+    level: f64,
 }
 
 impl Evidence {
@@ -154,6 +156,7 @@ impl Evidence {
             swim: 0.0,
             stop_since_ns: None,
             last_moving_ns: None,
+            level: 0.0,
         })
     }
 
@@ -181,9 +184,25 @@ impl Evidence {
         self.last_moving_ns
     }
 
-    /// Forget the evidence (after a decision, a gap, or the pipeline going down); the time the
-    /// diver last moved is kept.
+    /// The stop statistic for display, nats: the same CUSUM, but a decision
+    /// ([`Evidence::restart`]) does not empty it, so it stays full while a stopped diver stays
+    /// still instead of dropping to 0 at the alarm. Capped at the stop threshold: a diver still
+    /// for an hour must not need an hour of swimming to empty it. Equal to
+    /// `stop_statistic().min(threshold)` until a decision.
+    pub fn stop_level(&self) -> f64 {
+        self.level
+    }
+
+    /// Forget the evidence (after a gap, or the pipeline going down); the time the diver last
+    /// moved is kept.
     pub fn reset(&mut self) {
+        self.restart();
+        self.level = 0.0;
+    }
+
+    /// Start the decision statistics afresh after a decision: as [`Evidence::reset`], but the
+    /// display level ([`Evidence::stop_level`]) goes on.
+    pub fn restart(&mut self) {
         self.open = None;
         self.stop = 0.0;
         self.swim = 0.0;
@@ -225,6 +244,7 @@ impl Evidence {
             self.stop_since_ns = Some(start_ns);
         }
         self.swim = (self.swim - llr).max(0.0);
+        self.level = (self.level + llr).clamp(0.0, self.cfg.stop_threshold);
         EvidenceSample {
             start_ns,
             llr,
@@ -316,6 +336,40 @@ mod tests {
             (e.stop_statistic(), e.swim_statistic(), e.stop_since_ns()),
             (0.0, 0.0, None)
         );
+    }
+
+    #[test]
+    fn the_display_level_survives_a_decision_and_empties_when_swimming_again() {
+        let cfg = EvidenceConfig::default();
+        let h = cfg.stop_threshold;
+        let mut e = Evidence::new(cfg).unwrap();
+        let mut k = 0;
+        let mut push = |e: &mut Evidence, p: f64, secs: i64| {
+            for _ in 0..secs * 10 {
+                e.push(k * 100 * MS, p);
+                k += 1;
+            }
+        };
+        push(&mut e, 0.05, 10);
+        assert_eq!(e.stop_level(), 0.0);
+        // Still: the level follows the statistic up to the threshold.
+        push(&mut e, 0.95, 2);
+        assert!(e.stop_level() > 0.0 && e.stop_level() < h);
+        assert_eq!(e.stop_level(), e.stop_statistic());
+        push(&mut e, 0.95, 10);
+        assert!(e.stopped());
+        assert_eq!(e.stop_level(), h, "capped at the threshold");
+        // The decision restarts the statistic, not the level.
+        e.restart();
+        assert_eq!((e.stop_statistic(), e.stop_level()), (0.0, h));
+        push(&mut e, 0.95, 60);
+        assert_eq!(e.stop_level(), h, "a minute still keeps it full");
+        // Swimming again empties it in about h / clip samples, not a minute.
+        push(&mut e, 0.05, 4);
+        assert_eq!(e.stop_level(), 0.0);
+        push(&mut e, 0.95, 2);
+        e.reset();
+        assert_eq!(e.stop_level(), 0.0, "a gap forgets it");
     }
 
     #[test]

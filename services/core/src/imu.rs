@@ -18,6 +18,8 @@ pub type Pose = [[f64; 3]; JOINTS];
 pub const TRANS_CHANNELS: usize = (JOINTS - 1) * 3;
 /// Rotational channels: angular acceleration about the body x, y and z axes.
 pub const ROT_CHANNELS: usize = 3;
+/// Posture channels (layout `cues`): every joint but the root, relative to it, in the body frame.
+pub const POSTURE_CHANNELS: usize = (JOINTS - 1) * 3;
 
 #[derive(Debug, Error, PartialEq)]
 pub enum FeatureError {
@@ -39,10 +41,12 @@ pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
             .flat_map(|j| ["x", "y", "z"].map(move |a| format!("{}.{a}", CANONICAL_NAMES[j])))
     };
     let rot = || ["rot.x", "rot.y", "rot.z"].map(String::from).into_iter();
+    let posture = || trans().map(|c| format!("posture.{c}"));
     match layout {
         FeatureLayout::Trans => trans().collect(),
         FeatureLayout::Rot => rot().collect(),
         FeatureLayout::Both => trans().chain(rot()).collect(),
+        FeatureLayout::Cues => trans().chain(rot()).chain(posture()).collect(),
     }
 }
 
@@ -133,6 +137,27 @@ pub fn rotational(poses: &[Pose], dt: f64) -> Result<Vec<[f64; ROT_CHANNELS]>, F
         .collect())
 }
 
+/// Posture, `poses.len() - 2` rows of 33 channels aligned with the accelerations (the middle
+/// pose of each step's three): every joint but the left hip, relative to it, in the body frame
+/// of that pose. Metres; unlike the accelerations it does not amplify position noise by 1/dt^2.
+pub fn posture(poses: &[Pose], dt: f64) -> Result<Vec<[f64; POSTURE_CHANNELS]>, FeatureError> {
+    validate(poses, dt)?;
+    poses[1..poses.len() - 1]
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| {
+            let frame = body_frame(pose).ok_or(FeatureError::DegenerateTorso(i + 1))?;
+            let root = Vector3::from(pose[ROOT]);
+            let mut row = [0.0; POSTURE_CHANNELS];
+            for (c, j) in (0..JOINTS).filter(|&j| j != ROOT).enumerate() {
+                let local = frame.inverse() * (Vector3::from(pose[j]) - root);
+                row[3 * c..3 * c + 3].copy_from_slice(local.as_slice());
+            }
+            Ok(row)
+        })
+        .collect()
+}
+
 /// A pseudo-IMU window of `poses.len() - 2` steps in the given layout, time-major.
 pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>, FeatureError> {
     let steps = poses.len().saturating_sub(2);
@@ -153,6 +178,14 @@ pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>
             let rot = rotational(poses, dt)?;
             for (t, r) in trans.iter().zip(&rot) {
                 out.extend(t.iter().chain(r).map(|&v| v as f32));
+            }
+        }
+        FeatureLayout::Cues => {
+            let trans = translational(poses, dt)?;
+            let rot = rotational(poses, dt)?;
+            let posture = posture(poses, dt)?;
+            for ((t, r), p) in trans.iter().zip(&rot).zip(&posture) {
+                out.extend(t.iter().chain(r).chain(p).map(|&v| v as f32));
             }
         }
     }
@@ -287,6 +320,48 @@ mod tests {
         assert_eq!(window(&flat, DT, FeatureLayout::Rot), Err(FeatureError::DegenerateTorso(3)));
     }
 
+    #[test]
+    fn cues_hold_both_then_the_body_frame_posture() {
+        let poses: Vec<Pose> = (0..52)
+            .map(|i| map_pose(&body(), |x| x + Vector3::new(0.01 * i as f64, 0.0, 0.0)))
+            .collect();
+        let cues = window(&poses, DT, FeatureLayout::Cues).unwrap();
+        let both = window(&poses, DT, FeatureLayout::Both).unwrap();
+        assert_eq!(cues.len(), 50 * 69);
+        assert_eq!(channel_names(FeatureLayout::Cues).len(), 69);
+        assert_eq!(channel_names(FeatureLayout::Cues)[36], "posture.left_shoulder.x");
+        let range = FeatureLayout::Both.range_in(FeatureLayout::Cues).unwrap();
+        for (step, b) in both.chunks(36).enumerate() {
+            assert_eq!(&cues[step * 69 + range.start..step * 69 + range.end], b);
+        }
+        // The right hip of the standing body sits 0.3 m from the left hip along the body's -x
+        // or +x axis, at no height or depth in the body frame.
+        let frame = body_frame(&body()).unwrap();
+        let expected = frame.inverse() * (Vector3::from(body()[joint::RIGHT_HIP]) - Vector3::from(body()[ROOT]));
+        let rows = posture(&poses, DT).unwrap();
+        let c = 3 * (joint::RIGHT_HIP - 1);
+        for row in &rows {
+            assert!((Vector3::new(row[c], row[c + 1], row[c + 2]) - expected).norm() < 1e-9);
+        }
+        assert!((expected.norm() - (Vector3::from(body()[joint::RIGHT_HIP]) - Vector3::from(body()[ROOT])).norm()).abs() < 1e-12);
+        let mut flat = poses.clone();
+        flat[3] = [[0.0; 3]; JOINTS];
+        assert_eq!(posture(&flat, DT), Err(FeatureError::DegenerateTorso(3)));
+    }
+
+    #[test]
+    fn layouts_nest_in_blocks() {
+        use FeatureLayout::*;
+        assert_eq!(Trans.range_in(Cues), Some(0..33));
+        assert_eq!(Rot.range_in(Both), Some(33..36));
+        assert_eq!(Cues.range_in(Both), None);
+        assert_eq!(Trans.range_in(Rot), None);
+        for l in [Trans, Rot, Both, Cues] {
+            assert_eq!(l.range_in(l), Some(0..l.channels()));
+            assert_eq!(l.name().parse::<FeatureLayout>(), Ok(l));
+        }
+    }
+
     fn arb_sequence() -> impl Strategy<Value = Vec<Pose>> {
         // A random but smooth motion: each joint follows its own quadratic plus a sinusoid.
         (prop::collection::vec(-1.0f64..1.0, JOINTS * 3 * 3), 0.2f64..2.0).prop_map(|(c, freq)| {
@@ -349,6 +424,20 @@ mod tests {
                 for c in 0..3 {
                     prop_assert!((a[c] - b[c]).abs() < 1e-6 * (1.0 + a[c].abs()), "{a:?} vs {b:?}");
                 }
+            }
+        }
+
+        #[test]
+        fn posture_ignores_where_the_body_is_and_how_it_is_turned(
+            poses in arb_sequence(),
+            r in arb_rotation(),
+            offset in prop::array::uniform3(-5.0f64..5.0),
+        ) {
+            let moved: Vec<Pose> = poses.iter().map(|p| map_pose(p, |x| r * x + Vector3::from(offset))).collect();
+            let a = posture(&poses, DT).unwrap();
+            let b = posture(&moved, DT).unwrap();
+            for (x, y) in a.iter().flatten().zip(b.iter().flatten()) {
+                prop_assert!((x - y).abs() < 1e-7, "{x} vs {y}");
             }
         }
 

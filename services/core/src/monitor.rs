@@ -7,7 +7,7 @@
 
 use crate::evidence::{Evidence, EvidenceConfig, EvidenceConfigError};
 use crate::stream_clock::{ClockEvent, StreamClock, StreamClockStats};
-pub use diverwatch_proto::{AlertKind, DiverStateKind, LedColor};
+pub use diverwatch_proto::{AlertKind, DiverStateKind, EvidenceReport, EvidenceRule, LedColor};
 use std::collections::VecDeque;
 use thiserror::Error;
 
@@ -175,6 +175,9 @@ pub struct DiverMonitor {
     prediction_clock: StreamClock<(u8, f32)>,
     /// The evidence rule's accumulator (`DecisionRule::Evidence` only).
     evidence: Option<Evidence>,
+    /// The newest prediction that called the diver swimming, ns (the paper's rule; the
+    /// evidence rule's accumulator keeps its own).
+    last_moving_ns: Option<i64>,
 }
 
 fn secs(ns: i64) -> f64 {
@@ -201,6 +204,7 @@ impl DiverMonitor {
                 DecisionRule::Consistency => None,
                 DecisionRule::Evidence(e) => Some(Evidence::new(e)?),
             },
+            last_moving_ns: None,
         })
     }
 
@@ -220,6 +224,25 @@ impl DiverMonitor {
     pub fn evidence(&self) -> Option<&Evidence> {
         self.evidence.as_ref()
     }
+    /// What the dashboard's meter shows at `now_ns` (the robot's clock): how close the rule is
+    /// to a stop, and the seconds since a prediction last called the diver moving. Read only:
+    /// it decides nothing.
+    pub fn evidence_report(&self, now_ns: i64) -> EvidenceReport {
+        let (rule, statistic, threshold, last_moving) = match &self.evidence {
+            Some(e) => (EvidenceRule::Evidence, e.stop_level(), e.config().stop_threshold, e.last_moving_ns()),
+            None => {
+                // The "after" side of the consistency check: the delta newest votes, which call
+                // a stop once more than half of them are not swimming.
+                let delta = self.cfg.consistency.delta;
+                let still = self.history.iter().rev().take(delta).filter(|h| h.1 == 0).count();
+                (EvidenceRule::Paper, still as f64, (delta / 2 + 1) as f64, self.last_moving_ns)
+            }
+        };
+        // Not negative: a prediction may carry a stamp a little past the caller's clock.
+        let seconds_since_moving = last_moving.map(|m| secs(now_ns.saturating_sub(m)).max(0.0));
+        EvidenceReport { rule, statistic, threshold, seconds_since_moving }
+    }
+
     /// Recent predictions, oldest first.
     pub fn recent_predictions(&self) -> Vec<u8> {
         self.history.iter().map(|h| h.1).collect()
@@ -332,6 +355,9 @@ impl DiverMonitor {
         if self.pipeline_down.is_some() {
             return; // stragglers of a pipeline that is down decide nothing
         }
+        if label != 0 {
+            self.last_moving_ns = Some(self.last_moving_ns.map_or(t_ns, |m| m.max(t_ns)));
+        }
         // One vote per interval: the majority of its predictions, a tie votes not swimming.
         let swim = u32::from(label != 0);
         let vote = match self.vote {
@@ -424,12 +450,12 @@ impl DiverMonitor {
                     let reason = format!("evidence rule: {swim:.1} nats of evidence for swimming");
                     self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
                     self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
-                    self.reset_evidence();
+                    self.restart_evidence();
                 } else if stopped {
                     let reason = stop_reason("never seen swimming");
                     self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
                     self.raise(AlertKind::NeverSwimming, t_ns, reason, out);
-                    self.reset_evidence();
+                    self.restart_evidence();
                 }
             }
             DiverStateKind::Swimming => {
@@ -437,7 +463,7 @@ impl DiverMonitor {
                     let reason = stop_reason("stopped");
                     self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
                     self.raise(AlertKind::Stopped, t_ns, reason, out);
-                    self.reset_evidence();
+                    self.restart_evidence();
                 }
             }
             DiverStateKind::NotSwimming => {
@@ -445,15 +471,24 @@ impl DiverMonitor {
                     let reason = format!("evidence rule: {swim:.1} nats of evidence for swimming again");
                     self.transition(DiverStateKind::Swimming, t_ns, reason.clone(), out);
                     self.resolve(&[AlertKind::Stopped, AlertKind::NeverSwimming], t_ns, &reason, out);
-                    self.reset_evidence();
+                    self.restart_evidence();
                 }
             }
         }
     }
 
+    /// A gap (LOST, back in view, pipeline down): the evidence and its meter start from 0.
     fn reset_evidence(&mut self) {
         if let Some(e) = self.evidence.as_mut() {
             e.reset();
+        }
+    }
+
+    /// A decision: the decision statistics start afresh, the meter goes on (see
+    /// [`Evidence::stop_level`]).
+    fn restart_evidence(&mut self) {
+        if let Some(e) = self.evidence.as_mut() {
+            e.restart();
         }
     }
 
@@ -773,6 +808,74 @@ mod tests {
         let mut fresh = evidence_monitor();
         let ev = feed_p(&mut fresh, 0.0, 10.0, 0.95);
         assert_eq!(raised(&ev), vec![AlertKind::NeverSwimming]);
+    }
+
+    #[test]
+    fn the_paper_rules_report_counts_the_newest_not_swimming_votes_and_the_time_since_moving() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        let r = m.evidence_report(0);
+        assert_eq!((r.rule, r.statistic, r.threshold, r.seconds_since_moving), (EvidenceRule::Paper, 0.0, 4.0, None));
+        feed(&mut m, 0.0, "111111111111111");
+        // The last swimming prediction ends at 1.4 s.
+        let r = m.evidence_report(14 * S / 10);
+        assert_eq!((r.statistic, r.seconds_since_moving), (0.0, Some(0.0)));
+        // Still: one vote more per prediction, and the seconds grow, up to the alarm.
+        let mut last = (0.0, 0.0);
+        for (i, l) in bits("0000").into_iter().enumerate() {
+            let t = 15 * S / 10 + i as i64 * S / 10;
+            let ev = m.on_prediction(t, l);
+            let r = m.evidence_report(t);
+            let now = (r.statistic, r.seconds_since_moving.unwrap());
+            assert!(now.0 > last.0 && now.1 > last.1, "{now:?} after {last:?}");
+            last = now;
+            assert_eq!(raised(&ev).is_empty(), r.statistic < r.threshold, "the alarm comes as the count reaches it: {r:?}");
+        }
+        assert_eq!(m.state(), NotSwimming);
+        // Staying still keeps the count at delta; the seconds keep growing.
+        feed(&mut m, 1.9, &"0".repeat(30));
+        let r = m.evidence_report(5 * S);
+        assert_eq!(r.statistic, 7.0);
+        assert!((r.seconds_since_moving.unwrap() - 3.6).abs() < 1e-9, "{r:?}");
+        // Later than the newest prediction, the caller's clock counts too; never negative.
+        assert!(m.evidence_report(10 * S).seconds_since_moving.unwrap() > 8.0);
+        assert_eq!(m.evidence_report(0).seconds_since_moving, Some(0.0));
+    }
+
+    #[test]
+    fn the_evidence_rules_report_rises_while_still_and_stays_full_after_the_alarm() {
+        let mut m = evidence_monitor();
+        let h = EvidenceConfig::default().stop_threshold;
+        feed_p(&mut m, 0.0, 30.0, 0.1);
+        let r = m.evidence_report(30 * S);
+        assert_eq!((r.rule, r.statistic, r.threshold), (EvidenceRule::Evidence, 0.0, h));
+        let mut prev = 0.0;
+        let mut alarm = None;
+        for k in 0..100 {
+            let t = 30 * S + k * S / 10;
+            let ev = m.on_prediction_p(t, 0, 0.9);
+            let r = m.evidence_report(t);
+            assert!(r.statistic >= prev, "the statistic only rises while the diver is still: {r:?}");
+            prev = r.statistic;
+            if !raised(&ev).is_empty() {
+                alarm = Some(r);
+            }
+        }
+        let at_alarm = alarm.expect("alarmed within 10 s");
+        assert_eq!(at_alarm.statistic, h, "the alarm's report shows the threshold reached: {at_alarm:?}");
+        assert!(at_alarm.seconds_since_moving.unwrap() > 2.0);
+        // The decision restarted the rule's statistic, not the meter; the seconds grow on.
+        let r = m.evidence_report(40 * S);
+        assert_eq!(r.statistic, h);
+        assert!(r.seconds_since_moving.unwrap() > at_alarm.seconds_since_moving.unwrap());
+        assert!((r.seconds_since_moving.unwrap() - (40.0 - 29.9)).abs() < 1e-9, "{r:?}");
+        // Swimming again empties it; going out of view forgets it.
+        feed_p(&mut m, 40.0, 5.0, 0.1);
+        assert_eq!(m.evidence_report(45 * S).statistic, 0.0);
+        feed_p(&mut m, 45.0, 3.0, 0.9);
+        assert!(m.evidence_report(48 * S).statistic > 0.0);
+        m.on_tick(60 * S);
+        assert_eq!(m.state(), Lost);
+        assert_eq!(m.evidence_report(60 * S).statistic, 0.0);
     }
 
     #[test]

@@ -51,6 +51,9 @@ pub enum LogsError {
     Io { path: PathBuf, source: std::io::Error },
     #[error(transparent)]
     Recording(#[from] RecordingError),
+    /// An error as answered to a remote client ([`LogsError::for_client`]).
+    #[error("{message}")]
+    Answer { status: StatusCode, message: String },
 }
 
 impl LogsError {
@@ -60,7 +63,24 @@ impl LogsError {
             LogsError::BadName(_) | LogsError::BadRequest(_) => StatusCode::BAD_REQUEST,
             LogsError::NotFound(_) => StatusCode::NOT_FOUND,
             LogsError::Io { .. } | LogsError::Recording(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            LogsError::Answer { status, .. } => *status,
         }
+    }
+
+    /// The error as told to a remote client: the same words and status, without where the
+    /// recordings lie on the server (issue 14: a slice of a damaged file answered with the
+    /// server's absolute path). Recordings are named by their file name.
+    pub fn for_client(self, dir: &Path) -> LogsError {
+        let status = self.status();
+        let mut message = self.to_string();
+        let dirs = [Some(dir.to_path_buf()), std::fs::canonicalize(dir).ok()];
+        for d in dirs.into_iter().flatten() {
+            let d = d.display().to_string();
+            if !d.is_empty() {
+                message = message.replace(&format!("{}/", d.trim_end_matches('/')), "").replace(&d, "<recordings>");
+            }
+        }
+        LogsError::Answer { status, message }
     }
 }
 
@@ -113,12 +133,24 @@ pub fn check_name(name: &str) -> Result<()> {
     if ok { Ok(()) } else { Err(LogsError::BadName(name.to_string())) }
 }
 
-/// The path of recording `name` in `dir`: refuses bad names and names that are not a file there.
+/// The path of recording `name` in `dir`: refuses bad names, and names that are not a regular
+/// file directly in `dir`. A symbolic link is refused even when it points at a recording (issue
+/// 14: a link to `/etc/passwd` in the recordings directory served it), and so is any path that
+/// does not resolve inside the directory. Refusals answer "no recording", as for a missing
+/// file, so nothing is said about what lies outside.
 pub fn resolve(dir: &Path, name: &str) -> Result<PathBuf> {
     check_name(name)?;
     let path = dir.join(name);
-    if !path.is_file() {
-        return Err(LogsError::NotFound(name.to_string()));
+    let not_found = || LogsError::NotFound(name.to_string());
+    // Not followed: the entry itself must be a regular file.
+    let meta = std::fs::symlink_metadata(&path).map_err(|_| not_found())?;
+    if !meta.file_type().is_file() {
+        return Err(not_found());
+    }
+    // And it must resolve inside the directory (the directory itself may be a link).
+    let (Ok(real_dir), Ok(real)) = (std::fs::canonicalize(dir), std::fs::canonicalize(&path)) else { return Err(not_found()) };
+    if real.parent() != Some(real_dir.as_path()) {
+        return Err(not_found());
     }
     Ok(path)
 }
@@ -174,7 +206,9 @@ pub fn list(dir: &Path) -> Result<Vec<RecordingInfo>> {
     names.sort();
     let mut out = Vec::new();
     for n in names {
-        match info(&dir.join(&n)) {
+        // What is listed is exactly what can be fetched: the same checks as a download.
+        let Ok(path) = resolve(dir, &n) else { continue };
+        match info(&path) {
             Ok(i) => out.push(i),
             Err(e) => eprintln!("logs: {n} left out of the listing: {e}"),
         }
@@ -286,8 +320,13 @@ pub fn zenoh_request(suffix: &str, params: &str) -> Result<ZenohRequest> {
     Ok(ZenohRequest::Get { name: suffix.to_string(), slice })
 }
 
-/// The reply to a Zenoh request: the JSON list, or the file (whole or sliced) as MCAP bytes.
+/// The reply to a Zenoh request: the JSON list, or the file (whole or sliced) as MCAP bytes;
+/// an error as told to the client ([`LogsError::for_client`]).
 pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
+    answer_inner(dir, req).map_err(|e| e.for_client(dir))
+}
+
+fn answer_inner(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
     match req {
         ZenohRequest::List => {
             let l = list(dir)?;
@@ -330,7 +369,8 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'sta
 }
 
 async fn list_handler(State(dir): State<Arc<PathBuf>>) -> Result<Json<Vec<RecordingInfo>>> {
-    blocking(move || list(&dir)).await.map(Json)
+    let d = dir.clone();
+    blocking(move || list(&d)).await.map(Json).map_err(|e| e.for_client(&dir))
 }
 
 fn disposition(name: &str) -> String {
@@ -359,7 +399,7 @@ async fn slice_handler(
     Query(q): Query<SliceRequest>,
 ) -> Result<Response> {
     let path = resolve(&dir, &name)?;
-    let (bytes, rep) = blocking(move || slice(&path, &q)).await?;
+    let (bytes, rep) = blocking(move || slice(&path, &q)).await.map_err(|e| e.for_client(&dir))?;
     let out_name = format!("{}_slice.mcap", name.trim_end_matches(".mcap"));
     Ok((
         [

@@ -124,6 +124,36 @@ pub fn delivery_of(key: &str) -> Delivery {
     }
 }
 
+/// How long a node keeps trying to open its session at start ([`Node::open_retrying`]): the
+/// router may come up after the stage (systemd starts them together) or accept TCP before its
+/// transport answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConnectRetry {
+    /// Give up after this long (zero: one try, no time bound).
+    pub within: Duration,
+    /// The first wait between tries; doubled after each, up to `max_wait`.
+    pub first_wait: Duration,
+    pub max_wait: Duration,
+}
+
+impl ConnectRetry {
+    /// The default bound of a stage's first connect.
+    pub const DEFAULT_WITHIN: Duration = Duration::from_secs(10);
+    /// The least time one try is given, even when the bound is nearly spent.
+    pub const MIN_TRY: Duration = Duration::from_secs(1);
+
+    /// Retries for up to `within`, from 250 ms between tries up to 2 s.
+    pub fn within(within: Duration) -> ConnectRetry {
+        ConnectRetry { within, first_wait: Duration::from_millis(250), max_wait: Duration::from_secs(2) }
+    }
+}
+
+impl Default for ConnectRetry {
+    fn default() -> Self {
+        ConnectRetry::within(ConnectRetry::DEFAULT_WITHIN)
+    }
+}
+
 /// Errors of the node runtime; each names the stage that failed.
 #[derive(Debug, Error)]
 pub enum NodeError {
@@ -131,6 +161,8 @@ pub enum NodeError {
     Config(String),
     #[error("stage {stage}: cannot open the zenoh session: {what}")]
     Open { stage: String, what: String },
+    #[error("stage {stage}: cannot join the zenoh network through {endpoints}: still failing after {tries} tries in {seconds:.1} s: {what}")]
+    Connect { stage: String, endpoints: String, tries: u32, seconds: f64, what: String },
     #[error("stage {stage}: cannot subscribe to `{key}`: {what}")]
     Subscribe { stage: String, key: String, what: String },
     #[error("stage {stage}: cannot publish on `{key}`: {what}")]
@@ -222,11 +254,68 @@ impl Node {
     }
 
     /// Opens the session of stage `stage` from a Zenoh configuration file (JSON5) with `cfg`
-    /// applied over it (see [`zenoh_config_from`]).
+    /// applied over it (see [`zenoh_config_from`]). One try: see [`Node::open_retrying`].
     pub async fn open_from(cfg: &NodeConfig, zenoh_file: Option<&Path>, robot: &str, stage: &str) -> Result<Node, NodeError> {
         let session = zenoh_io::Session::open(cfg, zenoh_file, stage).await?;
+        Ok(Node::with_session(session, robot, stage))
+    }
+
+    /// Like [`Node::open_from`], but a session that cannot open (a client whose router is not
+    /// up yet, or accepts TCP before its transport answers) is retried with backoff for up to
+    /// `retry.within`, each retry said on stderr; then the error names the endpoints. A
+    /// configuration error is not retried.
+    pub async fn open_retrying(cfg: &NodeConfig, zenoh_file: Option<&Path>, robot: &str, stage: &str, retry: ConnectRetry) -> Result<Node, NodeError> {
+        let t0 = Instant::now();
+        let mut wait = retry.first_wait;
+        let mut tries = 0u32;
+        loop {
+            tries += 1;
+            let left = retry.within.saturating_sub(t0.elapsed());
+            // One try may hang on a router that accepts TCP but does not answer: bounded too.
+            let attempt = zenoh_io::Session::open(cfg, zenoh_file, stage);
+            let r = if retry.within.is_zero() {
+                attempt.await
+            } else {
+                match tokio::time::timeout(left.max(ConnectRetry::MIN_TRY), attempt).await {
+                    Ok(r) => r,
+                    Err(_) => Err(NodeError::Open { stage: stage.to_string(), what: format!("no answer within {:.1} s", left.max(ConnectRetry::MIN_TRY).as_secs_f64()) }),
+                }
+            };
+            let what = match r {
+                Ok(session) => {
+                    if tries > 1 {
+                        eprintln!("{stage}: joined the zenoh network through {} after {tries} tries", zenoh_io::endpoints(cfg, zenoh_file));
+                    }
+                    return Ok(Node::with_session(session, robot, stage));
+                }
+                Err(NodeError::Open { what, .. }) => what,
+                Err(e) => return Err(e),
+            };
+            let elapsed = t0.elapsed();
+            if elapsed + wait > retry.within {
+                return Err(NodeError::Connect {
+                    stage: stage.to_string(),
+                    endpoints: zenoh_io::endpoints(cfg, zenoh_file),
+                    tries,
+                    seconds: elapsed.as_secs_f64(),
+                    what,
+                });
+            }
+            eprintln!(
+                "{stage}: cannot join the zenoh network through {} yet (try {tries}, {:.1} s of {:.1} s): {what}; retrying in {:.2} s",
+                zenoh_io::endpoints(cfg, zenoh_file),
+                elapsed.as_secs_f64(),
+                retry.within.as_secs_f64(),
+                wait.as_secs_f64()
+            );
+            tokio::time::sleep(wait).await;
+            wait = (wait * 2).min(retry.max_wait);
+        }
+    }
+
+    fn with_session(session: zenoh_io::Session, robot: &str, stage: &str) -> Node {
         let metrics = Arc::new(Metrics::new(robot, stage));
-        Ok(Node { session, robot: robot.to_string(), stage: stage.to_string(), counters: Arc::default(), metrics, started: Instant::now() })
+        Node { session, robot: robot.to_string(), stage: stage.to_string(), counters: Arc::default(), metrics, started: Instant::now() }
     }
 
     pub fn robot(&self) -> &str {

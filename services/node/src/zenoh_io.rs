@@ -47,6 +47,20 @@ pub fn zenoh_config_from(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>)
     Ok(z)
 }
 
+/// The endpoints a node connects to (else listens on), for error messages: the node's own, or
+/// the configuration file's.
+pub fn endpoints(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>) -> String {
+    let from = |key: &str| -> Vec<String> {
+        zenoh_config_from(cfg, zenoh_file).ok().and_then(|z| z.get_json(key).ok()).and_then(|v| serde_json::from_str::<Vec<String>>(&v).ok()).unwrap_or_default()
+    };
+    let connect = if cfg.connect.is_empty() { from("connect/endpoints") } else { cfg.connect.clone() };
+    if !connect.is_empty() {
+        return connect.join(", ");
+    }
+    let listen = if cfg.listen.is_empty() { from("listen/endpoints") } else { cfg.listen.clone() };
+    if listen.is_empty() { "no endpoint (peer scouting only)".to_string() } else { format!("listening on {}", listen.join(", ")) }
+}
+
 /// The mode a Zenoh configuration file sets, if it sets one.
 pub fn zenoh_file_mode(path: &std::path::Path) -> Result<Option<Mode>, NodeError> {
     let z = zenoh::Config::from_file(path).map_err(|e| NodeError::Config(format!("--zenoh-config {}: {e}", path.display())))?;

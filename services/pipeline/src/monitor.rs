@@ -200,13 +200,19 @@ impl MonitorStage {
     pub fn on_pipeline(&mut self, down: Option<&str>, out: &mut Vec<Output>) {
         let robots: Vec<String> = self.robots.keys().cloned().collect();
         for robot in robots {
-            let Some(r) = self.robots.get_mut(&robot) else { continue };
-            let now = r.newest_ns;
-            let per_diver: Vec<(u32, Vec<MonitorEvent>)> = r.divers.iter_mut().map(|(&t, d)| (t, d.on_pipeline(down, now))).collect();
-            for (track, events) in per_diver {
-                if !events.is_empty() {
-                    self.publish(&robot, track, events, out);
-                }
+            self.on_robot_pipeline(&robot, down, out);
+        }
+    }
+
+    /// The pipeline of one robot went down (`Some(reason)`) or came back (`None`): only that
+    /// robot's divers in view turn STALE (issue 14: heartbeats are judged per robot).
+    pub fn on_robot_pipeline(&mut self, robot: &str, down: Option<&str>, out: &mut Vec<Output>) {
+        let Some(r) = self.robots.get_mut(robot) else { return };
+        let now = r.newest_ns;
+        let per_diver: Vec<(u32, Vec<MonitorEvent>)> = r.divers.iter_mut().map(|(&t, d)| (t, d.on_pipeline(down, now))).collect();
+        for (track, events) in per_diver {
+            if !events.is_empty() {
+                self.publish(robot, track, events, out);
             }
         }
     }
@@ -230,6 +236,9 @@ impl MonitorStage {
         let Some(r) = self.robots.get_mut(robot) else { return };
         let now = r.newest_ns;
         let mut changed = false;
+        // The diver's evidence after its events (the evidence rule's meter is not emptied by
+        // its own decision, so a raised alert carries what crossed the threshold).
+        let diver = r.divers.get(&track);
         for ev in events {
             self.decisions.push(Decision { robot: robot.to_string(), track_id: track, event: ev.clone() });
             let stamp = &mut self.stamp;
@@ -242,6 +251,7 @@ impl MonitorStage {
                 raised_ns,
                 reason,
                 by,
+                evidence: diver.map(|d| d.evidence_report(at_ns)),
             };
             let msg = match ev {
                 MonitorEvent::StateChanged { .. } => {
@@ -259,7 +269,7 @@ impl MonitorStage {
             changed = true;
             out.push(Output::Alert(KeyExpr::new(robot, Topic::Alert), msg));
         }
-        if changed && let Some(d) = r.divers.get(&track) {
+        if changed && let Some(d) = diver {
             out.push(Output::State(KeyExpr::new(robot, Topic::State { track }), state_msg(&mut self.stamp, robot, now, track, d)));
         }
         let led = r.led();
@@ -299,13 +309,16 @@ fn state_msg(stamp: &mut Stamper, robot: &str, now_ns: i64, track: u32, d: &Dive
         reason: d.reason().to_string(),
         recent_predictions: d.recent_predictions(),
         alert_latched: !d.latched_alerts().is_empty(),
+        evidence: Some(d.evidence_report(now_ns)),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use diverwatch_proto::{DiverStateKind, Header, PoseFrame, PoseSource};
+    use diverwatch_core::evidence::EvidenceConfig;
+    use diverwatch_core::monitor::DecisionRule;
+    use diverwatch_proto::{DiverStateKind, EvidenceRule, Header, PoseFrame, PoseSource};
 
     fn pose(capture_ns: i64, delay_ns: i64) -> Pose3d {
         Pose3d {
@@ -354,6 +367,72 @@ mod tests {
             assert!(err.to_string().contains("delay"), "{err}");
         }
         assert!(m.on_pose(&key, &pose(0, MAX_POSE_DELAY_NS), &mut out).is_ok());
+    }
+
+    fn prediction(capture_ns: i64, p_not: f32) -> Prediction {
+        Prediction {
+            header: Header { robot: "r".into(), seq: 0, capture_ns },
+            track_id: 1,
+            model: "test".into(),
+            label: u8::from(p_not < 0.5),
+            probabilities: [p_not, 1.0 - p_not],
+            window_end_ns: capture_ns,
+        }
+    }
+
+    /// 10 s swimming, then still: every state and alert the stage emits carries the evidence;
+    /// the raised alert's statistic has reached its threshold, and the snapshots during the
+    /// stop show the seconds since moving growing.
+    fn every_message_carries_the_evidence(cfg: MonitorConfig, rule: EvidenceRule) {
+        let mut m = MonitorStage::new(cfg).unwrap();
+        let key = KeyExpr::new("r", Topic::Prediction { track: 1 });
+        let mut out = Vec::new();
+        let mut still = Vec::new();
+        for k in 0..300i64 {
+            let t = k * 100_000_000;
+            m.on_prediction(&key, &prediction(t, if k < 100 { 0.1 } else { 0.9 }), &mut out).unwrap();
+            if k >= 100 && k % 10 == 0 {
+                for o in m.snapshot() {
+                    if let Output::State(_, s) = o {
+                        still.push(s.evidence.expect("a snapshot state carries the evidence"));
+                    }
+                }
+            }
+        }
+        let (mut states, mut raised) = (0, Vec::new());
+        for o in &out {
+            match o {
+                Output::State(_, s) => {
+                    states += 1;
+                    assert_eq!(s.evidence.as_ref().map(|e| e.rule), Some(rule), "{s:?}");
+                }
+                Output::Alert(_, a) => {
+                    let e = a.evidence.as_ref().unwrap_or_else(|| panic!("an alert without evidence: {a:?}"));
+                    if a.status == AlertStatus::Raised {
+                        raised.push((a.kind, e.clone()));
+                    }
+                }
+                _ => {}
+            }
+        }
+        assert!(states >= 2, "swimming, then not swimming");
+        assert!(matches!(&raised[..], [(AlertKind::Stopped, _)]), "{raised:?}");
+        let e = &raised[0].1;
+        assert!(e.statistic >= e.threshold && e.seconds_since_moving.is_some_and(|s| s > 0.0), "{e:?}");
+        assert_eq!(still.len(), 20);
+        for w in still.windows(2) {
+            let (a, b) = (w[0].seconds_since_moving.unwrap(), w[1].seconds_since_moving.unwrap());
+            assert!((b - a - 1.0).abs() < 1e-6, "1 s of stop between snapshots: {a} -> {b}");
+            assert!(w[1].statistic >= w[0].statistic, "{w:?}");
+        }
+        assert!(still[19].statistic >= still[19].threshold, "{:?}", still[19]);
+    }
+
+    #[test]
+    fn states_and_alerts_carry_the_evidence_under_both_rules() {
+        every_message_carries_the_evidence(MonitorConfig::default(), EvidenceRule::Paper);
+        let rule = DecisionRule::Evidence(EvidenceConfig::default());
+        every_message_carries_the_evidence(MonitorConfig { rule, ..Default::default() }, EvidenceRule::Evidence);
     }
 
     #[test]

@@ -293,18 +293,17 @@ impl RecordingReader {
         let summary = self.summary()?;
         let mut out = BTreeMap::new();
         for index in &summary.metadata_indexes {
-            let m = mcap::read::metadata(&self.bytes, index)
-                .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+            let m = self.read_metadata(index)?;
             out.entry(m.name).or_insert(m.metadata);
         }
         Ok(out)
     }
 
-    /// Every message, in file order.
+    /// Every message, in file order. Every length in the file is bounded before anything is
+    /// allocated for it (see [`record_length_limit`]): a corrupt or hostile file gives an error,
+    /// never a huge allocation or a panic.
     pub fn messages(&self) -> Result<impl Iterator<Item = Result<RawMessage<'_>>> + '_> {
-        let stream = mcap::MessageStream::new(&self.bytes)
-            .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
-        Ok(stream.map(move |m| {
+        Ok(bounded_messages(&self.bytes).map(move |m| {
             let m = m.map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
             Ok(RawMessage {
                 topic: m.channel.topic.clone(),
@@ -326,7 +325,7 @@ impl RecordingReader {
     }
 
     fn summary(&self) -> Result<mcap::Summary> {
-        mcap::Summary::read(&self.bytes)
+        guarded(|| mcap::Summary::read(&self.bytes))
             .map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?
             .ok_or_else(|| RecordingError::Truncated { path: self.path.clone() })
     }
@@ -353,8 +352,106 @@ impl RecordingReader {
     pub fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
         let summary = self.summary()?;
         let Some(index) = summary.metadata_indexes.iter().find(|i| i.name == name) else { return Ok(None) };
-        let m = mcap::read::metadata(&self.bytes, index).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
-        Ok(Some(m.metadata))
+        Ok(Some(self.read_metadata(index)?.metadata))
+    }
+
+    /// One metadata record by its index, the index's offset and length checked against the
+    /// file first (`mcap::read::metadata` adds them unchecked).
+    fn read_metadata(&self, index: &mcap::records::MetadataIndex) -> Result<mcap::records::Metadata> {
+        let inside = index.offset.checked_add(index.length).is_some_and(|end| end <= self.bytes.len() as u64);
+        if !inside {
+            return Err(RecordingError::Invalid {
+                path: self.path.clone(),
+                what: format!(
+                    "corrupt MCAP summary: metadata `{}` at offset {} with length {} lies outside the {}-byte file",
+                    index.name,
+                    index.offset,
+                    index.length,
+                    self.bytes.len()
+                ),
+            });
+        }
+        guarded(|| mcap::read::metadata(&self.bytes, index)).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })
+    }
+}
+
+/// The longest record a reader of `file_len` bytes accepts, checked before anything is
+/// allocated for it: a record outside a chunk cannot be longer than the file; one inside a
+/// zstd chunk is at most [`MAX_INFLATION`] times the file (our JSON compresses about 5x), and
+/// never over [`MAX_RECORD`]. A corrupt length (all ones, a flipped high bit) is an error, not
+/// an allocation of exabytes.
+pub fn record_length_limit(file_len: usize) -> usize {
+    file_len.saturating_mul(MAX_INFLATION).clamp(4096, MAX_RECORD)
+}
+
+/// How much larger than the file one decompressed record may be ([`record_length_limit`]).
+pub const MAX_INFLATION: usize = 64;
+/// The longest record any reader accepts, bytes (1 GiB).
+pub const MAX_RECORD: usize = 1 << 30;
+
+/// The messages of an MCAP file held in memory, like `mcap::MessageStream` but with every
+/// length bounded by [`record_length_limit`] and a panic inside the MCAP reader (its
+/// arithmetic on lengths it did not check) turned into an error that ends the stream.
+pub fn bounded_messages(bytes: &[u8]) -> impl Iterator<Item = std::result::Result<mcap::Message<'static>, mcap::McapError>> + '_ {
+    let options = mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(record_length_limit(bytes.len()));
+    let mut reader = mcap::io::MessageReader::new_with_options(std::io::Cursor::new(bytes), options);
+    let mut done = false;
+    std::iter::from_fn(move || {
+        if done {
+            return None;
+        }
+        let next = guarded(|| reader.next().transpose()).transpose();
+        if !matches!(next, Some(Ok(_))) {
+            done = true;
+        }
+        next
+    })
+}
+
+/// Runs an MCAP reader call, turning a panic inside it (arithmetic on a corrupt length the
+/// crate does not check first) into an error; the panic message is not printed, the error says
+/// what happened. Allocation is bounded separately, by [`record_length_limit`].
+pub(crate) fn guarded<T>(f: impl FnOnce() -> std::result::Result<T, mcap::McapError>) -> std::result::Result<T, mcap::McapError> {
+    quiet_panics::install();
+    quiet_panics::QUIET.with(|q| q.set(q.get() + 1));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    quiet_panics::QUIET.with(|q| q.set(q.get().saturating_sub(1)));
+    match r {
+        Ok(r) => r,
+        Err(panic) => {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown failure".to_string());
+            Err(mcap::McapError::Io(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("corrupt MCAP data: the reader failed on a malformed record ({what})"),
+            )))
+        }
+    }
+}
+
+/// A panic hook that stays silent for panics inside [`guarded`] (on this thread) and hands
+/// every other panic to the hook that was there before.
+mod quiet_panics {
+    use std::cell::Cell;
+    use std::sync::Once;
+
+    thread_local! {
+        pub(crate) static QUIET: Cell<u32> = const { Cell::new(0) };
+    }
+
+    pub(crate) fn install() {
+        static ONCE: Once = Once::new();
+        ONCE.call_once(|| {
+            let previous = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                if QUIET.with(|q| q.get()) == 0 {
+                    previous(info);
+                }
+            }));
+        });
     }
 }
 
@@ -387,7 +484,7 @@ pub fn copy_messages<W: Write + Seek>(
     let mut w = write_options().create(out).map_err(err)?;
     let mut report = CopyReport::default();
     let mut seen = std::collections::BTreeSet::new();
-    for m in mcap::MessageStream::new(&src.bytes).map_err(err)? {
+    for m in bounded_messages(&src.bytes) {
         let m = m.map_err(err)?;
         if !keep(&m.channel.topic, m.log_time) {
             continue;

@@ -8,7 +8,7 @@
 
 use crate::{MAGIC, write_options};
 use mcap::McapError;
-use mcap::read::{ChunkFlattener, Options};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::records::Record;
 use std::collections::HashMap;
 use std::fs::File;
@@ -44,8 +44,7 @@ pub fn recover_bytes<W: Write + Seek>(bytes: &[u8], out: W) -> Result<(RecoveryR
     // Input ids -> output ids: the writer deduplicates identical schemas and channels.
     let mut schemas: HashMap<u16, u16> = HashMap::new();
     let mut channels: HashMap<u16, u16> = HashMap::new();
-    let records = ChunkFlattener::new_with_options(bytes, Options::IgnoreEndMagic | Options::ValidateChunkCrcs)?;
-    for r in records {
+    for r in bounded_records(bytes) {
         let r = match r {
             Ok(r) => r,
             Err(e) => {
@@ -108,6 +107,45 @@ pub fn recover_bytes<W: Write + Seek>(bytes: &[u8], out: W) -> Result<(RecoveryR
     }
     w.finish()?;
     Ok((report, w.into_inner()))
+}
+
+/// The records of `bytes` in file order, the records inside chunks too (chunk CRCs checked),
+/// ending at the data end record or the end of the input, with every length bounded by
+/// [`crate::record_length_limit`] before it is allocated and a panic of the MCAP reader turned
+/// into an error. After an error nothing more is yielded.
+fn bounded_records(bytes: &[u8]) -> impl Iterator<Item = Result<Record<'static>, McapError>> + '_ {
+    let options = LinearReaderOptions::default()
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        .with_emit_chunks(false)
+        .with_record_length_limit(crate::record_length_limit(bytes.len()));
+    let mut reader = LinearReader::new_with_options(options);
+    let mut rest = bytes;
+    let mut done = false;
+    std::iter::from_fn(move || {
+        if done {
+            return None;
+        }
+        let next = crate::guarded(|| {
+            while let Some(event) = reader.next_event() {
+                match event? {
+                    LinearReadEvent::ReadRequest(need) => {
+                        let n = need.min(rest.len());
+                        reader.insert(n).copy_from_slice(&rest[..n]);
+                        reader.notify_read(n);
+                        rest = &rest[n..];
+                    }
+                    LinearReadEvent::Record { opcode, data } => return mcap::parse_record(opcode, data).map(|r| Some(r.into_owned())),
+                }
+            }
+            Ok(None)
+        })
+        .transpose();
+        if !matches!(next, Some(Ok(_))) {
+            done = true;
+        }
+        next
+    })
 }
 
 /// Recovers `input` into a new file `output` (which must not be `input`), synced to disk.

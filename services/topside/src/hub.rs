@@ -297,6 +297,7 @@ mod tests {
             raised_ns: 100,
             reason: "stopped".into(),
             by: None,
+            evidence: None,
         })
         .unwrap()
     }
@@ -333,6 +334,12 @@ mod tests {
             reason: "stopped".into(),
             recent_predictions: vec![1; 15],
             alert_latched: true,
+            evidence: Some(diverwatch_proto::EvidenceReport {
+                rule: diverwatch_proto::EvidenceRule::Paper,
+                statistic: 5.0,
+                threshold: 4.0,
+                seconds_since_moving: Some(3.5),
+            }),
         };
         let v = forwarded(hub.apply("diverwatch/auv1/diver/0/state", &serde_json::to_vec(&st).unwrap(), 42));
         assert_eq!(v["topic"], "state");
@@ -340,6 +347,8 @@ mod tests {
         assert_eq!(v["track"], 0);
         assert_eq!(v["rx_ms"], 42);
         assert_eq!(v["msg"]["state"], "NOT_SWIMMING");
+        // The dashboard's meter reads the evidence block as the monitor wrote it.
+        assert_eq!(v["msg"]["evidence"], json!({ "rule": "paper", "statistic": 5.0, "threshold": 4.0, "seconds_since_moving": 3.5 }));
         assert!(hub.knows_robot("auv1") && !hub.knows_robot("auv2"));
         assert_eq!(hub.newest_capture_ns("auv1"), Some(5_000_000_000));
         assert!(hub.diver_latched("auv1", 0), "a latched state alone makes the diver need a person");

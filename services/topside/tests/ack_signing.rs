@@ -52,6 +52,7 @@ async fn acknowledge(node: &Node, addr: std::net::SocketAddr) -> (AlertAck, Stri
         reason: "stopped".into(),
         recent_predictions: vec![0],
         alert_latched: true,
+        evidence: None,
     };
     let body = tokio::time::timeout(Duration::from_secs(20), async {
         loop {

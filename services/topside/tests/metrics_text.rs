@@ -82,6 +82,7 @@ async fn the_whole_metrics_text_parses_with_the_pypi_prometheus_parser() {
         reason: "test".into(),
         recent_predictions: vec![1],
         alert_latched: false,
+        evidence: None,
     };
     let scraped = tokio::time::timeout(Duration::from_secs(20), async {
         loop {

@@ -1,0 +1,944 @@
+//! `diverwatch eval --sweep DIR`: the operating curve (issue 13, item 6). Each decision rule
+//! over a range of thresholds on the SAME simulated dives (synthetic): stop -> alert delay
+//! (median, p95), missed stops and false alarms per diver-hour, as `DIR/operating-curve.json`
+//! and `DIR/operating-curve.png`.
+//!
+//! Each dive is simulated once and, per path, lifted and classified once (the expensive part);
+//! what the chain hands its monitor stage (sightings, predictions, ticks, camera frames) is kept
+//! and replayed through a fresh `MonitorStage` per setting. The rule only ever sees those calls,
+//! so this is the same as a full replay per setting; every run checks it on the paper's default
+//! setting against the full chain's own decisions.
+
+use crate::eval::{EvalArgs, EvalReport, ROBOT, dive_set, score_dive, truth};
+use crate::lift::{VariantArg, lift_recording, load_as};
+use crate::replay::{ReplayOutcome, recorded_inputs};
+use crate::shared::{monitor_config, secs};
+use crate::simulate::write_dive;
+use crate::zoo::load_model;
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use diverwatch_core::evidence::EvidenceConfig;
+use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
+use diverwatch_models::LoadedModel;
+use diverwatch_pipeline::{
+    Chain, Decision, Driver, Input, LiftStage, MonitorStage, Output, Pacing, Stage, Step,
+};
+use diverwatch_proto::{KeyExpr, Pose3d, Prediction};
+use diverwatch_recording::RecordingReader;
+use indicatif::{ProgressBar, ProgressStyle};
+use plotters::element::DashedPathElement;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// Size of `operating-curve.png`, pixels (two panels side by side).
+pub const PLOT_SIZE: (u32, u32) = (1600, 760);
+
+/// The goals of issue 13 (the shaded region of the plot).
+const GOAL_FA_PER_HOUR: f64 = 0.1;
+const GOAL_MEDIAN_S: f64 = 4.0;
+const GOAL_P95_S: f64 = 7.0;
+
+/// The paper's delta (G = 2 delta + 1 = 15): always on the delta curve, the marked point.
+const PAPER_DELTA: usize = 7;
+
+#[derive(Debug, Clone, Args)]
+pub struct SweepArgs {
+    /// Sweep the decision rules over their thresholds on the same dives and write
+    /// DIR/operating-curve.json and DIR/operating-curve.png (the operating curve: delay against
+    /// false alarms per diver-hour). Each dive is simulated and classified once per path; its
+    /// predictions are replayed through the monitor per setting. The sweep sets the rule, its
+    /// threshold and the vote interval itself, so --rule, --false-alarms-per-hour,
+    /// --vote-interval-s and --json are refused with it; --evidence-interval-s, --scenario,
+    /// --keep and --model are honoured. With --lifter, the camera path (2D detections -> that
+    /// lifter) is swept beside the observation path: one run gives both paths' curves.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["rule", "false_alarms_per_hour", "vote_interval_s", "json"])]
+    pub sweep: Option<PathBuf>,
+    /// With --sweep: the paper rule's delta values, comma-separated (G = 2 delta + 1, every
+    /// prediction votes); delta 7 (the paper's G = 15) is always included: the marked point.
+    #[arg(long, value_delimiter = ',', default_values_t = [2usize, 3, 5, 7, 10, 15, 20, 30, 50], requires = "sweep")]
+    pub sweep_delta: Vec<usize>,
+    /// With --sweep: the vote intervals of the paper rule at G = 15, delta = 7, comma-separated
+    /// seconds (0: every prediction votes, the paper's).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.25, 0.5, 1.0, 2.0], requires = "sweep", allow_negative_numbers = true)]
+    pub sweep_vote_interval_s: Vec<f64>,
+    /// With --sweep: the evidence rule's false-alarm budgets (its --false-alarms-per-hour) per
+    /// diver-hour, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [10.0, 1.0, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6], requires = "sweep", allow_negative_numbers = true)]
+    pub sweep_false_alarms_per_hour: Vec<f64>,
+}
+
+/// Which threshold a curve moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Knob {
+    Delta,
+    VoteInterval,
+    Budget,
+}
+
+impl Knob {
+    const ALL: [Knob; 3] = [Knob::Delta, Knob::VoteInterval, Knob::Budget];
+
+    fn rule(self) -> &'static str {
+        match self {
+            Knob::Delta | Knob::VoteInterval => "paper",
+            Knob::Budget => "evidence",
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Knob::Delta => "delta",
+            Knob::VoteInterval => "vote_interval_s",
+            Knob::Budget => "false_alarms_per_hour",
+        }
+    }
+
+    fn description(self) -> &'static str {
+        match self {
+            Knob::Delta => "paper's consistency check, G = 2 delta + 1, every prediction votes",
+            Knob::VoteInterval => {
+                "paper's consistency check, G = 15, delta = 7, one majority vote per interval"
+            }
+            Knob::Budget => {
+                "evidence rule (CUSUM of LLRs), stop threshold ln(samples per hour / budget)"
+            }
+        }
+    }
+
+    /// The legend's name of the curve.
+    fn legend(self) -> &'static str {
+        match self {
+            Knob::Delta => "paper, delta (G = 2 delta + 1)",
+            Knob::VoteInterval => "paper, vote interval (G = 15, delta = 7)",
+            Knob::Budget => "evidence, false-alarm budget",
+        }
+    }
+
+    fn color(self) -> RGBColor {
+        match self {
+            Knob::Delta => RGBColor(30, 90, 200),
+            Knob::VoteInterval => RGBColor(150, 40, 160),
+            Knob::Budget => RGBColor(220, 100, 0),
+        }
+    }
+}
+
+/// One setting of one rule.
+#[derive(Debug, Clone)]
+struct Setting {
+    knob: Knob,
+    threshold: f64,
+    label: String,
+    cfg: MonitorConfig,
+}
+
+impl Setting {
+    fn is_paper_default(&self) -> bool {
+        self.cfg == MonitorConfig::default()
+    }
+}
+
+/// The settings to sweep, each curve from the most permissive threshold to the strictest.
+fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
+    let paper = monitor_config(None)?;
+    let mut out = Vec::new();
+    let mut deltas = a.sweep_delta.clone();
+    deltas.push(PAPER_DELTA);
+    deltas.sort_unstable();
+    deltas.dedup();
+    for d in deltas {
+        if d == 0 {
+            bail!("--sweep-delta: each delta must be at least 1, got 0");
+        }
+        let g = d
+            .checked_mul(2)
+            .and_then(|v| v.checked_add(1))
+            .ok_or_else(|| anyhow!("--sweep-delta: {d} is too large"))?;
+        let cfg = MonitorConfig {
+            consistency: ConsistencyConfig { g, delta: d },
+            ..paper
+        };
+        cfg.validate()
+            .with_context(|| format!("--sweep-delta {d}"))?;
+        out.push(Setting {
+            knob: Knob::Delta,
+            threshold: d as f64,
+            label: format!("delta {d}"),
+            cfg,
+        });
+    }
+    let mut votes = a.sweep_vote_interval_s.clone();
+    if let Some(v) = votes.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+        bail!("--sweep-vote-interval-s: each interval must be a number of seconds >= 0, got {v}");
+    }
+    votes.sort_by(f64::total_cmp);
+    votes.dedup();
+    for v in votes {
+        let cfg = MonitorConfig {
+            vote_interval_ns: (v * 1e9).round() as i64,
+            ..paper
+        };
+        cfg.validate()
+            .with_context(|| format!("--sweep-vote-interval-s {v}"))?;
+        out.push(Setting {
+            knob: Knob::VoteInterval,
+            threshold: v,
+            label: format!("{v} s"),
+            cfg,
+        });
+    }
+    if !(evidence_interval_s.is_finite() && evidence_interval_s > 0.0) {
+        bail!("--evidence-interval-s must be a number of seconds > 0, got {evidence_interval_s}");
+    }
+    let mut budgets = a.sweep_false_alarms_per_hour.clone();
+    if let Some(b) = budgets.iter().find(|b| !(b.is_finite() && **b > 0.0)) {
+        bail!("--sweep-false-alarms-per-hour: each budget must be a number > 0, got {b}");
+    }
+    // Largest budget first: the most permissive end of the curve.
+    budgets.sort_by(|x, y| y.total_cmp(x));
+    budgets.dedup();
+    for b in budgets {
+        let e = EvidenceConfig::for_budget(b, (evidence_interval_s * 1e9).round() as i64)
+            .with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
+        let cfg = MonitorConfig {
+            rule: DecisionRule::Evidence(e),
+            ..paper
+        };
+        cfg.validate()
+            .with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
+        out.push(Setting {
+            knob: Knob::Budget,
+            threshold: b,
+            label: budget_label(b),
+            cfg,
+        });
+    }
+    Ok(out)
+}
+
+fn budget_label(b: f64) -> String {
+    if b >= 0.01 {
+        format!("{b}/h")
+    } else {
+        format!("{b:e}/h")
+    }
+}
+
+/// What the chain hands its monitor stage, in order (see `diverwatch_pipeline::Chain::on_pose`).
+enum MonitorCall {
+    Seen(KeyExpr, Pose3d),
+    Prediction(KeyExpr, Prediction),
+    Tick,
+    Frame(String, i64),
+}
+
+/// Replays `recording` through the whole chain with `monitor`, keeping the monitor's calls.
+fn trace(
+    recording: &Path,
+    model: LoadedModel,
+    monitor: MonitorConfig,
+) -> Result<(ReplayOutcome, Vec<MonitorCall>)> {
+    let reader = RecordingReader::open(recording)
+        .with_context(|| format!("cannot replay {}", recording.display()))?;
+    let mut driver = Driver::new(Chain::new(model, monitor)?, Pacing::as_fast_as_possible());
+    let (mut out, mut calls, mut undecodable) = (ReplayOutcome::default(), Vec::new(), 0);
+    driver.run(
+        recorded_inputs(&reader, &mut undecodable)?,
+        &mut |_| {},
+        &mut |step: Step<'_>| -> Result<()> {
+            out.end_ns = out.end_ns.max(step.input.capture_ns());
+            out.decisions.extend_from_slice(step.decisions);
+            match step.input {
+                Input::Pose3d(k, p) => {
+                    out.poses += 1;
+                    // The chain: the sighting, then each window's prediction, then a tick.
+                    calls.push(MonitorCall::Seen(k.clone(), p.clone()));
+                    for o in step.outputs {
+                        if let Output::Prediction(k, p) = o {
+                            out.predictions.push((
+                                k.robot.clone(),
+                                p.track_id,
+                                p.window_end_ns,
+                                p.label,
+                            ));
+                            calls.push(MonitorCall::Prediction(k.clone(), p.clone()));
+                        }
+                    }
+                    calls.push(MonitorCall::Tick);
+                }
+                Input::Frame(k, f) => {
+                    calls.push(MonitorCall::Frame(k.robot.clone(), f.header.capture_ns))
+                }
+                Input::CameraInfo(..) | Input::Pose2d(..) => {}
+            }
+            Ok(())
+        },
+    )?;
+    out.refused = undecodable + driver.chain().refused;
+    Ok((out, calls))
+}
+
+/// What a fresh monitor stage with `cfg` decides on `calls`.
+fn decide(calls: &[MonitorCall], cfg: MonitorConfig) -> Result<Vec<Decision>> {
+    let mut m = MonitorStage::new(cfg)?;
+    let mut out = Vec::new();
+    for c in calls {
+        out.clear();
+        // A refused input is refused the same way in the chain (counted there, not decided on).
+        match c {
+            MonitorCall::Seen(k, p) => {
+                let _ = m.on_pose(k, p, &mut out);
+            }
+            MonitorCall::Prediction(k, p) => {
+                let _ = m.on_prediction(k, p, &mut out);
+            }
+            MonitorCall::Tick => m.on_tick(&mut out),
+            MonitorCall::Frame(robot, t) => m.on_frame(robot, *t, &mut out),
+        }
+    }
+    Ok(m.decisions().to_vec())
+}
+
+/// Exact (Garwood) one-sided 95 % upper bound on a Poisson mean after `k` events: the `mu`
+/// with P(X <= k | mu) = 0.05 (k = 0: 3.0). Bisection on the CDF, summed in log space so that
+/// large means do not underflow.
+pub fn poisson_upper95(k: usize) -> f64 {
+    let cdf = |mu: f64| {
+        let (mut log_term, mut log_sum) = (-mu, -mu);
+        for i in 1..=k {
+            log_term += mu.ln() - (i as f64).ln();
+            let (hi, lo) = if log_sum > log_term {
+                (log_sum, log_term)
+            } else {
+                (log_term, log_sum)
+            };
+            log_sum = hi + (lo - hi).exp().ln_1p();
+        }
+        log_sum.exp()
+    };
+    let (mut lo, mut hi) = (0.0, 10.0 + 3.0 * k as f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if cdf(mid) > 0.05 { lo = mid } else { hi = mid }
+    }
+    0.5 * (lo + hi)
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct Point {
+    /// The knob's value (delta, seconds, or alarms per diver-hour).
+    threshold: f64,
+    label: String,
+    g: usize,
+    delta: usize,
+    vote_interval_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stop_threshold_nats: Option<f64>,
+    /// The paper's rule as the paper has it (G = 15, delta = 7, every prediction votes): the
+    /// same figures as a plain `eval` on these dives.
+    paper_default: bool,
+    stops: usize,
+    missed: usize,
+    alert_delay_median_s: Option<f64>,
+    alert_delay_p95_s: Option<f64>,
+    alert_delay_max_s: Option<f64>,
+    false_alarms: usize,
+    swimming_diver_hours: f64,
+    false_alarms_per_diver_hour: f64,
+    /// One-sided 95 % upper bound (exact Poisson) on the false-alarm rate.
+    false_alarms_per_diver_hour_upper95: f64,
+    /// No stop missed, median and p95 within the goals and the rate's upper bound under 0.1.
+    meets_goal: bool,
+}
+
+impl Point {
+    fn new(s: &Setting, r: &EvalReport) -> Self {
+        let upper = if r.swimming_diver_hours > 0.0 {
+            poisson_upper95(r.false_alarms) / r.swimming_diver_hours
+        } else {
+            f64::NAN
+        };
+        let meets_goal = r.stops > 0
+            && r.missed == 0
+            && r.alert_delay_median_s.is_some_and(|m| m <= GOAL_MEDIAN_S)
+            && r.alert_delay_p95_s.is_some_and(|p| p <= GOAL_P95_S)
+            && upper < GOAL_FA_PER_HOUR;
+        Point {
+            threshold: s.threshold,
+            label: s.label.clone(),
+            g: s.cfg.consistency.g,
+            delta: s.cfg.consistency.delta,
+            vote_interval_s: secs(s.cfg.vote_interval_ns),
+            stop_threshold_nats: match s.cfg.rule {
+                DecisionRule::Evidence(e) => Some(e.stop_threshold),
+                DecisionRule::Consistency => None,
+            },
+            paper_default: s.is_paper_default(),
+            stops: r.stops,
+            missed: r.missed,
+            alert_delay_median_s: r.alert_delay_median_s,
+            alert_delay_p95_s: r.alert_delay_p95_s,
+            alert_delay_max_s: r.alert_delay_max_s,
+            false_alarms: r.false_alarms,
+            swimming_diver_hours: r.swimming_diver_hours,
+            false_alarms_per_diver_hour: r.false_alarms_per_diver_hour,
+            false_alarms_per_diver_hour_upper95: upper,
+            meets_goal,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct Curve {
+    rule: &'static str,
+    /// The threshold this curve moves: `delta`, `vote_interval_s` or `false_alarms_per_hour`.
+    knob: &'static str,
+    /// `observation` (the simulator's 3D observation model) or `camera` (lifted 2D detections).
+    path: String,
+    description: &'static str,
+    /// From the most permissive threshold to the strictest.
+    points: Vec<Point>,
+    #[serde(skip)]
+    kind: Option<Knob>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct PathSummary {
+    path: String,
+    /// The lifter of the camera path (`None`: the observation path).
+    lifter: Option<String>,
+    stops: usize,
+    swimming_diver_hours: f64,
+    window_accuracy: f64,
+    window_recall_not_swimming: f64,
+    stale_decisions: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct Goal {
+    missed: usize,
+    alert_delay_median_s_at_most: f64,
+    alert_delay_p95_s_at_most: f64,
+    false_alarms_per_diver_hour_below: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct SweepReport {
+    synthetic: bool,
+    note: &'static str,
+    command: String,
+    model: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scenario: Option<String>,
+    dives: usize,
+    divers_per_dive: usize,
+    dive_s: f64,
+    seeds: (u64, u64),
+    evidence_interval_s: f64,
+    goal: Goal,
+    paths: Vec<PathSummary>,
+    curves: Vec<Curve>,
+}
+
+struct PathRun {
+    name: &'static str,
+    lifter: Option<PathBuf>,
+    /// The full chain at the paper's default: window accuracy, and the check of the replays.
+    base: EvalReport,
+    /// One per setting.
+    reports: Vec<EvalReport>,
+}
+
+pub fn run(a: &EvalArgs) -> Result<()> {
+    let out_dir = a
+        .sweep
+        .sweep
+        .clone()
+        .ok_or_else(|| anyhow!("eval --sweep needs a directory"))?;
+    let settings = settings(&a.sweep, a.rule.evidence_interval_s)?;
+    let (dives, scenario) = dive_set(a)?;
+    let n_dives = dives.len();
+    let first = dives
+        .first()
+        .ok_or_else(|| anyhow!("no dives to evaluate"))?;
+    let (divers, dive_s, seeds) = (
+        first.divers,
+        first.duration_s,
+        (first.seed, dives.last().map_or(first.seed, |d| d.seed)),
+    );
+    let probe = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model_name = format!("{} ({})", probe.card.model, a.model.display());
+    drop(probe);
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("--sweep: cannot create {}", out_dir.display()))?;
+    // The font first: a missing font should fail before minutes of dives, not after.
+    crate::plot::register_font()?;
+    let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
+    let dir = match &a.keep {
+        Some(d) => {
+            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+            d.clone()
+        }
+        None => tmp.path().to_path_buf(),
+    };
+    let paper = monitor_config(None)?;
+    let lost_after_s = secs(paper.lost_after_ns);
+    let mut lift = match &a.lifter {
+        Some(p) => Some(LiftStage::new(
+            load_as("--lifter", p, &VariantArg { variant: None })?,
+            a.lift_timebase.config()?,
+        )),
+        None => None,
+    };
+    let mut paths = vec![PathRun {
+        name: "observation",
+        lifter: None,
+        base: EvalReport::default(),
+        reports: vec![EvalReport::default(); settings.len()],
+    }];
+    if let Some(l) = &a.lifter {
+        paths.push(PathRun {
+            name: "camera",
+            lifter: Some(l.clone()),
+            base: EvalReport::default(),
+            reports: vec![EvalReport::default(); settings.len()],
+        });
+    }
+    let bar = ProgressBar::new(dives.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("sweep {bar:30} {pos}/{len} dives, {elapsed} [{msg}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    for cfg in dives {
+        let seed = cfg.seed;
+        let sim_out = dir.join(format!("dive-{seed}.mcap"));
+        let summary = write_dive(cfg, ROBOT, &sim_out)?;
+        let truth = truth(&RecordingReader::open(&sim_out)?)?;
+        for p in &mut paths {
+            let input = match (&mut lift, &p.lifter) {
+                (Some(stage), Some(name)) => {
+                    let lifted = dir.join(format!("lifted-{seed}.mcap"));
+                    lift_recording(stage, &name.display().to_string(), &sim_out, &lifted)?;
+                    lifted
+                }
+                _ => sim_out.clone(),
+            };
+            let (outcome, calls) = trace(&input, load_model(&a.model)?, paper)?;
+            if a.keep.is_none() && input != sim_out {
+                let _ = std::fs::remove_file(&input);
+            }
+            // The replayed monitor must decide exactly what the chain's own monitor did.
+            if decide(&calls, paper)? != outcome.decisions {
+                bail!(
+                    "internal check failed: the monitor replay of dive {seed} ({} path) differs from the chain's decisions",
+                    p.name
+                );
+            }
+            score_dive(
+                &mut p.base,
+                seed,
+                &summary.stops,
+                &truth,
+                &outcome,
+                lost_after_s,
+            );
+            for (s, r) in settings.iter().zip(&mut p.reports) {
+                let decided = ReplayOutcome {
+                    decisions: decide(&calls, s.cfg)?,
+                    end_ns: outcome.end_ns,
+                    ..ReplayOutcome::default()
+                };
+                score_dive(r, seed, &summary.stops, &truth, &decided, lost_after_s);
+            }
+        }
+        if a.keep.is_none() {
+            let _ = std::fs::remove_file(&sim_out);
+        }
+        bar.inc(1);
+    }
+    bar.finish();
+
+    let mut report = SweepReport {
+        synthetic: true,
+        note: "SYNTHETIC: simulated dives, not real divers",
+        // The program's own path says nothing about the run (and differs per machine).
+        command: std::iter::once("diverwatch".to_string())
+            .chain(std::env::args().skip(1))
+            .collect::<Vec<_>>()
+            .join(" "),
+        model: model_name,
+        scenario,
+        dives: n_dives,
+        divers_per_dive: divers,
+        dive_s,
+        seeds,
+        evidence_interval_s: a.rule.evidence_interval_s,
+        goal: Goal {
+            missed: 0,
+            alert_delay_median_s_at_most: GOAL_MEDIAN_S,
+            alert_delay_p95_s_at_most: GOAL_P95_S,
+            false_alarms_per_diver_hour_below: GOAL_FA_PER_HOUR,
+        },
+        paths: Vec::new(),
+        curves: Vec::new(),
+    };
+    for p in &mut paths {
+        p.base.finish();
+        report.paths.push(PathSummary {
+            path: p.name.to_string(),
+            lifter: p.lifter.as_ref().map(|l| l.display().to_string()),
+            stops: p.base.stops,
+            swimming_diver_hours: p.base.swimming_diver_hours,
+            window_accuracy: p.base.window_accuracy,
+            window_recall_not_swimming: p.base.window_recall_not_swimming,
+            stale_decisions: p.base.stale_decisions,
+        });
+        for knob in Knob::ALL {
+            let mut points = Vec::new();
+            for (s, r) in settings.iter().zip(&mut p.reports) {
+                if s.knob == knob {
+                    r.finish();
+                    points.push(Point::new(s, r));
+                }
+            }
+            if !points.is_empty() {
+                report.curves.push(Curve {
+                    rule: knob.rule(),
+                    knob: knob.name(),
+                    path: p.name.to_string(),
+                    description: knob.description(),
+                    points,
+                    kind: Some(knob),
+                });
+            }
+        }
+    }
+    print_table(&report);
+    let json = out_dir.join("operating-curve.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("cannot write {}", json.display()))?;
+    let png = out_dir.join("operating-curve.png");
+    draw(&png, &report).map_err(|e| anyhow!("cannot draw {}: {e}", png.display()))?;
+    println!(
+        "operating curve written to {} and {}",
+        json.display(),
+        png.display()
+    );
+    Ok(())
+}
+
+fn fmt_s(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.1} s"))
+}
+
+fn print_table(r: &SweepReport) {
+    println!(
+        "\nSYNTHETIC DATA: operating curve on {} simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}",
+        r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model
+    );
+    for p in &r.paths {
+        println!(
+            "{} path{}: {} stops, {:.2} swimming diver-hours, window accuracy {:.1} % (not-swimming recall {:.1} %)",
+            p.path,
+            p.lifter
+                .as_ref()
+                .map_or(String::new(), |l| format!(" (lifter {l})")),
+            p.stops,
+            p.swimming_diver_hours,
+            100.0 * p.window_accuracy,
+            100.0 * p.window_recall_not_swimming
+        );
+    }
+    for c in &r.curves {
+        println!("\n{} path, {} ({})", c.path, c.knob, c.description);
+        println!(
+            "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10}",
+            "threshold", "missed", "median", "p95", "max", "alarms", "FA / h", "FA / h 95%"
+        );
+        for pt in &c.points {
+            println!(
+                "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10.2} {:>10.2}{}{}",
+                pt.label,
+                format!("{}/{}", pt.missed, pt.stops),
+                fmt_s(pt.alert_delay_median_s),
+                fmt_s(pt.alert_delay_p95_s),
+                fmt_s(pt.alert_delay_max_s),
+                pt.false_alarms,
+                pt.false_alarms_per_diver_hour,
+                pt.false_alarms_per_diver_hour_upper95,
+                if pt.paper_default {
+                    "  <- paper (G = 15, delta = 7)"
+                } else {
+                    ""
+                },
+                if pt.meets_goal { "  GOAL MET" } else { "" }
+            );
+        }
+    }
+}
+
+/// The two panels (median, p95 against false alarms per diver-hour, log scale).
+fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let root = BitMapBackend::new(path, PLOT_SIZE).into_drawing_area();
+    root.fill(&WHITE)?;
+    let hours = r
+        .paths
+        .iter()
+        .map(|p| format!("{} {:.2} h", p.path, p.swimming_diver_hours))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let root = root.titled(
+        &format!(
+            "Operating curve, SYNTHETIC dives: {} simulated dives (seeds {}-{}), {} divers, {:.0} s; swimming: {hours}",
+            r.dives, r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s
+        ),
+        ("sans-serif", 22),
+    )?;
+    // The title took its rows off the top: the strip is cut from what is left.
+    let (body, foot) = root.split_vertically(root.dim_in_pixel().1 as i32 - FOOT_PX);
+    draw_legend(&foot, r)?;
+    let panels = body.split_evenly((1, 2));
+    let xs: Vec<f64> = r
+        .curves
+        .iter()
+        .flat_map(|c| c.points.iter().map(|p| p.false_alarms_per_diver_hour))
+        .filter(|x| x.is_finite())
+        .collect();
+    let min_pos = xs
+        .iter()
+        .copied()
+        .filter(|&x| x > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let x_lo = 10f64.powf((min_pos.min(GOAL_FA_PER_HOUR * 0.2) * 0.5).log10().floor());
+    let x_hi = 10f64.powf(
+        (xs.iter().copied().fold(1.0, f64::max) * 2.0)
+            .log10()
+            .ceil(),
+    );
+    type Pick = fn(&Point) -> Option<f64>;
+    let figures: [(&str, f64, Pick); 2] = [
+        ("median stop -> alert delay (s)", GOAL_MEDIAN_S, |p| {
+            p.alert_delay_median_s
+        }),
+        ("p95 stop -> alert delay (s)", GOAL_P95_S, |p| {
+            p.alert_delay_p95_s
+        }),
+    ];
+    for (i, (name, goal, pick)) in figures.into_iter().enumerate() {
+        let y_max = r
+            .curves
+            .iter()
+            .flat_map(|c| c.points.iter().filter_map(pick))
+            .fold(goal * 1.5, f64::max)
+            * 1.08;
+        let mut chart = ChartBuilder::on(&panels[i])
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .caption(name, ("sans-serif", 20))
+            .build_cartesian_2d((x_lo..x_hi).log_scale(), 0.0..y_max)?;
+        chart
+            .configure_mesh()
+            .x_desc("false alarms per diver-hour of swimming (log)")
+            .y_desc(name)
+            .x_label_formatter(&|x| {
+                if *x >= 1.0 {
+                    format!("{x:.0}")
+                } else {
+                    format!("{x:e}")
+                }
+            })
+            .draw()?;
+        chart.draw_series([Rectangle::new(
+            [(x_lo, 0.0), (GOAL_FA_PER_HOUR, goal)],
+            RGBColor(0, 170, 0).mix(0.18).filled(),
+        )])?;
+        chart.draw_series([Text::new(
+            "goal",
+            (x_lo * 1.3, goal * 0.5),
+            ("sans-serif", 16).into_font().color(&RGBColor(0, 110, 0)),
+        )])?;
+        for c in &r.curves {
+            let Some(knob) = c.kind else { continue };
+            let color = knob.color();
+            let camera = c.path == "camera";
+            let pts: Vec<(f64, f64, &Point)> = c
+                .points
+                .iter()
+                .filter_map(|p| pick(p).map(|y| (p.false_alarms_per_diver_hour.max(x_lo), y, p)))
+                .collect();
+            let line: Vec<(f64, f64)> = pts.iter().map(|&(x, y, _)| (x, y)).collect();
+            if camera {
+                chart.draw_series(DashedLineSeries::new(line, 8, 5, color.stroke_width(2)))?;
+            } else {
+                chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
+            }
+            for &(x, y, p) in &pts {
+                let style = if p.missed == 0 {
+                    color.filled()
+                } else {
+                    color.stroke_width(2)
+                };
+                if camera {
+                    chart.draw_series([TriangleMarker::new((x, y), 6, style)])?;
+                } else {
+                    chart.draw_series([Circle::new((x, y), 5, style)])?;
+                }
+                if p.paper_default && c.kind == Some(Knob::Delta) {
+                    chart.draw_series([Circle::new((x, y), 11, BLACK.stroke_width(2))])?;
+                    // Above and to the left of the ring: the strict end of the x axis has no room.
+                    let style = TextStyle::from(("sans-serif", 14).into_font())
+                        .pos(Pos::new(HPos::Right, VPos::Bottom));
+                    chart.draw_series([Text::new(
+                        format!("paper, G = 15, delta = 7 ({})", c.path),
+                        (x / 1.2, y + y_max * 0.025),
+                        style,
+                    )])?;
+                }
+            }
+            // The ends of each curve say what its threshold is.
+            let ends = [pts.first(), pts.last()];
+            for &(x, y, p) in ends.into_iter().flatten() {
+                chart.draw_series([Text::new(
+                    p.label.clone(),
+                    (x * 1.1, y - y_max * 0.03),
+                    ("sans-serif", 13).into_font().color(&color),
+                )])?;
+            }
+        }
+    }
+    root.present()?;
+    Ok(())
+}
+
+/// Height of the strip under the panels: the legend and how to read the plot, pixels.
+const FOOT_PX: i32 = 124;
+
+/// The legend (one entry per curve, observation path left, camera path right) and the key to
+/// the markers, drawn under the panels so that no curve is hidden behind it.
+fn draw_legend(
+    foot: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    r: &SweepReport,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let font = ("sans-serif", 15);
+    for (col, path) in ["observation", "camera"].into_iter().enumerate() {
+        let x0 = 40 + col as i32 * 560;
+        let mut row = 0;
+        for c in r.curves.iter().filter(|c| c.path == path) {
+            let Some(knob) = c.kind else { continue };
+            let (color, y) = (knob.color(), 10 + row * 22);
+            let line = vec![(x0, y), (x0 + 40, y)];
+            if path == "camera" {
+                foot.draw(&DashedPathElement::new(line, 8, 5, color.stroke_width(2)))?;
+                foot.draw(&TriangleMarker::new((x0 + 20, y), 6, color.filled()))?;
+            } else {
+                foot.draw(&PathElement::new(line, color.stroke_width(2)))?;
+                foot.draw(&Circle::new((x0 + 20, y), 5, color.filled()))?;
+            }
+            foot.draw(&Text::new(
+                format!("{}, {path} path", knob.legend()),
+                (x0 + 50, y - 8),
+                font,
+            ))?;
+            row += 1;
+        }
+    }
+    let key = [
+        "Observation path: the simulator's 3D observations; camera path: 2D detections -> lifter. Filled marker: no stop missed; hollow: a stop missed. Black ring: the paper's rule (G = 15, delta = 7).",
+        "Shaded: the goal (< 0.1 false alarms per diver-hour and the delay goal). A setting with 0 false alarms is drawn at the left edge.",
+    ];
+    for (i, line) in key.iter().enumerate() {
+        foot.draw(&Text::new(
+            *line,
+            (40, 74 + i as i32 * 22),
+            ("sans-serif", 14),
+        ))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poisson_upper_bounds_match_the_tables() {
+        // Garwood's exact bounds: 0 events -> -ln 0.05 = 2.996; 10 events -> chi2(0.95; 22) / 2.
+        assert!(
+            (poisson_upper95(0) - 2.9957).abs() < 1e-3,
+            "{}",
+            poisson_upper95(0)
+        );
+        assert!(
+            (poisson_upper95(1) - 4.7439).abs() < 1e-3,
+            "{}",
+            poisson_upper95(1)
+        );
+        assert!(
+            (poisson_upper95(10) - 16.962).abs() < 1e-2,
+            "{}",
+            poisson_upper95(10)
+        );
+        // Large counts: near k + 1.645 sqrt(k) + 1, and no underflow.
+        let u = poisson_upper95(1000);
+        assert!(u > 1050.0 && u < 1056.0, "{u}");
+    }
+
+    fn args(delta: &[usize], votes: &[f64], budgets: &[f64]) -> SweepArgs {
+        SweepArgs {
+            sweep: Some(PathBuf::from("out")),
+            sweep_delta: delta.to_vec(),
+            sweep_vote_interval_s: votes.to_vec(),
+            sweep_false_alarms_per_hour: budgets.to_vec(),
+        }
+    }
+
+    #[test]
+    fn settings_run_from_permissive_to_strict_and_always_hold_the_paper_point() {
+        let s = settings(&args(&[20, 3], &[1.0, 0.0], &[1e-3, 1.0]), 0.5).unwrap();
+        let labels: Vec<&str> = s.iter().map(|s| s.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            [
+                "delta 3", "delta 7", "delta 20", "0 s", "1 s", "1/h", "1e-3/h"
+            ]
+        );
+        // delta 7 at G = 15 and vote interval 0 are the paper's rule itself.
+        let defaults: Vec<&str> = s
+            .iter()
+            .filter(|s| s.is_paper_default())
+            .map(|s| s.label.as_str())
+            .collect();
+        assert_eq!(defaults, ["delta 7", "0 s"]);
+        assert_eq!(s[2].cfg.consistency, ConsistencyConfig { g: 41, delta: 20 });
+        // A smaller budget is a higher stop threshold.
+        let th = |i: usize| match s[i].cfg.rule {
+            DecisionRule::Evidence(e) => e.stop_threshold,
+            DecisionRule::Consistency => f64::NAN,
+        };
+        assert!(th(6) > th(5), "{} {}", th(5), th(6));
+    }
+
+    #[test]
+    fn bad_sweep_values_are_refused_naming_the_flag() {
+        let e = settings(&args(&[0], &[], &[]), 0.5).unwrap_err();
+        assert!(format!("{e:#}").contains("--sweep-delta"), "{e:#}");
+        let e = settings(&args(&[], &[-1.0], &[]), 0.5).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("--sweep-vote-interval-s"),
+            "{e:#}"
+        );
+        let e = settings(&args(&[], &[], &[0.0]), 0.5).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("--sweep-false-alarms-per-hour"),
+            "{e:#}"
+        );
+        let e = settings(&args(&[], &[], &[f64::NAN]), 0.5).unwrap_err();
+        assert!(
+            format!("{e:#}").contains("--sweep-false-alarms-per-hour"),
+            "{e:#}"
+        );
+    }
+}

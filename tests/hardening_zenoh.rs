@@ -1,0 +1,158 @@
+//! Issue 14, over real Zenoh on loopback (a router of ours, multicast scouting off, every stage a
+//! process of the real binary): heartbeats are judged per robot, so one robot's live features
+//! stage no longer hides another robot's dead one; and a stage started before its router waits
+//! for it instead of exiting.
+
+mod support;
+use support::procs::*;
+use support::*;
+
+use diverwatch_proto::{Alert, AlertKind, AlertStatus, DiverState, DiverStateKind, Heartbeat, KeyExpr, Topic};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const A: &str = "auv-a";
+const B: &str = "auv-b";
+
+/// Waits until every (robot, stage) in `want` has sent a heartbeat.
+async fn wait_for(sub: &diverwatch_node::Subscription, want: &[(&str, &str)], within: Duration) {
+    let mut seen = BTreeSet::new();
+    let t0 = Instant::now();
+    while !want.iter().all(|(r, s)| seen.contains(&(r.to_string(), s.to_string()))) {
+        let left = within.checked_sub(t0.elapsed()).unwrap_or_else(|| panic!("stages not up: saw {seen:?}, wanted {want:?}"));
+        if let Ok(Some(m)) = tokio::time::timeout(left, sub.recv::<Heartbeat>()).await
+            && let Topic::Health { stage } = m.key.topic
+        {
+            seen.insert((m.key.robot, stage));
+        }
+    }
+}
+
+/// Two robots, each with its own features stage, one classify stage serving both under a shared
+/// name, one monitor. Robot B's features stage is killed while robot A's runs on: B's divers turn
+/// STALE with a `pipeline_stale` alert naming B's stage; A's divers do not.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_features_stage_of_one_robot_makes_only_that_robots_divers_stale() {
+    let dir = tempfile::tempdir().unwrap();
+    let dive = dir.path().join("dive.mcap");
+    diverwatch_ok(&["simulate", "--divers", "2", "--duration", "120", "--out", path_str(&dive)]);
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let states = test.subscribe(&KeyExpr::any_diver("state")).await.unwrap();
+    let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let c = ["--mode", "client", "--connect", ep.as_str()];
+    let with = |args: &[&str]| -> Vec<String> { args.iter().chain(c.iter()).map(|s| s.to_string()).collect() };
+    for (name, args) in [
+        ("monitor", with(&["monitor", "--robot", "topside", "--shared-robot", "topside"])),
+        ("classify", with(&["classify", "--robot", "topside", "--model", path_str(&model)])),
+        ("features-a", with(&["imu", "--robot", A])),
+        ("features-b", with(&["imu", "--robot", B])),
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        children.spawn(name, &args);
+    }
+    wait_for(&health, &[("topside", "monitor"), ("topside", "classify"), (A, "features"), (B, "features")], Duration::from_secs(90)).await;
+    // One recording, played in real time as two robots.
+    for robot in [A, B] {
+        let args = with(&["source", "--recording", path_str(&dive), "--as-robot", robot]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        children.spawn(&format!("source-{robot}"), &args);
+    }
+
+    // Both robots' divers are judged: predictions flow for both.
+    let mut judged = BTreeSet::new();
+    tokio::time::timeout(Duration::from_secs(60), async {
+        while judged.len() < 2 {
+            let m = states.recv::<DiverState>().await.expect("test session open");
+            assert_ne!(m.msg.state, DiverStateKind::Stale, "STALE with every stage alive: {:?} {:?}", m.key, m.msg);
+            if matches!(m.msg.state, DiverStateKind::Swimming | DiverStateKind::NotSwimming) {
+                judged.insert(m.key.robot);
+            }
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("both robots' divers judged while the pipelines are whole; judged: {judged:?}"));
+
+    let pid = children.get("features-b").id().to_string();
+    assert!(Command::new("kill").args(["-KILL", &pid]).status().unwrap().success());
+    let killed = Instant::now();
+
+    // Watch for 4 s past B's stale (more than twice the 1.5 s silence the monitor allows).
+    let mut stale: BTreeMap<(String, u32), String> = BTreeMap::new();
+    let mut stale_alerts: BTreeMap<String, Vec<Alert>> = BTreeMap::new();
+    let mut b_stale_at = None;
+    let mut a_states = 0;
+    while b_stale_at.is_none_or(|t: Instant| t.elapsed() < Duration::from_secs(4)) {
+        assert!(killed.elapsed() < Duration::from_secs(20), "no STALE state of {B} within 20 s of killing its features stage");
+        tokio::select! {
+            Some(m) = states.recv::<DiverState>() => {
+                if m.key.robot == A {
+                    a_states += 1;
+                }
+                if m.msg.state == DiverStateKind::Stale {
+                    let Topic::State { track } = m.key.topic else { unreachable!() };
+                    stale.insert((m.key.robot.clone(), track), m.msg.reason.clone());
+                    if m.key.robot == B && b_stale_at.is_none() {
+                        b_stale_at = Some(Instant::now());
+                    }
+                }
+            }
+            Some(m) = alerts.recv::<Alert>() => {
+                if m.msg.kind == AlertKind::PipelineStale && m.msg.status == AlertStatus::Raised {
+                    stale_alerts.entry(m.key.robot.clone()).or_default().push(m.msg);
+                }
+            }
+            _ = tokio::time::sleep(Duration::from_millis(200)) => {}
+        }
+    }
+    let b_after = b_stale_at.map(|t| t.duration_since(killed));
+    eprintln!("{B} STALE {b_after:?} after the kill; stale: {stale:?}; alerts: {stale_alerts:?}");
+    assert!(b_after.is_some_and(|d| d <= Duration::from_secs(3)), "STALE only {b_after:?} after the kill");
+    for ((robot, track), reason) in &stale {
+        assert_eq!(robot, B, "diver {track} of {robot} turned STALE though only {B}'s features stage died: {reason}");
+        assert!(reason.contains(&format!("features stage of {B}")), "the reason names the robot's stage: {reason}");
+    }
+    let b_alerts = stale_alerts.get(B).map_or(0, Vec::len);
+    assert!(b_alerts >= 1, "no pipeline_stale alert for {B}: {stale_alerts:?}");
+    assert!(!stale_alerts.contains_key(A), "pipeline_stale alert for {A}: {stale_alerts:?}");
+    assert!(a_states > 0, "{A}'s divers still reported (states every second)");
+    assert!(children.get("monitor").try_wait().unwrap().is_none(), "the monitor lives on");
+    test.close().await;
+}
+
+/// A stage started before its router keeps trying (saying so) and works once the router is up,
+/// 1.5 s later; with no router at all it gives up after its bound with the endpoint named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stage_started_before_its_router_joins_it_when_it_comes_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut children = Children::new(dir.path());
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    children.spawn("features", &["imu", "--mode", "client", "--connect", &ep]);
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(children.get("features").try_wait().unwrap().is_none(), "the stage exited before its router came up");
+    children.spawn("router", &["router", "--listen", &ep]);
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/*/health/features").await.unwrap();
+    wait_for_stages(&health, &["features"], Duration::from_secs(30)).await;
+    let status = children.terminate("features", Duration::from_secs(20));
+    assert!(status.success(), "features exited with {status}");
+    let log = std::fs::read_to_string(dir.path().join("features.log")).unwrap();
+    assert!(log.contains(&format!("cannot join the zenoh network through {ep} yet")) && log.contains("retrying"), "each retry is said: {log}");
+    test.close().await;
+
+    // Nobody listens here: a clear error naming the endpoint, after the bound, not before.
+    let nobody = format!("tcp/127.0.0.1:{}", free_port());
+    let t0 = Instant::now();
+    let err = diverwatch_err(&["imu", "--mode", "client", "--connect", &nobody, "--connect-retry-s", "2"]);
+    let took = t0.elapsed();
+    assert!(err.contains(&nobody) && err.contains("still failing after"), "{err}");
+    assert!(took >= Duration::from_millis(1500) && took < Duration::from_secs(15), "gave up after {took:?}");
+    let err = diverwatch_err(&["imu", "--mode", "client", "--connect", &nobody, "--connect-retry-s=-1"]);
+    assert!(err.contains("--connect-retry-s"), "{err}");
+}

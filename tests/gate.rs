@@ -52,22 +52,25 @@ fn eval_runs_on_the_dives_of_a_scenario_file_and_names_it() {
     assert!(err.contains("bad.toml") && err.contains("no_such_key"), "{err}");
 }
 
-/// Gate on false alarms per diver-hour, observation path (the simulator's 3D observations).
-const OBS_BOUND: f64 = 250.0;
-/// The same through the camera path (2D detections -> lifter-causal).
-const CAM_BOUND: f64 = 320.0;
+/// Gate on false alarms per diver-hour, observation path (the simulator's 3D observations):
+/// 2 false alarms in these dives' 0.495 swimming diver-hours (today: none).
+const OBS_BOUND: f64 = 4.1;
+/// The same through the camera path (2D detections -> lifter-causal), twice today's rate.
+const CAM_BOUND: f64 = 40.0;
 
 #[test]
 fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
     let dir = tempfile::tempdir().unwrap();
     let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
     // (path, extra flags, bound on false alarms per diver-hour). Today's result on these dives
-    // (`eval --dives 4 --seed 900000 [--lifter models/default/lifter-causal] --json`, shipped
-    // model cnn_cw-trans, paper's rule; 2026-12-18, each run twice with byte-identical JSON):
-    //   observation path: 77 false alarms in 0.495 swimming diver-hours = 155.4 per diver-hour,
-    //     0 of 4 stops missed (median 5.7 s, p95 10.5 s) -> bound 250 (1.6x);
-    //   camera path: 101 false alarms in 0.495 h = 203.8 per diver-hour, 0 of 4 missed (median
-    //     10.2 s, p95 18.0 s) -> bound 320 (1.57x).
+    // (`eval --dives 4 --seed 900000 [--lifter models/default/lifter-causal] --json`, paper's
+    // rule, the shipped defaults: cnn_cw-cues on the observation path, cnn_cw-cues-lifted on
+    // the camera path; 2026-12-18, each run twice with byte-identical JSON):
+    //   observation path: 0 false alarms in 0.495 swimming diver-hours, 0 of 4 stops missed
+    //     (median 4.9 s, p95 10.5 s) -> bound 4.1 per diver-hour (2 false alarms);
+    //   camera path: 10 false alarms in 0.495 h = 20.2 per diver-hour, 0 of 4 missed (median
+    //     3.7 s, p95 12.2 s) -> bound 40.
+    // (With cnn_cw-trans, before the cues layout: 155.4 and 203.8 per diver-hour.)
     // Lower the bounds as the chain improves (issue 13's goal is < 0.1).
     let paths: [(&str, &[&str], f64); 2] = [("observation", &[], OBS_BOUND), ("camera", &["--lifter", lifter], CAM_BOUND)];
     for (name, extra, bound) in paths {
@@ -75,6 +78,9 @@ fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
         let args = [&["eval", "--dives", "4", "--seed", "900000", "--json", path_str(&json)][..], extra].concat();
         diverwatch_ok(&args);
         let v = read_json(&json);
+        // Each path runs its own shipped classifier (the camera path's was trained on lifted poses).
+        let model = if extra.is_empty() { "models/default/cnn_cw-cues)" } else { "models/default/cnn_cw-cues-lifted)" };
+        assert!(v["model"].as_str().is_some_and(|m| m.ends_with(model)), "{name}: {}", v["model"]);
         assert_eq!(v["stops"], 4, "{name}: {v}");
         assert_eq!(v["missed"], 0, "{name} path: a stop was missed: {}", v["stop_results"]);
         let fa = v["false_alarms_per_diver_hour"].as_f64().unwrap();

@@ -50,8 +50,8 @@ async fn a_dead_features_stage_of_one_robot_makes_only_that_robots_divers_stale(
     for (name, args) in [
         ("monitor", with(&["monitor", "--robot", "topside", "--shared-robot", "topside"])),
         ("classify", with(&["classify", "--robot", "topside", "--model", path_str(&model)])),
-        ("features-a", with(&["imu", "--robot", A])),
-        ("features-b", with(&["imu", "--robot", B])),
+        ("features-a", with(&["imu", "--robot", A, "--layout", "trans"])),
+        ("features-b", with(&["imu", "--robot", B, "--layout", "trans"])),
     ] {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         children.spawn(name, &args);

@@ -166,7 +166,7 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
     for (name, args) in [
         ("monitor", with(&["monitor"])),
         ("classify", with(&["classify", "--model", path_str(&model)])),
-        ("features", with(&["imu"])),
+        ("features", with(&["imu", "--layout", "trans"])),
     ] {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         children.spawn(name, &args);

@@ -1,7 +1,7 @@
 //! The model card: everything needed to feed a model correctly travels with it.
 
 use diverwatch_core::norm::NormStats;
-use diverwatch_proto::FeatureLayout;
+use diverwatch_proto::{FeatureLayout, PoseSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -41,6 +41,12 @@ pub struct TrainingData {
     pub train_windows: usize,
     pub validation_windows: usize,
     pub seed: u64,
+    /// Which 3D poses the training windows were computed from (the datasets' sources). The
+    /// camera path feeds lifted poses, which move differently from the simulator's observation
+    /// model: a model trained on one is warned about when fed the other. Empty: not recorded
+    /// (cards from before the field).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pose_sources: Vec<PoseSource>,
 }
 
 /// Describes one trained model.
@@ -87,6 +93,22 @@ impl ModelCard {
         std::fs::write(&path, text).map_err(|source| ModelError::Io { path, source })
     }
 
+    /// A warning when this model was trained on other poses than `fed` (the path a chain runs:
+    /// lifted on the camera path, the simulator's observation model in `eval` without a lifter).
+    /// None when the card does not say, or when it includes `fed`.
+    pub fn pose_source_warning(&self, fed: PoseSource) -> Option<String> {
+        if self.training.pose_sources.is_empty() || self.training.pose_sources.contains(&fed) {
+            return None;
+        }
+        let trained: Vec<&str> = self.training.pose_sources.iter().map(|s| pose_source_name(*s)).collect();
+        Some(format!(
+            "model `{}` was trained on {} poses but is fed {} poses: expect worse figures than its card's (train it on this path's poses, e.g. `dataset --lifter`)",
+            self.model,
+            trained.join(" + "),
+            pose_source_name(fed)
+        ))
+    }
+
     /// Refuses windows of another layout or length.
     pub fn check_input(&self, layout: FeatureLayout, n: usize) -> Result<(), ModelError> {
         if layout != self.layout || n != self.n {
@@ -109,5 +131,43 @@ impl ModelCard {
             return Err(ModelError::NonFinite { model: self.model.clone(), index });
         }
         Ok(())
+    }
+}
+
+/// The snake-case name a pose source has in messages and cards.
+pub fn pose_source_name(s: PoseSource) -> &'static str {
+    match s {
+        PoseSource::Truth => "truth",
+        PoseSource::Lifted => "lifted",
+        PoseSource::SimulatedObservation => "simulated_observation",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped_card() -> ModelCard {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("default/cnn_cw-trans");
+        ModelCard::load(&dir).expect("the shipped card loads")
+    }
+
+    #[test]
+    fn a_card_warns_only_when_fed_poses_it_was_not_trained_on() {
+        let mut card = shipped_card();
+        // Cards from before the field say nothing, so nothing is warned about.
+        card.training.pose_sources.clear();
+        assert_eq!(card.pose_source_warning(PoseSource::Lifted), None);
+        card.training.pose_sources = vec![PoseSource::SimulatedObservation];
+        assert_eq!(card.pose_source_warning(PoseSource::SimulatedObservation), None);
+        let w = card.pose_source_warning(PoseSource::Lifted).expect("a warning");
+        assert!(w.contains("trained on simulated_observation poses but is fed lifted poses"), "{w}");
+        card.training.pose_sources.push(PoseSource::Lifted);
+        assert_eq!(card.pose_source_warning(PoseSource::Lifted), None);
+        // The field round-trips and is left out when empty.
+        let text = serde_json::to_string(&card).unwrap();
+        assert!(text.contains(r#""pose_sources":["simulated_observation","lifted"]"#), "{text}");
+        card.training.pose_sources.clear();
+        assert!(!serde_json::to_string(&card).unwrap().contains("pose_sources"));
     }
 }

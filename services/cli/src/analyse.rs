@@ -11,7 +11,7 @@
 use crate::lift::{self, TimebaseArgs, VariantArg};
 use crate::pose::{self, FrameOutput, VisionArgs};
 use crate::replay::print_decisions;
-use crate::shared::{DEFAULT_LIFTER, DEFAULT_MODEL, WallClock, monitor_config, percentile, state_name};
+use crate::shared::{DEFAULT_LIFTER, PAPER_LAYOUT_MODEL, WallClock, monitor_config, percentile, state_name};
 use crate::zoo::load_model;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -37,8 +37,10 @@ pub struct AnalyseArgs {
     pub variant: VariantArg,
     #[command(flatten)]
     pub timebase: TimebaseArgs,
-    /// Classifier (a model directory with `card.json`). `--model` is the pose network's.
-    #[arg(long, default_value = DEFAULT_MODEL)]
+    /// Classifier (a model directory with `card.json`). `--model` is the pose network's. The
+    /// default is the paper's layout: the cues models, trained on simulated divers, call real
+    /// walkers still (README); `models/default/cnn_cw-cues-lifted` is the simulated camera path's.
+    #[arg(long, default_value = PAPER_LAYOUT_MODEL)]
     pub classifier: PathBuf,
     /// Interval of the consistency check's votes, seconds (0: every prediction votes, the paper).
     #[arg(long)]
@@ -211,6 +213,9 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let variant = lift.lifter().variant();
     let model = load_model(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();
+    if !quiet {
+        crate::shared::warn_pose_source(&model.card, true);
+    }
     let chain = Chain::new(model, a.rule.apply(monitor_config(a.vote_interval_s)?)?)?.with_lift(lift).with_clock(WallClock::boxed());
     // Both closures below (camera info, frames) feed the driver and write the recording.
     let driver = RefCell::new(Driver::new(chain, Pacing::as_fast_as_possible()));

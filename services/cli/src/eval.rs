@@ -13,7 +13,7 @@
 
 use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
 use crate::replay::{ReplayOutcome, replay_file};
-use crate::shared::{DEFAULT_MODEL, monitor_config, percentile, secs};
+use crate::shared::{DEFAULT_CAMERA_MODEL, DEFAULT_MODEL, monitor_config, percentile, secs};
 use crate::simulate::{SimulateArgs, write_dive};
 use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
@@ -30,9 +30,10 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
-    /// Classifier to evaluate.
-    #[arg(long, default_value = DEFAULT_MODEL)]
-    pub model: PathBuf,
+    /// Classifier to evaluate [default: models/default/cnn_cw-cues, or with --lifter the camera
+    /// path's models/default/cnn_cw-cues-lifted; `--sweep --lifter` uses each on its path].
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Simulated dives; diver 0 of each stops once (so this many stops).
     #[arg(long, default_value_t = 50)]
     pub dives: usize,
@@ -94,6 +95,17 @@ pub struct FalseAlarm {
     pub at_s: f64,
     /// What the diver was doing then (ground truth).
     pub activity: String,
+}
+
+impl EvalArgs {
+    /// The classifier of one path: `--model` when given, else that path's shipped default.
+    pub fn model_for(&self, camera: bool) -> PathBuf {
+        match (&self.model, camera) {
+            (Some(m), _) => m.clone(),
+            (None, false) => PathBuf::from(DEFAULT_MODEL),
+            (None, true) => PathBuf::from(DEFAULT_CAMERA_MODEL),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -269,8 +281,10 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let (dives, scenario) = dive_set(&a)?;
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
-    let probe = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
-    let model_name = format!("{} ({})", probe.card.model, a.model.display());
+    let model_path = a.model_for(a.lifter.is_some());
+    let probe = load_model(&model_path).with_context(|| format!("--model {}", model_path.display()))?;
+    let model_name = format!("{} ({})", probe.card.model, model_path.display());
+    crate::shared::warn_pose_source(&probe.card, a.lifter.is_some());
     drop(probe);
     let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
     let dir = match &a.keep {
@@ -306,7 +320,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let seed = cfg.seed;
         let sim_out = dir.join(format!("dive-{seed}.mcap"));
         let summary = write_dive(cfg, ROBOT, &sim_out)?;
-        let model = load_model(&a.model)?;
+        let model = load_model(&model_path)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
         let replayed = match (&mut lift, &a.lifter) {
             (Some(stage), Some(name)) => {

@@ -63,8 +63,8 @@ fn rekey(key: &KeyExpr, payload: &[u8], robot: &str) -> (String, Option<Vec<u8>>
 pub struct ImuArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Channels: `trans` (33), `rot` (3) or `both` (36); must match the classifier's card
-    /// (default: `[imu] layout`, else `trans`).
+    /// Channels: `trans` (33), `rot` (3), `both` (36) or `cues` (69); must match the classifier's
+    /// card (default: `[imu] layout`, else `cues`, the layout of the default classifier).
     #[arg(long)]
     pub layout: Option<String>,
     /// Steps per window; must match the classifier's card (default: `[imu] n`, else 50).
@@ -199,7 +199,7 @@ async fn publish_all(node: &Node, outputs: &[Output]) -> Result<()> {
 /// `diverwatch imu` (the features stage): poses -> `FeaturesStage` -> `ImuWindow` on `.../imu`.
 pub fn imu(a: ImuArgs) -> Result<()> {
     let file = a.node.file()?.imu;
-    let layout = a.layout.clone().or(file.layout).unwrap_or_else(|| "trans".to_string());
+    let layout = a.layout.clone().or(file.layout).unwrap_or_else(|| "cues".to_string());
     let layout: FeatureLayout = layout.parse().map_err(|e| anyhow!("--layout (or [imu] layout): {e}"))?;
     let stage = FeaturesStage::new(layout, a.n.or(file.n).unwrap_or(50)).context("--n (or [imu] n)")?;
     block_on(async move {

@@ -10,8 +10,18 @@ use diverwatch_pipeline::Clock;
 use diverwatch_recording::RecordingReader;
 use std::time::{Duration, Instant};
 
-/// The classifier shipped with the repository, relative to its root.
-pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-trans";
+/// The classifier shipped with the repository, relative to its root: trained on the simulator's
+/// observation model (the demo, `replay`, the services, `eval` without a lifter).
+pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-cues";
+
+/// The paper's layout (translational accelerations only), trained on simulated trials: what
+/// `analyse` runs on real video, where the cues models do not transfer (README, "The whole
+/// chain on real video": an upright walker's posture reads as a limp diver's).
+pub const PAPER_LAYOUT_MODEL: &str = "models/default/cnn_cw-trans";
+
+/// The camera path's classifier: trained on poses lifted by `lifter-causal` from the simulated
+/// detector's 2D tracks (`analyse`, `eval --lifter`).
+pub const DEFAULT_CAMERA_MODEL: &str = "models/default/cnn_cw-cues-lifted";
 
 /// The shipped default lifter (centred).
 pub const DEFAULT_LIFTER: &str = "models/default/lifter-centred";
@@ -141,5 +151,14 @@ mod tests {
         assert_eq!(percentile(&v, 0.95), Some(4.8));
         assert_eq!(percentile(&v, 1.0), Some(5.0));
         assert_eq!(percentile(&[], 0.5), None);
+    }
+}
+
+/// Warns on stderr when a classifier is fed other poses than it was trained on: `lifted` for
+/// the camera path (a lifter in the chain), the simulator's observation model otherwise.
+pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifted: bool) {
+    let fed = if lifted { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
+    if let Some(w) = card.pose_source_warning(fed) {
+        eprintln!("warning: {w}");
     }
 }

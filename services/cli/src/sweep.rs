@@ -468,9 +468,19 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         first.duration_s,
         (first.seed, dives.last().map_or(first.seed, |d| d.seed)),
     );
-    let probe = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
-    let model_name = format!("{} ({})", probe.card.model, a.model.display());
-    drop(probe);
+    // The observation path always runs; the camera path only with --lifter. Each has its own
+    // classifier unless --model names one for both.
+    let mut model_names = Vec::new();
+    for camera in [false, true].into_iter().take(1 + usize::from(a.lifter.is_some())) {
+        let path = a.model_for(camera);
+        let probe = load_model(&path).with_context(|| format!("--model {}", path.display()))?;
+        crate::shared::warn_pose_source(&probe.card, camera);
+        let name = format!("{} ({})", probe.card.model, path.display());
+        if !model_names.contains(&name) {
+            model_names.push(name);
+        }
+    }
+    let model_name = model_names.join(" / ");
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("--sweep: cannot create {}", out_dir.display()))?;
     // The font first: a missing font should fail before minutes of dives, not after.
@@ -525,7 +535,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
                 }
                 _ => sim_out.clone(),
             };
-            let (outcome, calls) = trace(&input, load_model(&a.model)?, paper)?;
+            let (outcome, calls) = trace(&input, load_model(&a.model_for(p.lifter.is_some()))?, paper)?;
             if a.keep.is_none() && input != sim_out {
                 let _ = std::fs::remove_file(&input);
             }

@@ -55,6 +55,8 @@ pub struct Prepared {
     pub validation: WindowSet,
     pub test: WindowSet,
     pub datasets: Vec<String>,
+    /// The datasets' pose sources, each once, in the order first met.
+    pub pose_sources: Vec<diverwatch_proto::PoseSource>,
     pub divers: BTreeMap<Part, usize>,
 }
 
@@ -71,12 +73,16 @@ fn channel_range(from: FeatureLayout, to: FeatureLayout) -> Result<std::ops::Ran
 pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: f64, seed: u64) -> Result<Prepared> {
     let mut info: Option<DatasetInfo> = None;
     let mut windows: Vec<DatasetWindow> = Vec::new();
+    let mut pose_sources = Vec::new();
     for p in paths {
         let (i, w) = read_dataset(p)?;
         if let Some(first) = &info {
             if (first.layout, first.n, first.dt) != (i.layout, i.n, i.dt) {
                 bail!("{}: layout {} N {} dt {} differs from the first dataset's {} N {} dt {}", p.display(), i.layout.name(), i.n, i.dt, first.layout.name(), first.n, first.dt);
             }
+        }
+        if !pose_sources.contains(&i.source) {
+            pose_sources.push(i.source);
         }
         info.get_or_insert(i);
         windows.extend(w);
@@ -122,6 +128,7 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
         validation: val,
         test: tst,
         datasets: paths.iter().map(|p| p.display().to_string()).collect(),
+        pose_sources,
         divers: counts,
     })
 }
@@ -192,6 +199,7 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
             train_windows: prepared.train.len(),
             validation_windows: prepared.validation.len(),
             seed: opts.seed,
+            pose_sources: prepared.pose_sources.clone(),
         },
         metrics,
         hyperparameters: hyper,

@@ -95,3 +95,29 @@ fn quick_bench_prints_the_table_and_json() {
     }
     assert_eq!(rows[0]["paper_accuracy"], 90.13);
 }
+
+#[test]
+fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("lifted.mcap");
+    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
+    diverwatch_ok(&[
+        "dataset", "--scenario", "trials", "--recordings", "3", "--divers", "2", "--duration", "40", "--seed", "600", "--stride", "5",
+        "--layout", "cues", "--lifter", lifter, "--out", path_str(&data),
+    ]);
+    let info = diverwatch_ok(&["inspect", path_str(&data)]);
+    assert!(info.contains(r#""layout":"cues""#) && info.contains(r#""source":"lifted""#), "{info}");
+    // The paper's trans channels are a block of cues: a trans model trains from it.
+    for layout in ["trans", "cues"] {
+        let model = dir.path().join(layout);
+        diverwatch_ok(&["train", "--model", "tsf", "--trees", "10", "--layout", layout, "--data", path_str(&data), "--out", path_str(&model)]);
+        let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
+        assert_eq!(card["layout"], layout);
+        assert_eq!(card["training"]["pose_sources"], serde_json::json!(["lifted"]), "{}", card["training"]);
+        diverwatch_ok(&["score", "--model", path_str(&model), "--data", path_str(&data)]);
+    }
+    // A cues model is not in a both dataset.
+    let both = dataset(dir.path());
+    let err = diverwatch_err(&["train", "--model", "tsf", "--trees", "10", "--layout", "cues", "--data", path_str(&both), "--out", path_str(&dir.path().join("x"))]);
+    assert!(err.contains("do not contain the cues channels"), "{err}");
+}

@@ -2,13 +2,12 @@
 //! training and benchmark data of the classifiers.
 
 use crate::features::{PoseChoice, extract};
-use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
+use crate::lift::{RecordingLifter, TimebaseArgs};
 use crate::simulate::{SimulateArgs, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::window::WindowConfig;
-use diverwatch_pipeline::lift::LiftStage;
 use diverwatch_proto::PoseSource;
 use diverwatch_recording::RecordingReader;
 use indicatif::ProgressBar;
@@ -62,10 +61,7 @@ pub fn run(args: DatasetArgs) -> Result<()> {
     let scratch = tempfile::tempdir().context("cannot create a scratch directory")?;
     let dir = args.keep_recordings.clone().unwrap_or_else(|| scratch.path().to_path_buf());
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut lift = match &args.lifter {
-        Some(p) => Some(LiftStage::new(load_as("--lifter", p, &VariantArg { variant: None })?, args.lift_timebase.config()?)),
-        None => None,
-    };
+    let mut lift = args.lifter.as_deref().map(|p| RecordingLifter::open(p, &args.lift_timebase)).transpose()?;
     let bar = ProgressBar::new(args.recordings);
     let mut windows = Vec::new();
     let mut names = Vec::new();
@@ -82,13 +78,9 @@ pub fn run(args: DatasetArgs) -> Result<()> {
             out: path.clone(),
         };
         write_dive(sim.config()?, &sim.robot, &path)?;
-        let path = match (&mut lift, &args.lifter) {
-            (Some(stage), Some(name)) => {
-                let lifted = dir.join(format!("lifted-{}-seed{seed}.mcap", args.scenario));
-                lift_recording(stage, &name.display().to_string(), &path, &lifted)?;
-                lifted
-            }
-            _ => path,
+        let path = match &mut lift {
+            Some(l) => l.lift(&path, dir.join(format!("lifted-{}-seed{seed}.mcap", args.scenario)))?,
+            None => path,
         };
         let (w, _) = extract(&RecordingReader::open(&path)?, cfg, PoseChoice::Observed)?;
         windows.extend(w);

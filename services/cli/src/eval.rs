@@ -11,7 +11,7 @@
 //! `eval --sweep DIR` instead runs each decision rule over a range of thresholds on the same
 //! dives: the operating curve (`crate::sweep`).
 
-use crate::lift::{TimebaseArgs, VariantArg, lift_recording, load_as};
+use crate::lift::{RecordingLifter, TimebaseArgs};
 use crate::replay::{ReplayOutcome, replay_file};
 use crate::shared::{DEFAULT_CAMERA_MODEL, DEFAULT_MODEL, monitor_config, percentile, secs};
 use crate::simulate::{SimulateArgs, write_dive};
@@ -19,7 +19,6 @@ use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::{AlertKind, MonitorEvent};
-use diverwatch_pipeline::LiftStage;
 use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
 use diverwatch_sim::{Scenario, ScenarioFile, SimConfig, dive_configs};
@@ -306,11 +305,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
     r.rule = crate::shared::RuleArgs::describe(&monitor);
-    let lift_timebase = a.lift_timebase.config()?;
-    let mut lift = match &a.lifter {
-        Some(p) => Some(LiftStage::new(load_as("--lifter", p, &VariantArg { variant: None })?, lift_timebase)),
-        None => None,
-    };
+    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
     let lost_after_s = secs(monitor.lost_after_ns);
@@ -322,13 +317,9 @@ pub fn run(a: EvalArgs) -> Result<()> {
         let summary = write_dive(cfg, ROBOT, &sim_out)?;
         let model = load_model(&model_path)?;
         let out = a.keep.as_ref().map(|_| dir.join(format!("replay-{seed}.mcap")));
-        let replayed = match (&mut lift, &a.lifter) {
-            (Some(stage), Some(name)) => {
-                let lifted = dir.join(format!("lifted-{seed}.mcap"));
-                lift_recording(stage, &name.display().to_string(), &sim_out, &lifted)?;
-                lifted
-            }
-            _ => sim_out.clone(),
+        let replayed = match &mut lift {
+            Some(l) => l.lift(&sim_out, dir.join(format!("lifted-{seed}.mcap")))?,
+            None => sim_out.clone(),
         };
         let outcome = replay_file(&replayed, model, monitor, out.as_deref())?;
         if a.keep.is_none() && replayed != sim_out {

@@ -541,6 +541,27 @@ fn run_offline(a: RunArgs) -> Result<()> {
     Ok(())
 }
 
+/// A lifter applied to whole simulated recordings: what `eval --lifter`, `eval --sweep --lifter`
+/// and `dataset --lifter` feed the classifier instead of the simulator's observation model.
+pub struct RecordingLifter {
+    stage: LiftStage,
+    name: String,
+}
+
+impl RecordingLifter {
+    /// Loads the lifter of `--lifter` (a model directory or ONNX file).
+    pub fn open(lifter: &Path, timebase: &TimebaseArgs) -> Result<Self> {
+        let stage = LiftStage::new(load_as("--lifter", lifter, &VariantArg { variant: None })?, timebase.config()?);
+        Ok(RecordingLifter { stage, name: lifter.display().to_string() })
+    }
+
+    /// Writes `input` with lifted poses to `output` (see [`lift_recording`]) and returns `output`.
+    pub fn lift(&mut self, input: &Path, output: PathBuf) -> Result<PathBuf> {
+        lift_recording(&mut self.stage, &self.name, input, &output)?;
+        Ok(output)
+    }
+}
+
 /// Copies `input` to `output` with its `.../pose3d` channels replaced by the stage's poses of
 /// its `.../pose2d` tracks (what `lift run` and `eval --lifter` do); (lifted, skipped).
 pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, output: &Path) -> Result<(u64, u64)> {

@@ -10,7 +10,7 @@
 //! setting against the full chain's own decisions.
 
 use crate::eval::{EvalArgs, EvalReport, ROBOT, dive_set, score_dive, truth};
-use crate::lift::{VariantArg, lift_recording, load_as};
+use crate::lift::RecordingLifter;
 use crate::replay::{ReplayOutcome, recorded_inputs};
 use crate::shared::{monitor_config, secs};
 use crate::simulate::write_dive;
@@ -21,7 +21,7 @@ use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
 use diverwatch_models::LoadedModel;
 use diverwatch_pipeline::{
-    Chain, Decision, Driver, Input, LiftStage, MonitorStage, Output, Pacing, Stage, Step,
+    Chain, Decision, Driver, Input, MonitorStage, Output, Pacing, Stage, Step,
 };
 use diverwatch_proto::{KeyExpr, Pose3d, Prediction};
 use diverwatch_recording::RecordingReader;
@@ -495,13 +495,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     };
     let paper = monitor_config(None)?;
     let lost_after_s = secs(paper.lost_after_ns);
-    let mut lift = match &a.lifter {
-        Some(p) => Some(LiftStage::new(
-            load_as("--lifter", p, &VariantArg { variant: None })?,
-            a.lift_timebase.config()?,
-        )),
-        None => None,
-    };
+    let mut lift = a
+        .lifter
+        .as_deref()
+        .map(|p| RecordingLifter::open(p, &a.lift_timebase))
+        .transpose()?;
     let mut paths = vec![PathRun {
         name: "observation",
         lifter: None,
@@ -528,11 +526,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         let truth = truth(&RecordingReader::open(&sim_out)?)?;
         for p in &mut paths {
             let input = match (&mut lift, &p.lifter) {
-                (Some(stage), Some(name)) => {
-                    let lifted = dir.join(format!("lifted-{seed}.mcap"));
-                    lift_recording(stage, &name.display().to_string(), &sim_out, &lifted)?;
-                    lifted
-                }
+                (Some(l), Some(_)) => l.lift(&sim_out, dir.join(format!("lifted-{seed}.mcap")))?,
                 _ => sim_out.clone(),
             };
             let (outcome, calls) = trace(&input, load_model(&a.model_for(p.lifter.is_some()))?, paper)?;

@@ -64,13 +64,14 @@ fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
     let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
     // (path, extra flags, bound on false alarms per diver-hour). Today's result on these dives
     // (`eval --dives 4 --seed 900000 [--lifter models/default/lifter-causal] --json`, paper's
-    // rule, the shipped defaults: cnn_cw-cues on the observation path, cnn_cw-cues-lifted on
-    // the camera path; 2026-12-18, each run twice with byte-identical JSON):
+    // rule, the shipped defaults: cnn_cw-limbs on the observation path, cnn_cw-limbs-lifted on
+    // the camera path; 2026-12-18):
     //   observation path: 0 false alarms in 0.495 swimming diver-hours, 0 of 4 stops missed
     //     (median 4.9 s, p95 10.5 s) -> bound 4.1 per diver-hour (2 false alarms);
-    //   camera path: 10 false alarms in 0.495 h = 20.2 per diver-hour, 0 of 4 missed (median
-    //     3.7 s, p95 12.2 s) -> bound 40.
-    // (With cnn_cw-trans, before the cues layout: 155.4 and 203.8 per diver-hour.)
+    //   camera path: 9 false alarms in 0.495 h = 18.2 per diver-hour, 0 of 4 missed (median
+    //     3.5 s, p95 12.2 s) -> bound 40.
+    // (cnn_cw-cues / cnn_cw-cues-lifted before the lean layout: 0 and 20.2; cnn_cw-trans, before
+    // the cues layout: 155.4 and 203.8 per diver-hour.)
     // Lower the bounds as the chain improves (issue 13's goal is < 0.1).
     let paths: [(&str, &[&str], f64); 2] = [("observation", &[], OBS_BOUND), ("camera", &["--lifter", lifter], CAM_BOUND)];
     for (name, extra, bound) in paths {
@@ -79,7 +80,7 @@ fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
         diverwatch_ok(&args);
         let v = read_json(&json);
         // Each path runs its own shipped classifier (the camera path's was trained on lifted poses).
-        let model = if extra.is_empty() { "models/default/cnn_cw-cues)" } else { "models/default/cnn_cw-cues-lifted)" };
+        let model = if extra.is_empty() { "models/default/cnn_cw-limbs)" } else { "models/default/cnn_cw-limbs-lifted)" };
         assert!(v["model"].as_str().is_some_and(|m| m.ends_with(model)), "{name}: {}", v["model"]);
         assert_eq!(v["stops"], 4, "{name}: {v}");
         assert_eq!(v["missed"], 0, "{name} path: a stop was missed: {}", v["stop_results"]);

@@ -335,3 +335,122 @@ async fn over_zenoh_links_are_neither_listed_nor_served() {
     assert!(children.get("logs").try_wait().unwrap().is_none(), "logs serve died");
     test.close().await;
 }
+
+/// Issue 14, item 5, over real HTTP: a slice of a file that is not MCAP is the asker's error
+/// (422 naming the file, no server path; it was a 500 with the absolute path), and a token
+/// smuggled in a percent-escaped query name (`?%74oken=`) is refused like a plain one. Tokens
+/// files with a token that could never match (surrounding whitespace) or a `sha256` that only
+/// `from_str_radix` took for hex are refused at start, naming the entry.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slice_of_a_foreign_file_is_a_client_error_and_escaped_token_names_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("recordings");
+    std::fs::create_dir_all(&rec).unwrap();
+    std::fs::write(rec.join("notes.mcap"), "shopping list, not a recording\n").unwrap();
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let http = format!("127.0.0.1:{}", free_port());
+    let tokens = tokens_file(dir.path());
+    let node = ["--mode", "client", "--connect", ep.as_str()];
+    let args: Vec<&str> = ["topside", "--http", http.as_str(), "--tokens-file", tokens.as_str(), "--recordings", path_str(&rec)].into_iter().chain(node).collect();
+    children.spawn("topside", &args);
+    let base = format!("http://{http}");
+    let t0 = Instant::now();
+    while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status() == StatusCode::OK) {
+        assert!(t0.elapsed() < Duration::from_secs(30), "topside did not answer on {base}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let http_client = reqwest::Client::new();
+    let get = |path: &str| http_client.get(format!("{base}{path}")).bearer_auth(TOKEN).send();
+
+    let r = get("/api/recordings/notes.mcap/slice?start_s=0&end_s=1").await.unwrap();
+    let status = r.status();
+    let body = r.text().await.unwrap();
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(body.contains("notes.mcap") && body.contains("not an MCAP file"), "{body}");
+    assert!(!body.contains(path_str(dir.path())), "the answer shows the server's paths: {body}");
+
+    for q in ["token=x", "%74oken=x", "%54OKEN=x", "since=1&access%5Ftoken=x", "to%6Ben=x"] {
+        let r = get(&format!("/api/snapshot?{q}")).await.unwrap();
+        assert_eq!(r.status(), StatusCode::BAD_REQUEST, "?{q} was not refused");
+    }
+    let r = get("/api/snapshot?since=%74okenize").await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK, "a value that merely decodes to a word is no token");
+
+    let bad = [
+        ("spaced.toml", format!("[[tokens]]\nname = \"vera\"\nrole = \"viewer\"\ntoken = \"{TOKEN}  \"\n"), "whitespace"),
+        ("signed.toml", format!("[[tokens]]\nname = \"vera\"\nrole = \"viewer\"\nsha256 = \"{}\"\n", "+f".repeat(32)), "64 hex"),
+    ];
+    for (name, text, why) in bad {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        let args: Vec<&str> = ["topside", "--http", "127.0.0.1:0", "--tokens-file", path_str(&p)].into_iter().chain(node).collect();
+        let err = diverwatch_err(&args);
+        assert!(err.contains(name) && err.contains("entry 0 (vera)") && err.contains(why), "{name}: {err}");
+    }
+    assert!(children.get("topside").try_wait().unwrap().is_none(), "the topside died");
+}
+
+/// Issue 14, item 5: settings that aborted, panicked or silently disabled alerting are refused
+/// at start with an error naming the key: `[imu] n = 1000000000` (a 296 GB allocation),
+/// `n = i64::MAX` (an overflow), a G the monitor's history never fills, `robot = ""`.
+#[test]
+fn settings_that_aborted_or_disabled_alerting_are_refused_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [(&str, &str, &[&str]); 5] = [
+        ("imu", "[imu]\nn = 1000000000\n", &["[imu] n", "10000"]),
+        ("imu", "[imu]\nn = 9223372036854775807\n", &["[imu] n", "10000"]),
+        ("monitor", "[monitor]\nG = 1000000\n", &["[monitor]", "G = 1000000", "600"]),
+        ("monitor", "[monitor]\nG = 601\ndelta = 7\n", &["[monitor]", "G = 601"]),
+        ("imu", "[node]\nrobot = \"\"\n", &["[node] robot"]),
+    ];
+    for (i, (command, text, needles)) in cases.into_iter().enumerate() {
+        let p = dir.path().join(format!("c{i}.toml"));
+        std::fs::write(&p, text).unwrap();
+        let err = diverwatch_err(&[command, "--config", path_str(&p), "--mode", "client", "--connect", "tcp/127.0.0.1:9", "--connect-retry-s", "0"]);
+        assert!(needles.iter().all(|n| err.contains(n)), "{text}: {err}");
+    }
+}
+
+/// Issue 14, item 5: `demo` stopped by SIGTERM (as `timeout`, systemd and container runtimes
+/// stop it) finishes its recording as Ctrl-C does; it was killed, the file left without a
+/// footer.
+#[test]
+fn the_demo_stopped_by_sigterm_leaves_a_finished_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let stdout = dir.path().join("demo.out");
+    let mut demo = Command::new(env!("CARGO_BIN_EXE_diverwatch"))
+        .args(["demo", "--out-dir", path_str(dir.path()), "--speed", "1"])
+        .stdout(std::fs::File::create(&stdout).unwrap())
+        .stderr(std::fs::File::create(dir.path().join("demo.err")).unwrap())
+        .spawn()
+        .unwrap();
+    // Stopped once the chain has judged a diver: the recording has messages by then.
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&stdout).unwrap_or_default().contains("UNKNOWN -> SWIMMING") {
+        if t0.elapsed() > Duration::from_secs(120) || demo.try_wait().unwrap().is_some() {
+            let _ = demo.kill();
+            panic!("the demo judged no diver: {}", std::fs::read_to_string(&stdout).unwrap_or_default());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(Command::new("kill").args(["-TERM", &demo.id().to_string()]).status().unwrap().success());
+    let t1 = Instant::now();
+    let status = loop {
+        if let Some(s) = demo.try_wait().unwrap() {
+            break s;
+        }
+        if t1.elapsed() > Duration::from_secs(60) {
+            let _ = demo.kill();
+            panic!("the demo did not stop within 60 s of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = std::fs::read_to_string(&stdout).unwrap_or_default();
+    assert!(status.success(), "the demo exited with {status}: {out}");
+    let path = dir.path().join("demo-run.mcap");
+    let r = RecordingReader::open(&path).unwrap_or_else(|e| panic!("{e}"));
+    let states = r.channels().unwrap().into_iter().filter(|c| c.topic.ends_with("/state")).map(|c| c.messages).sum::<u64>();
+    assert!(states >= 1, "the states before the signal are in the recording");
+    assert!(out.contains("terminated: finishing"), "{out}");
+}

@@ -207,9 +207,19 @@ async fn over_zenoh_the_recorder_lists_and_slices_its_own_recordings() {
     assert!(r["channels"].as_array().unwrap().iter().any(|c| c["topic"] == pose), "{r}");
 
     let slice = dir.path().join("slice.mcap");
-    let get = with(&["get", &name, "--from", "auv2", "--start-s", "2", "--end-s", "6", "--channels", pose, "--out", path_str(&slice)]);
-    tokio::task::spawn_blocking(move || logs_ok(&get.iter().map(String::as_str).collect::<Vec<_>>())).await.unwrap();
-    let py = python_view(&slice);
+    // A loaded machine's recorder may still be writing the replayed poses: slice again until the
+    // file being written holds the whole 2-6 s (or give up after 60 s and show what came back).
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let py = loop {
+        let get = with(&["get", &name, "--from", "auv2", "--start-s", "2", "--end-s", "6", "--channels", pose, "--out", path_str(&slice)]);
+        tokio::task::spawn_blocking(move || logs_ok(&get.iter().map(String::as_str).collect::<Vec<_>>())).await.unwrap();
+        let py = python_view(&slice);
+        let span = py["hi"].as_u64().unwrap_or(0).saturating_sub(py["lo"].as_u64().unwrap_or(0));
+        if span > 3_000_000_000 || std::time::Instant::now() > deadline {
+            break py;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    };
     assert_eq!(py["counts"].as_object().unwrap().keys().collect::<Vec<_>>(), vec![pose], "{py}");
     let (lo, hi) = (py["lo"].as_u64().unwrap(), py["hi"].as_u64().unwrap());
     assert!(lo >= 2_000_000_000 && hi <= 6_000_000_000 && hi - lo > 3_000_000_000, "{py}");

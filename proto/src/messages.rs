@@ -153,6 +153,11 @@ pub enum FeatureLayout {
     /// hip, relative to it, in the body frame: 33 channels): 69. A limp diver relaxes toward a
     /// rest pose while a gliding one holds a streamlined one; accelerations alone barely differ.
     Cues,
+    /// Beyond the paper, the lean form of `cues`: translational, rotational, then the posture of
+    /// the four limb ends only (wrists and ankles relative to the left hip in the body frame: 12
+    /// channels): 48. Where the limbs hang carries most of the posture cue, with 70 % of
+    /// `cues`' channels (the channel-wise CNN's cost grows with them).
+    Limbs,
 }
 
 impl FeatureLayout {
@@ -162,18 +167,19 @@ impl FeatureLayout {
             FeatureLayout::Rot => 3,
             FeatureLayout::Both => 36,
             FeatureLayout::Cues => 69,
+            FeatureLayout::Limbs => 48,
         }
     }
 
     /// Where this layout's channels sit inside a window of layout `of`, when `of` holds them:
-    /// each layout is a contiguous block of the next (trans, rot < both < cues).
+    /// each layout is a contiguous block of the next (trans, rot < both < cues, limbs).
     pub fn range_in(self, of: FeatureLayout) -> Option<std::ops::Range<usize>> {
         use FeatureLayout::*;
         match (self, of) {
             (a, b) if a == b => Some(0..a.channels()),
-            (Trans, Both | Cues) => Some(0..33),
-            (Rot, Both | Cues) => Some(33..36),
-            (Both, Cues) => Some(0..36),
+            (Trans, Both | Cues | Limbs) => Some(0..33),
+            (Rot, Both | Cues | Limbs) => Some(33..36),
+            (Both, Cues | Limbs) => Some(0..36),
             _ => None,
         }
     }
@@ -184,6 +190,7 @@ impl FeatureLayout {
             FeatureLayout::Rot => "rot",
             FeatureLayout::Both => "both",
             FeatureLayout::Cues => "cues",
+            FeatureLayout::Limbs => "limbs",
         }
     }
 }
@@ -196,8 +203,9 @@ impl std::str::FromStr for FeatureLayout {
             "rot" => Ok(FeatureLayout::Rot),
             "both" => Ok(FeatureLayout::Both),
             "cues" => Ok(FeatureLayout::Cues),
+            "limbs" => Ok(FeatureLayout::Limbs),
             other => Err(format!(
-                "unknown feature layout `{other}`: expected one of trans, rot, both, cues"
+                "unknown feature layout `{other}`: expected one of trans, rot, both, cues, limbs"
             )),
         }
     }

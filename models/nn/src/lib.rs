@@ -140,7 +140,7 @@ pub fn train(arch: &str, train: &WindowSet, validation: &WindowSet, opts: &Train
 
 /// Layout name of a channel count, for the ONNX metadata.
 fn layout_name(channels: usize) -> &'static str {
-    [FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both, FeatureLayout::Cues]
+    [FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both, FeatureLayout::Cues, FeatureLayout::Limbs]
         .into_iter()
         .find(|l| l.channels() == channels)
         .map_or("custom", |l| l.name())

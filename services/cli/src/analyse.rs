@@ -39,7 +39,7 @@ pub struct AnalyseArgs {
     pub timebase: TimebaseArgs,
     /// Classifier (a model directory with `card.json`). `--model` is the pose network's. The
     /// default is the paper's layout: the cues models, trained on simulated divers, call real
-    /// walkers still (README); `models/default/cnn_cw-cues-lifted` is the simulated camera path's.
+    /// walkers still (README); `models/default/cnn_cw-limbs-lifted` is the simulated camera path's.
     #[arg(long, default_value = PAPER_LAYOUT_MODEL)]
     pub classifier: PathBuf,
     /// Interval of the consistency check's votes, seconds (0: every prediction votes, the paper).

@@ -79,7 +79,7 @@ fn paper(model: &str, layout: FeatureLayout) -> Option<f64> {
         FeatureLayout::Rot => row[1],
         FeatureLayout::Both => row[2],
         // Beyond the paper: no published figure.
-        FeatureLayout::Cues => return None,
+        FeatureLayout::Cues | FeatureLayout::Limbs => return None,
     })
 }
 

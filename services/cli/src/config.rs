@@ -186,6 +186,13 @@ impl Config {
         let c: Config = toml::from_str(text)?;
         for (name, n) in c.node_sections() {
             n.mode().with_context(|| format!("[{name}]"))?;
+            // The robot is a chunk of every key the process publishes (issue 14: `robot = ""`
+            // was accepted).
+            if let Some(r) = &n.robot
+                && (r.is_empty() || r.chars().any(|ch| "/*$?#".contains(ch) || ch.is_whitespace()))
+            {
+                return Err(anyhow!("[{name}] robot = {r:?}: a robot name must be non-empty, without spaces or any of / * $ ? #"));
+            }
         }
         c.monitor.apply(MonitorConfig::default())?;
         if let Some(s) = c.source.speed
@@ -268,6 +275,16 @@ mod tests {
         assert!(e.contains("broker") && e.contains("[node]"), "{e}");
         let e = format!("{:#}", Config::parse("[monitor]\nG = 10\ndelta = 7\n").unwrap_err());
         assert!(e.contains("[monitor]"), "{e}");
+        for (text, key) in [
+            ("[node]\nrobot = \"\"\n", "[node] robot"),
+            ("[imu.node]\nrobot = \"a/b\"\n", "[imu.node] robot"),
+            ("[monitor.node]\nrobot = \"auv 1\"\n", "[monitor.node] robot"),
+        ] {
+            let e = format!("{:#}", Config::parse(text).unwrap_err());
+            assert!(e.contains(key), "{e}");
+        }
+        let e = format!("{:#}", Config::parse("[monitor]\nG = 1000000\n").unwrap_err());
+        assert!(e.contains("[monitor]") && e.contains("G = 1000000"), "{e}");
         let e = format!("{:#}", Config::parse("[monitor]\nlost_after_s = -1\n").unwrap_err());
         assert!(e.contains("lost_after_s"), "{e}");
         let e = format!("{:#}", Config::parse("[node]\nmetrics = \"not an address\"\n").unwrap_err());

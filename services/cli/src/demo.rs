@@ -183,6 +183,10 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
     let all = console.subscribe(&KeyExpr::all()).await?;
     let hbs: Vec<_> = nodes.iter().map(|n| spawn_heartbeat(n.clone())).collect();
     let mut writer = RecordingWriter::create(recording, true).with_context(|| format!("cannot record to {}", recording.display()))?;
+    // From here on SIGTERM (`timeout`, systemd, container runtimes) ends the demo as Ctrl-C
+    // does, with the recording finished: it used to kill it, leaving the file without a
+    // footer (issue 14). The handler is installed now, so a signal during start-up waits.
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).context("cannot listen for SIGTERM")?;
     // Wait for the three stages' heartbeats, recording whatever comes.
     let mut ready = BTreeSet::new();
     let t0 = tokio::time::Instant::now();
@@ -249,7 +253,14 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
                 }
             }
             _ = tokio::time::sleep_until(deadline), if drain_until.is_some() => break,
-            _ = tokio::signal::ctrl_c(), if topside.is_some() => break,
+            _ = tokio::signal::ctrl_c() => {
+                println!("interrupted: finishing {}", recording.display());
+                break;
+            }
+            _ = term.recv() => {
+                println!("terminated: finishing {}", recording.display());
+                break;
+            }
         }
     }
     raised

@@ -29,8 +29,8 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
-    /// Classifier to evaluate [default: models/default/cnn_cw-cues, or with --lifter the camera
-    /// path's models/default/cnn_cw-cues-lifted; `--sweep --lifter` uses each on its path].
+    /// Classifier to evaluate [default: models/default/cnn_cw-limbs, or with --lifter the camera
+    /// path's models/default/cnn_cw-limbs-lifted; `--sweep --lifter` uses each on its path].
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Simulated dives; diver 0 of each stops once (so this many stops).
@@ -84,6 +84,35 @@ pub struct StopResult {
     pub stop_s: f64,
     /// Seconds from the true stop to the stop alert; `None`: missed.
     pub alert_after_s: Option<f64>,
+    /// Seconds from the true stop to the first alert of any kind about this diver (the stop
+    /// alert, or the LOST alert of a limp diver who drifted out of the camera's view): when the
+    /// supervisor is first told. `None`: never.
+    pub any_alert_after_s: Option<f64>,
+    /// Share of the camera frames in the [`AFTER_STOP_S`] after the stop in which the diver was
+    /// in view (ground truth). No camera cue exists while a limp diver is out of view.
+    pub in_view_after_stop: f64,
+}
+
+/// How long after a stop [`StopResult::in_view_after_stop`] looks.
+pub const AFTER_STOP_S: f64 = 30.0;
+
+/// Alert-delay figures of a set of stops.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct DelayFigures {
+    pub stops: usize,
+    pub missed: usize,
+    pub median_s: Option<f64>,
+    pub p95_s: Option<f64>,
+    pub max_s: Option<f64>,
+}
+
+impl DelayFigures {
+    fn of<'a>(delays: impl Iterator<Item = Option<f64>>) -> DelayFigures {
+        let all: Vec<Option<f64>> = delays.collect();
+        let mut d: Vec<f64> = all.iter().flatten().copied().collect();
+        d.sort_by(f64::total_cmp);
+        DelayFigures { stops: all.len(), missed: all.len() - d.len(), median_s: percentile(&d, 0.5), p95_s: percentile(&d, 0.95), max_s: d.last().copied() }
+    }
 }
 
 /// A stop alert for a diver who had not stopped.
@@ -130,6 +159,13 @@ pub struct EvalReport {
     pub alert_delay_median_s: Option<f64>,
     pub alert_delay_p95_s: Option<f64>,
     pub alert_delay_max_s: Option<f64>,
+    /// The stop alert, over the stops whose diver stayed in view for all of the
+    /// [`AFTER_STOP_S`] after the stop (what a camera can judge).
+    pub stops_in_view: DelayFigures,
+    /// The stop alert, over the stops whose diver was out of view some of that time.
+    pub stops_leaving_view: DelayFigures,
+    /// The first alert of any kind (stop, or LOST), over all stops.
+    pub any_alert: DelayFigures,
     pub swimming_diver_hours: f64,
     pub false_alarms: usize,
     pub false_alarms_per_diver_hour: f64,
@@ -191,8 +227,26 @@ pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
         }
         if let Some(s) = stop {
             let first = alerts.iter().copied().filter(|&at| at >= s).min();
+            let first_any = outcome
+                .decisions
+                .iter()
+                .filter(|d| d.track_id == track)
+                .filter_map(|d| match &d.event {
+                    MonitorEvent::AlertRaised { kind, at_ns, .. } if (is_stop_alert(kind) || matches!(kind, AlertKind::Lost)) && *at_ns >= s => Some(*at_ns),
+                    _ => None,
+                })
+                .min();
+            let after: Vec<bool> = frames.iter().filter(|f| f.0 >= s && secs(f.0 - s) <= AFTER_STOP_S).map(|f| f.2).collect();
+            let in_view_after_stop = if after.is_empty() { 0.0 } else { after.iter().filter(|&&v| v).count() as f64 / after.len() as f64 };
             r.stops += 1;
-            r.stop_results.push(StopResult { seed, track, stop_s: secs(s), alert_after_s: first.map(|a| secs(a - s)) });
+            r.stop_results.push(StopResult {
+                seed,
+                track,
+                stop_s: secs(s),
+                alert_after_s: first.map(|a| secs(a - s)),
+                any_alert_after_s: first_any.map(|a| secs(a - s)),
+                in_view_after_stop,
+            });
         }
         // Leaving view: a run of out-of-view frames longer than the LOST time + 1 s.
         let mut i = 0;
@@ -353,6 +407,10 @@ impl EvalReport {
         r.alert_delay_median_s = percentile(&delays, 0.5);
         r.alert_delay_p95_s = percentile(&delays, 0.95);
         r.alert_delay_max_s = delays.last().copied();
+        let in_view = |s: &&StopResult| s.in_view_after_stop >= 1.0;
+        r.stops_in_view = DelayFigures::of(r.stop_results.iter().filter(in_view).map(|s| s.alert_after_s));
+        r.stops_leaving_view = DelayFigures::of(r.stop_results.iter().filter(|s| !in_view(s)).map(|s| s.alert_after_s));
+        r.any_alert = DelayFigures::of(r.stop_results.iter().map(|s| s.any_alert_after_s));
         r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
         let c = r.window_counts;
         let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
@@ -391,6 +449,13 @@ fn print_report(r: &EvalReport) {
     println!("{:<44} {:>12} {:>12} {:>8}", "time from stop to alert, median", fmt_s(med), "<= 4 s", verdict(med.is_some_and(|m| m <= 4.0)));
     println!("{:<44} {:>12} {:>12} {:>8}", "time from stop to alert, p95", fmt_s(p95), "<= 7 s", verdict(p95.is_some_and(|m| m <= 7.0)));
     println!("{:<44} {:>12} {:>12}", "time from stop to alert, max", fmt_s(r.alert_delay_max_s), "");
+    let part = |label: &str, f: &DelayFigures| {
+        println!("{:<44} {:>12}", format!("{label}: stops, missed"), format!("{}, {}", f.stops, f.missed));
+        println!("{:<44} {:>12}", format!("{label}: median, p95"), format!("{} {}", fmt_s(f.median_s), fmt_s(f.p95_s)));
+    };
+    part(&format!("in view all {AFTER_STOP_S:.0} s after the stop"), &r.stops_in_view);
+    part("out of view some of that time", &r.stops_leaving_view);
+    part("first alert of any kind (stop or LOST)", &r.any_alert);
     println!("{:<44} {:>12.2} {:>12} {:>8}", "swimming, diver-hours", r.swimming_diver_hours, ">= 5", verdict(r.swimming_diver_hours >= 5.0));
     println!("{:<44} {:>12} {:>12}", "false alarms", r.false_alarms, "");
     println!(

@@ -29,7 +29,7 @@ pub struct FeaturesArgs {
     /// Input MCAP recordings (one or more).
     #[arg(long = "in", required = true, num_args = 1..)]
     pub inputs: Vec<PathBuf>,
-    /// Channels: `trans` (33), `rot` (3), `both` (36) or `cues` (69: both plus the body-frame posture).
+    /// Channels: `trans` (33), `rot` (3), `both` (36) `cues` (69: both plus the body-frame posture) or `limbs` (48: both plus the wrists' and ankles' posture).
     #[arg(long, default_value = "trans")]
     pub layout: String,
     /// Steps per window.

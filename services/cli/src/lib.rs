@@ -26,6 +26,7 @@ pub mod service_node;
 pub mod services;
 pub mod shared;
 pub mod simulate;
+pub mod stage_service;
 pub mod sweep;
 pub mod train;
 pub mod topside;

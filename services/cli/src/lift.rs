@@ -13,8 +13,9 @@
 //!   channels hold the lifted poses (for `features`, `source`, `demo`-style chains).
 //! - `diverwatch lift bench`: cost per frame (normalisation plus ONNX Runtime, one thread), medians.
 
-use crate::service_node::{NodeArgs, block_on};
+use crate::service_node::NodeArgs;
 use crate::shared::DEFAULT_LIFTER;
+use crate::stage_service::{self, Feed, Route, Shell};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use diverwatch_core::camera::PinholeCamera;
@@ -22,14 +23,12 @@ use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, ClipSet, TrackData};
 use diverwatch_lifter::train::{LiftTrainOptions, parameters};
 use diverwatch_lifter::{JOINTS, LifterCard, MotionError, Mpjpe, OnnxLifter, TrainedLifter, Variant, net};
-use diverwatch_node::{Node, Subscription, shutdown_signal};
-use diverwatch_pipeline::StageError;
-use diverwatch_pipeline::lift::{LiftStage, Lifted, SERVING_TIMEBASE, camera_of, canonical, lifted_msg};
+use diverwatch_pipeline::lift::{LiftInput, LiftStage, Lifted, SERVING_TIMEBASE, camera_of, canonical, lifted_msg};
+use diverwatch_pipeline::{KeyedStamper, StageError};
 use diverwatch_proto::{CameraInfo, KeyExpr, Pose3d, PoseFrame, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Debug, Clone, Args)]
@@ -570,7 +569,7 @@ pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, out
     let meta = reader.metadata(RECORDING_METADATA)?;
     let synthetic = meta.as_ref().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"));
     let mut w = RecordingWriter::create(output, synthetic).with_context(|| format!("--out {}", output.display()))?;
-    let mut seqs: HashMap<String, u64> = HashMap::new();
+    let mut stamp = KeyedStamper::default();
     let (mut lifted, mut skipped) = (0u64, 0u64);
     for m in reader.messages()? {
         let m = m?;
@@ -601,9 +600,7 @@ pub fn lift_recording(stage: &mut LiftStage, model_name: &str, input: &Path, out
                 };
                 for Lifted { clip: c, pose } in done {
                     let out_key = KeyExpr::new(key.robot.clone(), Topic::Pose3d { track: *track });
-                    let seq = seqs.entry(out_key.to_string()).or_insert(0);
-                    let header = diverwatch_proto::Header { robot: key.robot.clone(), seq: *seq, capture_ns: c.t_ns };
-                    *seq += 1;
+                    let header = stamp.header(&out_key, c.t_ns);
                     w.write_key(&out_key, c.t_ns, &lifted_msg(header, *track, &pose, &c))?;
                     lifted += 1;
                 }
@@ -631,7 +628,8 @@ pub const STAGE: &str = "lift";
 pub fn serve(a: ServeArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
     let lifter = load(&a.model, &a.variant)?;
-    let resolved = a.node.resolve(STAGE)?;
+    // Bad node options fail before the model is announced.
+    a.node.resolve(STAGE)?;
     eprintln!(
         "lift: {} ({} variant, {} frames, {} frames of latency)",
         a.model.display(),
@@ -639,73 +637,44 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         lifter.frames(),
         lifter.variant().latency_frames(lifter.frames())
     );
-    block_on(async move {
-        let node = Arc::new(Node::open(&resolved.config, &resolved.robot, STAGE).await?);
-        let metrics = match resolved.metrics {
-            Some(addr) => {
-                let (bound, task) = diverwatch_node::metrics::serve(addr, node.metrics().clone())
-                    .await
-                    .with_context(|| format!("{STAGE}: cannot serve metrics on --metrics {addr}"))?;
-                eprintln!("{STAGE}: metrics on http://{bound}/metrics");
-                Some(task)
-            }
-            None => None,
-        };
-        let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose2d")).await?;
-        let infos: Subscription = node.subscribe(&format!("{}/*/camera/*/info", diverwatch_proto::keys::ROOT)).await?;
-        // Heartbeats only after the subscriptions: a heartbeat means "ready".
-        let hb = diverwatch_node::spawn_heartbeat(node.clone());
-        let mut stage = LiftStage::new(lifter, timebase);
-        let mut warned: std::collections::HashSet<(String, String)> = std::collections::HashSet::new();
-        let shutdown = shutdown_signal(STAGE);
-        tokio::pin!(shutdown);
-        let r: Result<()> = loop {
-            tokio::select! {
-                m = infos.recv::<CameraInfo>() => {
-                    let Some(m) = m else { break Ok(()) };
-                    let Topic::CameraInfo { camera } = &m.key.topic else { infos.drop_one(); continue };
-                    if !stage.on_camera_info(&m.key.robot, camera, &m.msg) {
-                        infos.drop_one();
-                        eprintln!("{STAGE}: unusable calibration of camera {camera} dropped");
-                    }
+    stage_service::serve(&a.node, LiftStage::new(lifter, timebase), LiftShell::default())
+}
+
+/// What the lift service adds around its stage: each camera without a calibration is said
+/// once, not for every pose of it.
+#[derive(Default)]
+struct LiftShell {
+    warned: HashSet<(String, String)>,
+}
+
+impl Shell<LiftStage> for LiftShell {
+    type Event = LiftInput;
+
+    fn feeds(&self) -> Vec<Feed<LiftInput>> {
+        vec![
+            Feed::json(KeyExpr::any_diver("pose2d"), LiftInput::Pose2d),
+            Feed::json(format!("{}/*/camera/*/info", diverwatch_proto::keys::ROOT), LiftInput::CameraInfo),
+        ]
+    }
+
+    fn route(&mut self, _: &LiftStage, _: &KeyExpr, input: LiftInput) -> Route<LiftInput> {
+        Route::Stage(input)
+    }
+
+    fn refused(&mut self, _: &LiftStage, key: &KeyExpr, e: &StageError) {
+        match e {
+            StageError::WrongKey(_) => {}
+            StageError::Calibration { .. } => {
+                if let Topic::CameraInfo { camera } = &key.topic {
+                    eprintln!("{STAGE}: unusable calibration of camera {camera} dropped");
                 }
-                m = poses.recv::<TrackedPose2d>() => {
-                    let Some(m) = m else { break Ok(()) };
-                    let Topic::Pose2d { track } = m.key.topic else { poses.drop_one(); continue };
-                    let robot = m.key.robot.clone();
-                    let done = match stage.on_pose2d(&robot, track, &m.msg) {
-                        Ok(done) => done,
-                        Err(e) => {
-                            // A clip the network refused is not a dropped input: the pose is in the buffer.
-                            if e.is_input_fault() {
-                                poses.drop_one();
-                            }
-                            let first = match &e {
-                                StageError::Uncalibrated { robot, camera } => warned.insert((robot.clone(), camera.clone())),
-                                _ => true,
-                            };
-                            if first {
-                                eprintln!("{STAGE}: {e}");
-                            }
-                            continue;
-                        }
-                    };
-                    for Lifted { clip: c, pose } in done {
-                        let msg = lifted_msg(node.header(&robot, c.t_ns), track, &pose, &c);
-                        node.publish(&KeyExpr::new(robot.clone(), Topic::Pose3d { track }), &msg).await?;
-                    }
-                }
-                r = &mut shutdown => break r.map_err(anyhow::Error::from),
             }
-        };
-        hb.abort();
-        let _ = hb.await;
-        if let Some(t) = metrics {
-            t.abort();
+            StageError::Uncalibrated { robot, camera } => {
+                if self.warned.insert((robot.clone(), camera.clone())) {
+                    eprintln!("{STAGE}: {e}");
+                }
+            }
+            _ => eprintln!("{STAGE}: {e}"),
         }
-        if let Ok(node) = Arc::try_unwrap(node) {
-            node.close().await;
-        }
-        r
-    })
+    }
 }

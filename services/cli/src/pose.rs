@@ -11,7 +11,8 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_node::shutdown_signal;
-use diverwatch_proto::{CameraInfo, Detections2d, Distortion, FrameMeta, Header, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
+use diverwatch_pipeline::Stamper;
+use diverwatch_proto::{CameraInfo, Detections2d, Distortion, FrameMeta, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::RecordingWriter;
 use diverwatch_vision::decode::{MoveNetConfig, YoloConfig};
 use diverwatch_vision::source::{self, Frame, FrameSource, SourceOptions};
@@ -269,11 +270,9 @@ pub fn run_frames(a: &VisionArgs, robot: &str, mut emit_info: impl FnMut(CameraI
         ProgressStyle::with_template("pose {bar:30} {pos}/{len} frames {per_sec} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let mut s = Summary::default();
-    let mut seq = 0u64;
-    let mut header = |capture_ns: i64| {
-        seq += 1;
-        Header { robot: robot.to_string(), seq: seq - 1, capture_ns }
-    };
+    // One sequence over every message of the run, from 0, as recordings number.
+    let mut stamp = Stamper::starting_at(0);
+    let mut header = |capture_ns: i64| stamp.header(robot, capture_ns);
     let mut info_sent = false;
     loop {
         if a.source.max_frames.is_some_and(|m| s.frames >= m) {
@@ -426,7 +425,7 @@ fn run_to_zenoh(a: PoseArgs) -> Result<()> {
                             node.publish(&key(Topic::Pose2d { track: p.track_id }), p).await?;
                         }
                         // The heartbeat's clock: the newest capture time this stage produced.
-                        node.counters().newest_capture_ns.fetch_max(o.capture_ns, std::sync::atomic::Ordering::Relaxed);
+                        node.produced(o.capture_ns);
                     }
                 }
             }

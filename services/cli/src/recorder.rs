@@ -12,6 +12,7 @@ use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_node::shutdown_signal;
 use diverwatch_proto::KeyExpr;
+use diverwatch_recording::RecordingError;
 use diverwatch_recording::rolling::{RollingConfig, RollingWriter, Target};
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
@@ -69,6 +70,7 @@ pub fn rolling_config(a: &RecorderArgs, robot: &str) -> Result<RollingConfig> {
         rotate_after: positive("--rotate-s", a.rotate_s)?.map(Duration::from_secs_f64),
         synthetic: a.synthetic,
         display: !a.no_display,
+        max_channels: diverwatch_core::limits::MAX_CHANNELS,
     };
     cfg.validate().map_err(|e| anyhow!(e))?;
     Ok(cfg)
@@ -99,6 +101,7 @@ pub fn recorder(a: RecorderArgs) -> Result<()> {
         let shutdown = shutdown_signal("recorder");
         tokio::pin!(shutdown);
         let mut written = 0u64;
+        let mut refused = 0u64;
         let r: Result<()> = loop {
             let due = w.next_due().map(tokio::time::Instant::from_std).unwrap_or_else(tokio::time::Instant::now);
             tokio::select! {
@@ -112,10 +115,18 @@ pub fn recorder(a: RecorderArgs) -> Result<()> {
                     };
                     // Log time is the capture time, so the recording of a replay keeps the dive's clock.
                     let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
-                    if let Err(e) = w.write(&key, log_ns, &s.payload) {
-                        break Err(e.into());
+                    match w.write(&key, log_ns, &s.payload) {
+                        Ok(()) => written += 1,
+                        // A flood of new keys (issue 14): the file keeps the channels it has.
+                        Err(e @ RecordingError::ChannelLimit { .. }) => {
+                            all.refuse("channel_limit");
+                            refused += 1;
+                            if refused.checked_ilog10().is_some_and(|k| 10u64.pow(k) == refused) {
+                                eprintln!("recorder: {e}; messages on new channels are dropped and counted until the next file ({refused} so far)");
+                            }
+                        }
+                        Err(e) => break Err(e.into()),
                     }
-                    written += 1;
                 }
                 _ = tokio::time::sleep_until(due) => {}
                 q = next_query() => {
@@ -136,6 +147,9 @@ pub fn recorder(a: RecorderArgs) -> Result<()> {
         let files = w.finish().with_context(|| format!("cannot finish the recording ({what})"))?;
         let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
         eprintln!("recorder: wrote {written} messages to {}", names.join(", "));
+        if refused > 0 {
+            eprintln!("recorder: refused {refused} messages on channels beyond the limit of {} per file", diverwatch_core::limits::MAX_CHANNELS);
+        }
         r
     })
 }

@@ -1,6 +1,7 @@
 //! How a service joins the network and runs: the node options every service flattens into its
 //! subcommand ([`NodeArgs`]), the runtime, and a stage's start (node, metrics, heartbeat) and
-//! stop. Zenoh itself is behind `diverwatch_node`; this file never names it.
+//! stop; the stage services' loop is [`crate::stage_service`]'s. Zenoh itself is behind
+//! `diverwatch_node`; this file never names it.
 
 use crate::config::{self, Config};
 use anyhow::{Context, Result};
@@ -110,6 +111,18 @@ pub fn block_on(f: impl Future<Output = Result<()>>) -> Result<()> {
 /// Opens a stage's node, serves its metrics if asked, and starts its heartbeat. Aborting the
 /// returned task (see [`stop`]) also stops the metrics server.
 pub async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::task::JoinHandle<()>)> {
+    let (node, server) = open(args, stage).await?;
+    let hb = heartbeat(node.clone(), server);
+    Ok((node, hb))
+}
+
+/// The metrics server of a node opened by [`open`], while it runs.
+pub struct MetricsServer(Option<tokio::task::JoinHandle<()>>);
+
+/// Opens a stage's node (its first connect retried) and serves its metrics if asked; the
+/// heartbeat is [`heartbeat`]'s, started once the stage is ready (a stage service: once it has
+/// subscribed).
+pub async fn open(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, MetricsServer)> {
     let r = args.resolve(stage)?;
     let retry = args.connect_retry()?;
     let node = Arc::new(Node::open_retrying(&r.config, r.zenoh_file.as_deref(), &r.robot, stage, retry).await?);
@@ -123,12 +136,16 @@ pub async fn start(args: &NodeArgs, stage: &str) -> Result<(Arc<Node>, tokio::ta
         }
         None => None,
     };
-    let hb_node = node.clone();
-    let hb = tokio::spawn(async move {
-        let _server = server.map(AbortOnDrop);
-        heartbeat_loop(hb_node).await;
-    });
-    Ok((node, hb))
+    Ok((node, MetricsServer(server)))
+}
+
+/// Starts the node's heartbeat, every second; the task owns the metrics server, so aborting
+/// it (see [`stop`]) stops both.
+pub fn heartbeat(node: Arc<Node>, server: MetricsServer) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let _server = server.0.map(AbortOnDrop);
+        heartbeat_loop(node).await;
+    })
 }
 
 /// Aborts a task when dropped: the metrics server ends with the heartbeat task that owns it.

@@ -1,21 +1,24 @@
 //! The chain as Zenoh microservices: `diverwatch router | source | imu | classify | monitor |
 //! recorder`, each one OS process joined through a Zenoh router (or as peers).
 //!
-//! Each service is a thin shell: subscribe, run the same stage objects the offline chain
-//! (`diverwatch_pipeline::Chain`) runs, publish. Zenoh itself is behind `diverwatch_node`; this
-//! file never names it. The features service is `diverwatch imu` because `diverwatch features` already
-//! names the offline dataset extraction; its heartbeat stage is still `features`.
+//! Each stage service is a thin shell: [`crate::stage_service`]'s one loop (subscribe, decode,
+//! call, publish) around the same stage objects the offline chain (`diverwatch_pipeline::Chain`)
+//! runs, with what the service adds (the monitor's [`Shell`]). Zenoh itself is behind
+//! `diverwatch_node`; this file never names it. The features service is `diverwatch imu` because
+//! `diverwatch features` already names the offline dataset extraction; its heartbeat stage is
+//! still `features`.
 
 use crate::service_node::{DEFAULT_ROBOT, NodeArgs, block_on, start, stop};
 use crate::shared::DEFAULT_MODEL;
+use crate::stage_service::{Feed, OneFeed, Route, Shell, run_stage, serve};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckRefused, AckVerifier};
 use diverwatch_node::pipeline::PipelineWatch;
-use diverwatch_node::{Mode, Node, NodeError, Subscription, shutdown_signal};
-use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorStage, Output, Pacing, Stage};
-use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, ImuWindow, KeyExpr, Pose3d, Prediction, Topic};
+use diverwatch_node::{Mode, Node, NodeError, shutdown_signal};
+use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorInput, MonitorStage, Output, Pacing, Stage};
+use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, KeyExpr, Pose3d, Prediction, Topic};
 use diverwatch_recording::RecordingReader;
 use std::future::Future;
 use std::path::PathBuf;
@@ -63,8 +66,9 @@ fn rekey(key: &KeyExpr, payload: &[u8], robot: &str) -> (String, Option<Vec<u8>>
 pub struct ImuArgs {
     #[command(flatten)]
     pub node: NodeArgs,
-    /// Channels: `trans` (33), `rot` (3), `both` (36) or `cues` (69); must match the classifier's
-    /// card (default: `[imu] layout`, else `cues`, the layout of the default classifier).
+    /// Channels: `trans` (33), `rot` (3), `both` (36), `cues` (69) or `limbs` (48); must match the
+    /// classifier's card (default: `[imu] layout`, else `limbs`, the layout of the default
+    /// classifier).
     #[arg(long)]
     pub layout: Option<String>,
     /// Steps per window; must match the classifier's card (default: `[imu] n`, else 50).
@@ -188,80 +192,42 @@ pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option
     Ok(sent)
 }
 
-/// Publishes what a stage decided.
-async fn publish_all(node: &Node, outputs: &[Output]) -> Result<()> {
-    for o in outputs {
-        node.publish(o.key(), &o.to_json()?).await?;
-    }
-    Ok(())
-}
-
 /// `diverwatch imu` (the features stage): poses -> `FeaturesStage` -> `ImuWindow` on `.../imu`.
 pub fn imu(a: ImuArgs) -> Result<()> {
     let file = a.node.file()?.imu;
-    let layout = a.layout.clone().or(file.layout).unwrap_or_else(|| "cues".to_string());
+    let layout = a.layout.clone().or(file.layout).unwrap_or_else(|| crate::shared::DEFAULT_LAYOUT.to_string());
     let layout: FeatureLayout = layout.parse().map_err(|e| anyhow!("--layout (or [imu] layout): {e}"))?;
     let stage = FeaturesStage::new(layout, a.n.or(file.n).unwrap_or(50)).context("--n (or [imu] n)")?;
-    block_on(async move {
-        let (node, hb) = start(&a.node, "features").await?;
-        let shutdown = shutdown_signal("features");
-        let r = run_features(&node, stage, shutdown).await;
-        stop(node, hb).await;
-        r
-    })
+    serve(&a.node, stage, features_shell())
+}
+
+/// The features stage reads every diver's 3D pose; a malformed one is dropped silently (a
+/// flood of them would flood the log).
+fn features_shell() -> OneFeed {
+    OneFeed { key_expr: KeyExpr::any_diver("pose3d"), say_refusals: false }
 }
 
 /// The features stage's loop on `node` until `shutdown` or the session closes.
-pub async fn run_features(node: &Node, mut stage: FeaturesStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
-    let poses = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
-    let mut out = Vec::new();
-    tokio::pin!(shutdown);
-    loop {
-        let m = tokio::select! {
-            m = poses.recv::<Pose3d>() => m,
-            r = &mut shutdown => return r.map_err(anyhow::Error::from),
-        };
-        let Some(m) = m else { return Ok(()) };
-        out.clear();
-        match stage.on_input(&m.key, &m.msg, &mut out) {
-            Ok(()) => publish_all(node, &out).await?,
-            Err(_) => poses.drop_one(),
-        }
-    }
+pub async fn run_features(node: &Node, stage: FeaturesStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
+    run_stage(node, stage, features_shell(), shutdown).await
 }
 
 /// `diverwatch classify`: `ImuWindow` -> `ClassifyStage` -> `Prediction` on `.../prediction`.
 pub fn classify(a: ClassifyArgs) -> Result<()> {
     let dir = a.model.clone().or(a.node.file()?.classify.model).unwrap_or_else(|| PathBuf::from(DEFAULT_MODEL));
     let model = crate::zoo::load_model(&dir).with_context(|| format!("--model (or [classify] model) {}", dir.display()))?;
-    block_on(async move {
-        let (node, hb) = start(&a.node, "classify").await?;
-        let r = run_classify(&node, ClassifyStage::new(model), shutdown_signal("classify")).await;
-        stop(node, hb).await;
-        r
-    })
+    serve(&a.node, ClassifyStage::new(model), classify_shell())
+}
+
+/// The classify stage reads every diver's windows and says why it drops one (a window of the
+/// wrong layout or length means a misconfigured features stage).
+fn classify_shell() -> OneFeed {
+    OneFeed { key_expr: KeyExpr::any_diver("imu"), say_refusals: true }
 }
 
 /// The classify stage's loop on `node` until `shutdown` or the session closes.
-pub async fn run_classify(node: &Node, mut stage: ClassifyStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
-    let windows = node.subscribe(&KeyExpr::any_diver("imu")).await?;
-    let mut out = Vec::new();
-    tokio::pin!(shutdown);
-    loop {
-        let m = tokio::select! {
-            m = windows.recv::<ImuWindow>() => m,
-            r = &mut shutdown => return r.map_err(anyhow::Error::from),
-        };
-        let Some(m) = m else { return Ok(()) };
-        out.clear();
-        match stage.on_input(&m.key, &m.msg, &mut out) {
-            Ok(()) => publish_all(node, &out).await?,
-            Err(e) => {
-                windows.drop_one();
-                eprintln!("classify: dropped: {e}");
-            }
-        }
-    }
+pub async fn run_classify(node: &Node, stage: ClassifyStage, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
+    run_stage(node, stage, classify_shell(), shutdown).await
 }
 
 /// `diverwatch monitor`: predictions, sightings and acknowledgements -> `MonitorStage` ->
@@ -279,13 +245,8 @@ pub fn monitor(a: MonitorArgs) -> Result<()> {
             None
         }
     };
-    block_on(async move {
-        let (node, hb) = start(&a.node, "monitor").await?;
-        let watch = PipelineWatch::new(&PIPELINE_STAGES, stale_after).shared(a.shared_robots.iter().cloned());
-        let r = run_monitor_with(&node, stage, verifier, watch, shutdown_signal("monitor")).await;
-        stop(node, hb).await;
-        r
-    })
+    let watch = PipelineWatch::new(&PIPELINE_STAGES, stale_after).shared(a.shared_robots.iter().cloned());
+    serve(&a.node, stage, MonitorShell { verifier, watch })
 }
 
 /// The monitor stage's loop on `node` until `shutdown` or the session closes. Its clock is the
@@ -309,86 +270,107 @@ pub const PIPELINE_STAGES: [&str; 2] = ["features", "classify"];
 /// shared, and each robot's divers turn STALE only when that robot's pipeline is down.
 pub async fn run_monitor_with(
     node: &Node,
-    mut stage: MonitorStage,
-    mut verifier: Option<AckVerifier>,
-    mut watch: PipelineWatch,
+    stage: MonitorStage,
+    verifier: Option<AckVerifier>,
+    watch: PipelineWatch,
     shutdown: impl Future<Output = Result<(), NodeError>>,
 ) -> Result<()> {
-    let preds: Subscription = node.subscribe(&KeyExpr::any_diver("prediction")).await?;
-    let poses: Subscription = node.subscribe(&KeyExpr::any_diver("pose3d")).await?;
-    let acks: Subscription = node.subscribe(&format!("{}/*/ack", diverwatch_proto::keys::ROOT)).await?;
-    let health: Subscription = node.subscribe(&format!("{}/*/health/*", diverwatch_proto::keys::ROOT)).await?;
-    let mut tick = tokio::time::interval(Duration::from_millis(100));
-    let mut every_second = tokio::time::interval(Duration::from_secs(1));
-    let mut out = Vec::new();
-    tokio::pin!(shutdown);
-    loop {
-        out.clear();
-        tokio::select! {
-            m = preds.recv::<Prediction>() => {
-                let Some(m) = m else { return Ok(()) };
-                if !watch.robot_seen(&m.key.robot, Instant::now()) {
-                    preds.refuse("robot_limit");
-                } else if stage.on_prediction(&m.key, &m.msg, &mut out).is_err() {
-                    preds.drop_one();
-                }
-            }
-            m = poses.recv::<Pose3d>() => {
-                let Some(m) = m else { return Ok(()) };
-                if !watch.robot_seen(&m.key.robot, Instant::now()) {
-                    poses.refuse("robot_limit");
-                } else if stage.on_pose(&m.key, &m.msg, &mut out).is_err() {
-                    poses.drop_one();
-                }
-            }
-            m = acks.recv::<AlertAck>() => {
-                let Some(m) = m else { return Ok(()) };
+    run_stage(node, stage, MonitorShell { verifier, watch }, shutdown).await
+}
+
+/// What the monitor service adds around its stage: who may acknowledge, how many robots it
+/// watches, and whether each robot's pipeline is alive.
+struct MonitorShell {
+    verifier: Option<AckVerifier>,
+    watch: PipelineWatch,
+}
+
+/// What the monitor service reads: the stage's inputs, and the upstream stages' heartbeats.
+enum MonitorFeed {
+    Input(MonitorInput),
+    Health(Heartbeat),
+}
+
+/// The monitor's timers: its clock's tick, and the snapshot for late joiners.
+const MONITOR_TICK: usize = 0;
+const MONITOR_SNAPSHOT: usize = 1;
+
+impl Shell<MonitorStage> for MonitorShell {
+    type Event = MonitorFeed;
+
+    fn feeds(&self) -> Vec<Feed<MonitorFeed>> {
+        let root = diverwatch_proto::keys::ROOT;
+        vec![
+            Feed::json(KeyExpr::any_diver("prediction"), |p: Prediction| MonitorFeed::Input(MonitorInput::Prediction(p))),
+            Feed::json(KeyExpr::any_diver("pose3d"), |p: Pose3d| MonitorFeed::Input(MonitorInput::Seen(p))),
+            Feed::json(format!("{root}/*/ack"), |a: AlertAck| MonitorFeed::Input(MonitorInput::Ack(a))),
+            Feed::json(format!("{root}/*/health/*"), MonitorFeed::Health),
+        ]
+    }
+
+    fn route(&mut self, stage: &MonitorStage, key: &KeyExpr, event: MonitorFeed) -> Route<MonitorInput> {
+        match event {
+            MonitorFeed::Input(MonitorInput::Ack(ack)) => {
                 // With keys, only an ack the topside signed with this robot's key, fresh and not
                 // seen before, on the robot's own clock, may silence its alarms.
-                let checked = match (&mut verifier, stage.robot_clock(&m.key.robot)) {
-                    (Some(v), Some(now)) => v.verify(&m.key.robot, &m.msg, now),
-                    (Some(_), None) => Err(AckRefused::UnknownRobot(m.key.robot.clone())),
+                let checked = match (&mut self.verifier, stage.robot_clock(&key.robot)) {
+                    (Some(v), Some(now)) => v.verify(&key.robot, &ack, now),
+                    (Some(_), None) => Err(AckRefused::UnknownRobot(key.robot.clone())),
                     (None, _) => Ok(()),
                 };
                 match checked {
                     Ok(()) => {
-                        eprintln!("monitor: acknowledgement by {} for {} diver {}", m.msg.by, m.key.robot, m.msg.track_id);
-                        if stage.on_ack(&m.key, &m.msg, &mut out).is_err() {
-                            acks.drop_one();
-                        }
+                        eprintln!("monitor: acknowledgement by {} for {} diver {}", ack.by, key.robot, ack.track_id);
+                        Route::Stage(MonitorInput::Ack(ack))
                     }
                     Err(e) => {
-                        eprintln!("monitor: acknowledgement for {} diver {} refused: {e}", m.key.robot, m.msg.track_id);
-                        acks.refuse(e.reason());
+                        eprintln!("monitor: acknowledgement for {} diver {} refused: {e}", key.robot, ack.track_id);
+                        Route::Refuse(e.reason())
                     }
                 }
             }
-            m = health.recv::<Heartbeat>() => {
-                let Some(m) = m else { return Ok(()) };
-                // The key says whose stage it is; a payload naming another stage is not believed.
-                match &m.key.topic {
-                    Topic::Health { stage } if *stage == m.msg.stage => {
-                        watch.heartbeat(&m.key.robot, stage, Instant::now());
-                    }
-                    _ => health.refuse("stage_mismatch"),
+            MonitorFeed::Input(input) => {
+                if self.watch.robot_seen(&key.robot, Instant::now()) {
+                    Route::Stage(input)
+                } else {
+                    Route::Refuse("robot_limit")
                 }
             }
-            _ = tick.tick() => {
-                stage.on_tick(&mut out);
-                for (robot, change) in watch.check(Instant::now()) {
+            // The key says whose stage it is; a payload naming another stage is not believed.
+            MonitorFeed::Health(hb) => match &key.topic {
+                Topic::Health { stage } if *stage == hb.stage => {
+                    self.watch.heartbeat(&key.robot, stage, Instant::now());
+                    Route::Done
+                }
+                _ => Route::Refuse("stage_mismatch"),
+            },
+        }
+    }
+
+    fn timers(&self) -> Vec<Duration> {
+        vec![Duration::from_millis(100), Duration::from_secs(1)]
+    }
+
+    fn on_timer(&mut self, stage: &mut MonitorStage, timer: usize, out: &mut Vec<Output>) {
+        match timer {
+            MONITOR_TICK => {
+                stage.on_tick(out);
+                for (robot, change) in self.watch.check(Instant::now()) {
                     match &change {
                         Some(reason) => eprintln!("monitor: pipeline of {robot} down: {reason}"),
                         None => eprintln!("monitor: pipeline of {robot} back"),
                     }
-                    stage.on_robot_pipeline(&robot, change.as_deref(), &mut out);
+                    stage.on_robot_pipeline(&robot, change.as_deref(), out);
                 }
             }
             // Late joiners (a dashboard) learn every diver's state within a second.
-            _ = every_second.tick() => out = stage.snapshot(),
-            r = &mut shutdown => return r.map_err(anyhow::Error::from),
-        };
+            MONITOR_SNAPSHOT => out.extend(stage.snapshot()),
+            _ => {}
+        }
+    }
+
+    fn after(&mut self, stage: &mut MonitorStage) {
         // Nobody here reports the decisions: drop them so they do not pile up.
         stage.clear_decisions();
-        publish_all(node, &out).await?;
     }
 }

@@ -12,7 +12,11 @@ use std::time::{Duration, Instant};
 
 /// The classifier shipped with the repository, relative to its root: trained on the simulator's
 /// observation model (the demo, `replay`, the services, `eval` without a lifter).
-pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-cues";
+pub const DEFAULT_MODEL: &str = "models/default/cnn_cw-limbs";
+
+/// The feature layout of [`DEFAULT_MODEL`] and [`DEFAULT_CAMERA_MODEL`]: what the features
+/// stage (`imu`) computes unless told otherwise.
+pub const DEFAULT_LAYOUT: &str = "limbs";
 
 /// The paper's layout (translational accelerations only), trained on simulated trials: what
 /// `analyse` runs on real video, where the cues models do not transfer (README, "The whole
@@ -21,7 +25,7 @@ pub const PAPER_LAYOUT_MODEL: &str = "models/default/cnn_cw-trans";
 
 /// The camera path's classifier: trained on poses lifted by `lifter-causal` from the simulated
 /// detector's 2D tracks (`analyse`, `eval --lifter`).
-pub const DEFAULT_CAMERA_MODEL: &str = "models/default/cnn_cw-cues-lifted";
+pub const DEFAULT_CAMERA_MODEL: &str = "models/default/cnn_cw-limbs-lifted";
 
 /// The shipped default lifter (centred).
 pub const DEFAULT_LIFTER: &str = "models/default/lifter-centred";
@@ -151,6 +155,17 @@ mod tests {
         assert_eq!(percentile(&v, 0.95), Some(4.8));
         assert_eq!(percentile(&v, 1.0), Some(5.0));
         assert_eq!(percentile(&[], 0.5), None);
+    }
+
+    #[test]
+    fn the_default_layout_is_the_default_models_layout() {
+        // The features stage computes DEFAULT_LAYOUT unless told otherwise; the shipped
+        // classifiers refuse windows of another layout.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        for model in [super::DEFAULT_MODEL, super::DEFAULT_CAMERA_MODEL] {
+            let card = diverwatch_models::card::ModelCard::load(&root.join(model)).unwrap();
+            assert_eq!(card.layout.name(), super::DEFAULT_LAYOUT, "{model}");
+        }
     }
 }
 

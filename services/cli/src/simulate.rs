@@ -4,12 +4,13 @@
 use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_proto::{
-    CameraInfo, Detection2d, Detections2d, FrameMeta, GroundTruthLabel, Header, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
+    CameraInfo, Detection2d, Detections2d, FrameMeta, GroundTruthLabel, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
     PoseSource, RECORDING_METADATA, Topic, TrackedPose2d,
 };
+use diverwatch_pipeline::KeyedStamper;
 use diverwatch_recording::RecordingWriter;
 use diverwatch_sim::{Scenario, SimConfig, SimFrame, Simulator};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Name of the simulated camera.
@@ -153,19 +154,6 @@ pub fn run(args: SimulateCommand) -> Result<()> {
     Ok(())
 }
 
-/// Per-topic sequence numbers.
-#[derive(Default)]
-struct Sequences(HashMap<String, u64>);
-
-impl Sequences {
-    fn header(&mut self, key: &KeyExpr, capture_ns: i64) -> Header {
-        let seq = self.0.entry(key.to_string()).or_insert(0);
-        let h = Header { robot: key.robot.clone(), seq: *seq, capture_ns };
-        *seq += 1;
-        h
-    }
-}
-
 fn bbox(points: &[Keypoint2d]) -> [f32; 4] {
     let visible = points.iter().filter(|k| k.confidence > 0.0);
     let (mut x0, mut y0, mut x1, mut y1) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
@@ -184,7 +172,8 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
     let camera = sim.camera().clone();
     let profiles = sim.divers().to_vec();
     let mut w = RecordingWriter::create(out, true)?;
-    let mut seqs = Sequences::default();
+    // Per-topic sequence numbers, as recordings have them.
+    let mut seqs = KeyedStamper::default();
     let key = |topic| KeyExpr::new(robot, topic);
     let mut messages = 0u64;
     let mut frames = 0u64;

@@ -6,8 +6,9 @@ use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_node::{Mode, Node, NodeConfig, shutdown_signal};
+use diverwatch_pipeline::Stamper;
 use diverwatch_proto::{
-    Alert, DiverState, DiverStateKind, FeatureLayout, FrameMeta, Header, ImuWindow, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
+    Alert, DiverState, DiverStateKind, FeatureLayout, FrameMeta, ImuWindow, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
     PoseSource, Prediction, Topic, TrackedPose2d,
 };
 use diverwatch_topside::acks::{AckRecord, AlertLog};
@@ -269,14 +270,14 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// One tick's messages of the simulated robot `bench`.
-async fn publish_tick(node: &Node, divers: u32, frame_index: u64) -> Result<u64> {
+async fn publish_tick(node: &Node, stamp: &mut Stamper, divers: u32, frame_index: u64) -> Result<u64> {
     let robot = "bench";
     let t = wall_ns();
-    let h = |n: &Node| -> Header { n.header(robot, t) };
+    let mut h = || stamp.header(robot, t);
     let mut sent = 0u64;
     node.publish(
         &KeyExpr::new(robot, Topic::Frame { camera: "front".into() }),
-        &FrameMeta { header: h(node), camera: "front".into(), width: 640, height: 360, frame_index },
+        &FrameMeta { header: h(), camera: "front".into(), width: 640, height: 360, frame_index },
     )
     .await?;
     sent += 1;
@@ -286,7 +287,7 @@ async fn publish_tick(node: &Node, divers: u32, frame_index: u64) -> Result<u64>
         node.publish(
             &KeyExpr::new(robot, Topic::Pose3d { track }),
             &Pose3d {
-                header: h(node),
+                header: h(),
                 track_id: track,
                 source: PoseSource::SimulatedObservation,
                 frame: PoseFrame::Camera,
@@ -299,25 +300,25 @@ async fn publish_tick(node: &Node, divers: u32, frame_index: u64) -> Result<u64>
         let kp: Vec<Keypoint2d> = joints.iter().map(|j| Keypoint2d { x: (320.0 + 100.0 * j[0]) as f32, y: (180.0 + 100.0 * j[1]) as f32, confidence: 0.9 }).collect();
         node.publish(
             &KeyExpr::new(robot, Topic::Pose2d { track }),
-            &TrackedPose2d { header: h(node), camera: "front".into(), track_id: track, layout: "canonical12".into(), bbox: [300.0, 160.0, 440.0, 260.0], score: 0.9, keypoints: kp },
+            &TrackedPose2d { header: h(), camera: "front".into(), track_id: track, layout: "canonical12".into(), bbox: [300.0, 160.0, 440.0, 260.0], score: 0.9, keypoints: kp },
         )
         .await?;
         let n = 50usize;
         let data: Vec<f32> = (0..n * 33).map(|i| ((i as f64 * 0.37 + phase).sin() * 2.0) as f32).collect();
         node.publish(
             &KeyExpr::new(robot, Topic::Imu { track }),
-            &ImuWindow { header: h(node), track_id: track, layout: FeatureLayout::Trans, n, dt: 0.1, start_ns: t - 4_900_000_000, end_ns: t, data },
+            &ImuWindow { header: h(), track_id: track, layout: FeatureLayout::Trans, n, dt: 0.1, start_ns: t - 4_900_000_000, end_ns: t, data },
         )
         .await?;
         node.publish(
             &KeyExpr::new(robot, Topic::Prediction { track }),
-            &Prediction { header: h(node), track_id: track, model: "bench".into(), label: 1, probabilities: [0.1, 0.9], window_end_ns: t },
+            &Prediction { header: h(), track_id: track, model: "bench".into(), label: 1, probabilities: [0.1, 0.9], window_end_ns: t },
         )
         .await?;
         node.publish(
             &KeyExpr::new(robot, Topic::State { track }),
             &DiverState {
-                header: h(node),
+                header: h(),
                 track_id: track,
                 state: DiverStateKind::Swimming,
                 since_ns: t - 10_000_000_000,
@@ -385,10 +386,12 @@ pub fn bench(a: BenchTopsideArgs) -> Result<()> {
         let mut tick = tokio::time::interval(period);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         let mut frame = 0u64;
+        // The bench robot's headers, one sequence from 0 over warm-up and measurement.
+        let mut stamp = Stamper::starting_at(0);
         let warm_end = Instant::now() + Duration::from_secs_f64(a.warmup_s);
         while Instant::now() < warm_end {
             tick.tick().await;
-            publish_tick(&node, a.divers, frame).await?;
+            publish_tick(&node, &mut stamp, a.divers, frame).await?;
             frame += 1;
         }
         let streams = health(probe.clone(), base.clone()).await?["streams"].as_u64().unwrap_or(0);
@@ -402,7 +405,7 @@ pub fn bench(a: BenchTopsideArgs) -> Result<()> {
         let end = Instant::now() + Duration::from_secs_f64(a.seconds);
         while Instant::now() < end {
             tick.tick().await;
-            published += publish_tick(&node, a.divers, frame).await?;
+            published += publish_tick(&node, &mut stamp, a.divers, frame).await?;
             frame += 1;
         }
         let to = wall_ns();

@@ -20,7 +20,7 @@ pub struct TrainArgs {
     /// Classifier: tsf, cnn, cnn_cw, cnn_lstm_dn, cnn_lstm_lw, transformer, minirocket.
     #[arg(long)]
     pub model: String,
-    /// Channels to train on: trans, rot, both or cues (the dataset must hold them; `cues` holds all).
+    /// Channels to train on: trans, rot, both, cues or limbs (the dataset must hold them; `cues` and `limbs` hold trans, rot and both).
     #[arg(long, default_value = "trans")]
     pub layout: String,
     /// Dataset files from `diverwatch features` or `diverwatch dataset`.

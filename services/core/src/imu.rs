@@ -20,6 +20,14 @@ pub const TRANS_CHANNELS: usize = (JOINTS - 1) * 3;
 pub const ROT_CHANNELS: usize = 3;
 /// Posture channels (layout `cues`): every joint but the root, relative to it, in the body frame.
 pub const POSTURE_CHANNELS: usize = (JOINTS - 1) * 3;
+/// The joints whose posture the lean layout `limbs` keeps: the four limb ends.
+pub const LIMB_ENDS: [usize; 4] = [joint::LEFT_WRIST, joint::RIGHT_WRIST, joint::LEFT_ANKLE, joint::RIGHT_ANKLE];
+
+/// Where joint `j`'s x, y, z sit in a posture row (every joint but the root, in order).
+fn posture_columns(j: usize) -> std::ops::Range<usize> {
+    let c = if j < ROOT { j } else { j - 1 };
+    3 * c..3 * c + 3
+}
 
 #[derive(Debug, Error, PartialEq)]
 pub enum FeatureError {
@@ -42,11 +50,15 @@ pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
     };
     let rot = || ["rot.x", "rot.y", "rot.z"].map(String::from).into_iter();
     let posture = || trans().map(|c| format!("posture.{c}"));
+    let limb_ends = || {
+        LIMB_ENDS.into_iter().flat_map(|j| ["x", "y", "z"].map(move |a| format!("posture.{}.{a}", CANONICAL_NAMES[j])))
+    };
     match layout {
         FeatureLayout::Trans => trans().collect(),
         FeatureLayout::Rot => rot().collect(),
         FeatureLayout::Both => trans().chain(rot()).collect(),
         FeatureLayout::Cues => trans().chain(rot()).chain(posture()).collect(),
+        FeatureLayout::Limbs => trans().chain(rot()).chain(limb_ends()).collect(),
     }
 }
 
@@ -186,6 +198,15 @@ pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>
             let posture = posture(poses, dt)?;
             for ((t, r), p) in trans.iter().zip(&rot).zip(&posture) {
                 out.extend(t.iter().chain(r).chain(p).map(|&v| v as f32));
+            }
+        }
+        FeatureLayout::Limbs => {
+            let trans = translational(poses, dt)?;
+            let rot = rotational(poses, dt)?;
+            let posture = posture(poses, dt)?;
+            for ((t, r), p) in trans.iter().zip(&rot).zip(&posture) {
+                let ends = LIMB_ENDS.iter().flat_map(|&j| &p[posture_columns(j)]);
+                out.extend(t.iter().chain(r).chain(ends).map(|&v| v as f32));
             }
         }
     }
@@ -350,13 +371,41 @@ mod tests {
     }
 
     #[test]
+    fn limbs_hold_both_then_the_posture_of_the_wrists_and_ankles_as_cues_has_it() {
+        let poses: Vec<Pose> = (0..52)
+            .map(|i| {
+                let mut p = map_pose(&body(), |x| x + Vector3::new(0.01 * i as f64, 0.0, 0.0));
+                p[joint::RIGHT_WRIST][1] += 0.02 * (i as f64 * 0.7).sin();
+                p
+            })
+            .collect();
+        let limbs = window(&poses, DT, FeatureLayout::Limbs).unwrap();
+        let cues = window(&poses, DT, FeatureLayout::Cues).unwrap();
+        let names = channel_names(FeatureLayout::Limbs);
+        let cue_names = channel_names(FeatureLayout::Cues);
+        assert_eq!(limbs.len(), 50 * 48);
+        assert_eq!(names.len(), 48);
+        assert_eq!(names[36], "posture.left_wrist.x");
+        assert_eq!(names[47], "posture.right_ankle.z");
+        // Every limbs channel is the cues channel of the same name, sample for sample.
+        for (c, name) in names.iter().enumerate() {
+            let k = cue_names.iter().position(|n| n == name).unwrap();
+            for step in 0..50 {
+                assert_eq!(limbs[step * 48 + c], cues[step * 69 + k], "{name} at step {step}");
+            }
+        }
+        assert_eq!(FeatureLayout::Both.range_in(FeatureLayout::Limbs), Some(0..36));
+        assert_eq!(FeatureLayout::Limbs.range_in(FeatureLayout::Cues), None);
+    }
+
+    #[test]
     fn layouts_nest_in_blocks() {
         use FeatureLayout::*;
         assert_eq!(Trans.range_in(Cues), Some(0..33));
         assert_eq!(Rot.range_in(Both), Some(33..36));
         assert_eq!(Cues.range_in(Both), None);
         assert_eq!(Trans.range_in(Rot), None);
-        for l in [Trans, Rot, Both, Cues] {
+        for l in [Trans, Rot, Both, Cues, Limbs] {
             assert_eq!(l.range_in(l), Some(0..l.channels()));
             assert_eq!(l.name().parse::<FeatureLayout>(), Ok(l));
         }

@@ -28,6 +28,10 @@ pub mod joint {
     pub const RIGHT_SHOULDER: usize = 1;
     pub const LEFT_HIP: usize = 6;
     pub const RIGHT_HIP: usize = 7;
+    pub const LEFT_WRIST: usize = 4;
+    pub const RIGHT_WRIST: usize = 5;
+    pub const LEFT_ANKLE: usize = 10;
+    pub const RIGHT_ANKLE: usize = 11;
 }
 
 /// The root joint every position is made relative to.

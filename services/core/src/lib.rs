@@ -12,3 +12,4 @@ pub mod augment;
 pub mod norm;
 pub mod window;
 pub mod evidence;
+pub mod limits;

@@ -26,10 +26,17 @@ impl Default for ConsistencyConfig {
     }
 }
 
+/// The most predictions a diver's consistency check keeps (G): 60 s of them at 10 Hz. Every
+/// diver's state carries them all, and a G the history never fills silently disabled the
+/// never-swimming alert (issue 14), so a larger G is refused rather than kept.
+pub const MAX_G: usize = 600;
+
 #[derive(Debug, Error, PartialEq)]
 pub enum MonitorConfigError {
     #[error("consistency check: delta must be at least 1 and 2 * delta + 1 <= G; got G = {g}, delta = {delta}")]
     Window { g: usize, delta: usize },
+    #[error("consistency check: G = {0} is more predictions than a diver's history keeps (at most {MAX_G})")]
+    TooLong(usize),
     #[error("monitor: lost_alert_after ({alert_ns} ns) must not be shorter than lost_after ({lost_ns} ns), and both positive")]
     Lost { lost_ns: i64, alert_ns: i64 },
     #[error("monitor: the vote interval must not be negative, got {0} ns")]
@@ -40,6 +47,9 @@ pub enum MonitorConfigError {
 
 impl ConsistencyConfig {
     pub fn validate(&self) -> Result<(), MonitorConfigError> {
+        if self.g > MAX_G {
+            return Err(MonitorConfigError::TooLong(self.g));
+        }
         if self.delta == 0 || span(self.delta).is_none_or(|span| span > self.g) {
             return Err(MonitorConfigError::Window { g: self.g, delta: self.delta });
         }
@@ -316,6 +326,17 @@ impl DiverMonitor {
             self.reset_evidence();
             self.transition(DiverStateKind::Unknown, t_ns, "back in view".to_string(), out);
             self.resolve(&[AlertKind::Lost], t_ns, "back in view", out);
+        }
+        // In view while nobody can judge: a diver who first appears, or comes back into view,
+        // while the pipeline is down is STALE now, not at the pipeline's next change.
+        if let Some(reason) = self.pipeline_down.clone()
+            && self.state != DiverStateKind::Stale
+        {
+            self.history.clear();
+            self.vote = None;
+            self.reset_evidence();
+            self.transition(DiverStateKind::Stale, t_ns, reason.clone(), out);
+            self.raise(AlertKind::PipelineStale, t_ns, reason, out);
         }
     }
 
@@ -757,6 +778,13 @@ mod tests {
         assert!(DiverMonitor::new(bad).is_err());
         let bad = MonitorConfig { lost_after_ns: 5 * S, lost_alert_after_ns: S, ..Default::default() };
         assert!(DiverMonitor::new(bad).is_err());
+        // Issue 14: a G the history never fills (it kept none of the never-swimming alerts).
+        for g in [MAX_G + 1, 1_000_000_000, usize::MAX] {
+            let bad = MonitorConfig { consistency: ConsistencyConfig { g, delta: 7 }, ..Default::default() };
+            assert_eq!(DiverMonitor::new(bad).err(), Some(MonitorConfigError::TooLong(g)));
+        }
+        let most = MonitorConfig { consistency: ConsistencyConfig { g: MAX_G, delta: 7 }, ..Default::default() };
+        assert!(DiverMonitor::new(most).is_ok());
     }
 
     fn evidence_monitor() -> DiverMonitor {

@@ -62,7 +62,11 @@ impl LogsError {
         match self {
             LogsError::BadName(_) | LogsError::BadRequest(_) => StatusCode::BAD_REQUEST,
             LogsError::NotFound(_) => StatusCode::NOT_FOUND,
-            LogsError::Io { .. } | LogsError::Recording(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            // A file that is not a readable recording (not MCAP, torn, damaged) is what was
+            // asked for, not a fault of the server (issue 14: a slice of one answered 500).
+            LogsError::Recording(RecordingError::Io { .. }) => StatusCode::INTERNAL_SERVER_ERROR,
+            LogsError::Recording(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            LogsError::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
             LogsError::Answer { status, .. } => *status,
         }
     }

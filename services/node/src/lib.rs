@@ -332,9 +332,17 @@ impl Node {
         &self.metrics
     }
 
-    /// A header for a message derived from a frame captured at `capture_ns`.
+    /// A header from the node's own sequence, shared by its tasks: for the node's own messages
+    /// (its heartbeats, the topside's acknowledgements). A stage numbers what it publishes with
+    /// its own stamper (`diverwatch_pipeline::Stamper`), so a replay numbers alike.
     pub fn header(&self, robot: &str, capture_ns: i64) -> Header {
         Header { robot: robot.to_string(), seq: self.counters.next_seq(), capture_ns }
+    }
+
+    /// A stage whose input is no subscription (the pose stage's camera) produced a message
+    /// captured at `capture_ns`: the heartbeat's clock moves there if that is newer.
+    pub fn produced(&self, capture_ns: i64) {
+        self.counters.saw_capture(capture_ns);
     }
 
     /// Publishes `msg` as JSON on `key`.

@@ -2,6 +2,7 @@
 
 use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::layout::JOINTS;
+use diverwatch_core::limits::{TrackLimits, TrackSet};
 use diverwatch_core::timebase::Observation;
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
 use diverwatch_proto::{FeatureLayout, ImuWindow, KeyExpr, Pose3d, Topic};
@@ -23,6 +24,9 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
 pub struct FeaturesStage {
     cfg: WindowConfig,
     builders: BTreeMap<(String, u32), WindowBuilder>,
+    /// Which divers may have a builder (issue 14: every new track key cost a builder, 135 MB
+    /// for 20 000 of them).
+    tracks: TrackSet,
     stamp: Stamper,
 }
 
@@ -30,7 +34,23 @@ impl FeaturesStage {
     pub fn new(layout: FeatureLayout, n: usize) -> Result<Self, StageError> {
         let cfg = WindowConfig { layout, n, stride: 1, ..WindowConfig::default() };
         cfg.validate().map_err(|e| StageError::Config(format!("window length: {e}")))?;
-        Ok(FeaturesStage { cfg, builders: BTreeMap::new(), stamp: Stamper::default() })
+        Ok(FeaturesStage { cfg, builders: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default() })
+    }
+
+    /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
+    pub fn with_limits(mut self, limits: TrackLimits) -> Self {
+        self.tracks = TrackSet::new(limits);
+        self
+    }
+
+    /// Divers the stage holds a window builder for, over every robot.
+    pub fn tracks_held(&self) -> usize {
+        self.builders.len()
+    }
+
+    /// Poses refused because their robot or diver was beyond the limits.
+    pub fn refused(&self) -> u64 {
+        self.tracks.refused()
     }
 
     pub fn config(&self) -> &WindowConfig {
@@ -49,6 +69,14 @@ impl Stage for FeaturesStage {
     fn on_input(&mut self, key: &KeyExpr, pose: &Pose3d, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Pose3d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
         let obs = observation(pose).ok_or_else(|| StageError::MalformedPose(key.to_string()))?;
+        if let Err(why) = self.tracks.admit(&key.robot, track) {
+            // The one line the stage writes itself (rate-limited): the shells count drops but
+            // do not say why, and a refused diver must be visible in the log.
+            if let Some(line) = self.tracks.log_line(self.name(), &why) {
+                eprintln!("{line}");
+            }
+            return Err(StageError::Window { key: key.to_string(), reason: why.to_string() });
+        }
         let b = match self.builders.entry((key.robot.clone(), track)) {
             Entry::Occupied(e) => e.into_mut(),
             // The configuration was validated in `new`, so this cannot fail; refuse rather than panic.
@@ -71,5 +99,47 @@ impl Stage for FeaturesStage {
             out.push(Output::Imu(KeyExpr::new(key.robot.clone(), Topic::Imu { track }), msg));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use diverwatch_proto::{Header, PoseFrame, PoseSource};
+
+    fn pose(robot: &str, track: u32, capture_ns: i64) -> Pose3d {
+        Pose3d {
+            header: Header { robot: robot.into(), seq: 0, capture_ns },
+            track_id: track,
+            source: PoseSource::Lifted,
+            frame: PoseFrame::Camera,
+            joints: vec![[0.0, 0.0, 2.0]; JOINTS],
+            confidence: vec![0.9; JOINTS],
+            delay_ns: 0,
+        }
+    }
+
+    #[test]
+    fn divers_and_robots_beyond_the_limits_get_no_builder() {
+        let limits = TrackLimits { robots: 2, tracks_per_robot: 5, tracks: 100 };
+        let mut s = FeaturesStage::new(FeatureLayout::Trans, 5).unwrap().with_limits(limits);
+        let mut out = Vec::new();
+        for track in 0..20_000 {
+            let key = KeyExpr::new("r", Topic::Pose3d { track });
+            let r = s.on_input(&key, &pose("r", track, 0), &mut out);
+            assert_eq!(r.is_ok(), track < 5, "diver {track}: {r:?}");
+            if let Err(e) = r {
+                assert!(e.to_string().contains(&format!("diver {track} of robot `r` refused")), "{e}");
+            }
+        }
+        for robot in ["a", "b"] {
+            let _ = s.on_input(&KeyExpr::new(robot, Topic::Pose3d { track: 0 }), &pose(robot, 0, 0), &mut out);
+        }
+        assert_eq!((s.tracks_held(), s.refused()), (6, 20_000 - 5 + 1));
+        // A held diver goes on being windowed.
+        for k in 1..10 {
+            s.on_input(&KeyExpr::new("r", Topic::Pose3d { track: 3 }), &pose("r", 3, k * 100_000_000), &mut out).unwrap();
+        }
+        assert!(out.iter().any(|o| matches!(o.key().topic, Topic::Imu { track: 3 })), "{out:?}");
     }
 }

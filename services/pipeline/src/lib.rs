@@ -29,4 +29,4 @@ pub use driver::{Driver, Pacing, Step};
 pub use features::FeaturesStage;
 pub use lift::{LiftInput, LiftStage};
 pub use monitor::{Decision, MonitorInput, MonitorStage};
-pub use stage::{Output, Stage, StageError, Stamper};
+pub use stage::{KeyedStamper, Output, Stage, StageError, Stamper};

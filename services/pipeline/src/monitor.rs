@@ -4,6 +4,7 @@
 //! and says what their events mean on the wire.
 
 use crate::stage::{Output, Stage, StageError, Stamper};
+use diverwatch_core::limits::{Refused, TrackLimits, TrackSet};
 use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
 use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
 use diverwatch_proto::{
@@ -37,11 +38,20 @@ struct Robot {
     /// Newest capture time seen from this robot: the monitor's clock.
     newest_ns: i64,
     led: Option<(LedColor, bool)>,
+    /// Why the robot's pipeline is down, while it is: a diver who first appears meanwhile is
+    /// told at once.
+    pipeline_down: Option<String>,
 }
 
 impl Default for Robot {
     fn default() -> Self {
-        Robot { divers: BTreeMap::new(), clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(), newest_ns: 0, led: None }
+        Robot {
+            divers: BTreeMap::new(),
+            clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(),
+            newest_ns: 0,
+            led: None,
+            pipeline_down: None,
+        }
     }
 }
 
@@ -70,6 +80,9 @@ pub fn kind_name(kind: AlertKind) -> String {
 pub struct MonitorStage {
     cfg: MonitorConfig,
     robots: BTreeMap<String, Robot>,
+    /// Which robots and divers may have state (issue 14: 20 000 invented track keys made the
+    /// idle monitor republish 20 000 states every second).
+    tracks: TrackSet,
     stamp: Stamper,
     /// What was decided since the last [`MonitorStage::clear_decisions`], for reports.
     decisions: Vec<Decision>,
@@ -86,7 +99,49 @@ pub struct Decision {
 impl MonitorStage {
     pub fn new(cfg: MonitorConfig) -> Result<Self, StageError> {
         cfg.validate().map_err(|e| StageError::Config(format!("monitor configuration: {e}")))?;
-        Ok(MonitorStage { cfg, robots: BTreeMap::new(), stamp: Stamper::default(), decisions: Vec::new() })
+        Ok(MonitorStage {
+            cfg,
+            robots: BTreeMap::new(),
+            tracks: TrackSet::new(TrackLimits::default()),
+            stamp: Stamper::default(),
+            decisions: Vec::new(),
+        })
+    }
+
+    /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
+    pub fn with_limits(mut self, limits: TrackLimits) -> Self {
+        self.tracks = TrackSet::new(limits);
+        self
+    }
+
+    /// Divers the stage keeps a state machine for, over every robot.
+    pub fn tracks_held(&self) -> usize {
+        self.robots.values().map(|r| r.divers.len()).sum()
+    }
+
+    /// Robots the stage keeps a clock for.
+    pub fn robots_held(&self) -> usize {
+        self.robots.len()
+    }
+
+    /// Inputs refused because their robot or diver was beyond the limits.
+    pub fn refused(&self) -> u64 {
+        self.tracks.refused()
+    }
+
+    /// Refuses a diver beyond the limits before anything of it is kept, saying so in the log
+    /// (the first time, then every power of ten).
+    fn admit(&mut self, key: &KeyExpr, track: u32) -> Result<(), StageError> {
+        self.tracks.admit(&key.robot, track).map_err(|why| {
+            self.say_refused(&why);
+            StageError::Window { key: key.to_string(), reason: why.to_string() }
+        })
+    }
+
+    fn say_refused(&self, why: &Refused) {
+        if let Some(line) = self.tracks.log_line("monitor", why) {
+            eprintln!("{line}");
+        }
     }
 
     /// Every decision since the last [`MonitorStage::clear_decisions`], in order. The stage
@@ -127,15 +182,20 @@ impl MonitorStage {
     }
 
     fn diver<'a>(cfg: MonitorConfig, r: &'a mut Robot, track: u32) -> &'a mut DiverMonitor {
+        let (down, now) = (&r.pipeline_down, r.newest_ns);
         r.divers.entry(track).or_insert_with(|| {
             // Validated in `new`.
-            DiverMonitor::new(cfg).unwrap_or_else(|_| unreachable!("monitor configuration validated in MonitorStage::new"))
+            let mut d = DiverMonitor::new(cfg).unwrap_or_else(|_| unreachable!("monitor configuration validated in MonitorStage::new"));
+            // A diver never seen decides nothing on it: its first sighting turns it STALE.
+            let _ = d.on_pipeline(down.as_deref(), now);
+            d
         })
     }
 
     /// A prediction for a diver: a vote in its consistency check.
     pub fn on_prediction(&mut self, key: &KeyExpr, p: &Prediction, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Prediction { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
+        self.admit(key, track)?;
         let t = p.header.capture_ns;
         let cfg = self.cfg;
         let r = self.robot(&key.robot, t);
@@ -153,6 +213,7 @@ impl MonitorStage {
         if !(0..=MAX_POSE_DELAY_NS).contains(&pose.delay_ns) {
             return Err(StageError::Delay { key: key.to_string(), delay_ns: pose.delay_ns });
         }
+        self.admit(key, track)?;
         let t = pose.header.capture_ns.saturating_add(pose.delay_ns);
         let cfg = self.cfg;
         let r = self.robot(&key.robot, t);
@@ -174,9 +235,15 @@ impl MonitorStage {
     }
 
     /// Time passes on `robot` (a camera frame in which nobody may be seen): its clock moves
-    /// to `capture_ns`, then the stage ticks.
+    /// to `capture_ns`, then the stage ticks. A robot beyond the limits gets no clock (it is
+    /// counted as refused).
     pub fn on_frame(&mut self, robot: &str, capture_ns: i64, out: &mut Vec<Output>) {
-        self.robot(robot, capture_ns);
+        match self.tracks.admit_robot(robot) {
+            Ok(()) => {
+                self.robot(robot, capture_ns);
+            }
+            Err(why) => self.say_refused(&why),
+        }
         self.tick(out);
     }
 
@@ -208,6 +275,7 @@ impl MonitorStage {
     /// robot's divers in view turn STALE (issue 14: heartbeats are judged per robot).
     pub fn on_robot_pipeline(&mut self, robot: &str, down: Option<&str>, out: &mut Vec<Output>) {
         let Some(r) = self.robots.get_mut(robot) else { return };
+        r.pipeline_down = down.map(str::to_string);
         let now = r.newest_ns;
         let per_diver: Vec<(u32, Vec<MonitorEvent>)> = r.divers.iter_mut().map(|(&t, d)| (t, d.on_pipeline(down, now))).collect();
         for (track, events) in per_diver {
@@ -433,6 +501,72 @@ mod tests {
         every_message_carries_the_evidence(MonitorConfig::default(), EvidenceRule::Paper);
         let rule = DecisionRule::Evidence(EvidenceConfig::default());
         every_message_carries_the_evidence(MonitorConfig { rule, ..Default::default() }, EvidenceRule::Evidence);
+    }
+
+    #[test]
+    fn divers_and_robots_beyond_the_limits_are_refused_and_the_snapshot_stays_bounded() {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap().with_limits(TrackLimits { robots: 2, tracks_per_robot: 10, tracks: 100 });
+        let mut out = Vec::new();
+        for track in 0..20_000 {
+            let key = KeyExpr::new("r", Topic::Pose3d { track });
+            let r = m.on_pose(&key, &Pose3d { track_id: track, ..pose(0, 0) }, &mut out);
+            assert_eq!(r.is_ok(), track < 10, "diver {track}: {r:?}");
+        }
+        let key = KeyExpr::new("r", Topic::Prediction { track: 10_000 });
+        let err = m.on_prediction(&key, &prediction(0, 0.9), &mut out).unwrap_err();
+        assert!(err.to_string().contains("diver 10000 of robot `r` refused"), "{err}");
+        m.on_frame("second", 0, &mut out);
+        m.on_frame("third", 0, &mut out);
+        let key = KeyExpr::new("third", Topic::Pose3d { track: 0 });
+        assert!(m.on_pose(&key, &pose(0, 0), &mut out).is_err());
+        assert_eq!((m.tracks_held(), m.robots_held(), m.refused()), (10, 2, 20_000 - 10 + 3));
+        let states = m.snapshot().iter().filter(|o| matches!(o, Output::State(..))).count();
+        assert_eq!(states, 10, "a snapshot of the divers held only");
+        // A held diver is still judged.
+        let key = KeyExpr::new("r", Topic::Prediction { track: 3 });
+        assert!(m.on_prediction(&key, &prediction(100_000_000, 0.1), &mut out).is_ok());
+    }
+
+    #[test]
+    fn a_diver_who_first_appears_while_the_pipeline_is_down_is_stale_at_once() {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let mut out = Vec::new();
+        let seen = |track: u32, t: i64| (KeyExpr::new("r", Topic::Pose3d { track }), Pose3d { track_id: track, ..pose(t, 0) });
+        let (k, p) = seen(1, 0);
+        m.on_pose(&k, &p, &mut out).unwrap();
+        m.on_robot_pipeline("r", Some("no heartbeat from the features stage of r for 2.0 s"), &mut out);
+        // Diver 2 appears after the pipeline went down, and diver 1 leaves and comes back.
+        out.clear();
+        for k in 1..40i64 {
+            let t = k * 100_000_000;
+            let (key, p) = seen(2, t);
+            m.on_pose(&key, &p, &mut out).unwrap();
+            if !(5..30).contains(&k) {
+                let (key, p) = seen(1, t);
+                m.on_pose(&key, &p, &mut out).unwrap();
+            }
+            m.on_tick(&mut out);
+        }
+        let stale = |track: u32| {
+            out.iter().any(|o| matches!(o, Output::State(_, s) if s.track_id == track && s.state == DiverStateKind::Stale && s.reason.contains("features stage of r")))
+        };
+        let alerted = |track: u32| {
+            out.iter().any(|o| matches!(o, Output::Alert(_, a) if a.track_id == track && a.kind == AlertKind::PipelineStale && a.status == AlertStatus::Raised))
+        };
+        assert!(stale(2) && alerted(2), "the new diver is STALE, with an alert: {out:?}");
+        let lost = out.iter().any(|o| matches!(o, Output::State(_, s) if s.track_id == 1 && s.state == DiverStateKind::Lost));
+        assert!(lost, "diver 1 left view");
+        let last1 = out.iter().rev().find_map(|o| match o {
+            Output::State(_, s) if s.track_id == 1 => Some(s.state),
+            _ => None,
+        });
+        assert_eq!(last1, Some(DiverStateKind::Stale), "diver 1, back in view while the pipeline is down");
+        // The pipeline comes back: both leave STALE.
+        out.clear();
+        m.on_robot_pipeline("r", None, &mut out);
+        for track in [1, 2] {
+            assert!(out.iter().any(|o| matches!(o, Output::State(_, s) if s.track_id == track && s.state == DiverStateKind::Unknown)), "{out:?}");
+        }
     }
 
     #[test]

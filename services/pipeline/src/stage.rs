@@ -2,6 +2,7 @@
 
 use diverwatch_proto::{Alert, DiverState, Header, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction};
 use serde::Serialize;
+use std::collections::HashMap;
 
 /// One stage of the chain: a state machine over the dive's clock. The shells around it (a Zenoh
 /// service, [`crate::Chain`], a test) subscribe, decode, call and publish; the stage itself
@@ -58,16 +59,50 @@ impl StageError {
     }
 }
 
-/// Numbers the headers a stage writes: one sequence per stage, so replays number alike.
-#[derive(Debug, Default, Clone)]
+/// The header stamper: numbers the headers one producer writes, in the order it writes them,
+/// so replays number alike. Every message header of the chain is stamped by one of these: the
+/// stages number their outputs from 1 ([`Stamper::default`]); the producers of recordings (the
+/// pose stage, the simulator, `lift run`) number from 0 ([`Stamper::starting_at`]), one sequence
+/// per stream where they write several ([`KeyedStamper`]). Only a node's own messages (its
+/// heartbeats, the topside's acknowledgements) are numbered elsewhere, by the node's sequence
+/// that its tasks share (`diverwatch_node::Node::header`).
+#[derive(Debug, Clone)]
 pub struct Stamper {
-    seq: u64,
+    next: u64,
+}
+
+impl Default for Stamper {
+    /// A stage's sequence: its first header has `seq` 1.
+    fn default() -> Self {
+        Stamper::starting_at(1)
+    }
 }
 
 impl Stamper {
+    /// A sequence whose first header has `seq` `first`.
+    pub fn starting_at(first: u64) -> Stamper {
+        Stamper { next: first }
+    }
+
+    /// The next header: `robot`, the next `seq`, and the capture time the message derives from.
     pub fn header(&mut self, robot: &str, capture_ns: i64) -> Header {
-        self.seq += 1;
-        Header { robot: robot.to_string(), seq: self.seq, capture_ns }
+        let seq = self.next;
+        self.next += 1;
+        Header { robot: robot.to_string(), seq, capture_ns }
+    }
+}
+
+/// One [`Stamper`] per key, each from 0, with the key's robot: a recording's per-stream
+/// sequences (the simulator, `lift run`).
+#[derive(Debug, Clone, Default)]
+pub struct KeyedStamper {
+    streams: HashMap<String, Stamper>,
+}
+
+impl KeyedStamper {
+    /// The next header of the stream on `key`.
+    pub fn header(&mut self, key: &KeyExpr, capture_ns: i64) -> Header {
+        self.streams.entry(key.to_string()).or_insert_with(|| Stamper::starting_at(0)).header(&key.robot, capture_ns)
     }
 }
 
@@ -119,5 +154,24 @@ impl Output {
             Output::Alert(_, m) => v(m),
             Output::Led(_, m) => v(m),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use diverwatch_proto::Topic;
+
+    #[test]
+    fn stages_number_from_one_recordings_from_zero_per_stream() {
+        let mut stage = Stamper::default();
+        assert_eq!(stage.header("r", 5), Header { robot: "r".into(), seq: 1, capture_ns: 5 });
+        assert_eq!(stage.header("q", 6).seq, 2, "one sequence per stage, whatever the robot");
+        let mut pose = Stamper::starting_at(0);
+        assert_eq!((pose.header("r", 0).seq, pose.header("r", 0).seq), (0, 1));
+        let mut streams = KeyedStamper::default();
+        let (a, b) = (KeyExpr::new("r", Topic::Pose3d { track: 1 }), KeyExpr::new("s", Topic::Pose3d { track: 2 }));
+        let seqs: Vec<(String, u64)> = [&a, &b, &a, &a, &b].iter().map(|k| streams.header(k, 9)).map(|h| (h.robot, h.seq)).collect();
+        assert_eq!(seqs, [("r".into(), 0), ("s".into(), 0), ("r".into(), 1), ("r".into(), 2), ("s".into(), 1)]);
     }
 }

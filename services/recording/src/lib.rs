@@ -49,6 +49,11 @@ pub enum RecordingError {
     NegativeTime { path: PathBuf, t: i64 },
     #[error("{path}: {what}")]
     Invalid { path: PathBuf, what: String },
+    /// A new channel beyond the file's bound (issue 14: MCAP numbers channels with 16 bits, and
+    /// 20 000 invented track keys made the recorder overflow them and die). The message is not
+    /// written; the file goes on with the channels it has.
+    #[error("{path}: channel `{topic}` refused: the file already has {limit} channels (the limit)")]
+    ChannelLimit { path: PathBuf, topic: String, limit: usize },
 }
 
 type Result<T> = std::result::Result<T, RecordingError>;
@@ -74,6 +79,8 @@ pub struct RecordingWriter {
     synthetic: bool,
     display: bool,
     sequence: HashMap<u16, u32>,
+    /// Channels this file may have at most ([`diverwatch_core::limits::MAX_CHANNELS`]).
+    max_channels: usize,
 }
 
 impl RecordingWriter {
@@ -106,6 +113,7 @@ impl RecordingWriter {
             synthetic,
             display: false,
             sequence: HashMap::new(),
+            max_channels: diverwatch_core::limits::MAX_CHANNELS,
         })
     }
 
@@ -116,8 +124,29 @@ impl RecordingWriter {
         self
     }
 
+    /// At most `n` channels in this file (display channels count), and at most what MCAP's
+    /// 16-bit channel ids number; a message on a new channel beyond is refused with
+    /// [`RecordingError::ChannelLimit`].
+    pub fn with_max_channels(mut self, n: usize) -> Self {
+        self.max_channels = n.min(usize::from(u16::MAX));
+        self
+    }
+
+    /// Channels in the file so far.
+    pub fn channel_count(&self) -> usize {
+        self.channels.len()
+    }
+
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Refuses `new` more channels, the first of them `topic`, beyond the bound.
+    fn room_for(&self, new: usize, topic: &str) -> Result<()> {
+        if new > 0 && self.channels.len().saturating_add(new) > self.max_channels {
+            return Err(RecordingError::ChannelLimit { path: self.path.clone(), topic: topic.to_string(), limit: self.max_channels });
+        }
+        Ok(())
     }
 
     /// Closes the open chunk (with its message index), hands everything to the OS and syncs
@@ -142,6 +171,7 @@ impl RecordingWriter {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
+        self.room_for(1, topic)?;
         let spec = spec();
         let path = self.path.clone();
         let err = |source| RecordingError::Mcap { path: path.clone(), source };
@@ -184,13 +214,17 @@ impl RecordingWriter {
     /// Writes one encoded message on the channel of a key expression (and its display channel,
     /// if on). A payload that does not decode as its topic's type gets no display message; it
     /// is still recorded as it came.
+    /// A message whose channel, or display channel, would be beyond the bound is refused
+    /// whole: neither is written.
     pub fn write_key_bytes(&mut self, key: &KeyExpr, log_ns: i64, data: &[u8]) -> Result<()> {
         let topic = key.to_string();
+        let display = if self.display { foxglove::display(key, data).map(|d| (foxglove::display_topic(&topic), d)) } else { None };
+        let new = usize::from(!self.channels.contains_key(&topic))
+            + usize::from(display.as_ref().is_some_and(|(t, _)| !self.channels.contains_key(t)));
+        self.room_for(new, &topic)?;
         self.write_bytes_with(&topic, || key.topic.channel_spec(), log_ns, data)?;
-        if self.display
-            && let Some(d) = foxglove::display(key, data)
-        {
-            self.write_bytes_with(&foxglove::display_topic(&topic), || d.kind.channel_spec(), log_ns, &d.json)?;
+        if let Some((display_topic, d)) = display {
+            self.write_bytes_with(&display_topic, || d.kind.channel_spec(), log_ns, &d.json)?;
         }
         Ok(())
     }
@@ -632,5 +666,47 @@ mod tests {
         let first = r.messages().unwrap().next().unwrap().unwrap();
         assert_eq!(r.decode::<DatasetWindow>(&first).unwrap(), window(1));
         assert!(r.decode::<diverwatch_proto::Alert>(&first).is_err());
+    }
+
+    #[test]
+    fn channels_beyond_the_bound_are_refused_and_the_file_goes_on() {
+        use diverwatch_proto::{Header, Pose3d, PoseFrame, PoseSource, Topic};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        // Poses have a display channel each: 2 channels a diver, 3 divers in 7 channels.
+        let mut w = RecordingWriter::create(&path, false).unwrap().with_display(true).with_max_channels(7);
+        let pose = |track: u32, t: i64| {
+            let p = Pose3d {
+                header: Header { robot: "r".into(), seq: 0, capture_ns: t },
+                track_id: track,
+                source: PoseSource::Lifted,
+                frame: PoseFrame::Camera,
+                joints: vec![[0.0, 0.0, 2.0]; 12],
+                confidence: vec![0.9; 12],
+                delay_ns: 0,
+            };
+            serde_json::to_vec(&p).unwrap()
+        };
+        let (mut ok, mut refused) = (0, 0);
+        for track in 0..20_000 {
+            match w.write_key_bytes(&KeyExpr::new("r", Topic::Pose3d { track }), 0, &pose(track, 0)) {
+                Ok(()) => ok += 1,
+                Err(RecordingError::ChannelLimit { topic, limit, .. }) => {
+                    assert_eq!((topic, limit), (format!("diverwatch/r/diver/{track}/pose3d"), 7));
+                    refused += 1;
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
+        assert_eq!((ok, refused, w.channel_count()), (3, 20_000 - 3, 6));
+        // The one channel left takes a message without display; the accepted divers go on.
+        w.write_key_bytes(&KeyExpr::new("r", Topic::Alert), 1, b"{}").unwrap();
+        w.write_key_bytes(&KeyExpr::new("r", Topic::Pose3d { track: 1 }), 2, &pose(1, 2)).unwrap();
+        assert!(matches!(w.write_bytes("x", &dataset_window_spec(), 3, b"{}"), Err(RecordingError::ChannelLimit { .. })));
+        w.finish().unwrap();
+        let ch = RecordingReader::open(&path).unwrap().channels().unwrap();
+        assert_eq!(ch.len(), 7);
+        let diver1 = ch.iter().find(|c| c.topic == "diverwatch/r/diver/1/pose3d").map(|c| c.messages);
+        assert_eq!(diver1, Some(2));
     }
 }

@@ -38,6 +38,10 @@ pub struct RollingConfig {
     pub synthetic: bool,
     /// Write the Foxglove display channels too.
     pub display: bool,
+    /// Channels per file at most (display channels count): a message on a new channel beyond
+    /// is refused with [`RecordingError::ChannelLimit`] and the file goes on. A rotated file
+    /// starts with none.
+    pub max_channels: usize,
 }
 
 impl RollingConfig {
@@ -57,6 +61,9 @@ impl RollingConfig {
         }
         if self.robot.is_empty() {
             return Err("the robot name is empty".into());
+        }
+        if self.max_channels == 0 || self.max_channels > usize::from(u16::MAX) {
+            return Err(format!("the channel limit must be between 1 and {} (MCAP's 16-bit channel ids), got {}", u16::MAX, self.max_channels));
         }
         Ok(())
     }
@@ -141,7 +148,7 @@ impl RollingWriter {
                 }
             },
         };
-        let mut writer = writer.with_display(self.cfg.display);
+        let mut writer = writer.with_display(self.cfg.display).with_max_channels(self.cfg.max_channels);
         let mut meta = BTreeMap::new();
         meta.insert("robot".to_string(), self.cfg.robot.clone());
         meta.insert("synthetic".to_string(), self.cfg.synthetic.to_string());
@@ -246,6 +253,7 @@ mod tests {
             rotate_after: None,
             synthetic: true,
             display: true,
+            max_channels: diverwatch_core::limits::MAX_CHANNELS,
         }
     }
 

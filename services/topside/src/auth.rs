@@ -131,7 +131,8 @@ fn digest(secret: &[u8]) -> [u8; 32] {
 }
 
 fn parse_hex32(s: &str) -> Option<[u8; 32]> {
-    if s.len() != 64 || !s.is_ascii() {
+    // Hex digits only: `from_str_radix` alone takes a sign, so `+f` would pass for `0f`.
+    if s.len() != 64 || !s.bytes().all(|b| b.is_ascii_hexdigit()) {
         return None;
     }
     let mut out = [0u8; 32];
@@ -157,6 +158,9 @@ impl TokenBook {
                 return Err(bad("empty name"));
             }
             let d = match (&e.token, &e.sha256) {
+                // The header's secret is trimmed before it is compared: such a token could
+                // never be presented.
+                (Some(t), None) if t.trim() != t => return Err(bad("token starts or ends with whitespace")),
                 (Some(t), None) if t.len() >= MIN_TOKEN_LEN => digest(t.as_bytes()),
                 (Some(_), None) => return Err(bad(&format!("token shorter than {MIN_TOKEN_LEN} characters"))),
                 (None, Some(h)) => parse_hex32(h).ok_or_else(|| bad("sha256 must be 64 hex digits"))?,
@@ -235,13 +239,40 @@ pub fn authorize(who: &Principal, needed: Role) -> Result<(), AuthError> {
 
 /// The one place a query string is checked: tokens never travel in URLs (they end up in logs
 /// and browser histories), so a URL that tries is refused rather than ignored.
+/// The name is compared as a server would decode it (`%74oken` is `token`, issue 14).
 pub fn token_in_query(query: Option<&str>) -> bool {
     query.is_some_and(|q| {
-        q.split('&').any(|kv| {
-            let k = kv.split('=').next().unwrap_or("").to_ascii_lowercase();
+        q.split(['&', ';']).any(|kv| {
+            let k = percent_decoded(kv.split('=').next().unwrap_or("")).trim().to_ascii_lowercase();
             matches!(k.as_str(), "token" | "access_token" | "auth" | "authorization" | "bearer")
         })
     })
+}
+
+/// `s` with `%XX` escapes and `+` decoded (application/x-www-form-urlencoded); an escape that
+/// is not two hex digits is kept as it is.
+fn percent_decoded(s: &str) -> String {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| char::from(c).to_digit(16);
+        match (b[i], b.get(i + 1).copied().and_then(hex), b.get(i + 2).copied().and_then(hex)) {
+            (b'%', Some(h), Some(l)) => {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+            }
+            (b'+', _, _) => {
+                out.push(b' ');
+                i += 1;
+            }
+            (c, _, _) => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    String::from_utf8_lossy(&out).into_owned()
 }
 
 #[cfg(test)]
@@ -323,6 +354,16 @@ mod tests {
         assert!(TokenBook::from_toml(both).unwrap_err().to_string().contains("not both"));
         let hex = "[[tokens]]\nname = \"a\"\nrole = \"viewer\"\nsha256 = \"zz\"\n";
         assert!(TokenBook::from_toml(hex).unwrap_err().to_string().contains("64 hex"));
+        // Issue 14: 64 characters that `from_str_radix` took for hex (it accepts a sign), and
+        // a token that could never be presented (the header is trimmed).
+        let signed = format!("[[tokens]]\nname = \"a\"\nrole = \"viewer\"\nsha256 = \"{}\"\n", "+f".repeat(32));
+        let e = TokenBook::from_toml(&signed).unwrap_err().to_string();
+        assert!(e.contains("entry 0 (a)") && e.contains("64 hex"), "{e}");
+        for t in ["0123456789abcdef  ", " 0123456789abcdef", "0123456789abcdef\t"] {
+            let spaced = format!("[[tokens]]\nname = \"a\"\nrole = \"viewer\"\ntoken = {t:?}\n");
+            let e = TokenBook::from_toml(&spaced).unwrap_err().to_string();
+            assert!(e.contains("entry 0 (a)") && e.contains("whitespace"), "{e}");
+        }
         let unknown = "[[tokens]]\nname = \"a\"\nrole = \"viewer\"\ntoken = \"0123456789abcdef\"\npassword = \"x\"\n";
         assert!(matches!(TokenBook::from_toml(unknown), Err(TokensError::Parse(_))));
     }
@@ -333,5 +374,11 @@ mod tests {
         assert!(token_in_query(Some("a=1&Access_Token=abc")));
         assert!(!token_in_query(Some("since=5&tokenize=1")));
         assert!(!token_in_query(None));
+        // Escaped names are what a server decodes them to (issue 14: `?%74oken=` passed).
+        for q in ["%74oken=abc", "%54OKEN=abc", "a=1&access%5Ftoken=x", "%61uth=x", "to%6Ben", "token%20=x", "token+=x"] {
+            assert!(token_in_query(Some(q)), "{q}");
+        }
+        assert!(!token_in_query(Some("%74okenize=1&x=%74oken")));
+        assert!(!token_in_query(Some("%zz=1&%")));
     }
 }

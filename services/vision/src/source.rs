@@ -340,11 +340,12 @@ impl McapImages {
     pub fn open(path: &Path, topic: Option<&str>) -> Result<McapImages, SourceError> {
         let bytes = std::fs::read(path).map_err(|source| SourceError::Io { path: path.into(), source })?;
         let invalid = |what: String| SourceError::Invalid { path: path.into(), what };
-        let stream = mcap::MessageStream::new(&bytes).map_err(|e| invalid(format!("not a readable MCAP file: {e}")))?;
         let mut messages = Vec::new();
         let mut topics = std::collections::BTreeSet::new();
-        for m in stream {
-            let m = m.map_err(|e| invalid(format!("MCAP error: {e}")))?;
+        // Every record length bounded by the file's size (issue 14: `mcap::MessageStream`
+        // allocated what a corrupt length field said, and panicked on some).
+        for m in diverwatch_recording::bounded_messages(&bytes) {
+            let m = m.map_err(|e| invalid(format!("not a readable MCAP file: {e}")))?;
             let schema = m.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
             if schema != foxglove::COMPRESSED_IMAGE && schema != foxglove::RAW_IMAGE {
                 continue;
@@ -419,5 +420,22 @@ mod tests {
         std::fs::write(&bad, b"not a png").unwrap();
         let mut s = open(dir.path(), &SourceOptions::default()).unwrap();
         assert!(s.next().unwrap().unwrap_err().to_string().contains("cannot decode"));
+    }
+
+    #[test]
+    fn an_mcap_with_a_hostile_length_is_a_clear_error_not_an_allocation() {
+        // The magic, then a record (opcode 0x01, the header) claiming u64::MAX bytes.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ones.mcap");
+        let mut b = b"\x89MCAP0\r\n".to_vec();
+        b.push(0x01);
+        b.extend_from_slice(&u64::MAX.to_le_bytes());
+        b.extend_from_slice(&[0; 64]);
+        std::fs::write(&path, &b).unwrap();
+        let e = McapImages::open(&path, None).err().expect("refused").to_string();
+        assert!(e.contains("ones.mcap") && e.contains("not a readable MCAP file"), "{e}");
+        std::fs::write(&path, b"not mcap at all").unwrap();
+        let e = McapImages::open(&path, None).err().expect("refused").to_string();
+        assert!(e.contains("not a readable MCAP file"), "{e}");
     }
 }

@@ -1,0 +1,240 @@
+//! The one loop every stage service runs (`diverwatch imu | classify | monitor | lift`):
+//! subscribe to the stage's feeds, decode, call the [`Stage`], publish what it wrote, count
+//! what it refused, run its timers, until Ctrl-C / SIGTERM or the session closes ([`run_stage`]);
+//! and the process around it: node, metrics, heartbeat once subscribed, clean close ([`serve`]).
+//!
+//! What differs between the services is their [`Shell`]: the keys they read, the checks made
+//! before the stage sees an input (the monitor's robot limit and signed acknowledgements), what
+//! they say about a refusal, their timers. A stage that reads one key and says nothing is
+//! [`OneFeed`]. Zenoh itself is behind `diverwatch_node`; this file never names it.
+
+use crate::service_node::{NodeArgs, block_on, heartbeat, open, stop};
+use anyhow::Result;
+use diverwatch_node::{Node, NodeError, RawSample, Subscription, shutdown_signal};
+use diverwatch_pipeline::{Output, Stage, StageError};
+use diverwatch_proto::KeyExpr;
+use serde::de::DeserializeOwned;
+use std::future::Future;
+use std::task::Poll;
+use std::time::Duration;
+
+/// One key expression a service subscribes to, and what its payloads become.
+pub struct Feed<E> {
+    key_expr: String,
+    decode: Box<dyn Fn(&[u8]) -> Option<E> + Send + Sync>,
+}
+
+impl<E: 'static> Feed<E> {
+    /// Payloads on `key_expr` (wildcards allowed) read as JSON `T`, then `wrap`ped into the
+    /// shell's event (`LiftInput::Pose2d`; `|m| m` where `T` is the event).
+    pub fn json<T: DeserializeOwned + 'static>(key_expr: impl Into<String>, wrap: fn(T) -> E) -> Feed<E> {
+        Feed { key_expr: key_expr.into(), decode: Box::new(move |payload| serde_json::from_slice::<T>(payload).ok().map(wrap)) }
+    }
+}
+
+/// Where an event goes.
+pub enum Route<I> {
+    /// To the stage, as this input.
+    Stage(I),
+    /// Nowhere more: the shell used it (the monitor's heartbeats).
+    Done,
+    /// Refused before the stage saw it: counted as dropped, and refused for this reason.
+    Refuse(&'static str),
+}
+
+/// What one service adds around its stage.
+pub trait Shell<S: Stage> {
+    /// What the feeds decode to: the stage's input, or more (the monitor also reads heartbeats).
+    type Event;
+
+    /// The subscriptions, declared in this order before the heartbeat says the stage is ready.
+    fn feeds(&self) -> Vec<Feed<Self::Event>>;
+
+    /// A well-formed event arrived on `key`: where it goes.
+    fn route(&mut self, stage: &S, key: &KeyExpr, event: Self::Event) -> Route<S::Input>;
+
+    /// The stage refused an input with `e` (it is counted as dropped if it was the input's
+    /// fault, [`StageError::is_input_fault`]): what the service says about it. Default: nothing.
+    fn refused(&mut self, stage: &S, key: &KeyExpr, e: &StageError) {
+        let _ = (stage, key, e);
+    }
+
+    /// Periods of the service's timers, in wall time (the first tick of each is immediate).
+    fn timers(&self) -> Vec<Duration> {
+        Vec::new()
+    }
+
+    /// Timer `timer` (an index into [`Shell::timers`]) ticked: what the stage decides now.
+    fn on_timer(&mut self, stage: &mut S, timer: usize, out: &mut Vec<Output>) {
+        let _ = (stage, timer, out);
+    }
+
+    /// After each event or tick, before its outputs are published.
+    fn after(&mut self, stage: &mut S) {
+        let _ = stage;
+    }
+}
+
+/// The shell of a stage that reads one key expression as its input and says nothing of what
+/// it drops, or (`say_refusals`) says each refusal as `<stage>: dropped: <why>`.
+pub struct OneFeed {
+    pub key_expr: String,
+    pub say_refusals: bool,
+}
+
+impl<S: Stage> Shell<S> for OneFeed
+where
+    S::Input: DeserializeOwned + 'static,
+{
+    type Event = S::Input;
+
+    fn feeds(&self) -> Vec<Feed<S::Input>> {
+        vec![Feed::json(self.key_expr.clone(), |m| m)]
+    }
+
+    fn route(&mut self, _: &S, _: &KeyExpr, input: S::Input) -> Route<S::Input> {
+        Route::Stage(input)
+    }
+
+    fn refused(&mut self, stage: &S, _: &KeyExpr, e: &StageError) {
+        if self.say_refusals {
+            eprintln!("{}: dropped: {e}", stage.name());
+        }
+    }
+}
+
+/// `diverwatch <stage>` as a process: the node (metrics, the first connect retried), the
+/// stage's subscriptions, then its heartbeat (a heartbeat means ready), [`run_stage`]'s loop
+/// until Ctrl-C / SIGTERM, and the session closed.
+pub fn serve<S: Stage, H: Shell<S>>(args: &NodeArgs, stage: S, shell: H) -> Result<()> {
+    let name = stage.name();
+    block_on(async move {
+        let (node, server) = open(args, name).await?;
+        let feeds = Feeds::subscribe(&node, shell.feeds()).await;
+        let hb = heartbeat(node.clone(), server);
+        let r = match feeds {
+            Ok(feeds) => run_subscribed(&node, stage, shell, feeds, shutdown_signal(name)).await,
+            Err(e) => Err(e.into()),
+        };
+        stop(node, hb).await;
+        r
+    })
+}
+
+/// A stage's loop on `node` until `shutdown` or the session closes: subscribes to the shell's
+/// feeds, then hands each well-formed event to the shell and the stage, each timer tick to the
+/// shell, and publishes what they wrote. Malformed payloads and refused inputs are counted in
+/// the node's `dropped` (and its metrics), and the loop goes on.
+pub async fn run_stage<S: Stage, H: Shell<S>>(node: &Node, stage: S, shell: H, shutdown: impl Future<Output = Result<(), NodeError>>) -> Result<()> {
+    let feeds = Feeds::subscribe(node, shell.feeds()).await?;
+    run_subscribed(node, stage, shell, feeds, shutdown).await
+}
+
+async fn run_subscribed<S: Stage, H: Shell<S>>(
+    node: &Node,
+    mut stage: S,
+    mut shell: H,
+    mut feeds: Feeds<H::Event>,
+    shutdown: impl Future<Output = Result<(), NodeError>>,
+) -> Result<()> {
+    let mut timers: Vec<tokio::time::Interval> = shell.timers().into_iter().map(tokio::time::interval).collect();
+    let mut out = Vec::new();
+    tokio::pin!(shutdown);
+    loop {
+        out.clear();
+        tokio::select! {
+            m = feeds.recv() => {
+                let Some((feed, key, event)) = m else { return Ok(()) };
+                match shell.route(&stage, &key, event) {
+                    Route::Stage(input) => {
+                        if let Err(e) = stage.on_input(&key, &input, &mut out) {
+                            // A clip the lifter failed on is not a dropped input: it stays buffered.
+                            if e.is_input_fault() {
+                                feeds.subs[feed].drop_one();
+                            }
+                            shell.refused(&stage, &key, &e);
+                        }
+                    }
+                    Route::Done => {}
+                    Route::Refuse(reason) => feeds.subs[feed].refuse(reason),
+                }
+            }
+            timer = next_tick(&mut timers) => shell.on_timer(&mut stage, timer, &mut out),
+            r = &mut shutdown => return r.map_err(anyhow::Error::from),
+        }
+        shell.after(&mut stage);
+        publish_all(node, &out).await?;
+    }
+}
+
+/// Publishes what a stage decided, in its order.
+pub async fn publish_all(node: &Node, outputs: &[Output]) -> Result<()> {
+    for o in outputs {
+        node.publish(o.key(), &o.to_json()?).await?;
+    }
+    Ok(())
+}
+
+/// A service's subscriptions, each with its decoder.
+struct Feeds<E> {
+    subs: Vec<Subscription>,
+    decoders: Vec<Feed<E>>,
+    /// The subscription polled first on the next receive: turns round, so a busy feed cannot
+    /// starve the others (as `tokio::select!`'s random start did).
+    first: usize,
+}
+
+impl<E> Feeds<E> {
+    async fn subscribe(node: &Node, feeds: Vec<Feed<E>>) -> Result<Feeds<E>, NodeError> {
+        let mut subs = Vec::with_capacity(feeds.len());
+        for f in &feeds {
+            subs.push(node.subscribe(&f.key_expr).await?);
+        }
+        Ok(Feeds { subs, decoders: feeds, first: 0 })
+    }
+
+    /// The next well-formed event of any feed: its feed's index, its key and the event. A key
+    /// outside the scheme or a payload that does not decode is counted as dropped and skipped.
+    /// `None` once the session is closed.
+    async fn recv(&mut self) -> Option<(usize, KeyExpr, E)> {
+        loop {
+            let (i, s) = self.recv_raw().await?;
+            match (KeyExpr::parse(&s.key), (self.decoders[i].decode)(&s.payload)) {
+                (Some(key), Some(event)) => return Some((i, key, event)),
+                _ => self.subs[i].drop_one(),
+            }
+        }
+    }
+
+    async fn recv_raw(&mut self) -> Option<(usize, RawSample)> {
+        let n = self.subs.len();
+        if n == 0 {
+            return std::future::pending().await;
+        }
+        let first = self.first;
+        self.first = (first + 1) % n;
+        let mut pending: Vec<_> = (0..n).map(|k| (first + k) % n).map(|i| (i, Box::pin(self.subs[i].recv_raw()))).collect();
+        std::future::poll_fn(|cx| {
+            for (i, f) in &mut pending {
+                if let Poll::Ready(s) = f.as_mut().poll(cx) {
+                    return Poll::Ready(s.map(|s| (*i, s)));
+                }
+            }
+            Poll::Pending
+        })
+        .await
+    }
+}
+
+/// The index of the next timer to tick; never, without timers.
+async fn next_tick(timers: &mut [tokio::time::Interval]) -> usize {
+    std::future::poll_fn(|cx| {
+        for (i, t) in timers.iter_mut().enumerate() {
+            if t.poll_tick(cx).is_ready() {
+                return Poll::Ready(i);
+            }
+        }
+        Poll::Pending
+    })
+    .await
+}

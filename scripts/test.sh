@@ -16,4 +16,6 @@ if [ -d "$CARGO_TARGET_DIR/debug/deps" ]; then
   find "$CARGO_TARGET_DIR/debug/incremental" -mindepth 1 -maxdepth 1 -type d -mtime +2 \
     -exec rm -rf {} + 2>/dev/null || true
 fi
+# The layout of the code is rustfmt's (rustfmt.toml), checked before anything is built.
+cargo fmt --all -- --check
 cargo test --workspace --quiet "$@"

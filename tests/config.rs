@@ -40,7 +40,8 @@ async fn the_example_file_configures_a_stage_and_flags_override_it() {
     // overridden by the flag.
     let port = free_port();
     let own = dir.path().join("own.toml");
-    std::fs::write(&own, format!("[node]\nmode = \"client\"\nrobot = \"from-file\"\nconnect = [\"{ep}\"]\n\n[imu.node]\nmetrics = \"127.0.0.1:{port}\"\n")).unwrap();
+    std::fs::write(&own, format!("[node]\nmode = \"client\"\nrobot = \"from-file\"\nconnect = [\"{ep}\"]\n\n[imu.node]\nmetrics = \"127.0.0.1:{port}\"\n"))
+        .unwrap();
     children.spawn("features", &["imu", "--config", path_str(&own), "--robot", "from-flag"]);
 
     let test = client(&ep, "test").await;

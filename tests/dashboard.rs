@@ -61,7 +61,10 @@ async fn screenshot(c: &fantoccini::Client, name: &str) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_it() {
-    assert!(Path::new("/usr/bin/chromium").exists() && Path::new("/usr/bin/chromedriver").exists(), "run scripts/setup.sh: it installs chromium and chromium-driver");
+    assert!(
+        Path::new("/usr/bin/chromium").exists() && Path::new("/usr/bin/chromedriver").exists(),
+        "run scripts/setup.sh: it installs chromium and chromium-driver"
+    );
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens.toml");
     std::fs::write(&tokens, format!("allow_anonymous_view = true\n[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n")).unwrap();
@@ -71,7 +74,23 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     let mut children = Children::new(dir.path());
     children.spawn(
         "demo",
-        &["demo", "--duration", "60", "--speed", "5", "--model", path_str(&model), "--out-dir", path_str(&demo_out), "--http", &http, "--tokens-file", path_str(&tokens), "--exit-after-s", "120"],
+        &[
+            "demo",
+            "--duration",
+            "60",
+            "--speed",
+            "5",
+            "--model",
+            path_str(&model),
+            "--out-dir",
+            path_str(&demo_out),
+            "--http",
+            &http,
+            "--tokens-file",
+            path_str(&tokens),
+            "--exit-after-s",
+            "120",
+        ],
     );
     let base = format!("http://{http}");
     let t0 = Instant::now();
@@ -99,7 +118,11 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     };
     let t0 = Instant::now();
     let c = loop {
-        match ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new()).capabilities(caps.clone()).connect(&format!("http://127.0.0.1:{port}")).await {
+        match ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+            .capabilities(caps.clone())
+            .connect(&format!("http://127.0.0.1:{port}"))
+            .await
+        {
             Ok(c) => break c,
             Err(e) => {
                 assert!(t0.elapsed() < Duration::from_secs(30), "cannot start Chromium through chromedriver: {e}");
@@ -145,7 +168,8 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
         }
         stop.expect("diver 0 stops in the demo's dive")
     };
-    let after_stop = format!("const t = document.querySelector('#tile-sim-auv-0'); return t.dataset.state === 'NOT_SWIMMING' && Number(t.dataset.sinceNs) >= {stop_ns}");
+    let after_stop =
+        format!("const t = document.querySelector('#tile-sim-auv-0'); return t.dataset.state === 'NOT_SWIMMING' && Number(t.dataset.sinceNs) >= {stop_ns}");
     wait_for(&c, &after_stop, json!(true), Duration::from_secs(90), "diver 0's tile red after the true stop").await;
     let red = js(&c, "return getComputedStyle(document.querySelector('#tile-sim-auv-0')).backgroundColor").await;
     assert_eq!(red, json!("rgb(215, 38, 61)"), "the NOT SWIMMING tile is red");
@@ -164,7 +188,10 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     let stopped: Vec<&Value> = log.iter().filter(|e| e["state"] == "NOT_SWIMMING").collect();
     assert!(!swimming.is_empty() && !stopped.is_empty(), "the meter shown while swimming and after the stop: {log:?}");
     assert!(log.iter().all(|e| e["rule"] == "paper" && e["text"].as_str().is_some_and(|t| t.contains("votes not swimming"))), "{log:?}");
-    assert!(log.iter().all(|e| e["label"] == "diver 0: evidence of a stop" && e["valuetext"].as_str().is_some_and(|t| t.contains("% of the alarm threshold"))), "accessible text: {log:?}");
+    assert!(
+        log.iter().all(|e| e["label"] == "diver 0: evidence of a stop" && e["valuetext"].as_str().is_some_and(|t| t.contains("% of the alarm threshold"))),
+        "accessible text: {log:?}"
+    );
     let value = |e: &Value| e["value"].as_f64().unwrap_or(f64::NAN);
     assert!(swimming.iter().any(|e| value(e) < 1.0), "not full while swimming: {swimming:?}");
     assert!(stopped.iter().any(|e| value(e) >= 1.0), "full once stopped: {stopped:?}");

@@ -24,10 +24,7 @@ fn translational_windows_match_a_plain_recomputation_from_the_ground_truth() {
     let dive = dir.path().join("dive.mcap");
     let data = dir.path().join("windows.mcap");
     diverwatch_ok(&["simulate", "--seed", "3", "--divers", "2", "--duration", "40", "--out", path_str(&dive)]);
-    diverwatch_ok(&[
-        "features", "--in", path_str(&dive), "--source", "truth", "--layout", "trans", "--n", "50", "--stride", "7",
-        "--out", path_str(&data),
-    ]);
+    diverwatch_ok(&["features", "--in", path_str(&dive), "--source", "truth", "--layout", "trans", "--n", "50", "--stride", "7", "--out", path_str(&data)]);
 
     // Ground truth per diver: (t_ns, 12 x 3), in recording order.
     let mut truth: BTreeMap<u64, Vec<(i64, Vec<[f64; 3]>)>> = BTreeMap::new();
@@ -56,7 +53,9 @@ fn translational_windows_match_a_plain_recomputation_from_the_ground_truth() {
             let mut g = seg[0].0;
             while g <= seg[seg.len() - 1].0 {
                 let b = seg.iter().position(|s| s.0 >= g).unwrap();
-                let pose = if seg[b].0 == g { seg[b].1.clone() } else {
+                let pose = if seg[b].0 == g {
+                    seg[b].1.clone()
+                } else {
                     let (ta, pa) = &seg[b - 1];
                     let (tb, pb) = &seg[b];
                     let w = (g - ta) as f64 / (tb - ta) as f64;
@@ -146,7 +145,13 @@ fn nan_and_malformed_keypoints_are_counted_and_skipped() {
         let t = i * 100_000_000;
         let s = (i as f64 * 0.1).sin();
         let mut joints: Vec<Value> = (0..12)
-            .map(|j| serde_json::json!([0.1 * j as f64 + if j == 4 { 0.2 * s } else { 0.0 }, if j >= 6 { 0.5 } else { -0.5 } + 0.01 * j as f64, 4.0 + 0.01 * (j % 2) as f64]))
+            .map(|j| {
+                serde_json::json!([
+                    0.1 * j as f64 + if j == 4 { 0.2 * s } else { 0.0 },
+                    if j >= 6 { 0.5 } else { -0.5 } + 0.01 * j as f64,
+                    4.0 + 0.01 * (j % 2) as f64
+                ])
+            })
             .collect();
         if i % 10 == 3 {
             joints[4] = serde_json::json!([null, 0.0, 4.0]);

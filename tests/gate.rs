@@ -22,11 +22,7 @@ fn eval_runs_on_the_dives_of_a_scenario_file_and_names_it() {
     let rest: String = after.lines().filter(|l| !l.trim_start().starts_with("dives")).map(|l| format!("{l}\n")).collect();
     let file = dir.path().join("long-glides.toml");
     std::fs::write(&file, format!("{before}[eval]\ndives = 2\n{rest}")).unwrap();
-    let seed: u64 = text
-        .lines()
-        .find_map(|l| l.strip_prefix("seed = "))
-        .and_then(|v| v.trim().parse().ok())
-        .expect("long-glides.toml sets its seed");
+    let seed: u64 = text.lines().find_map(|l| l.strip_prefix("seed = ")).and_then(|v| v.trim().parse().ok()).expect("long-glides.toml sets its seed");
 
     let json = dir.path().join("eval.json");
     let out = diverwatch_ok(&["eval", "--scenario", path_str(&file), "--json", path_str(&json)]);

@@ -74,8 +74,7 @@ fn damaged(good: &[u8], dir: &Path) -> Vec<PathBuf> {
     let first_chunk = recs.iter().find(|r| r.1 == 0x06).expect("the recording has a chunk");
     let data_end = recs.iter().position(|r| r.1 == 0x0F).expect("a data end record");
     let footer = recs.iter().find(|r| r.1 == 0x02).expect("a footer");
-    for (name, pos) in [("ones-header", recs[0].0), ("ones-chunk", first_chunk.0), ("ones-summary", recs[data_end + 1].0), ("ones-footer", footer.0)]
-    {
+    for (name, pos) in [("ones-header", recs[0].0), ("ones-chunk", first_chunk.0), ("ones-summary", recs[data_end + 1].0), ("ones-footer", footer.0)] {
         let mut b = good.to_vec();
         ones(&mut b, pos + 1);
         files.push((format!("{name}.mcap"), b.clone()));
@@ -250,10 +249,7 @@ async fn the_topside_lists_and_serves_neither_links_nor_dies_on_damaged_files() 
     let ep = start_router(&mut children);
     let http = format!("127.0.0.1:{}", free_port());
     let tokens = tokens_file(dir.path());
-    children.spawn(
-        "topside",
-        &["topside", "--mode", "client", "--connect", &ep, "--http", &http, "--tokens-file", &tokens, "--recordings", path_str(&rec)],
-    );
+    children.spawn("topside", &["topside", "--mode", "client", "--connect", &ep, "--http", &http, "--tokens-file", &tokens, "--recordings", path_str(&rec)]);
     let base = format!("http://{http}");
     let t0 = Instant::now();
     while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status() == StatusCode::OK) {
@@ -311,9 +307,8 @@ async fn over_zenoh_links_are_neither_listed_nor_served() {
     let health = test.subscribe("diverwatch/auv9/health/logs").await.unwrap();
     wait_for_stages(&health, &["logs"], Duration::from_secs(60)).await;
 
-    let logs = |args: Vec<String>| {
-        tokio::task::spawn_blocking(move || Command::new(env!("CARGO_BIN_EXE_diverwatch")).arg("logs").args(&args).output().unwrap())
-    };
+    let logs =
+        |args: Vec<String>| tokio::task::spawn_blocking(move || Command::new(env!("CARGO_BIN_EXE_diverwatch")).arg("logs").args(&args).output().unwrap());
     let out = logs(with(&["list", "--from", "auv9", "--json", "--timeout-s", "20"])).await.unwrap();
     assert!(out.status.success(), "logs list: {}", String::from_utf8_lossy(&out.stderr));
     let listed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -352,7 +347,8 @@ async fn a_slice_of_a_foreign_file_is_a_client_error_and_escaped_token_names_are
     let http = format!("127.0.0.1:{}", free_port());
     let tokens = tokens_file(dir.path());
     let node = ["--mode", "client", "--connect", ep.as_str()];
-    let args: Vec<&str> = ["topside", "--http", http.as_str(), "--tokens-file", tokens.as_str(), "--recordings", path_str(&rec)].into_iter().chain(node).collect();
+    let args: Vec<&str> =
+        ["topside", "--http", http.as_str(), "--tokens-file", tokens.as_str(), "--recordings", path_str(&rec)].into_iter().chain(node).collect();
     children.spawn("topside", &args);
     let base = format!("http://{http}");
     let t0 = Instant::now();

@@ -66,13 +66,8 @@ async fn the_pypi_zenoh_client_decodes_the_monitors_diver_states() {
     let script = dir.path().join("subscriber.py");
     std::fs::write(&script, SUBSCRIBER).unwrap();
     let want = 4;
-    let mut py = Command::new(python())
-        .arg(&script)
-        .args([ep.as_str(), &want.to_string()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python runs");
+    let mut py =
+        Command::new(python()).arg(&script).args([ep.as_str(), &want.to_string()]).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("python runs");
     let stdout = py.stdout.take().unwrap();
     let lines = std::thread::spawn(move || BufReader::new(stdout).lines().map(|l| l.unwrap()).collect::<Vec<String>>());
 

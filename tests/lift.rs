@@ -43,12 +43,7 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
     eval_rows(models, data, extra)
         .iter()
         .map(|m| {
-            (
-                m["variant"].as_str().unwrap().to_string(),
-                m["clips"].as_u64().unwrap(),
-                m["mpjpe_mm"].as_f64().unwrap(),
-                m["aligned_mpjpe_mm"].as_f64().unwrap(),
-            )
+            (m["variant"].as_str().unwrap().to_string(), m["clips"].as_u64().unwrap(), m["mpjpe_mm"].as_f64().unwrap(), m["aligned_mpjpe_mm"].as_f64().unwrap())
         })
         .collect()
 }
@@ -57,7 +52,10 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
 /// acceleration, m/s^2) per model.
 fn accel(models: &[&Path], data: &Path) -> Vec<(String, f64, f64, f64)> {
     let f = |m: &serde_json::Value, k: &str| m[k].as_f64().unwrap();
-    eval_rows(models, data, &[]).iter().map(|m| (m["variant"].as_str().unwrap().to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2"))).collect()
+    eval_rows(models, data, &[])
+        .iter()
+        .map(|m| (m["variant"].as_str().unwrap().to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2")))
+        .collect()
 }
 
 #[test]
@@ -148,7 +146,8 @@ fn a_users_own_onnx_with_the_contract_runs_and_the_wrong_shape_is_a_clear_error(
     assert!(err.contains("not an ONNX model"), "{err}");
     let err = diverwatch_err(&["lift", "eval", "--model", path_str(&repo("models/default/lifter-centred")), "--data", path_str(&junk)]);
     assert!(err.contains("junk.onnx"), "{err}");
-    let err = diverwatch_err(&["lift", "eval", "--model", path_str(&repo("models/default/lifter-centred")), "--variant", "sideways", "--data", path_str(&data)]);
+    let err =
+        diverwatch_err(&["lift", "eval", "--model", path_str(&repo("models/default/lifter-centred")), "--variant", "sideways", "--data", path_str(&data)]);
     assert!(err.contains("sideways"), "{err}");
 }
 
@@ -157,7 +156,22 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     let dir = tempfile::tempdir().unwrap();
     let data = held_out(dir.path(), 6103, "30");
     let model = dir.path().join("tiny");
-    let out = diverwatch_ok(&["lift", "train", "--data", path_str(&data), "--validation", path_str(&data), "--variant", "causal", "--channels", "16", "--epochs", "2", "--out", path_str(&model)]);
+    let out = diverwatch_ok(&[
+        "lift",
+        "train",
+        "--data",
+        path_str(&data),
+        "--validation",
+        path_str(&data),
+        "--variant",
+        "causal",
+        "--channels",
+        "16",
+        "--epochs",
+        "2",
+        "--out",
+        path_str(&model),
+    ]);
     assert!(out.contains("epoch   2"), "{out}");
     let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
     assert_eq!(card["variant"], "causal");

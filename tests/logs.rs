@@ -45,10 +45,7 @@ fn raw_get(addr: SocketAddr, path: &str, extra: &str) -> (u16, Vec<(String, Stri
     let head = String::from_utf8_lossy(&buf[..split]).into_owned();
     let mut lines = head.lines();
     let status: u16 = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
-    let headers: Vec<(String, String)> = lines
-        .filter_map(|l| l.split_once(':'))
-        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
-        .collect();
+    let headers: Vec<(String, String)> = lines.filter_map(|l| l.split_once(':')).map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string())).collect();
     (status, headers, buf[split + 4..].to_vec())
 }
 
@@ -109,8 +106,18 @@ async fn over_http_a_time_slice_holds_only_the_requested_channels_and_times() {
     let (a, b) = (start_s + 5.0, start_s + 8.0);
     let slice = dir.path().join("slice.mcap");
     let out = logs_ok(&[
-        "get", "dive.mcap", "--http", &base, "--start-s", &a.to_string(), "--end-s", &b.to_string(), "--channels", &want.join(","),
-        "--out", path_str(&slice),
+        "get",
+        "dive.mcap",
+        "--http",
+        &base,
+        "--start-s",
+        &a.to_string(),
+        "--end-s",
+        &b.to_string(),
+        "--channels",
+        &want.join(","),
+        "--out",
+        path_str(&slice),
     ]);
     assert!(out.contains("slice.mcap"), "{out}");
     let py = python_view(&slice);

@@ -52,8 +52,7 @@ async fn publish_poses(node: &diverwatch_node::Node, mut until: impl FnMut(u64) 
 }
 
 fn mcap_files(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> =
-        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
     v.sort();
     v
 }
@@ -94,10 +93,7 @@ async fn a_recorder_killed_with_sigkill_leaves_a_readable_file_missing_at_most_o
     let rec_dir = dir.path().join("recordings");
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    children.spawn(
-        "recorder",
-        &["recorder", "--dir", path_str(&rec_dir), "--synthetic", "--robot", "auv1", "--mode", "client", "--connect", &ep],
-    );
+    children.spawn("recorder", &["recorder", "--dir", path_str(&rec_dir), "--synthetic", "--robot", "auv1", "--mode", "client", "--connect", &ep]);
     let test = client(&ep, "test").await;
     let health = test.subscribe("diverwatch/*/health/recorder").await.unwrap();
     wait_for_stages(&health, &["recorder"], Duration::from_secs(60)).await;

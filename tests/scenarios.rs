@@ -6,7 +6,7 @@ mod support;
 use clap::Parser;
 use diverwatch::simulate::SimulateArgs;
 use diverwatch_recording::RecordingReader;
-use diverwatch_sim::{SimConfig, ScenarioFile};
+use diverwatch_sim::{ScenarioFile, SimConfig};
 use std::path::{Path, PathBuf};
 use support::*;
 
@@ -26,15 +26,8 @@ fn simulate_config(args: &[&str]) -> anyhow::Result<SimConfig> {
 
 /// The configuration eval builds for dive `seed` (services/cli/src/eval.rs, with its defaults).
 fn evals_dive(seed: u64) -> SimConfig {
-    let sim = SimulateArgs {
-        seed,
-        divers: 3,
-        duration: 180.0,
-        scenario: "dive".into(),
-        stop_at: None,
-        robot: "sim-auv".into(),
-        out: PathBuf::from("unused.mcap"),
-    };
+    let sim =
+        SimulateArgs { seed, divers: 3, duration: 180.0, scenario: "dive".into(), stop_at: None, robot: "sim-auv".into(), out: PathBuf::from("unused.mcap") };
     sim.config().expect("eval's settings are valid")
 }
 
@@ -42,21 +35,9 @@ fn evals_dive(seed: u64) -> SimConfig {
 fn simulate_config_writes_the_scenarios_dive_and_flags_win() {
     let dir = tempfile::tempdir().expect("temp dir");
     let out = dir.path().join("glides.mcap");
-    let stdout = diverwatch_ok(&[
-        "simulate",
-        "--config",
-        path_str(&scenario("long-glides.toml")),
-        "--duration",
-        "20",
-        "--out",
-        path_str(&out),
-    ]);
+    let stdout = diverwatch_ok(&["simulate", "--config", path_str(&scenario("long-glides.toml")), "--duration", "20", "--out", path_str(&out)]);
     assert!(stdout.contains("(synthetic)"), "{stdout}");
-    let meta = RecordingReader::open(&out)
-        .expect("opens")
-        .metadata(diverwatch_proto::RECORDING_METADATA)
-        .expect("reads")
-        .expect("has the recording metadata");
+    let meta = RecordingReader::open(&out).expect("opens").metadata(diverwatch_proto::RECORDING_METADATA).expect("reads").expect("has the recording metadata");
     // seed and divers from the file, the duration from the flag.
     assert_eq!(meta.get("seed").map(String::as_str), Some("910000"), "{meta:?}");
     assert_eq!(meta.get("divers").map(String::as_str), Some("3"), "{meta:?}");
@@ -71,8 +52,7 @@ fn flags_override_the_file_and_the_file_reaches_every_section() {
     let cfg = simulate_config(&["--config", path_str(&file)]).expect("valid");
     assert_eq!(cfg, f.sim);
     assert_eq!(cfg.motion.styles.glide.duration_s, (8.0, 25.0));
-    let cfg = simulate_config(&["--config", path_str(&file), "--seed", "5", "--divers", "1", "--stop-at", "30"])
-        .expect("valid");
+    let cfg = simulate_config(&["--config", path_str(&file), "--seed", "5", "--divers", "1", "--stop-at", "30"]).expect("valid");
     assert_eq!(cfg, SimConfig { seed: 5, divers: 1, stop_at_s: Some(30.0), ..f.sim });
     // Without --config, simulate's defaults are what they always were.
     let plain = simulate_config(&[]).expect("valid");
@@ -106,8 +86,8 @@ fn simulate_config_refuses_bad_files_naming_the_key() {
         assert!(!out.exists(), "{name}: no dive written");
     }
     // A flag that makes the file's configuration invalid is refused too.
-    let err = simulate_config(&["--config", path_str(&scenario("held-out.toml")), "--scenario", "trials", "--stop-at", "5"])
-        .expect_err("trials have no forced stop");
+    let err =
+        simulate_config(&["--config", path_str(&scenario("held-out.toml")), "--scenario", "trials", "--stop-at", "5"]).expect_err("trials have no forced stop");
     assert!(format!("{err:#}").contains("stop_at_s"), "{err:#}");
 }
 

@@ -131,7 +131,11 @@ async fn garbage_on_a_pose_key_is_dropped_and_counted_and_the_features_stage_liv
     let before = wait_for_stages(&health, &["features"], Duration::from_secs(60)).await["features"].dropped;
 
     let key = KeyExpr::new("sim-auv", Topic::Pose3d { track: 0 }).to_string();
-    let garbage: [&[u8]; 3] = [b"\xff\xfe not json", b"{\"header\": 1}", b"{\"header\":{\"robot\":\"r\",\"seq\":0,\"capture_ns\":0},\"track_id\":0,\"source\":\"TRUTH\",\"frame\":\"CAMERA\",\"joints\":[],\"confidence\":[]}"];
+    let garbage: [&[u8]; 3] = [
+        b"\xff\xfe not json",
+        b"{\"header\": 1}",
+        b"{\"header\":{\"robot\":\"r\",\"seq\":0,\"capture_ns\":0},\"track_id\":0,\"source\":\"TRUTH\",\"frame\":\"CAMERA\",\"joints\":[],\"confidence\":[]}",
+    ];
     let t0 = Instant::now();
     let after = loop {
         for g in garbage {
@@ -163,11 +167,9 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
     let c = ["--mode", "client", "--connect", ep.as_str()];
     let with = |args: &[&str]| -> Vec<String> { args.iter().chain(c.iter()).map(|s| s.to_string()).collect() };
-    for (name, args) in [
-        ("monitor", with(&["monitor"])),
-        ("classify", with(&["classify", "--model", path_str(&model)])),
-        ("features", with(&["imu", "--layout", "trans"])),
-    ] {
+    for (name, args) in
+        [("monitor", with(&["monitor"])), ("classify", with(&["classify", "--model", path_str(&model)])), ("features", with(&["imu", "--layout", "trans"]))]
+    {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
         children.spawn(name, &args);
     }
@@ -267,13 +269,8 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     .expect("the monitor raised the stop alarm");
 
     let ack_key = KeyExpr::new("sim-auv", Topic::Ack);
-    let ack = |by: &str| AlertAck {
-        header: Header { robot: "sim-auv".into(), seq: 1, capture_ns: t },
-        track_id: 0,
-        kind: None,
-        by: by.into(),
-        signature: None,
-    };
+    let ack =
+        |by: &str| AlertAck { header: Header { robot: "sim-auv".into(), seq: 1, capture_ns: t }, track_id: 0, kind: None, by: by.into(), signature: None };
     // Unsigned, and signed with another key: refused.
     test.publish(&ack_key, &ack("mallory")).await.unwrap();
     let mut forged = ack("mallory");

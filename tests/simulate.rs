@@ -38,11 +38,9 @@ fn the_pypi_mcap_reader_lists_every_channel_with_its_schema() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let channels = v["channels"].as_object().unwrap();
     let mut expected = BTreeMap::new();
-    for (topic, schema) in [
-        ("camera/front/info", "diverwatch.CameraInfo"),
-        ("camera/front/frame", "diverwatch.FrameMeta"),
-        ("camera/front/detections", "diverwatch.Detections2d"),
-    ] {
+    for (topic, schema) in
+        [("camera/front/info", "diverwatch.CameraInfo"), ("camera/front/frame", "diverwatch.FrameMeta"), ("camera/front/detections", "diverwatch.Detections2d")]
+    {
         expected.insert(format!("diverwatch/sim-auv/{topic}"), schema);
     }
     for track in 0..2 {

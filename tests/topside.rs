@@ -19,7 +19,9 @@ fn tokens_file(dir: &Path) -> String {
     let p = dir.join("tokens.toml");
     std::fs::write(
         &p,
-        format!("[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n\n[[tokens]]\nname = \"bob\"\nrole = \"viewer\"\ntoken = \"{BOB}\"\n"),
+        format!(
+            "[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n\n[[tokens]]\nname = \"bob\"\nrole = \"viewer\"\ntoken = \"{BOB}\"\n"
+        ),
     )
     .unwrap();
     path_str(&p).to_string()
@@ -105,7 +107,8 @@ async fn requests_without_a_token_with_a_viewer_token_on_a_write_or_forged_are_r
         assert_eq!(http.get(format!("{base}{path}")).bearer_auth(&forged).send().await.unwrap().status(), StatusCode::UNAUTHORIZED, "{path}");
     }
     assert_eq!(http.get(format!("{base}/api/snapshot")).bearer_auth(BOB).send().await.unwrap().status(), StatusCode::OK);
-    let who: serde_json::Value = http.get(format!("{base}/api/whoami")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
+    let who: serde_json::Value =
+        http.get(format!("{base}/api/whoami")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
     assert_eq!(who["name"], "bob");
     assert_eq!(who["role"], "viewer");
 
@@ -202,7 +205,8 @@ async fn a_supervisor_ack_publishes_an_alert_ack_on_zenoh_and_is_recorded() {
     assert_eq!(ack.header.capture_ns, 50_000_000_000, "stamped on the robot's clock");
 
     // Recorded: in the topside's list and in the SQLite alert store.
-    let list: serde_json::Value = http.get(format!("{base}/api/acks")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
+    let list: serde_json::Value =
+        http.get(format!("{base}/api/acks")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
     assert_eq!(list["acks"][0]["by"], "alice", "{list}");
     assert_eq!(list["acks"][0]["track_id"], 1);
     let store = diverwatch_alerts::AlertStore::open(&db).unwrap();
@@ -213,7 +217,8 @@ async fn a_supervisor_ack_publishes_an_alert_ack_on_zenoh_and_is_recorded() {
     // The alert history came through the topside too, and is served behind the view check.
     let hist = http.get(format!("{base}/api/alerts")).send().await.unwrap();
     assert_eq!(hist.status(), StatusCode::UNAUTHORIZED);
-    let hist: serde_json::Value = http.get(format!("{base}/api/alerts")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
+    let hist: serde_json::Value =
+        http.get(format!("{base}/api/alerts")).bearer_auth(BOB).send().await.unwrap().text().await.unwrap().parse::<serde_json::Value>().unwrap();
     assert_eq!(hist["alerts"][0]["alert_id"], "auv-t/1/stopped/49000000000", "{hist}");
     node.close().await;
 }

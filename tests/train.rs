@@ -5,10 +5,7 @@ use support::*;
 
 fn dataset(dir: &std::path::Path) -> std::path::PathBuf {
     let data = dir.join("data.mcap");
-    diverwatch_ok(&[
-        "dataset", "--recordings", "4", "--divers", "2", "--duration", "40", "--seed", "500", "--stride", "5",
-        "--out", path_str(&data),
-    ]);
+    diverwatch_ok(&["dataset", "--recordings", "4", "--divers", "2", "--duration", "40", "--seed", "500", "--stride", "5", "--out", path_str(&data)]);
     data
 }
 
@@ -102,8 +99,25 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
     let data = dir.path().join("lifted.mcap");
     let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
     diverwatch_ok(&[
-        "dataset", "--scenario", "trials", "--recordings", "3", "--divers", "2", "--duration", "40", "--seed", "600", "--stride", "5",
-        "--layout", "cues", "--lifter", lifter, "--out", path_str(&data),
+        "dataset",
+        "--scenario",
+        "trials",
+        "--recordings",
+        "3",
+        "--divers",
+        "2",
+        "--duration",
+        "40",
+        "--seed",
+        "600",
+        "--stride",
+        "5",
+        "--layout",
+        "cues",
+        "--lifter",
+        lifter,
+        "--out",
+        path_str(&data),
     ]);
     let info = diverwatch_ok(&["inspect", path_str(&data)]);
     assert!(info.contains(r#""layout":"cues""#) && info.contains(r#""source":"lifted""#), "{info}");
@@ -118,6 +132,7 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
     }
     // A cues model is not in a both dataset.
     let both = dataset(dir.path());
-    let err = diverwatch_err(&["train", "--model", "tsf", "--trees", "10", "--layout", "cues", "--data", path_str(&both), "--out", path_str(&dir.path().join("x"))]);
+    let err =
+        diverwatch_err(&["train", "--model", "tsf", "--trees", "10", "--layout", "cues", "--data", path_str(&both), "--out", path_str(&dir.path().join("x"))]);
     assert!(err.contains("do not contain the cues channels"), "{err}");
 }

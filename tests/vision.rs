@@ -137,7 +137,21 @@ fn a_yolo_export_with_the_papers_20_keypoints_through_the_binary() {
     std::fs::create_dir_all(&frames).unwrap();
     image::RgbImage::from_pixel(640, 360, image::Rgb([20, 60, 90])).save(frames.join("f.png")).unwrap();
     let out = dir.path().join("yolo.mcap");
-    diverwatch_ok(&["pose", "--detector", "yolo", "--model", path_str(&model), "--layout", "diver20", "--source", path_str(&frames), "--out", path_str(&out), "--birth-hits", "1"]);
+    diverwatch_ok(&[
+        "pose",
+        "--detector",
+        "yolo",
+        "--model",
+        path_str(&model),
+        "--layout",
+        "diver20",
+        "--source",
+        path_str(&frames),
+        "--out",
+        path_str(&out),
+        "--birth-hits",
+        "1",
+    ]);
     let r = read(&out);
     assert_eq!(r.detections.len(), 1);
     let d = &r.detections[0];
@@ -296,7 +310,19 @@ fn the_pedestrian_video_runs_through_the_whole_chain() {
     let dir = tempfile::tempdir().unwrap();
     let (json, out) = (dir.path().join("report.json"), dir.path().join("run.mcap"));
     let video = data("vtest.avi");
-    let stdout = diverwatch_ok(&["analyse", "--source", path_str(&video), "--input-size", "512", "--max-frames", "300", "--json", path_str(&json), "--out", path_str(&out)]);
+    let stdout = diverwatch_ok(&[
+        "analyse",
+        "--source",
+        path_str(&video),
+        "--input-size",
+        "512",
+        "--max-frames",
+        "300",
+        "--json",
+        path_str(&json),
+        "--out",
+        path_str(&out),
+    ]);
     eprintln!("{stdout}");
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let n = |v: &serde_json::Value| v.as_u64().unwrap();

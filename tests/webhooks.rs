@@ -101,7 +101,8 @@ async fn the_topside_sends_a_stop_to_webhooks_and_what_is_pending_after_a_restar
     let db = dir.path().join("topside.db");
     let http = format!("127.0.0.1:{}", free_port());
     let base = format!("http://{http}");
-    let args = ["topside", "--mode", "client", "--connect", &ep, "--http", &http, "--anonymous-view", "--db", path_str(&db), "--webhooks", path_str(&hooks_file)];
+    let args =
+        ["topside", "--mode", "client", "--connect", &ep, "--http", &http, "--anonymous-view", "--db", path_str(&db), "--webhooks", path_str(&hooks_file)];
     children.spawn("topside", &args);
     wait_http(&base).await;
     let node = client(&ep, "test-monitor").await;
@@ -188,11 +189,8 @@ fn alerts_history_acks_and_deliveries_read_the_database() {
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("topside.db");
     let hooks = dir.path().join("hooks.toml");
-    std::fs::write(
-        &hooks,
-        "[[receiver]]\nname = \"ops\"\nkind = \"generic\"\nurl = \"http://127.0.0.1:9/secret/path\"\nsecret = \"0123456789abcdef\"\n",
-    )
-    .unwrap();
+    std::fs::write(&hooks, "[[receiver]]\nname = \"ops\"\nkind = \"generic\"\nurl = \"http://127.0.0.1:9/secret/path\"\nsecret = \"0123456789abcdef\"\n")
+        .unwrap();
     let cfg = diverwatch_alerts::WebhookConfig::from_file(&hooks).unwrap();
     {
         let store = AlertStore::open(&db).unwrap();

@@ -75,11 +75,7 @@ pub fn nll(probs: &[[f32; 2]], labels: &[u8], t: f64) -> f64 {
             let z = logit_not_swimming(p) / t;
             // -log sigmoid(+-z), computed without overflow.
             let s = if y == 0 { z } else { -z };
-            if s > 0.0 {
-                (-s).exp().ln_1p()
-            } else {
-                -s + s.exp().ln_1p()
-            }
+            if s > 0.0 { (-s).exp().ln_1p() } else { -s + s.exp().ln_1p() }
         })
         .sum();
     sum / n as f64
@@ -103,11 +99,7 @@ pub fn reliability(probs: &[[f32; 2]], labels: &[u8], bins: usize) -> Vec<Reliab
             hi: (i + 1) as f64 / bins as f64,
             windows: n,
             mean_p: if n > 0 { sum / n as f64 } else { f64::NAN },
-            observed: if n > 0 {
-                not as f64 / n as f64
-            } else {
-                f64::NAN
-            },
+            observed: if n > 0 { not as f64 / n as f64 } else { f64::NAN },
         })
         .collect()
 }
@@ -119,12 +111,7 @@ pub fn ece(table: &[ReliabilityBin]) -> f64 {
     if total == 0 {
         return f64::NAN;
     }
-    table
-        .iter()
-        .filter(|b| b.windows > 0)
-        .map(|b| b.windows as f64 * (b.mean_p - b.observed).abs())
-        .sum::<f64>()
-        / total as f64
+    table.iter().filter(|b| b.windows > 0).map(|b| b.windows as f64 * (b.mean_p - b.observed).abs()).sum::<f64>() / total as f64
 }
 
 /// The temperature that minimises the NLL on (`probs`, `labels`). The NLL is convex in 1/T, so
@@ -206,12 +193,7 @@ mod tests {
         let (probs, labels) = overconfident(20_000, 3.0);
         let c = calibrate(&probs, &labels).unwrap();
         assert!((c.temperature - 3.0).abs() < 0.25, "T = {}", c.temperature);
-        assert!(
-            c.ece_after < c.ece_before / 3.0,
-            "ECE {} -> {}",
-            c.ece_before,
-            c.ece_after
-        );
+        assert!(c.ece_after < c.ece_before / 3.0, "ECE {} -> {}", c.ece_before, c.ece_after);
         assert!(c.nll_after < c.nll_before);
         // A calibrated model stays (about) where it is.
         let (probs, labels) = overconfident(20_000, 1.0);

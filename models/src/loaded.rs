@@ -21,10 +21,7 @@ impl LoadedModel {
         self.card.check_window(window)?;
         self.scratch.clear();
         self.scratch.extend_from_slice(window);
-        self.card
-            .normalization
-            .apply(&mut self.scratch)
-            .map_err(|e| ModelError::Invalid { model: self.card.model.clone(), what: e.to_string() })?;
+        self.card.normalization.apply(&mut self.scratch).map_err(|e| ModelError::Invalid { model: self.card.model.clone(), what: e.to_string() })?;
         let p = self.classifier.predict_proba(&self.scratch)?;
         // A card calibrated by `diverwatch calibrate` serves calibrated probabilities.
         Ok(match &self.card.calibration {

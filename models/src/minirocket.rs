@@ -20,9 +20,9 @@
 //! plain Rust (nalgebra, no LAPACK). On 2 cores, 1500 windows of 50 x 36 train in about 5 s,
 //! and the paper's 6114 in about 9 minutes (measured on noise windows; the TSF takes about 3).
 
-use crate::ridge;
 use crate::model_file::{read_model_file, write_model_file};
 use crate::multiset::{MultiSet, check_class_weights, check_window};
+use crate::ridge;
 use crate::{Classifier, ModelError, TrainOptions, WindowSet};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -163,8 +163,7 @@ pub fn train_multiclass(set: &MultiSet, class_weights: &[f64], opts: &TrainOptio
         }
     }
     let w: Vec<f64> = set.labels.iter().map(|&l| class_weights[l]).collect();
-    let fit = ridge::fit_cv(&x, cases, p, &y, targets, &w, &ridge::default_alphas())
-        .map_err(|what| ModelError::Invalid { model: NAME.into(), what })?;
+    let fit = ridge::fit_cv(&x, cases, p, &y, targets, &w, &ridge::default_alphas()).map_err(|what| ModelError::Invalid { model: NAME.into(), what })?;
     Ok(MiniRocket {
         n: set.n,
         channels: set.channels,
@@ -256,11 +255,7 @@ impl MiniRocket {
     fn decide(&self, features: &[f32]) -> Vec<f64> {
         let p = self.features();
         let z: Vec<f64> = features.iter().enumerate().map(|(j, &v)| (f64::from(v) - self.feature_mean[j]) / self.feature_scale[j]).collect();
-        self.intercept
-            .iter()
-            .enumerate()
-            .map(|(t, &b)| b + self.coef[t * p..(t + 1) * p].iter().zip(&z).map(|(c, v)| c * v).sum::<f64>())
-            .collect()
+        self.intercept.iter().enumerate().map(|(t, &b)| b + self.coef[t * p..(t + 1) * p].iter().zip(&z).map(|(c, v)| c * v).sum::<f64>()).collect()
     }
 
     fn class_of(&self, d: &[f64]) -> usize {
@@ -425,9 +420,8 @@ fn fit_transform(set: &MultiSet, features: usize, seed: u64) -> Transform {
     let q = quantiles(KERNELS * per_kernel);
     let combos = dilations.len() * KERNELS;
     let max_exponent = ((set.channels.min(9) + 1) as f64).log2();
-    let channels_per_combination: Vec<u32> = (0..combos)
-        .map(|_| (2f64.powf(rng.random::<f64>() * max_exponent) as u32).clamp(1, set.channels.min(9) as u32))
-        .collect();
+    let channels_per_combination: Vec<u32> =
+        (0..combos).map(|_| (2f64.powf(rng.random::<f64>() * max_exponent) as u32).clamp(1, set.channels.min(9) as u32)).collect();
     let mut channel_indices = Vec::new();
     for &c in &channels_per_combination {
         let chosen = rand::seq::index::sample(&mut rng, set.channels, c as usize);

@@ -8,16 +8,11 @@ use std::path::Path;
 /// file of another version is refused with a clear message rather than a serde error.
 pub(crate) fn read_model_file(model: &str, path: &Path, format: &str, version: u32) -> Result<serde_json::Value, ModelError> {
     let text = std::fs::read_to_string(path).map_err(|source| ModelError::Io { path: path.to_path_buf(), source })?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| ModelError::Invalid {
-        model: model.to_string(),
-        what: format!("{}: corrupt model file: {e}", path.display()),
-    })?;
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| ModelError::Invalid { model: model.to_string(), what: format!("{}: corrupt model file: {e}", path.display()) })?;
     let found_format = value.get("format").and_then(|f| f.as_str()).unwrap_or("");
     if found_format != format {
-        return Err(ModelError::Invalid {
-            model: model.to_string(),
-            what: format!("{}: format `{found_format}`, expected `{format}`", path.display()),
-        });
+        return Err(ModelError::Invalid { model: model.to_string(), what: format!("{}: format `{found_format}`, expected `{format}`", path.display()) });
     }
     let found = value.get("version").and_then(|v| v.as_u64()).unwrap_or(0);
     if found != u64::from(version) {

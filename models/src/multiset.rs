@@ -83,13 +83,7 @@ impl MultiSet {
             return Err(invalid("no training windows".into()));
         }
         if self.data.len() != self.len() * self.n * self.channels {
-            return Err(invalid(format!(
-                "{} values for {} windows of {} x {}",
-                self.data.len(),
-                self.len(),
-                self.n,
-                self.channels
-            )));
+            return Err(invalid(format!("{} values for {} windows of {} x {}", self.data.len(), self.len(), self.n, self.channels)));
         }
         if let Some(&bad) = self.labels.iter().find(|&&l| l >= self.classes()) {
             return Err(invalid(format!("label {bad} but only {} classes", self.classes())));
@@ -123,10 +117,7 @@ pub(crate) fn check_window(model: &str, n: usize, channels: usize, window: &[f32
 /// Checks class weights against a set's classes.
 pub(crate) fn check_class_weights(model: &str, weights: &[f64], classes: usize) -> Result<(), ModelError> {
     if weights.len() != classes || weights.iter().any(|w| !w.is_finite() || *w <= 0.0) {
-        return Err(ModelError::Invalid {
-            model: model.to_string(),
-            what: format!("class weights {weights:?}: need {classes} positive finite values"),
-        });
+        return Err(ModelError::Invalid { model: model.to_string(), what: format!("class weights {weights:?}: need {classes} positive finite values") });
     }
     Ok(())
 }

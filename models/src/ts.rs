@@ -137,10 +137,7 @@ pub fn parse_ts(text: &str, path: &Path) -> Result<MultiSet, UeaError> {
         if let Some((k, s)) = values.iter().enumerate().find(|(_, s)| s.len() != length) {
             return Err(err(line_no, format!("dimension {k} has {} values, expected {length}", s.len())));
         }
-        let class = classes
-            .iter()
-            .position(|c| c == label)
-            .ok_or_else(|| err(line_no, format!("class label `{label}` is not declared in @classLabel")))?;
+        let class = classes.iter().position(|c| c == label).ok_or_else(|| err(line_no, format!("class label `{label}` is not declared in @classLabel")))?;
         // Time-major, as every diverwatch window.
         for t in 0..length {
             for series in &values {

@@ -115,12 +115,7 @@ pub fn train_multiclass(set: &MultiSet, class_weights: &[f64], opts: &TrainOptio
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..threads)
             .map(|worker| {
-                scope.spawn(move || {
-                    (worker..opts.trees)
-                        .step_by(threads)
-                        .map(|t| (t, grow_tree(set, class_weights, opts.seed, t as u64)))
-                        .collect::<Vec<_>>()
-                })
+                scope.spawn(move || (worker..opts.trees).step_by(threads).map(|t| (t, grow_tree(set, class_weights, opts.seed, t as u64))).collect::<Vec<_>>())
             })
             .collect();
         for h in handles {
@@ -131,13 +126,7 @@ pub fn train_multiclass(set: &MultiSet, class_weights: &[f64], opts: &TrainOptio
             }
         }
     });
-    Ok(Tsf {
-        n: set.n,
-        channels: set.channels,
-        class_names: set.class_names.clone(),
-        seed: opts.seed,
-        trees: trees.into_iter().flatten().collect(),
-    })
+    Ok(Tsf { n: set.n, channels: set.channels, class_names: set.class_names.clone(), seed: opts.seed, trees: trees.into_iter().flatten().collect() })
 }
 
 /// Reads `dir/tsf.json`, refusing other formats and versions and inconsistent trees.

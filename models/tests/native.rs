@@ -209,9 +209,7 @@ fn bad_files_and_bad_windows_are_clear_errors() {
     for model in models {
         let name = model.name().to_string();
         let file = if name == "tsf" { tsf::FILE } else { minirocket::FILE };
-        let load = |dir: &Path| -> Result<(), ModelError> {
-            if name == "tsf" { tsf::load(dir).map(|_| ()) } else { minirocket::load(dir).map(|_| ()) }
-        };
+        let load = |dir: &Path| -> Result<(), ModelError> { if name == "tsf" { tsf::load(dir).map(|_| ()) } else { minirocket::load(dir).map(|_| ()) } };
         // Windows.
         let mut w = train.window(0).to_vec();
         w[17] = f32::NAN;

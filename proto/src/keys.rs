@@ -16,21 +16,43 @@ pub const ROOT: &str = "diverwatch";
 /// The stream a key carries.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub enum Topic {
-    CameraInfo { camera: String },
-    Frame { camera: String },
-    Detections { camera: String },
-    Pose2d { track: u32 },
-    Pose3d { track: u32 },
-    TruthPose3d { track: u32 },
-    Imu { track: u32 },
-    Prediction { track: u32 },
-    State { track: u32 },
-    Label { track: u32 },
+    CameraInfo {
+        camera: String,
+    },
+    Frame {
+        camera: String,
+    },
+    Detections {
+        camera: String,
+    },
+    Pose2d {
+        track: u32,
+    },
+    Pose3d {
+        track: u32,
+    },
+    TruthPose3d {
+        track: u32,
+    },
+    Imu {
+        track: u32,
+    },
+    Prediction {
+        track: u32,
+    },
+    State {
+        track: u32,
+    },
+    Label {
+        track: u32,
+    },
     Alert,
     /// A person acknowledging alerts (from the topside), for the robot's monitor.
     Ack,
     Led,
-    Health { stage: String },
+    Health {
+        stage: String,
+    },
 }
 
 /// A full key expression: robot plus topic.

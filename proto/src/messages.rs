@@ -35,9 +35,19 @@ pub struct FrameMeta {
 pub enum Distortion {
     None,
     /// Kalibr "radtan" (OpenCV plumb-bob without k3).
-    Radtan { k1: f64, k2: f64, p1: f64, p2: f64 },
+    Radtan {
+        k1: f64,
+        k2: f64,
+        p1: f64,
+        p2: f64,
+    },
     /// Kalibr "equidistant" (OpenCV fisheye).
-    Equidistant { k1: f64, k2: f64, k3: f64, k4: f64 },
+    Equidistant {
+        k1: f64,
+        k2: f64,
+        k3: f64,
+        k4: f64,
+    },
 }
 
 /// Intrinsic calibration of one camera.
@@ -204,9 +214,7 @@ impl std::str::FromStr for FeatureLayout {
             "both" => Ok(FeatureLayout::Both),
             "cues" => Ok(FeatureLayout::Cues),
             "limbs" => Ok(FeatureLayout::Limbs),
-            other => Err(format!(
-                "unknown feature layout `{other}`: expected one of trans, rot, both, cues, limbs"
-            )),
+            other => Err(format!("unknown feature layout `{other}`: expected one of trans, rot, both, cues, limbs")),
         }
     }
 }

@@ -83,37 +83,16 @@ mod tests {
     #[test]
     fn the_evidence_block_round_trips_and_is_in_the_schemas() {
         let mut s: DiverState = serde_json::from_str(OLD_STATE).unwrap();
-        s.evidence = Some(EvidenceReport {
-            rule: EvidenceRule::Evidence,
-            statistic: 4.5,
-            threshold: 11.2,
-            seconds_since_moving: Some(2.5),
-        });
+        s.evidence = Some(EvidenceReport { rule: EvidenceRule::Evidence, statistic: 4.5, threshold: 11.2, seconds_since_moving: Some(2.5) });
         let json = serde_json::to_string(&s).unwrap();
         assert!(json.contains(r#""rule":"evidence""#), "{json}");
         assert_eq!(serde_json::from_str::<DiverState>(&json).unwrap(), s);
         // Never moving yet: null, and a missing key reads as None too.
-        let r: EvidenceReport =
-            serde_json::from_str(r#"{"rule":"paper","statistic":0,"threshold":4}"#).unwrap();
-        assert_eq!(
-            (r.rule, r.seconds_since_moving),
-            (EvidenceRule::Paper, None)
-        );
-        for spec in [
-            Topic::State { track: 0 }.channel_spec(),
-            Topic::Alert.channel_spec(),
-        ] {
-            for word in [
-                "EvidenceReport",
-                "seconds_since_moving",
-                "\"paper\"",
-                "\"evidence\"",
-            ] {
-                assert!(
-                    spec.schema_json.contains(word),
-                    "{} lacks {word}",
-                    spec.schema_name
-                );
+        let r: EvidenceReport = serde_json::from_str(r#"{"rule":"paper","statistic":0,"threshold":4}"#).unwrap();
+        assert_eq!((r.rule, r.seconds_since_moving), (EvidenceRule::Paper, None));
+        for spec in [Topic::State { track: 0 }.channel_spec(), Topic::Alert.channel_spec()] {
+            for word in ["EvidenceReport", "seconds_since_moving", "\"paper\"", "\"evidence\""] {
+                assert!(spec.schema_json.contains(word), "{} lacks {word}", spec.schema_name);
             }
         }
     }

@@ -35,9 +35,9 @@ pub fn diverwatch_err(args: &[&str]) -> String {
 
 /// The Python of the project's set-up (scripts/setup.sh), which has the PyPI `mcap` reader.
 pub fn python() -> PathBuf {
-    let p = std::env::var_os("DIVERWATCH_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python")
-    });
+    let p = std::env::var_os("DIVERWATCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python"));
     assert!(p.exists(), "{} is missing: run scripts/setup.sh (or scripts/test.sh) first", p.display());
     p
 }

@@ -117,4 +117,3 @@ pub async fn client(ep: &str, stage: &str) -> Node {
         }
     }
 }
-

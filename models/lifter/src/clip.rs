@@ -422,8 +422,7 @@ mod tests {
     fn motion_clips_come_in_consecutive_triples() {
         let cfg = TimebaseConfig::default();
         let dt = cfg.dt_ns;
-        let observations: Vec<_> =
-            (0..40i64).map(|k| Observation { t_ns: k * dt, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] }).collect();
+        let observations: Vec<_> = (0..40i64).map(|k| Observation { t_ns: k * dt, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] }).collect();
         let truth: Vec<_> = (0..40i64).map(|k| (k * dt, std::array::from_fn(|j| [k as f64 * j as f64, 0.0, 0.0]))).collect();
         let track = TrackData { observations, truth };
         let set = track_motion_clips(&track, Variant::Causal, 5, 2, cfg);

@@ -138,8 +138,7 @@ impl LifterCard {
     pub fn load(dir: &Path) -> Result<Self, LiftError> {
         let path = dir.join(CARD_FILE);
         let text = std::fs::read_to_string(&path).map_err(|source| LiftError::Io { path: path.clone(), source })?;
-        let card: LifterCard =
-            serde_json::from_str(&text).map_err(|e| LiftError::Model { path: path.clone(), what: format!("not a lifter card: {e}") })?;
+        let card: LifterCard = serde_json::from_str(&text).map_err(|e| LiftError::Model { path: path.clone(), what: format!("not a lifter card: {e}") })?;
         if card.format_version != CARD_VERSION {
             return Err(LiftError::Model { path, what: format!("card format version {}, this build reads {CARD_VERSION}", card.format_version) });
         }

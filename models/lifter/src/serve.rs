@@ -103,10 +103,7 @@ pub fn check_contract(model: &ModelProto, variant: Option<Variant>) -> Result<Co
         }
         (None, Some(g)) => g,
         (None, None) => {
-            return Err(format!(
-                "the model has no `{}` metadata saying which frame it predicts: give the variant (centred or causal)",
-                meta::VARIANT
-            ));
+            return Err(format!("the model has no `{}` metadata saying which frame it predicts: give the variant (centred or causal)", meta::VARIANT));
         }
     };
     Ok(Contract { input: input.name.clone(), output: output.name.clone(), frames, variant })

@@ -65,10 +65,7 @@ fn batch(set: &ClipSet, idx: &[usize], device: &Device) -> (Tensor<4>, Tensor<3>
         x.extend_from_slice(set.input(i));
         y.extend_from_slice(set.target(i));
     }
-    (
-        Tensor::from_data(TensorData::new(x, [idx.len(), set.frames, JOINTS, 2]), device),
-        Tensor::from_data(TensorData::new(y, [idx.len(), JOINTS, 3]), device),
-    )
+    (Tensor::from_data(TensorData::new(x, [idx.len(), set.frames, JOINTS, 2]), device), Tensor::from_data(TensorData::new(y, [idx.len(), JOINTS, 3]), device))
 }
 
 /// `pose - pose[root]` for `[batch, 12, 3]`.
@@ -96,11 +93,7 @@ fn second_difference(poses: Tensor<3>) -> Tensor<3> {
 fn training_loss(pred: Tensor<3>, target: Tensor<3>, motion_weight: f64) -> Tensor<1> {
     let pred = rooted(pred);
     let position = mean_distance(pred.clone() - target.clone());
-    if motion_weight > 0.0 {
-        position + mean_distance(second_difference(pred) - second_difference(target)).mul_scalar(motion_weight)
-    } else {
-        position
-    }
+    if motion_weight > 0.0 { position + mean_distance(second_difference(pred) - second_difference(target)).mul_scalar(motion_weight) } else { position }
 }
 
 fn scalar(t: Tensor<1>) -> f64 {

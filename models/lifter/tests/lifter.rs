@@ -96,7 +96,8 @@ fn a_short_training_lowers_the_loss() {
 #[test]
 fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
-    let motion = |seed, duration, stride| clip::track_motion_clips(&sim_track(seed, duration), Variant::Centred, net::FRAMES, stride, TimebaseConfig::default());
+    let motion =
+        |seed, duration, stride| clip::track_motion_clips(&sim_track(seed, duration), Variant::Centred, net::FRAMES, stride, TimebaseConfig::default());
     let (train_set, val) = (motion(31, 120.0, 1), motion(32, 30.0, 3));
     assert!(train_set.len() % 3 == 0 && val.len() % 3 == 0 && val.len() > 150, "{} {}", train_set.len(), val.len());
     let with_weight = |w: f64| {
@@ -112,7 +113,13 @@ fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     assert!(motion.accel_error_ms2 < 0.7 * plain_motion.accel_error_ms2, "{motion:?} vs {plain_motion:?}");
     // Clips not in triples are refused for motion training, with the counts.
     let odd = sim_clips(31, 20.0, Variant::Centred, 5);
-    let odd = if odd.len() % 3 == 0 { let mut o = odd.clone(); o.push(odd.input(0), &[[0.0; 3]; JOINTS]); o } else { odd };
+    let odd = if odd.len() % 3 == 0 {
+        let mut o = odd.clone();
+        o.push(odd.input(0), &[[0.0; 3]; JOINTS]);
+        o
+    } else {
+        odd
+    };
     let o = LiftTrainOptions { motion_weight: 1.0, ..opts(1, 8) };
     let err = train(Variant::Centred, &odd, &ClipSet::new(net::FRAMES), &o, 0.1, &mut |_| {}).unwrap_err();
     assert!(err.contains("triples"), "{err}");

@@ -74,7 +74,13 @@ pub struct TrainedNetwork {
 ///
 /// burn's CPU backend has one random generator per process: two trainings running at once in
 /// one process draw from it in turn and are then not reproducible.
-pub fn train(arch: &str, train: &WindowSet, validation: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Result<TrainedNetwork, ModelError> {
+pub fn train(
+    arch: &str,
+    train: &WindowSet,
+    validation: &WindowSet,
+    opts: &TrainOptions,
+    on_epoch: &mut dyn FnMut(EpochReport),
+) -> Result<TrainedNetwork, ModelError> {
     let invalid = |what: String| ModelError::Invalid { model: arch.to_string(), what };
     let architecture = ARCHITECTURES
         .iter()
@@ -177,12 +183,9 @@ impl TrainedNetwork {
         use serde_json::json;
         match &self.model {
             Model::Cnn(_) => vec![("filters", json!(Cnn::FILTERS)), ("kernel", json!(3)), ("dropout", json!(0.2))],
-            Model::CnnCw(_) => vec![
-                ("maps_per_channel", json!([CnnCw::MAPS1, CnnCw::MAPS2])),
-                ("kernel", json!(5)),
-                ("hidden", json!(CnnCw::HIDDEN)),
-                ("dropout", json!(0.5)),
-            ],
+            Model::CnnCw(_) => {
+                vec![("maps_per_channel", json!([CnnCw::MAPS1, CnnCw::MAPS2])), ("kernel", json!(5)), ("hidden", json!(CnnCw::HIDDEN)), ("dropout", json!(0.5))]
+            }
             Model::CnnLstmDn(_) => vec![("filters", json!(CnnLstmDn::FILTERS)), ("lstm_hidden", json!(CnnLstmDn::HIDDEN))],
             Model::CnnLstmLw(_) => vec![("filters", json!(CnnLstmLw::FILTERS)), ("lstm_hidden", json!(CnnLstmLw::HIDDEN))],
             Model::Transformer(_) => vec![
@@ -200,8 +203,8 @@ impl TrainedNetwork {
     /// `logits` `[batch, 2]`, metadata architecture / n / channels / layout).
     pub fn to_onnx_bytes(&self) -> Result<Vec<u8>, ModelError> {
         let mut g = onnx::GraphBuilder::new();
-        let logits = with_net!(&self.model, m => m.export(&mut g, onnx::INPUT))
-            .map_err(|what| ModelError::Invalid { model: self.architecture.into(), what })?;
+        let logits =
+            with_net!(&self.model, m => m.export(&mut g, onnx::INPUT)).map_err(|what| ModelError::Invalid { model: self.architecture.into(), what })?;
         let metadata = [
             (serve::meta::ARCHITECTURE, self.architecture.to_string()),
             (serve::meta::N, self.n.to_string()),
@@ -242,11 +245,7 @@ impl Classifier for TrainedNetwork {
         let mut set = WindowSet::new(self.n, self.channels);
         set.push(window, 0);
         let logits = self.predict_logits(&set);
-        logits
-            .first()
-            .copied()
-            .map(serve::proba)
-            .ok_or_else(|| ModelError::Invalid { model: self.architecture.into(), what: "no output".into() })
+        logits.first().copied().map(serve::proba).ok_or_else(|| ModelError::Invalid { model: self.architecture.into(), what: "no output".into() })
     }
 
     /// Writes `dir/model.onnx`.

@@ -35,10 +35,7 @@ fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 /// Conv1d with "same" padding for an odd kernel.
 fn conv(channels_in: usize, channels_out: usize, kernel: usize, groups: usize, device: &Device) -> Conv1d {
-    Conv1dConfig::new(channels_in, channels_out, kernel)
-        .with_groups(groups)
-        .with_padding(PaddingConfig1d::Explicit(kernel / 2, kernel / 2))
-        .init(device)
+    Conv1dConfig::new(channels_in, channels_out, kernel).with_groups(groups).with_padding(PaddingConfig1d::Explicit(kernel / 2, kernel / 2)).init(device)
 }
 
 fn batch_norm(features: usize, device: &Device) -> BatchNorm {

@@ -35,16 +35,12 @@ pub fn environment() -> Result<Environment, ModelError> {
         let path = library_path();
         // ort panics on a missing library once it is asked for its API: check first.
         if !path.is_file() {
-            return Err(format!(
-                "ONNX Runtime library not found at {} (set ORT_DYLIB_PATH, or run scripts/fetch_onnxruntime.sh)",
-                path.display()
-            ));
+            return Err(format!("ONNX Runtime library not found at {} (set ORT_DYLIB_PATH, or run scripts/fetch_onnxruntime.sh)", path.display()));
         }
-        let builder = ort::init_from(&path).map_err(|e| format!("cannot load ONNX Runtime from {}: {e} (scripts/fetch_onnxruntime.sh fetches version {ONNXRUNTIME_VERSION})", path.display()))?;
-        builder
-            .with_name("diverwatch")
-            .build()
-            .map_err(|e| format!("cannot start ONNX Runtime from {}: {e}", path.display()))
+        let builder = ort::init_from(&path).map_err(|e| {
+            format!("cannot load ONNX Runtime from {}: {e} (scripts/fetch_onnxruntime.sh fetches version {ONNXRUNTIME_VERSION})", path.display())
+        })?;
+        builder.with_name("diverwatch").build().map_err(|e| format!("cannot start ONNX Runtime from {}: {e}", path.display()))
     })
     .clone()
     .map_err(runtime_error)

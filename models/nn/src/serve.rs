@@ -67,22 +67,14 @@ impl OnnxClassifier {
         let graph = model.graph.as_ref().ok_or_else(|| invalid("ONNX model without a graph".into()))?;
         let get = |key: &str| model.metadata_props.iter().find(|p| p.key == key).map(|p| p.value.clone());
         let architecture = get(meta::ARCHITECTURE).unwrap_or_else(|| "onnx".into());
-        let input = graph
-            .input
-            .iter()
-            .find(|i| i.name == onnx::INPUT)
-            .ok_or_else(|| invalid(format!("no graph input named `{}`", onnx::INPUT)))?;
+        let input = graph.input.iter().find(|i| i.name == onnx::INPUT).ok_or_else(|| invalid(format!("no graph input named `{}`", onnx::INPUT)))?;
         if !graph.output.iter().any(|o| o.name == onnx::OUTPUT) {
             return Err(invalid(format!("no graph output named `{}`", onnx::OUTPUT)));
         }
         let dims = input_dims(input);
         if let [_, Some(mn), Some(mc)] = dims[..] {
             if (mn, mc) != (n, channels) {
-                return Err(ModelError::Layout {
-                    model: architecture,
-                    expected: format!("{mn} x {mc}"),
-                    got: format!("{n} x {channels}"),
-                });
+                return Err(ModelError::Layout { model: architecture, expected: format!("{mn} x {mc}"), got: format!("{n} x {channels}") });
             }
         } else {
             return Err(invalid(format!("input `{}` is not [batch, n, channels]", onnx::INPUT)));

@@ -59,8 +59,7 @@ fn trained(arch: &str, channels: usize, epochs: usize, train_count: usize) -> Tr
     let train = synthetic(train_count, channels, 1);
     let validation = synthetic(32, channels, 2);
     let mut epochs_seen = 0;
-    let net = diverwatch_nn::train(arch, &train, &validation, &options(epochs), &mut |_| epochs_seen += 1)
-        .unwrap_or_else(|e| panic!("{arch}: {e}"));
+    let net = diverwatch_nn::train(arch, &train, &validation, &options(epochs), &mut |_| epochs_seen += 1).unwrap_or_else(|e| panic!("{arch}: {e}"));
     let pre = if arch == "transformer" { 1 } else { 0 };
     assert_eq!(epochs_seen, epochs + pre, "{arch}: one report per epoch");
     net

@@ -184,11 +184,7 @@ impl WebhookConfig {
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: p.clone(), source })?;
-        let cfg = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
-            Self::from_json_str(&text)
-        } else {
-            Self::from_toml_str(&text)
-        };
+        let cfg = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) { Self::from_json_str(&text) } else { Self::from_toml_str(&text) };
         cfg.map_err(|e| match e {
             ConfigError::Parse { message, .. } => ConfigError::Parse { path: p, message },
             ConfigError::Invalid(message) => ConfigError::Parse { path: p, message },
@@ -197,15 +193,13 @@ impl WebhookConfig {
     }
 
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
-        let cfg: WebhookConfig =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { path: "(toml)".into(), message: e.to_string() })?;
+        let cfg: WebhookConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { path: "(toml)".into(), message: e.to_string() })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     pub fn from_json_str(text: &str) -> Result<Self, ConfigError> {
-        let cfg: WebhookConfig =
-            serde_json::from_str(text).map_err(|e| ConfigError::Parse { path: "(json)".into(), message: e.to_string() })?;
+        let cfg: WebhookConfig = serde_json::from_str(text).map_err(|e| ConfigError::Parse { path: "(json)".into(), message: e.to_string() })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -215,10 +209,7 @@ impl WebhookConfig {
         let bad = |m: String| Err(ConfigError::Invalid(m));
         let r = &self.retry;
         if r.initial_backoff_ms == 0 || r.max_backoff_ms < r.initial_backoff_ms {
-            return bad(format!(
-                "retry: initial_backoff_ms ({}) must be positive and not above max_backoff_ms ({})",
-                r.initial_backoff_ms, r.max_backoff_ms
-            ));
+            return bad(format!("retry: initial_backoff_ms ({}) must be positive and not above max_backoff_ms ({})", r.initial_backoff_ms, r.max_backoff_ms));
         }
         if r.timeout_ms == 0 {
             return bad("retry: timeout_ms must be positive".into());
@@ -310,10 +301,7 @@ mod tests {
 
     #[test]
     fn json_is_the_same_config() {
-        let c = WebhookConfig::from_json_str(
-            r#"{"receiver":[{"name":"pd","kind":"pagerduty","routing_key":"k"}],"retry":{"initial_backoff_ms":5}}"#,
-        )
-        .unwrap();
+        let c = WebhookConfig::from_json_str(r#"{"receiver":[{"name":"pd","kind":"pagerduty","routing_key":"k"}],"retry":{"initial_backoff_ms":5}}"#).unwrap();
         assert_eq!(c.receivers[0].kind, ReceiverKind::Pagerduty);
         assert_eq!(c.retry.initial_backoff_ms, 5);
         assert_eq!(c.retry.max_backoff_ms, 300_000);
@@ -339,7 +327,9 @@ mod tests {
         assert!(e.contains("routing_key"), "{e}");
         let e = err("[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://x/\"\nsecret = \"0123456789abcdef\"\n");
         assert!(e.contains("only used by generic"), "{e}");
-        let e = err("[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://x/\"\n[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://y/\"\n");
+        let e = err(
+            "[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://x/\"\n[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://y/\"\n",
+        );
         assert!(e.contains("used twice"), "{e}");
         let e = err("[[receiver]]\nname = \"a\"\nkind = \"alertmanager\"\nurl = \"http://x/\"\ncolour = 1\n");
         assert!(e.contains("colour"), "{e}");

@@ -61,6 +61,6 @@ pub use api::{ApiState, DeliverySummary, router};
 pub use config::{ConfigError, Receiver, ReceiverKind, RetryPolicy, WebhookConfig};
 pub use outbox::{Outbox, OutboxError};
 pub use store::{
-    AckRecord, AckRequest, AckRequested, Acknowledgement, AlertEvent, AlertRecord, AlertStore, Delivery, DeliveryState,
-    HistoryQuery, ReceiverStatus, Recorded, Resolution, SCHEMA_VERSION, StoreError, WebhookEvent,
+    AckRecord, AckRequest, AckRequested, Acknowledgement, AlertEvent, AlertRecord, AlertStore, Delivery, DeliveryState, HistoryQuery, ReceiverStatus, Recorded,
+    Resolution, SCHEMA_VERSION, StoreError, WebhookEvent,
 };

@@ -95,10 +95,7 @@ async fn attempt(client: &reqwest::Client, receiver: &Receiver, d: &Delivery, ct
 }
 
 /// A store call off the async threads (a commit waits for the disk).
-async fn db<T: Send + 'static>(
-    store: &AlertStore,
-    f: impl FnOnce(&AlertStore) -> Result<T, StoreError> + Send + 'static,
-) -> Result<T, StoreError> {
+async fn db<T: Send + 'static>(store: &AlertStore, f: impl FnOnce(&AlertStore) -> Result<T, StoreError> + Send + 'static) -> Result<T, StoreError> {
     let s = store.clone();
     match tokio::task::spawn_blocking(move || f(&s)).await {
         Ok(r) => r,
@@ -200,15 +197,7 @@ impl Outbox {
         for r in &config.receivers {
             let n = Arc::new(Notify::new());
             wake.push(n.clone());
-            tasks.push(handle.spawn(run_receiver(
-                store.clone(),
-                r.clone(),
-                ctx.clone(),
-                config.retry.clone(),
-                client.clone(),
-                n,
-                stop_rx.clone(),
-            )));
+            tasks.push(handle.spawn(run_receiver(store.clone(), r.clone(), ctx.clone(), config.retry.clone(), client.clone(), n, stop_rx.clone())));
         }
         Ok(Outbox { store, config: Arc::new(config), wake, stop, tasks })
     }

@@ -144,10 +144,8 @@ pub fn alertmanager_body(d: &Delivery, receiver: &str, ctx: &Context) -> Value {
         }
     }
     // Alertmanager writes the group key as `{}:{name="value", ...}` with names sorted.
-    let group_key = format!(
-        "{{}}:{{{}}}",
-        group.iter().map(|(k, v)| format!("{k}={}", serde_json::to_string(v).unwrap_or_default())).collect::<Vec<_>>().join(", ")
-    );
+    let group_key =
+        format!("{{}}:{{{}}}", group.iter().map(|(k, v)| format!("{k}={}", serde_json::to_string(v).unwrap_or_default())).collect::<Vec<_>>().join(", "));
     let ends_at = match (&a.resolved, resolved) {
         (Some(r), true) => rfc3339(r.received_ns),
         (None, true) => rfc3339(d.event_ns),
@@ -328,10 +326,7 @@ mod tests {
         assert_eq!(v["status"], "firing");
         assert_eq!(v["receiver"], "am");
         assert_eq!(v["externalURL"], "http://topside:8080");
-        assert_eq!(
-            v["groupKey"],
-            r#"{}:{alert_id="auv1/0/stopped/74100000000", alertname="DiverStopped", robot="auv1", track="0"}"#
-        );
+        assert_eq!(v["groupKey"], r#"{}:{alert_id="auv1/0/stopped/74100000000", alertname="DiverStopped", robot="auv1", track="0"}"#);
         let a = &v["alerts"][0];
         assert_eq!(a["labels"]["alertname"], "DiverStopped");
         assert_eq!(a["labels"]["severity"], "critical");

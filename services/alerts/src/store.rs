@@ -11,8 +11,8 @@ mod tx;
 
 pub use policy::{receiver_wants, state_ends};
 pub use records::{
-    AckRecord, AckRequest, AckRequested, Acknowledgement, AlertEvent, AlertRecord, Delivery, DeliveryState, HistoryQuery, ReceiverStatus,
-    Recorded, Resolution, WebhookEvent,
+    AckRecord, AckRequest, AckRequested, Acknowledgement, AlertEvent, AlertRecord, Delivery, DeliveryState, HistoryQuery, ReceiverStatus, Recorded, Resolution,
+    WebhookEvent,
 };
 pub use schema::SCHEMA_VERSION;
 
@@ -29,9 +29,7 @@ use tx::{ack_request_tx, load_alert, record_tx, resolve_tx};
 pub enum StoreError {
     #[error("alert database {path}: {source}")]
     Sqlite { path: String, source: rusqlite::Error },
-    #[error(
-        "alert database {path}: schema version {found} is newer than this diverwatch knows ({known}); use a newer diverwatch or another --db file"
-    )]
+    #[error("alert database {path}: schema version {found} is newer than this diverwatch knows ({known}); use a newer diverwatch or another --db file")]
     TooNew { path: String, found: i64, known: i64 },
     #[error("alert database {path}: a thread panicked while holding it")]
     Poisoned { path: String },
@@ -131,9 +129,7 @@ impl AlertStore {
         let now = now_ns();
         self.with_tx(|tx| {
             let robot = &state.header.robot;
-            let mut stmt = tx.prepare(&format!(
-                "SELECT {ALERT_COLUMNS} FROM alerts WHERE robot = ?1 AND track_id = ?2 AND resolved_at_ns IS NULL"
-            ))?;
+            let mut stmt = tx.prepare(&format!("SELECT {ALERT_COLUMNS} FROM alerts WHERE robot = ?1 AND track_id = ?2 AND resolved_at_ns IS NULL"))?;
             let open: Vec<AlertRecord> = stmt.query_map(params![robot, state.track_id], alert_row)?.collect::<Result<_, _>>()?;
             let mut out = Recorded::default();
             for a in open {
@@ -180,9 +176,7 @@ impl AlertStore {
     /// The recorded life-cycle steps of one alert, oldest first.
     pub fn events(&self, alert_id: &str) -> Result<Vec<AlertEvent>, StoreError> {
         self.with_tx(|tx| {
-            let mut stmt = tx.prepare(
-                "SELECT alert_id, status, source, at_ns, received_ns, by, reason FROM alert_events WHERE alert_id = ?1 ORDER BY id",
-            )?;
+            let mut stmt = tx.prepare("SELECT alert_id, status, source, at_ns, received_ns, by, reason FROM alert_events WHERE alert_id = ?1 ORDER BY id")?;
             stmt.query_map([alert_id], |r| {
                 Ok(AlertEvent {
                     alert_id: r.get(0)?,
@@ -278,14 +272,7 @@ impl AlertStore {
     }
 
     /// A failed attempt: retried at `next_attempt_ns`, or marked failed when `give_up`.
-    pub fn mark_attempt_failed(
-        &self,
-        id: i64,
-        status: Option<u16>,
-        error: &str,
-        next_attempt_ns: i64,
-        give_up: bool,
-    ) -> Result<(), StoreError> {
+    pub fn mark_attempt_failed(&self, id: i64, status: Option<u16>, error: &str, next_attempt_ns: i64, give_up: bool) -> Result<(), StoreError> {
         let now = now_ns();
         let state = if give_up { "failed" } else { "pending" };
         self.with_tx(|tx| {
@@ -315,11 +302,7 @@ impl AlertStore {
                 .map(|name| {
                     let rc = receivers.iter().find(|r| r.name == name);
                     let count = |state: &str| -> rusqlite::Result<u64> {
-                        let n: i64 = tx.query_row(
-                            "SELECT COUNT(*) FROM deliveries WHERE receiver = ?1 AND state = ?2",
-                            params![name, state],
-                            |r| r.get(0),
-                        )?;
+                        let n: i64 = tx.query_row("SELECT COUNT(*) FROM deliveries WHERE receiver = ?1 AND state = ?2", params![name, state], |r| r.get(0))?;
                         Ok(u64::try_from(n).unwrap_or(0))
                     };
                     let head: Option<(u32, i64, i64)> = tx
@@ -337,8 +320,7 @@ impl AlertStore {
                             |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
                         )
                         .optional()?;
-                    let last_delivered_ns: Option<i64> =
-                        tx.query_row("SELECT MAX(delivered_ns) FROM deliveries WHERE receiver = ?1", [&name], |r| r.get(0))?;
+                    let last_delivered_ns: Option<i64> = tx.query_row("SELECT MAX(delivered_ns) FROM deliveries WHERE receiver = ?1", [&name], |r| r.get(0))?;
                     let (last_attempt_ns, last_status, last_error) = last.unwrap_or((None, None, None));
                     Ok(ReceiverStatus {
                         kind: rc.map(|r| r.kind),

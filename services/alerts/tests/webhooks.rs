@@ -7,9 +7,7 @@ use axum::body::Bytes;
 use axum::extract::{Path, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::routing::post;
-use diverwatch_alerts::{
-    AckRequest, AlertStore, ApiState, DeliveryState, HistoryQuery, Outbox, ReceiverStatus, WebhookConfig, router,
-};
+use diverwatch_alerts::{AckRequest, AlertStore, ApiState, DeliveryState, HistoryQuery, Outbox, ReceiverStatus, WebhookConfig, router};
 use diverwatch_proto::{Alert, AlertKind, AlertStatus, DiverState, DiverStateKind, Header};
 use hmac::{Hmac, Mac};
 use serde_json::Value;
@@ -227,10 +225,7 @@ async fn a_stop_reaches_alertmanager_and_the_signed_generic_receiver() {
     assert_eq!(got2[1].json()["event"], "resolve");
 
     // The receiver saw the requests before the worker read the answers: wait for both marks.
-    wait_for("delivered counts", Duration::from_secs(5), || {
-        status_of(&outbox, "am").delivered == 2 && status_of(&outbox, "ops").delivered == 2
-    })
-    .await;
+    wait_for("delivered counts", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 2 && status_of(&outbox, "ops").delivered == 2).await;
     let s = status_of(&outbox, "ops");
     assert_eq!((s.pending, s.delivered, s.failed), (0, 2, 0));
     assert_eq!(s.last_status, Some(200));
@@ -282,10 +277,8 @@ async fn pending_deliveries_go_out_after_a_restart() {
         // A long backoff: the next attempt of this process would be a minute away.
         let outbox = Outbox::spawn(store, config(port, (60_000, 120_000), GENERIC_AND_AM)).unwrap();
         let rec = outbox.on_alert(&raised).unwrap();
-        wait_for("a failed attempt", Duration::from_secs(10), || {
-            status_of(&outbox, "ops").head_attempts >= 1 && status_of(&outbox, "am").head_attempts >= 1
-        })
-        .await;
+        wait_for("a failed attempt", Duration::from_secs(10), || status_of(&outbox, "ops").head_attempts >= 1 && status_of(&outbox, "am").head_attempts >= 1)
+            .await;
         outbox.shutdown().await;
         rec.queued
     };
@@ -303,8 +296,7 @@ async fn pending_deliveries_go_out_after_a_restart() {
     assert_eq!(ids, queued, "the deliveries queued before the restart, not new ones");
     assert!(signature_valid(&got[1]));
     assert_eq!(got[1].json()["alert"]["kind"], "lost");
-    wait_for("delivered", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 1 && status_of(&outbox, "ops").delivered == 1)
-        .await;
+    wait_for("delivered", Duration::from_secs(5), || status_of(&outbox, "am").delivered == 1 && status_of(&outbox, "ops").delivered == 1).await;
     let s = status_of(&outbox, "ops");
     assert_eq!((s.pending, s.delivered), (0, 1));
     // The history survived too.
@@ -373,7 +365,9 @@ async fn server_errors_are_retried_and_refusals_are_not() {
     // Two 503s, then 200 for the generic receiver; /reject is answered 400 (see below).
     let (mut rx, _srv) = serve(l, vec![503, 503]);
     let store = AlertStore::open(dir.path().join("topside.db")).unwrap();
-    let outbox = Outbox::spawn(store, config(port, (50, 200), GENERIC_AND_AM.split("[[receiver]]").nth(1).map(|r| format!("[[receiver]]{r}")).unwrap().as_str())).unwrap();
+    let outbox =
+        Outbox::spawn(store, config(port, (50, 200), GENERIC_AND_AM.split("[[receiver]]").nth(1).map(|r| format!("[[receiver]]{r}")).unwrap().as_str()))
+            .unwrap();
     outbox.on_alert(&alert(AlertStatus::Raised, AlertKind::NeverSwimming, 3, 5_000_000_000, 5_000_000_000)).unwrap();
     for _ in 0..3 {
         next(&mut rx, Duration::from_secs(10)).await;

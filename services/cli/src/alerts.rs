@@ -96,14 +96,7 @@ pub fn run(a: AlertsArgs) -> Result<()> {
                 let kind = serde_json::to_value(r.kind)?.as_str().unwrap_or("?").to_string();
                 let status = serde_json::to_value(r.status)?.as_str().unwrap_or("?").to_string();
                 let resolved = r.resolved.as_ref().map_or("-".to_string(), |x| format!("{} ({})", x.reason, x.source));
-                println!(
-                    "{:<36} {:<14} {:>10}  {:<10} {:<12} {resolved}",
-                    r.alert_id,
-                    kind,
-                    secs(r.raised_ns),
-                    status,
-                    r.acknowledged_by().unwrap_or("-")
-                );
+                println!("{:<36} {:<14} {:>10}  {:<10} {:<12} {resolved}", r.alert_id, kind, secs(r.raised_ns), status, r.acknowledged_by().unwrap_or("-"));
             }
             println!("{} alert(s) in {}", list.len(), db.display());
         }

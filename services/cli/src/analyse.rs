@@ -271,7 +271,11 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
                 Ok(())
             };
             for p in o.poses {
-                let t = tracks.entry(p.track_id).or_insert_with(|| TrackReport { track: p.track_id, first_s: o.capture_ns as f64 * 1e-9, ..TrackReport::default() });
+                let t = tracks.entry(p.track_id).or_insert_with(|| TrackReport {
+                    track: p.track_id,
+                    first_s: o.capture_ns as f64 * 1e-9,
+                    ..TrackReport::default()
+                });
                 t.poses_2d += 1;
                 t.last_s = o.capture_ns as f64 * 1e-9;
                 boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
@@ -372,7 +376,15 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let totals: Vec<Duration> = (0..n)
         .map(|i| {
             let t = &summary.timings[i];
-            summary.source[i] + t.preprocess + t.inference + t.decode + summary.tracking[i] + costs.lift[i] + costs.features[i] + costs.classify[i] + costs.monitor[i]
+            summary.source[i]
+                + t.preprocess
+                + t.inference
+                + t.decode
+                + summary.tracking[i]
+                + costs.lift[i]
+                + costs.features[i]
+                + costs.classify[i]
+                + costs.monitor[i]
         })
         .collect();
     stages.push(cost("total", &totals));

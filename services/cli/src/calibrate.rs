@@ -28,13 +28,7 @@ pub struct CalibrateArgs {
 pub fn run(args: CalibrateArgs) -> Result<()> {
     let mut model = crate::zoo::load_model(&args.model)?;
     let mut card = model.card.clone();
-    let prepared = crate::train::prepare(
-        &args.data,
-        card.layout,
-        args.validation,
-        0.0,
-        card.training.seed,
-    )?;
+    let prepared = crate::train::prepare(&args.data, card.layout, args.validation, 0.0, card.training.seed)?;
     if prepared.norm != card.normalization || prepared.train.len() != card.training.train_windows {
         bail!(
             "--data does not reproduce the model's training split ({} training windows, the card says {}; or other normalisation statistics): give the dataset and --validation it was trained with",
@@ -45,11 +39,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let mut probs = Vec::with_capacity(prepared.validation.len());
     for i in 0..prepared.validation.len() {
         // The validation windows are normalised already: the raw classifier, no calibration.
-        probs.push(
-            model
-                .classifier
-                .predict_proba(prepared.validation.window(i))?,
-        );
+        probs.push(model.classifier.predict_proba(prepared.validation.window(i))?);
     }
     let Some(c) = calibration::calibrate(&probs, &prepared.validation.labels) else {
         bail!("the split left no validation windows to calibrate on");
@@ -69,12 +59,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     );
     card.calibration = Some(c);
     card.save(&args.model)?;
-    println!(
-        "calibration written to {}",
-        args.model
-            .join(diverwatch_models::card::CARD_FILE)
-            .display()
-    );
+    println!("calibration written to {}", args.model.join(diverwatch_models::card::CARD_FILE).display());
     Ok(())
 }
 
@@ -83,47 +68,20 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
 fn draw(c: &Calibration, model: &str, path: &std::path::Path) -> Result<()> {
     crate::plot::register_font()?;
     let root = BitMapBackend::new(path, (640, 560)).into_drawing_area();
-    root.fill(&WHITE)
-        .context("drawing the reliability diagram")?;
+    root.fill(&WHITE).context("drawing the reliability diagram")?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!(
-                "{model}: reliability on {} validation windows (SYNTHETIC)",
-                c.windows
-            ),
-            ("sans-serif", 18),
-        )
+        .caption(format!("{model}: reliability on {} validation windows (SYNTHETIC)", c.windows), ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(50)
         .build_cartesian_2d(0f64..1f64, 0f64..1f64)
         .context("drawing the reliability diagram")?;
-    chart
-        .configure_mesh()
-        .x_desc("predicted p(not swimming)")
-        .y_desc("observed fraction not swimming")
-        .draw()
-        .context("drawing the reliability diagram")?;
-    chart
-        .draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4)))
-        .context("drawing the reliability diagram")?;
-    let points = |bins: &[ReliabilityBin]| -> Vec<(f64, f64)> {
-        bins.iter()
-            .filter(|b| b.windows > 0)
-            .map(|b| (b.mean_p, b.observed))
-            .collect()
-    };
+    chart.configure_mesh().x_desc("predicted p(not swimming)").y_desc("observed fraction not swimming").draw().context("drawing the reliability diagram")?;
+    chart.draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4))).context("drawing the reliability diagram")?;
+    let points = |bins: &[ReliabilityBin]| -> Vec<(f64, f64)> { bins.iter().filter(|b| b.windows > 0).map(|b| (b.mean_p, b.observed)).collect() };
     for (bins, color, label) in [
-        (
-            &c.reliability_before,
-            RED,
-            format!("raw (ECE {:.3})", c.ece_before),
-        ),
-        (
-            &c.reliability_after,
-            BLUE,
-            format!("temperature {:.2} (ECE {:.3})", c.temperature, c.ece_after),
-        ),
+        (&c.reliability_before, RED, format!("raw (ECE {:.3})", c.ece_before)),
+        (&c.reliability_after, BLUE, format!("temperature {:.2} (ECE {:.3})", c.temperature, c.ece_after)),
     ] {
         let pts = points(bins);
         chart
@@ -131,9 +89,7 @@ fn draw(c: &Calibration, model: &str, path: &std::path::Path) -> Result<()> {
             .context("drawing the reliability diagram")?
             .label(label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(2)));
-        chart
-            .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled())))
-            .context("drawing the reliability diagram")?;
+        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 4, color.filled()))).context("drawing the reliability diagram")?;
     }
     chart
         .configure_series_labels()
@@ -142,7 +98,6 @@ fn draw(c: &Calibration, model: &str, path: &std::path::Path) -> Result<()> {
         .border_style(BLACK)
         .draw()
         .context("drawing the reliability diagram")?;
-    root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
+    root.present().with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }

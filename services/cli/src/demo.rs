@@ -204,66 +204,66 @@ async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path
     let reader = RecordingReader::open(dive)?;
     let speed = args.speed;
     let raised = {
-    let play = play_recording(&source, &reader, Some(speed), None);
-    tokio::pin!(play);
-    let mut played = false;
-    let mut drain_until: Option<tokio::time::Instant> = None;
-    let mut last_state: BTreeMap<u32, String> = BTreeMap::new();
-    let mut raised = Vec::new();
-    loop {
-        let deadline = drain_until.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_secs(3600));
-        tokio::select! {
-            r = &mut play, if !played => {
-                r?;
-                played = true;
-                // Let the last windows through the chain; with a dashboard, keep serving it.
-                let linger = match (&topside, args.exit_after_s) {
-                    (None, _) => Duration::from_millis(1500),
-                    (Some(_), Some(s)) => Duration::from_secs_f64(s.max(0.0)),
-                    (Some(_), None) => Duration::from_secs(365 * 24 * 3600),
-                };
-                if topside.is_some() {
-                    println!("the dive is over; the dashboard stays up {}", if args.exit_after_s.is_some() { format!("for {} s", linger.as_secs()) } else { "until Ctrl-C".into() });
-                }
-                drain_until = Some(tokio::time::Instant::now() + linger);
-            }
-            s = all.recv_raw() => {
-                let Some(s) = s else { break };
-                let Some(key) = KeyExpr::parse(&s.key) else { continue };
-                let Ok(value) = serde_json::from_slice::<serde_json::Value>(&s.payload) else { continue };
-                let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
-                writer.write_key(&key, log_ns, &value)?;
-                match key.topic {
-                    Topic::State { track } => {
-                        let Ok(st) = serde_json::from_value::<DiverState>(value) else { continue };
-                        let name = state_name(st.state).to_string();
-                        if last_state.get(&track) != Some(&name) {
-                            let from = last_state.insert(track, name.clone()).unwrap_or_else(|| "UNKNOWN".into());
-                            println!("  t = {:6.1} s  diver {track}  {from} -> {name}  ({})", secs(st.since_ns), st.reason);
-                        }
+        let play = play_recording(&source, &reader, Some(speed), None);
+        tokio::pin!(play);
+        let mut played = false;
+        let mut drain_until: Option<tokio::time::Instant> = None;
+        let mut last_state: BTreeMap<u32, String> = BTreeMap::new();
+        let mut raised = Vec::new();
+        loop {
+            let deadline = drain_until.unwrap_or_else(|| tokio::time::Instant::now() + Duration::from_secs(3600));
+            tokio::select! {
+                r = &mut play, if !played => {
+                    r?;
+                    played = true;
+                    // Let the last windows through the chain; with a dashboard, keep serving it.
+                    let linger = match (&topside, args.exit_after_s) {
+                        (None, _) => Duration::from_millis(1500),
+                        (Some(_), Some(s)) => Duration::from_secs_f64(s.max(0.0)),
+                        (Some(_), None) => Duration::from_secs(365 * 24 * 3600),
+                    };
+                    if topside.is_some() {
+                        println!("the dive is over; the dashboard stays up {}", if args.exit_after_s.is_some() { format!("for {} s", linger.as_secs()) } else { "until Ctrl-C".into() });
                     }
-                    Topic::Alert => {
-                        let Ok(a) = serde_json::from_value::<Alert>(value) else { continue };
-                        if a.status == AlertStatus::Raised {
-                            println!("  t = {:6.1} s  diver {}  ALERT {:?} raised{}  ({})", secs(a.raised_ns), a.track_id, a.kind, since_stop(stops, a.track_id, a.raised_ns), a.reason);
-                            raised.push(a);
-                        }
-                    }
-                    _ => {}
+                    drain_until = Some(tokio::time::Instant::now() + linger);
                 }
-            }
-            _ = tokio::time::sleep_until(deadline), if drain_until.is_some() => break,
-            _ = tokio::signal::ctrl_c() => {
-                println!("interrupted: finishing {}", recording.display());
-                break;
-            }
-            _ = term.recv() => {
-                println!("terminated: finishing {}", recording.display());
-                break;
+                s = all.recv_raw() => {
+                    let Some(s) = s else { break };
+                    let Some(key) = KeyExpr::parse(&s.key) else { continue };
+                    let Ok(value) = serde_json::from_slice::<serde_json::Value>(&s.payload) else { continue };
+                    let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
+                    writer.write_key(&key, log_ns, &value)?;
+                    match key.topic {
+                        Topic::State { track } => {
+                            let Ok(st) = serde_json::from_value::<DiverState>(value) else { continue };
+                            let name = state_name(st.state).to_string();
+                            if last_state.get(&track) != Some(&name) {
+                                let from = last_state.insert(track, name.clone()).unwrap_or_else(|| "UNKNOWN".into());
+                                println!("  t = {:6.1} s  diver {track}  {from} -> {name}  ({})", secs(st.since_ns), st.reason);
+                            }
+                        }
+                        Topic::Alert => {
+                            let Ok(a) = serde_json::from_value::<Alert>(value) else { continue };
+                            if a.status == AlertStatus::Raised {
+                                println!("  t = {:6.1} s  diver {}  ALERT {:?} raised{}  ({})", secs(a.raised_ns), a.track_id, a.kind, since_stop(stops, a.track_id, a.raised_ns), a.reason);
+                                raised.push(a);
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+                _ = tokio::time::sleep_until(deadline), if drain_until.is_some() => break,
+                _ = tokio::signal::ctrl_c() => {
+                    println!("interrupted: finishing {}", recording.display());
+                    break;
+                }
+                _ = term.recv() => {
+                    println!("terminated: finishing {}", recording.display());
+                    break;
+                }
             }
         }
-    }
-    raised
+        raised
     };
     let _ = tx.send(true);
     for h in hbs {
@@ -302,10 +302,8 @@ fn verdict(alerts: &[Alert], stops: &[(u32, i64)]) {
             None => println!("  diver {track}: the stop at {:.1} s was MISSED (no alert)", secs(*stop)),
         }
     }
-    let false_alarms = alerts
-        .iter()
-        .filter(|a| matches!(a.kind, Stopped | NeverSwimming) && !stops.iter().any(|(t, s)| *t == a.track_id && *s <= a.raised_ns))
-        .count();
+    let false_alarms =
+        alerts.iter().filter(|a| matches!(a.kind, Stopped | NeverSwimming) && !stops.iter().any(|(t, s)| *t == a.track_id && *s <= a.raised_ns)).count();
     println!("  false alarms: {false_alarms}");
 }
 

@@ -264,9 +264,7 @@ pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
             if secs(back - left) > lost_after_s + 1.0 {
                 r.left_view += 1;
                 let lost = outcome.decisions.iter().find_map(|d| match &d.event {
-                    MonitorEvent::StateChanged { to: DiverStateKind::Lost, at_ns, .. }
-                        if d.track_id == track && *at_ns >= left && *at_ns <= back =>
-                    {
+                    MonitorEvent::StateChanged { to: DiverStateKind::Lost, at_ns, .. } if d.track_id == track && *at_ns >= left && *at_ns <= back => {
                         Some(secs(at_ns - left))
                     }
                     _ => None,
@@ -283,11 +281,7 @@ pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
         let Some(f) = frames.iter().rev().find(|f| f.0 <= *end_ns) else { continue };
         r.window_counts[usize::from(f.1)][usize::from(*label != 0)] += 1;
     }
-    r.stale_decisions += outcome
-        .decisions
-        .iter()
-        .filter(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Stale, .. }))
-        .count();
+    r.stale_decisions += outcome.decisions.iter().filter(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Stale, .. })).count();
 }
 
 /// The dives to evaluate on, one configuration each (in seed order), and the scenario's name
@@ -347,16 +341,8 @@ pub fn run(a: EvalArgs) -> Result<()> {
         }
         None => tmp.path().to_path_buf(),
     };
-    let mut r = EvalReport {
-        model: model_name,
-        scenario,
-        synthetic: true,
-        dives: dives.len(),
-        divers_per_dive: divers,
-        dive_s,
-        seeds,
-        ..EvalReport::default()
-    };
+    let mut r =
+        EvalReport { model: model_name, scenario, synthetic: true, dives: dives.len(), divers_per_dive: divers, dive_s, seeds, ..EvalReport::default() };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
     r.rule = crate::shared::RuleArgs::describe(&monitor);
     let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
@@ -384,7 +370,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
         if a.keep.is_none() {
             let _ = std::fs::remove_file(&sim_out);
         }
-        bar.set_message(format!("{} stops, {} missed, {} false alarms", r.stops, r.stop_results.iter().filter(|s| s.alert_after_s.is_none()).count(), r.false_alarms));
+        bar.set_message(format!(
+            "{} stops, {} missed, {} false alarms",
+            r.stops,
+            r.stop_results.iter().filter(|s| s.alert_after_s.is_none()).count(),
+            r.false_alarms
+        ));
         bar.inc(1);
     }
     bar.finish();
@@ -433,7 +424,10 @@ fn print_report(r: &EvalReport) {
         Some(name) => format!("scenario {name}: {}", r.dives),
         None => format!("{}", r.dives),
     };
-    println!("\nSYNTHETIC DATA: {dives} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s", r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s);
+    println!(
+        "\nSYNTHETIC DATA: {dives} held-out simulated dives (seeds {}-{}), {} divers each, {:.0} s each; model {}; consistency check G = 15, delta = 7, one vote per {:.1} s",
+        r.seeds.0, r.seeds.1, r.divers_per_dive, r.dive_s, r.model, r.vote_interval_s
+    );
     if let Some(rule) = &r.rule {
         println!("decided by the {rule} (not the consistency check above)");
     }

@@ -162,14 +162,11 @@ pub fn extract(reader: &RecordingReader, cfg: WindowConfig, source: PoseChoice) 
     let mut stats = ExtractStats::default();
     let mut tracks: BTreeMap<u32, Track> = BTreeMap::new();
     let total: u64 = reader.channels()?.iter().map(|c| c.messages).sum();
-    let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} messages ({eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = ProgressBar::new(total)
+        .with_style(ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} messages ({eta})").unwrap_or_else(|_| ProgressStyle::default_bar()));
     bar.set_message(format!("features {}", reader.path().display()));
-    let new_track = || -> Result<Track> {
-        Ok(Track { builder: WindowBuilder::new(cfg)?, windows: Vec::new(), labels: Vec::new(), first_ns: None, last_ns: 0 })
-    };
+    let new_track =
+        || -> Result<Track> { Ok(Track { builder: WindowBuilder::new(cfg)?, windows: Vec::new(), labels: Vec::new(), first_ns: None, last_ns: 0 }) };
     for (i, m) in reader.messages()?.enumerate() {
         if i % 4096 == 0 {
             bar.set_position(i as u64);

@@ -536,7 +536,11 @@ fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
     let mut stage = LiftStage::new(load(&a.model, &a.variant)?, timebase);
     let (lifted, skipped) = lift_recording(&mut stage, &a.model.display().to_string(), &a.input, &a.out)?;
-    println!("wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)", a.out.display(), stage.lifter().variant().name());
+    println!(
+        "wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)",
+        a.out.display(),
+        stage.lifter().variant().name()
+    );
     Ok(())
 }
 

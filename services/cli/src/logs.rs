@@ -105,15 +105,12 @@ fn query_string(start_s: Option<f64>, end_s: Option<f64>, channels: &Option<Stri
 
 /// Percent-encodes a query value (topics have `/`, lists have `,`).
 fn encode(v: &str) -> String {
-    v.bytes()
-        .map(|b| if b.is_ascii_alphanumeric() || b"-_.~".contains(&b) { (b as char).to_string() } else { format!("%{b:02X}") })
-        .collect()
+    v.bytes().map(|b| if b.is_ascii_alphanumeric() || b"-_.~".contains(&b) { (b as char).to_string() } else { format!("%{b:02X}") }).collect()
 }
 
 /// GET `url` with the bearer token; the body, or an error with the server's message.
 fn http_get(url: &str, token: &str, out: Option<&std::path::Path>) -> Result<Vec<u8>> {
-    let agent: ureq::Agent =
-        ureq::Agent::config_builder().http_status_as_error(false).timeout_global(Some(Duration::from_secs(600))).build().into();
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).timeout_global(Some(Duration::from_secs(600))).build().into();
     let resp = agent.get(url).header("Authorization", &format!("Bearer {token}")).call().with_context(|| format!("GET {url}"))?;
     let status = resp.status();
     let mut body = resp.into_body().into_with_config().limit(u64::MAX).reader();
@@ -185,10 +182,7 @@ pub(crate) fn answer_query(dir: PathBuf, prefix: String, q: Query) {
     tokio::spawn(async move {
         let suffix = q.key().strip_prefix(&prefix).unwrap_or("").to_string();
         let params = q.parameters().to_string();
-        let r = tokio::task::spawn_blocking(move || {
-            diverwatch_logs::zenoh_request(&suffix, &params).and_then(|req| diverwatch_logs::answer(&dir, &req))
-        })
-        .await;
+        let r = tokio::task::spawn_blocking(move || diverwatch_logs::zenoh_request(&suffix, &params).and_then(|req| diverwatch_logs::answer(&dir, &req))).await;
         let sent = match r {
             Ok(Ok(bytes)) => q.reply(bytes).await,
             Ok(Err(e)) => q.reply_err(e.to_string()).await,

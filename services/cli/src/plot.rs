@@ -1,11 +1,11 @@
 //! `diverwatch plot`: one diver's pseudo-IMU and label over time, as a PNG.
 
 use crate::features::PoseChoice;
-use diverwatch_pipeline::features::observation;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
+use diverwatch_pipeline::features::observation;
 use diverwatch_proto::{GroundTruthLabel, KeyExpr, Pose3d, Topic};
 use diverwatch_recording::RecordingReader;
 use plotters::prelude::*;
@@ -31,14 +31,14 @@ pub struct PlotArgs {
 }
 
 pub(crate) fn register_font() -> Result<()> {
-    let path = FONTS.iter().find(|p| std::path::Path::new(p).exists()).ok_or_else(|| {
-        anyhow!("no font for the plot's text: install Debian's fonts-dejavu-core (scripts/setup.sh does)")
-    })?;
+    let path = FONTS
+        .iter()
+        .find(|p| std::path::Path::new(p).exists())
+        .ok_or_else(|| anyhow!("no font for the plot's text: install Debian's fonts-dejavu-core (scripts/setup.sh does)"))?;
     let bytes = std::fs::read(path).with_context(|| format!("cannot read font {path}"))?;
     // plotters keeps fonts for the life of the process.
     let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-        .map_err(|_| anyhow!("{path} is not a usable font"))
+    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| anyhow!("{path} is not a usable font"))
 }
 
 struct Series {
@@ -129,8 +129,7 @@ fn draw(args: &PlotArgs, s: &Series) -> std::result::Result<(), Box<dyn std::err
     let areas = root.split_by_breakpoints([] as [i32; 0], [430, 720]);
     let t_max = s.t.last().copied().unwrap_or(1.0).max(s.labels.last().map_or(0.0, |l| l.0));
     // One line per uninterrupted run: nothing is drawn across a reset.
-    let runs: Vec<std::ops::Range<usize>> =
-        s.runs.iter().zip(s.runs.iter().skip(1).chain([&s.t.len()])).map(|(&a, &b)| a..b).collect();
+    let runs: Vec<std::ops::Range<usize>> = s.runs.iter().zip(s.runs.iter().skip(1).chain([&s.t.len()])).map(|(&a, &b)| a..b).collect();
     let p99 = |v: &[f64]| {
         let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);

@@ -245,13 +245,26 @@ fn camera_info(a: &VisionArgs, w: u32, h: u32) -> Result<PinholeCamera> {
             }
             Ok(cam)
         }
-        None => Ok(PinholeCamera { width: w, height: h, fx: f64::from(w), fy: f64::from(w), cx: f64::from(w) / 2.0, cy: f64::from(h) / 2.0, distortion: Distortion::None }),
+        None => Ok(PinholeCamera {
+            width: w,
+            height: h,
+            fx: f64::from(w),
+            fy: f64::from(w),
+            cx: f64::from(w) / 2.0,
+            cy: f64::from(h) / 2.0,
+            distortion: Distortion::None,
+        }),
     }
 }
 
 /// Runs source -> detector -> tracker, handing every frame's output to `emit` (the camera info
 /// first). Stops when the source ends, at --max-frames, or when `emit` says so (returns false).
-pub fn run_frames(a: &VisionArgs, robot: &str, mut emit_info: impl FnMut(CameraInfo) -> Result<bool>, mut emit: impl FnMut(FrameOutput) -> Result<bool>) -> Result<Summary> {
+pub fn run_frames(
+    a: &VisionArgs,
+    robot: &str,
+    mut emit_info: impl FnMut(CameraInfo) -> Result<bool>,
+    mut emit: impl FnMut(FrameOutput) -> Result<bool>,
+) -> Result<Summary> {
     let (dcfg, model) = a.detector.config()?;
     let tcfg = a.tracker.config()?;
     let mut detector = PoseDetector::load(&model, dcfg)?;
@@ -266,9 +279,8 @@ pub fn run_frames(a: &VisionArgs, robot: &str, mut emit_info: impl FnMut(CameraI
         (Some(n), Some(m)) => Some(n.min(m)),
         (n, m) => n.or(m),
     };
-    let bar = ProgressBar::new(total.unwrap_or(0)).with_style(
-        ProgressStyle::with_template("pose {bar:30} {pos}/{len} frames {per_sec} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = ProgressBar::new(total.unwrap_or(0))
+        .with_style(ProgressStyle::with_template("pose {bar:30} {pos}/{len} frames {per_sec} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     let mut s = Summary::default();
     // One sequence over every message of the run, from 0, as recordings number.
     let mut stamp = Stamper::starting_at(0);
@@ -302,13 +314,19 @@ pub fn run_frames(a: &VisionArgs, robot: &str, mut emit_info: impl FnMut(CameraI
             .iter()
             .map(|x| {
                 let d = &detections[x.detection];
-                TrackedPose2d { header: header(capture_ns), camera: a.camera.clone(), track_id: x.track_id, layout: layout.clone(), bbox: d.bbox, score: d.score, keypoints: d.keypoints.clone() }
+                TrackedPose2d {
+                    header: header(capture_ns),
+                    camera: a.camera.clone(),
+                    track_id: x.track_id,
+                    layout: layout.clone(),
+                    bbox: d.bbox,
+                    score: d.score,
+                    keypoints: d.keypoints.clone(),
+                }
             })
             .collect();
         if let Some(dir) = &a.draw {
-            let colours: Vec<usize> = (0..detections.len())
-                .map(|i| assigned.iter().find(|x| x.detection == i).map_or(i, |x| x.track_id as usize))
-                .collect();
+            let colours: Vec<usize> = (0..detections.len()).map(|i| assigned.iter().find(|x| x.detection == i).map_or(i, |x| x.track_id as usize)).collect();
             draw::draw_detections(&mut image, &detections, Some(&colours), 0.3).map_err(|e| anyhow!("{e}"))?;
             let p = dir.join(format!("frame_{index:06}.png"));
             image.save(&p).with_context(|| format!("cannot write {}", p.display()))?;
@@ -404,7 +422,13 @@ fn run_to_zenoh(a: PoseArgs) -> Result<()> {
         // Inference is CPU work: it runs on its own thread and hands frames over.
         let worker = std::thread::spawn(move || {
             let info_tx = tx.clone();
-            run_frames(&args.vision, &worker_robot, move |i| Ok(info_tx.blocking_send(Message::Info(i)).is_ok()), move |o| Ok(tx.blocking_send(Message::Frame(o)).is_ok())).map(|_| ())
+            run_frames(
+                &args.vision,
+                &worker_robot,
+                move |i| Ok(info_tx.blocking_send(Message::Info(i)).is_ok()),
+                move |o| Ok(tx.blocking_send(Message::Frame(o)).is_ok()),
+            )
+            .map(|_| ())
         });
         let key = |t: Topic| KeyExpr::new(robot.clone(), t);
         let publish = async {
@@ -508,7 +532,15 @@ pub fn bench(a: BenchPoseArgs) -> Result<()> {
     let share_trk: Vec<f64> = (0..n).map(|i| 100.0 * (pre[i] + post[i] + trk[i]) / inf[i]).collect();
     let lb = detector.letterbox_for(size.0, size.1);
     let (mp, mi, mo, mt, ms_, mst) = (median(pre), median(inf), median(post), median(trk), median(share), median(share_trk));
-    println!("bench-pose: {} ({} x {} frames -> {} x {} input), {n} frames, {} ONNX Runtime threads", model.display(), size.0, size.1, lb.width, lb.height, cfg.threads);
+    println!(
+        "bench-pose: {} ({} x {} frames -> {} x {} input), {n} frames, {} ONNX Runtime threads",
+        model.display(),
+        size.0,
+        size.1,
+        lb.width,
+        lb.height,
+        cfg.threads
+    );
     println!("| step | median ms per frame |");
     println!("|---|---|");
     println!("| letterbox + tensor fill (ours) | {mp:.3} |");

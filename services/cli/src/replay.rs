@@ -240,9 +240,7 @@ pub fn print_decisions(decisions: &[Decision], stops: &[(u32, i64)], verbose: bo
         }
     }
     for (track, stop) in stops {
-        let raised = decisions
-            .iter()
-            .any(|d| d.track_id == *track && matches!(d.event, MonitorEvent::AlertRaised { at_ns, .. } if at_ns >= *stop));
+        let raised = decisions.iter().any(|d| d.track_id == *track && matches!(d.event, MonitorEvent::AlertRaised { at_ns, .. } if at_ns >= *stop));
         if !raised {
             println!("  diver {track}: the stop at {:.1} s was MISSED (no alert)", secs(*stop));
         }

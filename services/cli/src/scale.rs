@@ -110,12 +110,7 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 }
 
 fn clock_ticks_per_second() -> f64 {
-    Command::new("getconf")
-        .arg("CLK_TCK")
-        .output()
-        .ok()
-        .and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse::<f64>().ok())
-        .unwrap_or(100.0)
+    Command::new("getconf").arg("CLK_TCK").output().ok().and_then(|o| String::from_utf8_lossy(&o.stdout).trim().parse::<f64>().ok()).unwrap_or(100.0)
 }
 
 /// One spawned process of the run, its CPU ticks at the start of the replay and the newest read.
@@ -144,12 +139,7 @@ struct Procs {
 impl Procs {
     fn spawn(&mut self, stage: &'static str, name: &str, args: &[String]) -> Result<()> {
         let log = File::create(self.logs.join(format!("{name}.log"))).with_context(|| format!("log of {name}"))?;
-        let child = Command::new(&self.exe)
-            .args(args)
-            .stdout(Stdio::null())
-            .stderr(log)
-            .spawn()
-            .with_context(|| format!("cannot start diverwatch {name}"))?;
+        let child = Command::new(&self.exe).args(args).stdout(Stdio::null()).stderr(log).spawn().with_context(|| format!("cannot start diverwatch {name}"))?;
         self.list.push(Proc { stage, child, start_ticks: 0, last_ticks: 0 });
         Ok(())
     }

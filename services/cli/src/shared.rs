@@ -5,8 +5,8 @@
 use anyhow::{Context, Result};
 use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{DecisionRule, MonitorConfig};
-use diverwatch_proto::DiverStateKind;
 use diverwatch_pipeline::Clock;
+use diverwatch_proto::DiverStateKind;
 use diverwatch_recording::RecordingReader;
 use std::time::{Duration, Instant};
 
@@ -107,11 +107,7 @@ pub fn state_name(s: DiverStateKind) -> &'static str {
 
 /// Whether the recording says it is synthetic (outputs made from it are marked so too).
 pub fn is_synthetic(reader: &RecordingReader) -> bool {
-    reader
-        .metadata(diverwatch_proto::RECORDING_METADATA)
-        .ok()
-        .flatten()
-        .is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"))
+    reader.metadata(diverwatch_proto::RECORDING_METADATA).ok().flatten().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"))
 }
 
 /// Linear-interpolated percentile `q` in [0, 1] of sorted `v`.

@@ -3,11 +3,11 @@
 
 use anyhow::{Context, Result};
 use clap::Args;
-use diverwatch_proto::{
-    CameraInfo, Detection2d, Detections2d, FrameMeta, GroundTruthLabel, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
-    PoseSource, RECORDING_METADATA, Topic, TrackedPose2d,
-};
 use diverwatch_pipeline::KeyedStamper;
+use diverwatch_proto::{
+    CameraInfo, Detection2d, Detections2d, FrameMeta, GroundTruthLabel, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, RECORDING_METADATA, Topic,
+    TrackedPose2d,
+};
 use diverwatch_recording::RecordingWriter;
 use diverwatch_sim::{Scenario, SimConfig, SimFrame, Simulator};
 use std::collections::BTreeMap;
@@ -115,14 +115,7 @@ pub struct SimulateArgs {
 impl SimulateArgs {
     pub fn config(&self) -> Result<SimConfig> {
         let scenario: Scenario = self.scenario.parse().map_err(|e| anyhow::anyhow!("--scenario: {e}"))?;
-        let cfg = SimConfig {
-            seed: self.seed,
-            divers: self.divers,
-            duration_s: self.duration,
-            scenario,
-            stop_at_s: self.stop_at,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { seed: self.seed, divers: self.divers, duration_s: self.duration, scenario, stop_at_s: self.stop_at, ..SimConfig::default() };
         cfg.validate().context("invalid simulation settings")?;
         Ok(cfg)
     }
@@ -189,13 +182,7 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
             messages += 1;
         }
         let k = key(Topic::Frame { camera: CAMERA.into() });
-        let meta = FrameMeta {
-            header: seqs.header(&k, capture_ns),
-            camera: CAMERA.into(),
-            width: camera.width,
-            height: camera.height,
-            frame_index,
-        };
+        let meta = FrameMeta { header: seqs.header(&k, capture_ns), camera: CAMERA.into(), width: camera.width, height: camera.height, frame_index };
         w.write_key(&k, capture_ns, &meta)?;
         messages += 1;
 
@@ -263,8 +250,7 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
         messages += 1;
     }
 
-    let stops: Vec<(u32, i64)> =
-        profiles.iter().flat_map(|p| p.stop_ns.iter().map(move |&s| (p.track_id, s))).collect();
+    let stops: Vec<(u32, i64)> = profiles.iter().flat_map(|p| p.stop_ns.iter().map(move |&s| (p.track_id, s))).collect();
     let mut meta = BTreeMap::new();
     meta.insert("synthetic".into(), "true".into());
     meta.insert("generator".into(), concat!("diverwatch simulate ", env!("CARGO_PKG_VERSION")).into());
@@ -277,10 +263,7 @@ pub fn write_dive(cfg: SimConfig, robot: &str, out: &Path) -> Result<DiveSummary
         // Diver identity across recordings: the simulator draws each diver from seed and track.
         meta.insert(format!("diver.{}", p.track_id), format!("sim-seed{}-diver{}", cfg.seed, p.track_id));
         meta.insert(format!("diver.{}.height_m", p.track_id), format!("{:.3}", p.height_m));
-        meta.insert(
-            format!("diver.{}.stops_ns", p.track_id),
-            p.stop_ns.iter().map(i64::to_string).collect::<Vec<_>>().join(","),
-        );
+        meta.insert(format!("diver.{}.stops_ns", p.track_id), p.stop_ns.iter().map(i64::to_string).collect::<Vec<_>>().join(","));
     }
     w.write_metadata(RECORDING_METADATA, meta)?;
     w.finish()?;

@@ -20,9 +20,7 @@ use clap::Args;
 use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
 use diverwatch_models::LoadedModel;
-use diverwatch_pipeline::{
-    Chain, Decision, Driver, Input, MonitorStage, Output, Pacing, Stage, Step,
-};
+use diverwatch_pipeline::{Chain, Decision, Driver, Input, MonitorStage, Output, Pacing, Stage, Step};
 use diverwatch_proto::{KeyExpr, Pose3d, Prediction};
 use diverwatch_recording::RecordingReader;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -98,12 +96,8 @@ impl Knob {
     fn description(self) -> &'static str {
         match self {
             Knob::Delta => "paper's consistency check, G = 2 delta + 1, every prediction votes",
-            Knob::VoteInterval => {
-                "paper's consistency check, G = 15, delta = 7, one majority vote per interval"
-            }
-            Knob::Budget => {
-                "evidence rule (CUSUM of LLRs), stop threshold ln(samples per hour / budget)"
-            }
+            Knob::VoteInterval => "paper's consistency check, G = 15, delta = 7, one majority vote per interval",
+            Knob::Budget => "evidence rule (CUSUM of LLRs), stop threshold ln(samples per hour / budget)",
         }
     }
 
@@ -152,22 +146,10 @@ fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
         if d == 0 {
             bail!("--sweep-delta: each delta must be at least 1, got 0");
         }
-        let g = d
-            .checked_mul(2)
-            .and_then(|v| v.checked_add(1))
-            .ok_or_else(|| anyhow!("--sweep-delta: {d} is too large"))?;
-        let cfg = MonitorConfig {
-            consistency: ConsistencyConfig { g, delta: d },
-            ..paper
-        };
-        cfg.validate()
-            .with_context(|| format!("--sweep-delta {d}"))?;
-        out.push(Setting {
-            knob: Knob::Delta,
-            threshold: d as f64,
-            label: format!("delta {d}"),
-            cfg,
-        });
+        let g = d.checked_mul(2).and_then(|v| v.checked_add(1)).ok_or_else(|| anyhow!("--sweep-delta: {d} is too large"))?;
+        let cfg = MonitorConfig { consistency: ConsistencyConfig { g, delta: d }, ..paper };
+        cfg.validate().with_context(|| format!("--sweep-delta {d}"))?;
+        out.push(Setting { knob: Knob::Delta, threshold: d as f64, label: format!("delta {d}"), cfg });
     }
     let mut votes = a.sweep_vote_interval_s.clone();
     if let Some(v) = votes.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
@@ -176,18 +158,9 @@ fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
     votes.sort_by(f64::total_cmp);
     votes.dedup();
     for v in votes {
-        let cfg = MonitorConfig {
-            vote_interval_ns: (v * 1e9).round() as i64,
-            ..paper
-        };
-        cfg.validate()
-            .with_context(|| format!("--sweep-vote-interval-s {v}"))?;
-        out.push(Setting {
-            knob: Knob::VoteInterval,
-            threshold: v,
-            label: format!("{v} s"),
-            cfg,
-        });
+        let cfg = MonitorConfig { vote_interval_ns: (v * 1e9).round() as i64, ..paper };
+        cfg.validate().with_context(|| format!("--sweep-vote-interval-s {v}"))?;
+        out.push(Setting { knob: Knob::VoteInterval, threshold: v, label: format!("{v} s"), cfg });
     }
     if !(evidence_interval_s.is_finite() && evidence_interval_s > 0.0) {
         bail!("--evidence-interval-s must be a number of seconds > 0, got {evidence_interval_s}");
@@ -200,30 +173,16 @@ fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
     budgets.sort_by(|x, y| y.total_cmp(x));
     budgets.dedup();
     for b in budgets {
-        let e = EvidenceConfig::for_budget(b, (evidence_interval_s * 1e9).round() as i64)
-            .with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
-        let cfg = MonitorConfig {
-            rule: DecisionRule::Evidence(e),
-            ..paper
-        };
-        cfg.validate()
-            .with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
-        out.push(Setting {
-            knob: Knob::Budget,
-            threshold: b,
-            label: budget_label(b),
-            cfg,
-        });
+        let e = EvidenceConfig::for_budget(b, (evidence_interval_s * 1e9).round() as i64).with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
+        let cfg = MonitorConfig { rule: DecisionRule::Evidence(e), ..paper };
+        cfg.validate().with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
+        out.push(Setting { knob: Knob::Budget, threshold: b, label: budget_label(b), cfg });
     }
     Ok(out)
 }
 
 fn budget_label(b: f64) -> String {
-    if b >= 0.01 {
-        format!("{b}/h")
-    } else {
-        format!("{b:e}/h")
-    }
+    if b >= 0.01 { format!("{b}/h") } else { format!("{b:e}/h") }
 }
 
 /// What the chain hands its monitor stage, in order (see `diverwatch_pipeline::Chain::on_pose`).
@@ -235,47 +194,31 @@ enum MonitorCall {
 }
 
 /// Replays `recording` through the whole chain with `monitor`, keeping the monitor's calls.
-fn trace(
-    recording: &Path,
-    model: LoadedModel,
-    monitor: MonitorConfig,
-) -> Result<(ReplayOutcome, Vec<MonitorCall>)> {
-    let reader = RecordingReader::open(recording)
-        .with_context(|| format!("cannot replay {}", recording.display()))?;
+fn trace(recording: &Path, model: LoadedModel, monitor: MonitorConfig) -> Result<(ReplayOutcome, Vec<MonitorCall>)> {
+    let reader = RecordingReader::open(recording).with_context(|| format!("cannot replay {}", recording.display()))?;
     let mut driver = Driver::new(Chain::new(model, monitor)?, Pacing::as_fast_as_possible());
     let (mut out, mut calls, mut undecodable) = (ReplayOutcome::default(), Vec::new(), 0);
-    driver.run(
-        recorded_inputs(&reader, &mut undecodable)?,
-        &mut |_| {},
-        &mut |step: Step<'_>| -> Result<()> {
-            out.end_ns = out.end_ns.max(step.input.capture_ns());
-            out.decisions.extend_from_slice(step.decisions);
-            match step.input {
-                Input::Pose3d(k, p) => {
-                    out.poses += 1;
-                    // The chain: the sighting, then each window's prediction, then a tick.
-                    calls.push(MonitorCall::Seen(k.clone(), p.clone()));
-                    for o in step.outputs {
-                        if let Output::Prediction(k, p) = o {
-                            out.predictions.push((
-                                k.robot.clone(),
-                                p.track_id,
-                                p.window_end_ns,
-                                p.label,
-                            ));
-                            calls.push(MonitorCall::Prediction(k.clone(), p.clone()));
-                        }
+    driver.run(recorded_inputs(&reader, &mut undecodable)?, &mut |_| {}, &mut |step: Step<'_>| -> Result<()> {
+        out.end_ns = out.end_ns.max(step.input.capture_ns());
+        out.decisions.extend_from_slice(step.decisions);
+        match step.input {
+            Input::Pose3d(k, p) => {
+                out.poses += 1;
+                // The chain: the sighting, then each window's prediction, then a tick.
+                calls.push(MonitorCall::Seen(k.clone(), p.clone()));
+                for o in step.outputs {
+                    if let Output::Prediction(k, p) = o {
+                        out.predictions.push((k.robot.clone(), p.track_id, p.window_end_ns, p.label));
+                        calls.push(MonitorCall::Prediction(k.clone(), p.clone()));
                     }
-                    calls.push(MonitorCall::Tick);
                 }
-                Input::Frame(k, f) => {
-                    calls.push(MonitorCall::Frame(k.robot.clone(), f.header.capture_ns))
-                }
-                Input::CameraInfo(..) | Input::Pose2d(..) => {}
+                calls.push(MonitorCall::Tick);
             }
-            Ok(())
-        },
-    )?;
+            Input::Frame(k, f) => calls.push(MonitorCall::Frame(k.robot.clone(), f.header.capture_ns)),
+            Input::CameraInfo(..) | Input::Pose2d(..) => {}
+        }
+        Ok(())
+    })?;
     out.refused = undecodable + driver.chain().refused;
     Ok((out, calls))
 }
@@ -309,11 +252,7 @@ pub fn poisson_upper95(k: usize) -> f64 {
         let (mut log_term, mut log_sum) = (-mu, -mu);
         for i in 1..=k {
             log_term += mu.ln() - (i as f64).ln();
-            let (hi, lo) = if log_sum > log_term {
-                (log_sum, log_term)
-            } else {
-                (log_term, log_sum)
-            };
+            let (hi, lo) = if log_sum > log_term { (log_sum, log_term) } else { (log_term, log_sum) };
             log_sum = hi + (lo - hi).exp().ln_1p();
         }
         log_sum.exp()
@@ -355,11 +294,7 @@ struct Point {
 
 impl Point {
     fn new(s: &Setting, r: &EvalReport) -> Self {
-        let upper = if r.swimming_diver_hours > 0.0 {
-            poisson_upper95(r.false_alarms) / r.swimming_diver_hours
-        } else {
-            f64::NAN
-        };
+        let upper = if r.swimming_diver_hours > 0.0 { poisson_upper95(r.false_alarms) / r.swimming_diver_hours } else { f64::NAN };
         let meets_goal = r.stops > 0
             && r.missed == 0
             && r.alert_delay_median_s.is_some_and(|m| m <= GOAL_MEDIAN_S)
@@ -452,22 +387,12 @@ struct PathRun {
 }
 
 pub fn run(a: &EvalArgs) -> Result<()> {
-    let out_dir = a
-        .sweep
-        .sweep
-        .clone()
-        .ok_or_else(|| anyhow!("eval --sweep needs a directory"))?;
+    let out_dir = a.sweep.sweep.clone().ok_or_else(|| anyhow!("eval --sweep needs a directory"))?;
     let settings = settings(&a.sweep, a.rule.evidence_interval_s)?;
     let (dives, scenario) = dive_set(a)?;
     let n_dives = dives.len();
-    let first = dives
-        .first()
-        .ok_or_else(|| anyhow!("no dives to evaluate"))?;
-    let (divers, dive_s, seeds) = (
-        first.divers,
-        first.duration_s,
-        (first.seed, dives.last().map_or(first.seed, |d| d.seed)),
-    );
+    let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
+    let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
     // The observation path always runs; the camera path only with --lifter. Each has its own
     // classifier unless --model names one for both.
     let mut model_names = Vec::new();
@@ -481,8 +406,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         }
     }
     let model_name = model_names.join(" / ");
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("--sweep: cannot create {}", out_dir.display()))?;
+    std::fs::create_dir_all(&out_dir).with_context(|| format!("--sweep: cannot create {}", out_dir.display()))?;
     // The font first: a missing font should fail before minutes of dives, not after.
     crate::plot::register_font()?;
     let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
@@ -495,30 +419,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     };
     let paper = monitor_config(None)?;
     let lost_after_s = secs(paper.lost_after_ns);
-    let mut lift = a
-        .lifter
-        .as_deref()
-        .map(|p| RecordingLifter::open(p, &a.lift_timebase))
-        .transpose()?;
-    let mut paths = vec![PathRun {
-        name: "observation",
-        lifter: None,
-        base: EvalReport::default(),
-        reports: vec![EvalReport::default(); settings.len()],
-    }];
+    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
+    let mut paths = vec![PathRun { name: "observation", lifter: None, base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] }];
     if let Some(l) = &a.lifter {
-        paths.push(PathRun {
-            name: "camera",
-            lifter: Some(l.clone()),
-            base: EvalReport::default(),
-            reports: vec![EvalReport::default(); settings.len()],
-        });
+        paths.push(PathRun { name: "camera", lifter: Some(l.clone()), base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] });
     }
     let bar = ProgressBar::new(dives.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("sweep {bar:30} {pos}/{len} dives, {elapsed} [{msg}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    bar.set_style(ProgressStyle::with_template("sweep {bar:30} {pos}/{len} dives, {elapsed} [{msg}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
     for cfg in dives {
         let seed = cfg.seed;
         let sim_out = dir.join(format!("dive-{seed}.mcap"));
@@ -535,25 +442,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             }
             // The replayed monitor must decide exactly what the chain's own monitor did.
             if decide(&calls, paper)? != outcome.decisions {
-                bail!(
-                    "internal check failed: the monitor replay of dive {seed} ({} path) differs from the chain's decisions",
-                    p.name
-                );
+                bail!("internal check failed: the monitor replay of dive {seed} ({} path) differs from the chain's decisions", p.name);
             }
-            score_dive(
-                &mut p.base,
-                seed,
-                &summary.stops,
-                &truth,
-                &outcome,
-                lost_after_s,
-            );
+            score_dive(&mut p.base, seed, &summary.stops, &truth, &outcome, lost_after_s);
             for (s, r) in settings.iter().zip(&mut p.reports) {
-                let decided = ReplayOutcome {
-                    decisions: decide(&calls, s.cfg)?,
-                    end_ns: outcome.end_ns,
-                    ..ReplayOutcome::default()
-                };
+                let decided = ReplayOutcome { decisions: decide(&calls, s.cfg)?, end_ns: outcome.end_ns, ..ReplayOutcome::default() };
                 score_dive(r, seed, &summary.stops, &truth, &decided, lost_after_s);
             }
         }
@@ -568,10 +461,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         synthetic: true,
         note: "SYNTHETIC: simulated dives, not real divers",
         // The program's own path says nothing about the run (and differs per machine).
-        command: std::iter::once("diverwatch".to_string())
-            .chain(std::env::args().skip(1))
-            .collect::<Vec<_>>()
-            .join(" "),
+        command: std::iter::once("diverwatch".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
         model: model_name,
         scenario,
         dives: n_dives,
@@ -621,15 +511,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     print_table(&report);
     let json = out_dir.join("operating-curve.json");
-    std::fs::write(&json, serde_json::to_string_pretty(&report)?)
-        .with_context(|| format!("cannot write {}", json.display()))?;
+    std::fs::write(&json, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", json.display()))?;
     let png = out_dir.join("operating-curve.png");
     draw(&png, &report).map_err(|e| anyhow!("cannot draw {}: {e}", png.display()))?;
-    println!(
-        "operating curve written to {} and {}",
-        json.display(),
-        png.display()
-    );
+    println!("operating curve written to {} and {}", json.display(), png.display());
     Ok(())
 }
 
@@ -646,9 +531,7 @@ fn print_table(r: &SweepReport) {
         println!(
             "{} path{}: {} stops, {:.2} swimming diver-hours, window accuracy {:.1} % (not-swimming recall {:.1} %)",
             p.path,
-            p.lifter
-                .as_ref()
-                .map_or(String::new(), |l| format!(" (lifter {l})")),
+            p.lifter.as_ref().map_or(String::new(), |l| format!(" (lifter {l})")),
             p.stops,
             p.swimming_diver_hours,
             100.0 * p.window_accuracy,
@@ -657,10 +540,7 @@ fn print_table(r: &SweepReport) {
     }
     for c in &r.curves {
         println!("\n{} path, {} ({})", c.path, c.knob, c.description);
-        println!(
-            "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10}",
-            "threshold", "missed", "median", "p95", "max", "alarms", "FA / h", "FA / h 95%"
-        );
+        println!("{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10}", "threshold", "missed", "median", "p95", "max", "alarms", "FA / h", "FA / h 95%");
         for pt in &c.points {
             println!(
                 "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10.2} {:>10.2}{}{}",
@@ -672,11 +552,7 @@ fn print_table(r: &SweepReport) {
                 pt.false_alarms,
                 pt.false_alarms_per_diver_hour,
                 pt.false_alarms_per_diver_hour_upper95,
-                if pt.paper_default {
-                    "  <- paper (G = 15, delta = 7)"
-                } else {
-                    ""
-                },
+                if pt.paper_default { "  <- paper (G = 15, delta = 7)" } else { "" },
                 if pt.meets_goal { "  GOAL MET" } else { "" }
             );
         }
@@ -687,12 +563,7 @@ fn print_table(r: &SweepReport) {
 fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let root = BitMapBackend::new(path, PLOT_SIZE).into_drawing_area();
     root.fill(&WHITE)?;
-    let hours = r
-        .paths
-        .iter()
-        .map(|p| format!("{} {:.2} h", p.path, p.swimming_diver_hours))
-        .collect::<Vec<_>>()
-        .join(", ");
+    let hours = r.paths.iter().map(|p| format!("{} {:.2} h", p.path, p.swimming_diver_hours)).collect::<Vec<_>>().join(", ");
     let root = root.titled(
         &format!(
             "Operating curve, SYNTHETIC dives: {} simulated dives (seeds {}-{}), {} divers, {:.0} s; swimming: {hours}",
@@ -704,39 +575,15 @@ fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::er
     let (body, foot) = root.split_vertically(root.dim_in_pixel().1 as i32 - FOOT_PX);
     draw_legend(&foot, r)?;
     let panels = body.split_evenly((1, 2));
-    let xs: Vec<f64> = r
-        .curves
-        .iter()
-        .flat_map(|c| c.points.iter().map(|p| p.false_alarms_per_diver_hour))
-        .filter(|x| x.is_finite())
-        .collect();
-    let min_pos = xs
-        .iter()
-        .copied()
-        .filter(|&x| x > 0.0)
-        .fold(f64::INFINITY, f64::min);
+    let xs: Vec<f64> = r.curves.iter().flat_map(|c| c.points.iter().map(|p| p.false_alarms_per_diver_hour)).filter(|x| x.is_finite()).collect();
+    let min_pos = xs.iter().copied().filter(|&x| x > 0.0).fold(f64::INFINITY, f64::min);
     let x_lo = 10f64.powf((min_pos.min(GOAL_FA_PER_HOUR * 0.2) * 0.5).log10().floor());
-    let x_hi = 10f64.powf(
-        (xs.iter().copied().fold(1.0, f64::max) * 2.0)
-            .log10()
-            .ceil(),
-    );
+    let x_hi = 10f64.powf((xs.iter().copied().fold(1.0, f64::max) * 2.0).log10().ceil());
     type Pick = fn(&Point) -> Option<f64>;
-    let figures: [(&str, f64, Pick); 2] = [
-        ("median stop -> alert delay (s)", GOAL_MEDIAN_S, |p| {
-            p.alert_delay_median_s
-        }),
-        ("p95 stop -> alert delay (s)", GOAL_P95_S, |p| {
-            p.alert_delay_p95_s
-        }),
-    ];
+    let figures: [(&str, f64, Pick); 2] =
+        [("median stop -> alert delay (s)", GOAL_MEDIAN_S, |p| p.alert_delay_median_s), ("p95 stop -> alert delay (s)", GOAL_P95_S, |p| p.alert_delay_p95_s)];
     for (i, (name, goal, pick)) in figures.into_iter().enumerate() {
-        let y_max = r
-            .curves
-            .iter()
-            .flat_map(|c| c.points.iter().filter_map(pick))
-            .fold(goal * 1.5, f64::max)
-            * 1.08;
+        let y_max = r.curves.iter().flat_map(|c| c.points.iter().filter_map(pick)).fold(goal * 1.5, f64::max) * 1.08;
         let mut chart = ChartBuilder::on(&panels[i])
             .margin(15)
             .x_label_area_size(45)
@@ -748,31 +595,16 @@ fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::er
             .x_desc("false alarms per diver-hour of swimming (log)")
             .y_desc(name)
             .x_label_formatter(&|x| {
-                if *x >= 1.0 {
-                    format!("{x:.0}")
-                } else {
-                    format!("{x:e}")
-                }
+                if *x >= 1.0 { format!("{x:.0}") } else { format!("{x:e}") }
             })
             .draw()?;
-        chart.draw_series([Rectangle::new(
-            [(x_lo, 0.0), (GOAL_FA_PER_HOUR, goal)],
-            RGBColor(0, 170, 0).mix(0.18).filled(),
-        )])?;
-        chart.draw_series([Text::new(
-            "goal",
-            (x_lo * 1.3, goal * 0.5),
-            ("sans-serif", 16).into_font().color(&RGBColor(0, 110, 0)),
-        )])?;
+        chart.draw_series([Rectangle::new([(x_lo, 0.0), (GOAL_FA_PER_HOUR, goal)], RGBColor(0, 170, 0).mix(0.18).filled())])?;
+        chart.draw_series([Text::new("goal", (x_lo * 1.3, goal * 0.5), ("sans-serif", 16).into_font().color(&RGBColor(0, 110, 0)))])?;
         for c in &r.curves {
             let Some(knob) = c.kind else { continue };
             let color = knob.color();
             let camera = c.path == "camera";
-            let pts: Vec<(f64, f64, &Point)> = c
-                .points
-                .iter()
-                .filter_map(|p| pick(p).map(|y| (p.false_alarms_per_diver_hour.max(x_lo), y, p)))
-                .collect();
+            let pts: Vec<(f64, f64, &Point)> = c.points.iter().filter_map(|p| pick(p).map(|y| (p.false_alarms_per_diver_hour.max(x_lo), y, p))).collect();
             let line: Vec<(f64, f64)> = pts.iter().map(|&(x, y, _)| (x, y)).collect();
             if camera {
                 chart.draw_series(DashedLineSeries::new(line, 8, 5, color.stroke_width(2)))?;
@@ -780,11 +612,7 @@ fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::er
                 chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
             }
             for &(x, y, p) in &pts {
-                let style = if p.missed == 0 {
-                    color.filled()
-                } else {
-                    color.stroke_width(2)
-                };
+                let style = if p.missed == 0 { color.filled() } else { color.stroke_width(2) };
                 if camera {
                     chart.draw_series([TriangleMarker::new((x, y), 6, style)])?;
                 } else {
@@ -793,23 +621,14 @@ fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<dyn std::er
                 if p.paper_default && c.kind == Some(Knob::Delta) {
                     chart.draw_series([Circle::new((x, y), 11, BLACK.stroke_width(2))])?;
                     // Above and to the left of the ring: the strict end of the x axis has no room.
-                    let style = TextStyle::from(("sans-serif", 14).into_font())
-                        .pos(Pos::new(HPos::Right, VPos::Bottom));
-                    chart.draw_series([Text::new(
-                        format!("paper, G = 15, delta = 7 ({})", c.path),
-                        (x / 1.2, y + y_max * 0.025),
-                        style,
-                    )])?;
+                    let style = TextStyle::from(("sans-serif", 14).into_font()).pos(Pos::new(HPos::Right, VPos::Bottom));
+                    chart.draw_series([Text::new(format!("paper, G = 15, delta = 7 ({})", c.path), (x / 1.2, y + y_max * 0.025), style)])?;
                 }
             }
             // The ends of each curve say what its threshold is.
             let ends = [pts.first(), pts.last()];
             for &(x, y, p) in ends.into_iter().flatten() {
-                chart.draw_series([Text::new(
-                    p.label.clone(),
-                    (x * 1.1, y - y_max * 0.03),
-                    ("sans-serif", 13).into_font().color(&color),
-                )])?;
+                chart.draw_series([Text::new(p.label.clone(), (x * 1.1, y - y_max * 0.03), ("sans-serif", 13).into_font().color(&color))])?;
             }
         }
     }
@@ -822,10 +641,7 @@ const FOOT_PX: i32 = 124;
 
 /// The legend (one entry per curve, observation path left, camera path right) and the key to
 /// the markers, drawn under the panels so that no curve is hidden behind it.
-fn draw_legend(
-    foot: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
-    r: &SweepReport,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
+fn draw_legend(foot: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>, r: &SweepReport) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let font = ("sans-serif", 15);
     for (col, path) in ["observation", "camera"].into_iter().enumerate() {
         let x0 = 40 + col as i32 * 560;
@@ -841,11 +657,7 @@ fn draw_legend(
                 foot.draw(&PathElement::new(line, color.stroke_width(2)))?;
                 foot.draw(&Circle::new((x0 + 20, y), 5, color.filled()))?;
             }
-            foot.draw(&Text::new(
-                format!("{}, {path} path", knob.legend()),
-                (x0 + 50, y - 8),
-                font,
-            ))?;
+            foot.draw(&Text::new(format!("{}, {path} path", knob.legend()), (x0 + 50, y - 8), font))?;
             row += 1;
         }
     }
@@ -854,11 +666,7 @@ fn draw_legend(
         "Shaded: the goal (< 0.1 false alarms per diver-hour and the delay goal). A setting with 0 false alarms is drawn at the left edge.",
     ];
     for (i, line) in key.iter().enumerate() {
-        foot.draw(&Text::new(
-            *line,
-            (40, 74 + i as i32 * 22),
-            ("sans-serif", 14),
-        ))?;
+        foot.draw(&Text::new(*line, (40, 74 + i as i32 * 22), ("sans-serif", 14)))?;
     }
     Ok(())
 }
@@ -870,21 +678,9 @@ mod tests {
     #[test]
     fn poisson_upper_bounds_match_the_tables() {
         // Garwood's exact bounds: 0 events -> -ln 0.05 = 2.996; 10 events -> chi2(0.95; 22) / 2.
-        assert!(
-            (poisson_upper95(0) - 2.9957).abs() < 1e-3,
-            "{}",
-            poisson_upper95(0)
-        );
-        assert!(
-            (poisson_upper95(1) - 4.7439).abs() < 1e-3,
-            "{}",
-            poisson_upper95(1)
-        );
-        assert!(
-            (poisson_upper95(10) - 16.962).abs() < 1e-2,
-            "{}",
-            poisson_upper95(10)
-        );
+        assert!((poisson_upper95(0) - 2.9957).abs() < 1e-3, "{}", poisson_upper95(0));
+        assert!((poisson_upper95(1) - 4.7439).abs() < 1e-3, "{}", poisson_upper95(1));
+        assert!((poisson_upper95(10) - 16.962).abs() < 1e-2, "{}", poisson_upper95(10));
         // Large counts: near k + 1.645 sqrt(k) + 1, and no underflow.
         let u = poisson_upper95(1000);
         assert!(u > 1050.0 && u < 1056.0, "{u}");
@@ -903,18 +699,9 @@ mod tests {
     fn settings_run_from_permissive_to_strict_and_always_hold_the_paper_point() {
         let s = settings(&args(&[20, 3], &[1.0, 0.0], &[1e-3, 1.0]), 0.5).unwrap();
         let labels: Vec<&str> = s.iter().map(|s| s.label.as_str()).collect();
-        assert_eq!(
-            labels,
-            [
-                "delta 3", "delta 7", "delta 20", "0 s", "1 s", "1/h", "1e-3/h"
-            ]
-        );
+        assert_eq!(labels, ["delta 3", "delta 7", "delta 20", "0 s", "1 s", "1/h", "1e-3/h"]);
         // delta 7 at G = 15 and vote interval 0 are the paper's rule itself.
-        let defaults: Vec<&str> = s
-            .iter()
-            .filter(|s| s.is_paper_default())
-            .map(|s| s.label.as_str())
-            .collect();
+        let defaults: Vec<&str> = s.iter().filter(|s| s.is_paper_default()).map(|s| s.label.as_str()).collect();
         assert_eq!(defaults, ["delta 7", "0 s"]);
         assert_eq!(s[2].cfg.consistency, ConsistencyConfig { g: 41, delta: 20 });
         // A smaller budget is a higher stop threshold.
@@ -930,19 +717,10 @@ mod tests {
         let e = settings(&args(&[0], &[], &[]), 0.5).unwrap_err();
         assert!(format!("{e:#}").contains("--sweep-delta"), "{e:#}");
         let e = settings(&args(&[], &[-1.0], &[]), 0.5).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("--sweep-vote-interval-s"),
-            "{e:#}"
-        );
+        assert!(format!("{e:#}").contains("--sweep-vote-interval-s"), "{e:#}");
         let e = settings(&args(&[], &[], &[0.0]), 0.5).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("--sweep-false-alarms-per-hour"),
-            "{e:#}"
-        );
+        assert!(format!("{e:#}").contains("--sweep-false-alarms-per-hour"), "{e:#}");
         let e = settings(&args(&[], &[], &[f64::NAN]), 0.5).unwrap_err();
-        assert!(
-            format!("{e:#}").contains("--sweep-false-alarms-per-hour"),
-            "{e:#}"
-        );
+        assert!(format!("{e:#}").contains("--sweep-false-alarms-per-hour"), "{e:#}");
     }
 }

@@ -8,8 +8,8 @@ use clap::Args;
 use diverwatch_node::{Mode, Node, NodeConfig, shutdown_signal};
 use diverwatch_pipeline::Stamper;
 use diverwatch_proto::{
-    Alert, DiverState, DiverStateKind, FeatureLayout, FrameMeta, ImuWindow, KeyExpr, Keypoint2d, Pose3d, PoseFrame,
-    PoseSource, Prediction, Topic, TrackedPose2d,
+    Alert, DiverState, DiverStateKind, FeatureLayout, FrameMeta, ImuWindow, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, Prediction, Topic,
+    TrackedPose2d,
 };
 use diverwatch_topside::acks::{AckRecord, AlertLog};
 use diverwatch_topside::auth::TokenBook;
@@ -297,10 +297,19 @@ async fn publish_tick(node: &Node, stamp: &mut Stamper, divers: u32, frame_index
             },
         )
         .await?;
-        let kp: Vec<Keypoint2d> = joints.iter().map(|j| Keypoint2d { x: (320.0 + 100.0 * j[0]) as f32, y: (180.0 + 100.0 * j[1]) as f32, confidence: 0.9 }).collect();
+        let kp: Vec<Keypoint2d> =
+            joints.iter().map(|j| Keypoint2d { x: (320.0 + 100.0 * j[0]) as f32, y: (180.0 + 100.0 * j[1]) as f32, confidence: 0.9 }).collect();
         node.publish(
             &KeyExpr::new(robot, Topic::Pose2d { track }),
-            &TrackedPose2d { header: h(), camera: "front".into(), track_id: track, layout: "canonical12".into(), bbox: [300.0, 160.0, 440.0, 260.0], score: 0.9, keypoints: kp },
+            &TrackedPose2d {
+                header: h(),
+                camera: "front".into(),
+                track_id: track,
+                layout: "canonical12".into(),
+                bbox: [300.0, 160.0, 440.0, 260.0],
+                score: 0.9,
+                keypoints: kp,
+            },
         )
         .await?;
         let n = 50usize;
@@ -435,13 +444,24 @@ pub fn bench(a: BenchTopsideArgs) -> Result<()> {
         let p50 = percentile(&lat, 0.5);
         let p99 = percentile(&lat, 0.99);
         let max = lat.last().copied().unwrap_or(f64::NAN);
-        println!("topside fan-out: {} clients, {} Hz, {} divers ({} messages/s published, {} events/s delivered in all)",
-            a.clients, a.hz, a.divers, (published as f64 / elapsed).round(), (events as f64 / elapsed).round());
-        println!("  measured {:.1} s; delivered {events} of {expected} events ({:.2} %), {lagged} lag notices, {failed} clients failed",
-            elapsed, 100.0 * events as f64 / expected.max(1) as f64);
+        println!(
+            "topside fan-out: {} clients, {} Hz, {} divers ({} messages/s published, {} events/s delivered in all)",
+            a.clients,
+            a.hz,
+            a.divers,
+            (published as f64 / elapsed).round(),
+            (events as f64 / elapsed).round()
+        );
+        println!(
+            "  measured {:.1} s; delivered {events} of {expected} events ({:.2} %), {lagged} lag notices, {failed} clients failed",
+            elapsed,
+            100.0 * events as f64 / expected.max(1) as f64
+        );
         println!("  delivery latency (publish -> client receipt): p50 {p50:.2} ms, p99 {p99:.2} ms, max {max:.2} ms");
-        println!("  server CPU {server_cpu:.1} % of one core, RSS {:.0} MiB; benchmark process (publisher + clients) {bench_cpu:.1} %",
-            rss.unwrap_or(f64::NAN));
+        println!(
+            "  server CPU {server_cpu:.1} % of one core, RSS {:.0} MiB; benchmark process (publisher + clients) {bench_cpu:.1} %",
+            rss.unwrap_or(f64::NAN)
+        );
         if a.json {
             let j = serde_json::json!({
                 "clients": a.clients, "hz": a.hz, "divers": a.divers, "seconds": elapsed,
@@ -489,7 +509,13 @@ fn random_token() -> Result<String> {
 /// The dashboard of `diverwatch demo --http`: a topside on its own client node of the demo's
 /// router, alert history in `<out_dir>/topside.db`. Without a tokens file anyone on the
 /// machine may watch and a fresh supervisor token is printed.
-pub async fn demo_topside(http: SocketAddr, tokens_file: Option<&std::path::Path>, out_dir: &std::path::Path, client: &NodeConfig, robot: &str) -> Result<DemoTopside> {
+pub async fn demo_topside(
+    http: SocketAddr,
+    tokens_file: Option<&std::path::Path>,
+    out_dir: &std::path::Path,
+    client: &NodeConfig,
+    robot: &str,
+) -> Result<DemoTopside> {
     let mut tokens = token_book(tokens_file, tokens_file.is_none())?;
     if tokens_file.is_none() {
         let t = random_token()?;

@@ -64,7 +64,12 @@ pub struct Prepared {
 fn channel_range(from: FeatureLayout, to: FeatureLayout) -> Result<std::ops::Range<usize>> {
     match to.range_in(from) {
         Some(r) => Ok(r),
-        None => bail!("the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {} or cues", from.name(), to.name(), to.name()),
+        None => bail!(
+            "the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {} or cues",
+            from.name(),
+            to.name(),
+            to.name()
+        ),
     }
 }
 
@@ -78,7 +83,16 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
         let (i, w) = read_dataset(p)?;
         if let Some(first) = &info {
             if (first.layout, first.n, first.dt) != (i.layout, i.n, i.dt) {
-                bail!("{}: layout {} N {} dt {} differs from the first dataset's {} N {} dt {}", p.display(), i.layout.name(), i.n, i.dt, first.layout.name(), first.n, first.dt);
+                bail!(
+                    "{}: layout {} N {} dt {} differs from the first dataset's {} N {} dt {}",
+                    p.display(),
+                    i.layout.name(),
+                    i.n,
+                    i.dt,
+                    first.layout.name(),
+                    first.n,
+                    first.dt
+                );
             }
         }
         if !pose_sources.contains(&i.source) {
@@ -145,9 +159,8 @@ pub fn predict_all(model: &mut dyn Classifier, set: &WindowSet) -> Result<Vec<u8
 
 /// A progress bar for epochs.
 pub fn epoch_bar(name: &str) -> (ProgressBar, impl FnMut(EpochReport)) {
-    let bar = ProgressBar::new(0).with_style(
-        ProgressStyle::with_template("{prefix} {msg} [{bar:25}] epoch {pos}/{len}").unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = ProgressBar::new(0)
+        .with_style(ProgressStyle::with_template("{prefix} {msg} [{bar:25}] epoch {pos}/{len}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     bar.set_prefix(name.to_string());
     let b = bar.clone();
     let on_epoch = move |r: EpochReport| {

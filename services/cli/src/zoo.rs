@@ -17,13 +17,7 @@ pub fn check_name(name: &str) -> Result<()> {
 }
 
 /// Trains `name` on normalised windows.
-pub fn train(
-    name: &str,
-    train: &WindowSet,
-    validation: &WindowSet,
-    opts: &TrainOptions,
-    on_epoch: &mut dyn FnMut(EpochReport),
-) -> Result<Box<dyn Classifier>> {
+pub fn train(name: &str, train: &WindowSet, validation: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Result<Box<dyn Classifier>> {
     check_name(name)?;
     Ok(match name {
         "tsf" => Box::new(tsf::train(train, Some(validation), opts)?),
@@ -45,7 +39,6 @@ pub fn load_files(name: &str, dir: &Path, n: usize, channels: usize) -> Result<B
 /// Loads a model directory written by `diverwatch train`, through its serving path.
 pub fn load_model(dir: &Path) -> Result<LoadedModel> {
     let card = ModelCard::load(dir)?;
-    let classifier = load_files(&card.model, dir, card.n, card.layout.channels())
-        .with_context(|| format!("cannot load model {}", dir.display()))?;
+    let classifier = load_files(&card.model, dir, card.n, card.layout.channels()).with_context(|| format!("cannot load model {}", dir.display()))?;
     Ok(LoadedModel::new(card, classifier))
 }

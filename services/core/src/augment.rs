@@ -10,10 +10,7 @@ use rand_distr::{Distribution, Normal, StandardNormal};
 /// Mirrors 2D keypoints about the vertical centre line of an image `width` pixels wide and
 /// swaps left and right joints, so a left wrist stays a left wrist of the mirrored person.
 pub fn flip_2d(points: &[[f64; 2]; JOINTS], confidence: &[f32; JOINTS], width: f64) -> ([[f64; 2]; JOINTS], [f32; JOINTS]) {
-    (
-        std::array::from_fn(|j| [width - points[MIRROR[j]][0], points[MIRROR[j]][1]]),
-        std::array::from_fn(|j| confidence[MIRROR[j]]),
-    )
+    (std::array::from_fn(|j| [width - points[MIRROR[j]][0], points[MIRROR[j]][1]]), std::array::from_fn(|j| confidence[MIRROR[j]]))
 }
 
 /// Mirrors a 3D pose in the camera frame (x -> -x) and swaps left and right joints.
@@ -26,11 +23,7 @@ pub fn flip_3d(pose: &Pose) -> Pose {
 
 /// A random rotation: uniform axis, angle uniform in [-max_angle, max_angle] radians.
 pub fn random_rotation<R: Rng + ?Sized>(rng: &mut R, max_angle: f64) -> Rotation3<f64> {
-    let axis = Vector3::new(
-        StandardNormal.sample(rng),
-        StandardNormal.sample(rng),
-        StandardNormal.sample(rng),
-    );
+    let axis = Vector3::new(StandardNormal.sample(rng), StandardNormal.sample(rng), StandardNormal.sample(rng));
     let axis = Unit::try_new(axis, 1e-9).unwrap_or(Vector3::z_axis());
     Rotation3::from_axis_angle(&axis, rng.random_range(-max_angle..=max_angle))
 }
@@ -38,10 +31,7 @@ pub fn random_rotation<R: Rng + ?Sized>(rng: &mut R, max_angle: f64) -> Rotation
 /// Rotates every pose of a sequence by the same rotation (about the origin: the features are
 /// root-relative, so the centre does not matter).
 pub fn rotate_sequence(poses: &[Pose], rotation: &Rotation3<f64>) -> Vec<Pose> {
-    poses
-        .iter()
-        .map(|p| std::array::from_fn(|j| (rotation * Vector3::from(p[j])).into()))
-        .collect()
+    poses.iter().map(|p| std::array::from_fn(|j| (rotation * Vector3::from(p[j])).into())).collect()
 }
 
 /// Adds independent Gaussian noise of standard deviation `sigma` to every coordinate.
@@ -101,9 +91,18 @@ mod tests {
     fn rotating_a_sequence_leaves_the_rotational_channels_unchanged() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let base: Pose = [
-            [0.2, -0.5, 4.0], [-0.2, -0.5, 4.0], [0.25, -0.2, 4.0], [-0.25, -0.2, 4.0],
-            [0.28, 0.05, 3.9], [-0.28, 0.05, 4.0], [0.12, 0.0, 4.0], [-0.12, 0.0, 4.0],
-            [0.13, 0.45, 4.0], [-0.13, 0.45, 4.0], [0.14, 0.9, 4.0], [-0.14, 0.9, 4.0],
+            [0.2, -0.5, 4.0],
+            [-0.2, -0.5, 4.0],
+            [0.25, -0.2, 4.0],
+            [-0.25, -0.2, 4.0],
+            [0.28, 0.05, 3.9],
+            [-0.28, 0.05, 4.0],
+            [0.12, 0.0, 4.0],
+            [-0.12, 0.0, 4.0],
+            [0.13, 0.45, 4.0],
+            [-0.13, 0.45, 4.0],
+            [0.14, 0.9, 4.0],
+            [-0.14, 0.9, 4.0],
         ];
         let seq: Vec<Pose> = (0..12)
             .map(|i| {

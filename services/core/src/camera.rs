@@ -92,27 +92,14 @@ pub fn paper_camera() -> PinholeCamera {
         fy: 503.41,
         cx: 317.21,
         cy: 190.37,
-        distortion: Distortion::Radtan {
-            k1: -0.2695,
-            k2: 0.1992,
-            p1: 0.00743,
-            p2: 0.00217,
-        },
+        distortion: Distortion::Radtan { k1: -0.2695, k2: 0.1992, p1: 0.00743, p2: 0.00217 },
     }
 }
 
 impl PinholeCamera {
     /// The camera described by a `CameraInfo` message.
     pub fn from_info(info: &CameraInfo) -> Self {
-        PinholeCamera {
-            width: info.width,
-            height: info.height,
-            fx: info.fx,
-            fy: info.fy,
-            cx: info.cx,
-            cy: info.cy,
-            distortion: info.distortion.clone(),
-        }
+        PinholeCamera { width: info.width, height: info.height, fx: info.fx, fy: info.fy, cx: info.cx, cy: info.cy, distortion: info.distortion.clone() }
     }
 
     /// This camera as a `CameraInfo` message for the camera named `name`.
@@ -134,28 +121,18 @@ impl PinholeCamera {
     /// finite principal point and coefficients.
     pub fn validate(&self) -> Result<(), CameraError> {
         if self.width == 0 || self.height == 0 {
-            return Err(CameraError::InvalidIntrinsics(format!(
-                "image size {}x{} must be non-zero",
-                self.width, self.height
-            )));
+            return Err(CameraError::InvalidIntrinsics(format!("image size {}x{} must be non-zero", self.width, self.height)));
         }
         let coefficients: &[f64] = match &self.distortion {
             Distortion::None => &[],
             Distortion::Radtan { k1, k2, p1, p2 } => &[*k1, *k2, *p1, *p2],
             Distortion::Equidistant { k1, k2, k3, k4 } => &[*k1, *k2, *k3, *k4],
         };
-        if [self.fx, self.fy, self.cx, self.cy]
-            .iter()
-            .chain(coefficients)
-            .any(|v| !v.is_finite())
-        {
+        if [self.fx, self.fy, self.cx, self.cy].iter().chain(coefficients).any(|v| !v.is_finite()) {
             return Err(CameraError::NonFinite("camera intrinsics"));
         }
         if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(CameraError::InvalidIntrinsics(format!(
-                "focal lengths fx {} and fy {} must be positive",
-                self.fx, self.fy
-            )));
+            return Err(CameraError::InvalidIntrinsics(format!("focal lengths fx {} and fy {} must be positive", self.fx, self.fy)));
         }
         Ok(())
     }
@@ -166,11 +143,7 @@ impl PinholeCamera {
     pub fn project(&self, p_cam: [f64; 3]) -> Option<[f64; 2]> {
         let [x, y, z] = p_cam;
         // Written so that NaN fails too: NaN > MIN_DEPTH_M is false.
-        if z.partial_cmp(&MIN_DEPTH_M) != Some(std::cmp::Ordering::Greater)
-            || !x.is_finite()
-            || !y.is_finite()
-            || !z.is_finite()
-        {
+        if z.partial_cmp(&MIN_DEPTH_M) != Some(std::cmp::Ordering::Greater) || !x.is_finite() || !y.is_finite() || !z.is_finite() {
             return None;
         }
         let [xd, yd] = self.distort_normalized([x / z, y / z]);
@@ -182,11 +155,7 @@ impl PinholeCamera {
     pub fn project_undistorted(&self, p_cam: [f64; 3]) -> Option<[f64; 2]> {
         let [x, y, z] = p_cam;
         // Written so that NaN fails too: NaN > MIN_DEPTH_M is false.
-        if z.partial_cmp(&MIN_DEPTH_M) != Some(std::cmp::Ordering::Greater)
-            || !x.is_finite()
-            || !y.is_finite()
-            || !z.is_finite()
-        {
+        if z.partial_cmp(&MIN_DEPTH_M) != Some(std::cmp::Ordering::Greater) || !x.is_finite() || !y.is_finite() || !z.is_finite() {
             return None;
         }
         Some(self.pixel_from_normalized([x / z, y / z]))
@@ -211,10 +180,7 @@ impl PinholeCamera {
             Distortion::Radtan { k1, k2, p1, p2 } => {
                 let r2 = x * x + y * y;
                 let radial = 1.0 + k1 * r2 + k2 * r2 * r2;
-                [
-                    x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
-                    y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
-                ]
+                [x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x), y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y]
             }
             Distortion::Equidistant { k1, k2, k3, k4 } => {
                 let r = (x * x + y * y).sqrt();
@@ -237,12 +203,7 @@ impl PinholeCamera {
         }
         let not_converged = |iterations, residual| {
             let [u, v] = self.pixel_from_normalized(nd);
-            CameraError::NotConverged {
-                u,
-                v,
-                iterations,
-                residual,
-            }
+            CameraError::NotConverged { u, v, iterations, residual }
         };
         match self.distortion {
             Distortion::None => Ok(nd),
@@ -270,10 +231,7 @@ impl PinholeCamera {
                         // The model folds over here: no unique inverse.
                         return Err(not_converged(iteration, residual));
                     }
-                    let step = [
-                        (j[1][1] * f[0] - j[0][1] * f[1]) / det,
-                        (-j[1][0] * f[0] + j[0][0] * f[1]) / det,
-                    ];
+                    let step = [(j[1][1] * f[0] - j[0][1] * f[1]) / det, (-j[1][0] * f[0] + j[0][0] * f[1]) / det];
                     // Halve the step while it makes things worse, so that a guess far out in the
                     // steep r^4 region cannot throw the iteration off to infinity.
                     let mut scale = 1.0;
@@ -304,8 +262,7 @@ impl PinholeCamera {
                     residual = g.abs();
                     if residual < UNDISTORT_TOLERANCE {
                         let t2 = theta * theta;
-                        let slope = 1.0
-                            + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
+                        let slope = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
                         // Angles of 90 degrees or more have no pinhole image; a negative slope
                         // means a folded branch of the polynomial.
                         if !(0.0..std::f64::consts::FRAC_PI_2).contains(&theta) || slope <= 0.0 {
@@ -316,8 +273,7 @@ impl PinholeCamera {
                         return Ok([nd[0] * scale, nd[1] * scale]);
                     }
                     let t2 = theta * theta;
-                    let dg =
-                        1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
+                    let dg = 1.0 + t2 * (3.0 * k1 + t2 * (5.0 * k2 + t2 * (7.0 * k3 + t2 * 9.0 * k4)));
                     if !dg.is_finite() || dg.abs() < 1e-12 {
                         return Err(not_converged(iteration, residual));
                     }
@@ -343,10 +299,7 @@ impl PinholeCamera {
 
     /// Whether a (distorted) pixel lies inside the image: `0 <= u < width`, `0 <= v < height`.
     pub fn in_view(&self, px: [f64; 2]) -> bool {
-        px[0] >= 0.0
-            && px[0] < f64::from(self.width)
-            && px[1] >= 0.0
-            && px[1] < f64::from(self.height)
+        px[0] >= 0.0 && px[0] < f64::from(self.width) && px[1] >= 0.0 && px[1] < f64::from(self.height)
     }
 }
 
@@ -364,14 +317,8 @@ fn radtan_jacobian(n: [f64; 2], k1: f64, k2: f64, p1: f64, p2: f64) -> [[f64; 2]
     // d(radial)/d(r²)
     let dr = k1 + 2.0 * k2 * r2;
     [
-        [
-            radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x,
-            2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y,
-        ],
-        [
-            2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y,
-            radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x,
-        ],
+        [radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x, 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y],
+        [2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y, radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x],
     ]
 }
 
@@ -402,16 +349,9 @@ mod tests {
             fy: 100.0,
             cx: 50.0,
             cy: 40.0,
-            distortion: Distortion::Radtan {
-                k1: 0.1,
-                k2: 0.01,
-                p1: 0.001,
-                p2: 0.002,
-            },
+            distortion: Distortion::Radtan { k1: 0.1, k2: 0.01, p1: 0.001, p2: 0.002 },
         };
-        let px = cam
-            .project([1.0, 0.5, 2.0])
-            .expect("in front of the camera");
+        let px = cam.project([1.0, 0.5, 2.0]).expect("in front of the camera");
         assert!(close(px, [101.798828125, 65.8994140625], 1e-9), "{px:?}");
         let back = cam.undistort_pixel(px).expect("converges");
         assert!(close(back, [100.0, 65.0], 1e-6), "{back:?}");
@@ -433,20 +373,10 @@ mod tests {
             fy: 200.0,
             cx: 320.0,
             cy: 240.0,
-            distortion: Distortion::Equidistant {
-                k1: 0.05,
-                k2: 0.01,
-                k3: 0.002,
-                k4: 0.0005,
-            },
+            distortion: Distortion::Equidistant { k1: 0.05, k2: 0.01, k3: 0.002, k4: 0.0005 },
         };
-        let px = cam
-            .project([0.3, 0.4, 1.0])
-            .expect("in front of the camera");
-        assert!(
-            close(px, [376.2626085204124, 315.01681136054987], 1e-6),
-            "{px:?}"
-        );
+        let px = cam.project([0.3, 0.4, 1.0]).expect("in front of the camera");
+        assert!(close(px, [376.2626085204124, 315.01681136054987], 1e-6), "{px:?}");
         let back = cam.undistort_pixel(px).expect("converges");
         assert!(close(back, [380.0, 320.0], 1e-6), "{back:?}");
     }
@@ -455,15 +385,7 @@ mod tests {
     fn paper_camera_values() {
         let cam = paper_camera();
         assert_eq!((cam.width, cam.height), (640, 360));
-        assert_eq!(
-            cam.distortion,
-            Distortion::Radtan {
-                k1: -0.2695,
-                k2: 0.1992,
-                p1: 0.00743,
-                p2: 0.00217
-            }
-        );
+        assert_eq!(cam.distortion, Distortion::Radtan { k1: -0.2695, k2: 0.1992, p1: 0.00743, p2: 0.00217 });
         assert!(cam.validate().is_ok());
         // The optical axis hits the principal point whatever the distortion.
         let c = cam.project([0.0, 0.0, 4.0]).expect("in front");
@@ -480,9 +402,7 @@ mod tests {
                 let und = cam.undistort_pixel(px).expect("converges inside the image");
                 // Re-project the undistorted ray and compare with the start.
                 let n = cam.normalized_from_pixel(und);
-                let again = cam
-                    .project([n[0] * 3.0, n[1] * 3.0, 3.0])
-                    .expect("in front");
+                let again = cam.project([n[0] * 3.0, n[1] * 3.0, 3.0]).expect("in front");
                 assert!(close(again, px, 1e-6), "{px:?} -> {und:?} -> {again:?}");
             }
         }
@@ -494,28 +414,11 @@ mod tests {
     #[test]
     fn zero_distortion_is_identity() {
         let mut cam = paper_camera();
-        for distortion in [
-            Distortion::None,
-            Distortion::Radtan {
-                k1: 0.0,
-                k2: 0.0,
-                p1: 0.0,
-                p2: 0.0,
-            },
-            Distortion::Equidistant {
-                k1: 0.0,
-                k2: 0.0,
-                k3: 0.0,
-                k4: 0.0,
-            },
-        ] {
+        for distortion in
+            [Distortion::None, Distortion::Radtan { k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0 }, Distortion::Equidistant { k1: 0.0, k2: 0.0, k3: 0.0, k4: 0.0 }]
+        {
             cam.distortion = distortion.clone();
-            for px in [
-                [0.0, 0.0],
-                [100.5, 300.25],
-                [639.0, 359.0],
-                [317.21, 190.37],
-            ] {
+            for px in [[0.0, 0.0], [100.5, 300.25], [639.0, 359.0], [317.21, 190.37]] {
                 let und = cam.undistort_pixel(px).expect("identity converges");
                 // Equidistant with k = 0 is still atan / tan, not the identity, on normalised
                 // coordinates; it is the identity on the pinhole image only through project().
@@ -557,67 +460,27 @@ mod tests {
     #[test]
     fn non_invertible_model_reports_error() {
         // k1 = -1 folds the image over at r² = 1/3: far out the inverse does not exist.
-        let cam = PinholeCamera {
-            distortion: Distortion::Radtan {
-                k1: -1.0,
-                k2: 0.0,
-                p1: 0.0,
-                p2: 0.0,
-            },
-            ..paper_camera()
-        };
-        let err = cam
-            .undistort_pixel([317.21 + 502.41 * 2.0, 190.37])
-            .expect_err("no inverse");
-        assert!(
-            matches!(
-                err,
-                CameraError::NotConverged { .. } | CameraError::OutsideValidRegion { .. }
-            ),
-            "{err}"
-        );
+        let cam = PinholeCamera { distortion: Distortion::Radtan { k1: -1.0, k2: 0.0, p1: 0.0, p2: 0.0 }, ..paper_camera() };
+        let err = cam.undistort_pixel([317.21 + 502.41 * 2.0, 190.37]).expect_err("no inverse");
+        assert!(matches!(err, CameraError::NotConverged { .. } | CameraError::OutsideValidRegion { .. }), "{err}");
         // Equidistant: θ_d beyond the polynomial's maximum has no inverse below 90 degrees.
-        let fish = PinholeCamera {
-            distortion: Distortion::Equidistant {
-                k1: -0.3,
-                k2: 0.0,
-                k3: 0.0,
-                k4: 0.0,
-            },
-            ..paper_camera()
-        };
+        let fish = PinholeCamera { distortion: Distortion::Equidistant { k1: -0.3, k2: 0.0, k3: 0.0, k4: 0.0 }, ..paper_camera() };
         assert!(fish.undistort_normalized([5.0, 0.0]).is_err());
-        assert!(matches!(
-            cam.undistort_pixel([f64::NAN, 0.0]),
-            Err(CameraError::NonFinite(_))
-        ));
+        assert!(matches!(cam.undistort_pixel([f64::NAN, 0.0]), Err(CameraError::NonFinite(_))));
     }
 
     #[test]
     fn info_round_trip_and_validation() {
         let cam = paper_camera();
-        let header = Header {
-            robot: "r".into(),
-            seq: 0,
-            capture_ns: 0,
-        };
+        let header = Header { robot: "r".into(), seq: 0, capture_ns: 0 };
         let info = cam.to_info(header, "front");
         assert_eq!(info.camera, "front");
         assert_eq!(PinholeCamera::from_info(&info), cam);
-        let bad = PinholeCamera {
-            fx: 0.0,
-            ..cam.clone()
-        };
+        let bad = PinholeCamera { fx: 0.0, ..cam.clone() };
         assert!(bad.validate().is_err());
-        let bad = PinholeCamera {
-            width: 0,
-            ..cam.clone()
-        };
+        let bad = PinholeCamera { width: 0, ..cam.clone() };
         assert!(bad.validate().is_err());
-        let bad = PinholeCamera {
-            cy: f64::INFINITY,
-            ..cam
-        };
+        let bad = PinholeCamera { cy: f64::INFINITY, ..cam };
         assert!(bad.validate().is_err());
     }
 

@@ -43,10 +43,7 @@ impl Default for EvidenceConfig {
         EvidenceConfig {
             sample_interval_ns: DEFAULT_SAMPLE_INTERVAL_NS,
             llr_clip: 3.0,
-            stop_threshold: threshold_for_budget(
-                DEFAULT_FALSE_ALARMS_PER_HOUR,
-                DEFAULT_SAMPLE_INTERVAL_NS,
-            ),
+            stop_threshold: threshold_for_budget(DEFAULT_FALSE_ALARMS_PER_HOUR, DEFAULT_SAMPLE_INTERVAL_NS),
             swim_threshold: 3.0,
         }
     }
@@ -62,15 +59,8 @@ pub enum EvidenceConfigError {
 
 impl EvidenceConfig {
     /// The default settings with the stop threshold set from `alarms_per_hour`.
-    pub fn for_budget(
-        alarms_per_hour: f64,
-        sample_interval_ns: i64,
-    ) -> Result<Self, EvidenceConfigError> {
-        let cfg = EvidenceConfig {
-            sample_interval_ns,
-            stop_threshold: threshold_for_budget(alarms_per_hour, sample_interval_ns),
-            ..EvidenceConfig::default()
-        };
+    pub fn for_budget(alarms_per_hour: f64, sample_interval_ns: i64) -> Result<Self, EvidenceConfigError> {
+        let cfg = EvidenceConfig { sample_interval_ns, stop_threshold: threshold_for_budget(alarms_per_hour, sample_interval_ns), ..EvidenceConfig::default() };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -79,11 +69,7 @@ impl EvidenceConfig {
         if self.sample_interval_ns <= 0 {
             return Err(EvidenceConfigError::Interval(self.sample_interval_ns));
         }
-        for (name, value) in [
-            ("llr_clip", self.llr_clip),
-            ("stop_threshold", self.stop_threshold),
-            ("swim_threshold", self.swim_threshold),
-        ] {
+        for (name, value) in [("llr_clip", self.llr_clip), ("stop_threshold", self.stop_threshold), ("swim_threshold", self.swim_threshold)] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(EvidenceConfigError::NotPositive { name, value });
             }
@@ -100,9 +86,7 @@ pub fn threshold_for_budget(alarms_per_hour: f64, sample_interval_ns: i64) -> f6
         return f64::NAN;
     }
     let samples_per_hour = 3600e9 / sample_interval_ns as f64;
-    (samples_per_hour / alarms_per_hour)
-        .ln()
-        .max(f64::MIN_POSITIVE)
+    (samples_per_hour / alarms_per_hour).ln().max(f64::MIN_POSITIVE)
 }
 
 /// Log-likelihood ratio of "not swimming" for a calibrated `p_not_swimming`, nats. The
@@ -149,15 +133,7 @@ pub struct Evidence {
 impl Evidence {
     pub fn new(cfg: EvidenceConfig) -> Result<Self, EvidenceConfigError> {
         cfg.validate()?;
-        Ok(Evidence {
-            cfg,
-            open: None,
-            stop: 0.0,
-            swim: 0.0,
-            stop_since_ns: None,
-            last_moving_ns: None,
-            level: 0.0,
-        })
+        Ok(Evidence { cfg, open: None, stop: 0.0, swim: 0.0, stop_since_ns: None, last_moving_ns: None, level: 0.0 })
     }
 
     pub fn config(&self) -> &EvidenceConfig {
@@ -245,12 +221,7 @@ impl Evidence {
         }
         self.swim = (self.swim - llr).max(0.0);
         self.level = (self.level + llr).clamp(0.0, self.cfg.stop_threshold);
-        EvidenceSample {
-            start_ns,
-            llr,
-            stop: self.stop,
-            swim: self.swim,
-        }
+        EvidenceSample { start_ns, llr, stop: self.stop, swim: self.swim }
     }
 
     /// The stop statistic has reached its threshold.
@@ -278,10 +249,7 @@ mod tests {
         // 0.5 s samples: 7200 an hour; 0.1 alarms an hour -> e^h = 72 000.
         let h = threshold_for_budget(0.1, 500 * MS);
         assert!((h - 72_000f64.ln()).abs() < 1e-12, "{h}");
-        assert!(
-            threshold_for_budget(0.01, 500 * MS) > h,
-            "a smaller budget needs more evidence"
-        );
+        assert!(threshold_for_budget(0.01, 500 * MS) > h, "a smaller budget needs more evidence");
         assert!(threshold_for_budget(0.0, 500 * MS).is_nan());
         assert!(threshold_for_budget(0.1, 0).is_nan());
         assert!(EvidenceConfig::for_budget(-1.0, 500 * MS).is_err());
@@ -306,11 +274,7 @@ mod tests {
         for k in 0..300 {
             e.push(k * 100 * MS, 0.05);
         }
-        assert_eq!(
-            e.stop_statistic(),
-            0.0,
-            "30 s of swimming leaves no evidence of a stop"
-        );
+        assert_eq!(e.stop_statistic(), 0.0, "30 s of swimming leaves no evidence of a stop");
         assert!(e.swimming());
         let llr = llr_not_swimming(0.95);
         let need = (cfg.stop_threshold / llr).ceil() as i64;
@@ -325,17 +289,10 @@ mod tests {
         }
         // The first sample after the change still holds the last swimming interval.
         assert_eq!(samples, need + 1, "h = {}, llr = {llr}", cfg.stop_threshold);
-        assert_eq!(
-            e.stop_since_ns(),
-            Some(300 * 100 * MS),
-            "the evidence starts at the change"
-        );
+        assert_eq!(e.stop_since_ns(), Some(300 * 100 * MS), "the evidence starts at the change");
         assert_eq!(e.last_moving_ns(), Some(299 * 100 * MS));
         e.reset();
-        assert_eq!(
-            (e.stop_statistic(), e.swim_statistic(), e.stop_since_ns()),
-            (0.0, 0.0, None)
-        );
+        assert_eq!((e.stop_statistic(), e.swim_statistic(), e.stop_since_ns()), (0.0, 0.0, None));
     }
 
     #[test]
@@ -374,21 +331,14 @@ mod tests {
 
     #[test]
     fn one_confident_window_cannot_alarm_alone() {
-        let cfg = EvidenceConfig {
-            stop_threshold: 5.0,
-            ..EvidenceConfig::default()
-        };
+        let cfg = EvidenceConfig { stop_threshold: 5.0, ..EvidenceConfig::default() };
         let mut e = Evidence::new(cfg).unwrap();
         // A swimming diver with one window of p = 1 - 1e-9 every 2 s: clipped, then cancelled
         // by the swimming windows of its own interval.
         for k in 0..1000 {
             let p = if k % 20 == 0 { 1.0 - 1e-9 } else { 0.2 };
             e.push(k * 100 * MS, p);
-            assert!(
-                !e.stopped(),
-                "alarmed at window {k}: {}",
-                e.stop_statistic()
-            );
+            assert!(!e.stopped(), "alarmed at window {k}: {}", e.stop_statistic());
         }
     }
 
@@ -401,11 +351,7 @@ mod tests {
         let budget = 20.0; // per hour: large, so that an hour of samples shows alarms at all
         let interval = 500 * MS;
         let run = |h: f64| {
-            let cfg = EvidenceConfig {
-                stop_threshold: h,
-                llr_clip: 50.0,
-                ..EvidenceConfig::default()
-            };
+            let cfg = EvidenceConfig { stop_threshold: h, llr_clip: 50.0, ..EvidenceConfig::default() };
             let mut e = Evidence::new(cfg).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(7);
             let m = 0.5f64;
@@ -428,40 +374,16 @@ mod tests {
         };
         let h = threshold_for_budget(budget, interval);
         let rate = run(h);
-        assert!(
-            rate <= budget,
-            "{rate} alarms per hour over the budget {budget} at h = {h}"
-        );
+        assert!(rate <= budget, "{rate} alarms per hour over the budget {budget} at h = {h}");
         let loose = run(h / 2.0);
-        assert!(
-            loose > budget,
-            "half the threshold should break the budget: {loose}"
-        );
+        assert!(loose > budget, "half the threshold should break the budget: {loose}");
     }
 
     #[test]
     fn bad_settings_are_refused() {
-        assert!(
-            Evidence::new(EvidenceConfig {
-                sample_interval_ns: 0,
-                ..Default::default()
-            })
-            .is_err()
-        );
-        assert!(
-            Evidence::new(EvidenceConfig {
-                llr_clip: f64::NAN,
-                ..Default::default()
-            })
-            .is_err()
-        );
-        assert!(
-            Evidence::new(EvidenceConfig {
-                swim_threshold: -1.0,
-                ..Default::default()
-            })
-            .is_err()
-        );
+        assert!(Evidence::new(EvidenceConfig { sample_interval_ns: 0, ..Default::default() }).is_err());
+        assert!(Evidence::new(EvidenceConfig { llr_clip: f64::NAN, ..Default::default() }).is_err());
+        assert!(Evidence::new(EvidenceConfig { swim_threshold: -1.0, ..Default::default() }).is_err());
     }
 
     #[test]

@@ -43,16 +43,10 @@ pub enum FeatureError {
 
 /// Names of the channels of a layout, in order: `left_shoulder.x`, ..., `rot.x`, ...
 pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
-    let trans = || {
-        (0..JOINTS)
-            .filter(|&j| j != ROOT)
-            .flat_map(|j| ["x", "y", "z"].map(move |a| format!("{}.{a}", CANONICAL_NAMES[j])))
-    };
+    let trans = || (0..JOINTS).filter(|&j| j != ROOT).flat_map(|j| ["x", "y", "z"].map(move |a| format!("{}.{a}", CANONICAL_NAMES[j])));
     let rot = || ["rot.x", "rot.y", "rot.z"].map(String::from).into_iter();
     let posture = || trans().map(|c| format!("posture.{c}"));
-    let limb_ends = || {
-        LIMB_ENDS.into_iter().flat_map(|j| ["x", "y", "z"].map(move |a| format!("posture.{}.{a}", CANONICAL_NAMES[j])))
-    };
+    let limb_ends = || LIMB_ENDS.into_iter().flat_map(|j| ["x", "y", "z"].map(move |a| format!("posture.{}.{a}", CANONICAL_NAMES[j])));
     match layout {
         FeatureLayout::Trans => trans().collect(),
         FeatureLayout::Rot => rot().collect(),
@@ -67,12 +61,7 @@ pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
 /// midpoint, and z is re-orthogonalised against y (the two are not orthogonal as computed).
 pub fn body_frame(pose: &Pose) -> Option<Rotation3<f64>> {
     let p = |j: usize| Vector3::from(pose[j]);
-    let (ls, rs, lh, rh) = (
-        p(joint::LEFT_SHOULDER),
-        p(joint::RIGHT_SHOULDER),
-        p(joint::LEFT_HIP),
-        p(joint::RIGHT_HIP),
-    );
+    let (ls, rs, lh, rh) = (p(joint::LEFT_SHOULDER), p(joint::RIGHT_SHOULDER), p(joint::LEFT_HIP), p(joint::RIGHT_HIP));
     let origin = (ls + rs + lh + rh) / 4.0;
     let n1 = (ls - rh).cross(&(rs - rh));
     let n2 = (ls - lh).cross(&(rs - lh));
@@ -133,13 +122,8 @@ pub fn translational(poses: &[Pose], dt: f64) -> Result<Vec<[f64; TRANS_CHANNELS
 /// can be differenced directly.
 pub fn rotational(poses: &[Pose], dt: f64) -> Result<Vec<[f64; ROT_CHANNELS]>, FeatureError> {
     validate(poses, dt)?;
-    let frames = poses
-        .iter()
-        .enumerate()
-        .map(|(i, p)| body_frame(p).ok_or(FeatureError::DegenerateTorso(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let rates: Vec<Vector3<f64>> =
-        frames.windows(2).map(|w| log_map(&(w[0].inverse() * w[1])) / dt).collect();
+    let frames = poses.iter().enumerate().map(|(i, p)| body_frame(p).ok_or(FeatureError::DegenerateTorso(i))).collect::<Result<Vec<_>, _>>()?;
+    let rates: Vec<Vector3<f64>> = frames.windows(2).map(|w| log_map(&(w[0].inverse() * w[1])) / dt).collect();
     Ok(rates
         .windows(2)
         .map(|w| {
@@ -332,10 +316,7 @@ mod tests {
         assert_eq!(window(&poses, 0.0, FeatureLayout::Trans), Err(FeatureError::BadDt(0.0)));
         let mut nan = poses.clone();
         nan[7][4][1] = f64::NAN;
-        assert_eq!(
-            window(&nan, DT, FeatureLayout::Trans),
-            Err(FeatureError::NonFinite { pose: 7, joint: "left_wrist" })
-        );
+        assert_eq!(window(&nan, DT, FeatureLayout::Trans), Err(FeatureError::NonFinite { pose: 7, joint: "left_wrist" }));
         let mut flat = poses.clone();
         flat[3] = [[0.0; 3]; JOINTS];
         assert_eq!(window(&flat, DT, FeatureLayout::Rot), Err(FeatureError::DegenerateTorso(3)));
@@ -343,9 +324,7 @@ mod tests {
 
     #[test]
     fn cues_hold_both_then_the_body_frame_posture() {
-        let poses: Vec<Pose> = (0..52)
-            .map(|i| map_pose(&body(), |x| x + Vector3::new(0.01 * i as f64, 0.0, 0.0)))
-            .collect();
+        let poses: Vec<Pose> = (0..52).map(|i| map_pose(&body(), |x| x + Vector3::new(0.01 * i as f64, 0.0, 0.0))).collect();
         let cues = window(&poses, DT, FeatureLayout::Cues).unwrap();
         let both = window(&poses, DT, FeatureLayout::Both).unwrap();
         assert_eq!(cues.len(), 50 * 69);

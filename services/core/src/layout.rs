@@ -52,33 +52,17 @@ pub struct KeypointLayout {
 }
 
 /// COCO-17 (YOLOv8/YOLO11-pose, MoveNet): nose, eyes, ears, then the 12 body joints.
-pub const COCO17: KeypointLayout = KeypointLayout {
-    name: "coco17",
-    points: 17,
-    to_canonical: [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16],
-};
+pub const COCO17: KeypointLayout = KeypointLayout { name: "coco17", points: 17, to_canonical: [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16] };
 
 /// The paper's augmented COCO with 20 points: COCO-17 followed by diver equipment
 /// (mouthpiece, tank top, tank bottom); the body joints keep their COCO indices.
-pub const DIVER20: KeypointLayout = KeypointLayout {
-    name: "diver20",
-    points: 20,
-    to_canonical: [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16],
-};
+pub const DIVER20: KeypointLayout = KeypointLayout { name: "diver20", points: 20, to_canonical: [5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16] };
 
 /// MediaPipe BlazePose, 33 landmarks.
-pub const BLAZEPOSE33: KeypointLayout = KeypointLayout {
-    name: "blazepose33",
-    points: 33,
-    to_canonical: [11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28],
-};
+pub const BLAZEPOSE33: KeypointLayout = KeypointLayout { name: "blazepose33", points: 33, to_canonical: [11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28] };
 
 /// Already canonical (the simulator, the lifter's output).
-pub const CANONICAL12: KeypointLayout = KeypointLayout {
-    name: "canonical12",
-    points: 12,
-    to_canonical: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11],
-};
+pub const CANONICAL12: KeypointLayout = KeypointLayout { name: "canonical12", points: 12, to_canonical: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11] };
 
 /// Every layout known by name.
 pub const LAYOUTS: [&KeypointLayout; 4] = [&COCO17, &DIVER20, &BLAZEPOSE33, &CANONICAL12];
@@ -94,21 +78,13 @@ pub enum LayoutError {
 impl KeypointLayout {
     /// Looks a layout up by name.
     pub fn by_name(name: &str) -> Result<&'static KeypointLayout, LayoutError> {
-        LAYOUTS
-            .iter()
-            .copied()
-            .find(|l| l.name == name)
-            .ok_or_else(|| LayoutError::Unknown(name.to_string()))
+        LAYOUTS.iter().copied().find(|l| l.name == name).ok_or_else(|| LayoutError::Unknown(name.to_string()))
     }
 
     /// Picks the canonical joints out of one detection's keypoints.
     pub fn to_canonical<T: Copy>(&self, keypoints: &[T]) -> Result<[T; JOINTS], LayoutError> {
         if keypoints.len() != self.points {
-            return Err(LayoutError::WrongCount {
-                layout: self.name,
-                expected: self.points,
-                got: keypoints.len(),
-            });
+            return Err(LayoutError::WrongCount { layout: self.name, expected: self.points, got: keypoints.len() });
         }
         Ok(std::array::from_fn(|c| keypoints[self.to_canonical[c]]))
     }
@@ -134,10 +110,7 @@ mod tests {
 
     #[test]
     fn wrong_count_and_unknown_names_are_errors() {
-        assert_eq!(
-            COCO17.to_canonical(&[0u8; 12]),
-            Err(LayoutError::WrongCount { layout: "coco17", expected: 17, got: 12 })
-        );
+        assert_eq!(COCO17.to_canonical(&[0u8; 12]), Err(LayoutError::WrongCount { layout: "coco17", expected: 17, got: 12 }));
         assert!(matches!(KeypointLayout::by_name("yolo"), Err(LayoutError::Unknown(_))));
         assert_eq!(KeypointLayout::by_name("diver20").map(|l| l.points), Ok(20));
     }

@@ -2,14 +2,14 @@
 //! model, time base, pseudo-IMU features, augmentation, the consistency check and the diver
 //! state machine. No I/O, no async, no clocks: every function takes its inputs as arguments.
 
+pub mod augment;
 pub mod camera;
+pub mod evidence;
 pub mod imu;
 pub mod layout;
-pub mod timebase;
-pub mod stream_clock;
-pub mod monitor;
-pub mod augment;
-pub mod norm;
-pub mod window;
-pub mod evidence;
 pub mod limits;
+pub mod monitor;
+pub mod norm;
+pub mod stream_clock;
+pub mod timebase;
+pub mod window;

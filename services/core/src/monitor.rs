@@ -80,10 +80,7 @@ pub fn find_transition(history: &[u8], delta: usize, from: u8, to: u8) -> Option
     if delta == 0 || span(delta).is_none_or(|span| history.len() < span) {
         return None;
     }
-    (delta..history.len() - delta).find(|&j| {
-        rounded_mean(&history[j - delta..j]) == Some(from)
-            && rounded_mean(&history[j + 1..j + 1 + delta]) == Some(to)
-    })
+    (delta..history.len() - delta).find(|&j| rounded_mean(&history[j - delta..j]) == Some(from) && rounded_mean(&history[j + 1..j + 1 + delta]) == Some(to))
 }
 
 /// Monitor settings.
@@ -144,12 +141,31 @@ impl MonitorConfig {
 /// Something the monitor decided.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MonitorEvent {
-    StateChanged { from: DiverStateKind, to: DiverStateKind, at_ns: i64, reason: String },
-    AlertRaised { kind: AlertKind, at_ns: i64, reason: String },
+    StateChanged {
+        from: DiverStateKind,
+        to: DiverStateKind,
+        at_ns: i64,
+        reason: String,
+    },
+    AlertRaised {
+        kind: AlertKind,
+        at_ns: i64,
+        reason: String,
+    },
     /// The alert's condition ended (diver swims again, or back in view); it stays latched
     /// until acknowledged.
-    AlertResolved { kind: AlertKind, raised_ns: i64, at_ns: i64, reason: String },
-    AlertAcknowledged { kind: AlertKind, raised_ns: i64, at_ns: i64, by: String },
+    AlertResolved {
+        kind: AlertKind,
+        raised_ns: i64,
+        at_ns: i64,
+        reason: String,
+    },
+    AlertAcknowledged {
+        kind: AlertKind,
+        raised_ns: i64,
+        at_ns: i64,
+        by: String,
+    },
 }
 
 /// An alert that is latched (not yet acknowledged).
@@ -420,10 +436,7 @@ impl DiverMonitor {
             DiverStateKind::Swimming => {
                 if let Some(j) = find_transition(&labels, delta, 1, 0) {
                     let at = self.history[j].0;
-                    let reason = format!(
-                        "consistency check: swimming for {delta} predictions, then not swimming for {delta}, around t = {:.1} s",
-                        secs(at)
-                    );
+                    let reason = format!("consistency check: swimming for {delta} predictions, then not swimming for {delta}, around t = {:.1} s", secs(at));
                     self.transition(DiverStateKind::NotSwimming, t_ns, reason.clone(), out);
                     self.raise(AlertKind::Stopped, t_ns, reason, out);
                 }
@@ -614,11 +627,7 @@ mod tests {
     }
 
     fn feed(m: &mut DiverMonitor, start_s: f64, labels: &str) -> Vec<MonitorEvent> {
-        bits(labels)
-            .into_iter()
-            .enumerate()
-            .flat_map(|(i, l)| m.on_prediction(((start_s + i as f64 * 0.1) * S as f64) as i64, l))
-            .collect()
+        bits(labels).into_iter().enumerate().flat_map(|(i, l)| m.on_prediction(((start_s + i as f64 * 0.1) * S as f64) as i64, l)).collect()
     }
 
     fn raised(events: &[MonitorEvent]) -> Vec<AlertKind> {

@@ -304,11 +304,7 @@ mod tests {
 
     /// The stamps released, in order, for a sequence of pushes.
     fn released(c: &mut StreamClock<()>, stamps: &[i64]) -> Vec<i64> {
-        stamps
-            .iter()
-            .flat_map(|&t| c.push(t, ()))
-            .filter_map(|e| if let ClockEvent::Use { t_ns, .. } = e { Some(t_ns) } else { None })
-            .collect()
+        stamps.iter().flat_map(|&t| c.push(t, ())).filter_map(|e| if let ClockEvent::Use { t_ns, .. } = e { Some(t_ns) } else { None }).collect()
     }
 
     fn frames(from: i64, count: i64) -> Vec<i64> {
@@ -340,13 +336,7 @@ mod tests {
             events.extend(c.push(t, ()));
         }
         let dropped: Vec<_> = events.iter().filter_map(|e| if let ClockEvent::Dropped(d) = e { Some(*d) } else { None }).collect();
-        assert_eq!(
-            dropped,
-            vec![
-                ClockDrop::FarFuture { t_ns: S + H, ahead_ns: H + S / 10 },
-                ClockDrop::FarPast { t_ns: -H, behind_ns: H + S + 4 * S / 10 }
-            ]
-        );
+        assert_eq!(dropped, vec![ClockDrop::FarFuture { t_ns: S + H, ahead_ns: H + S / 10 }, ClockDrop::FarPast { t_ns: -H, behind_ns: H + S + 4 * S / 10 }]);
         assert_eq!(c.stats(), StreamClockStats { accepted: 20, far_future: 1, far_past: 1, resyncs: 0 });
         assert_eq!(c.newest_ns(), Some(2 * S + 4 * S / 10));
         assert!(dropped[0].to_string().contains("3600.1 s ahead"), "{}", dropped[0]);

@@ -99,13 +99,7 @@ pub struct Timebase<const D: usize> {
 
 impl<const D: usize> Timebase<D> {
     pub fn new(cfg: TimebaseConfig) -> Self {
-        Timebase {
-            cfg,
-            joints: std::array::from_fn(|_| VecDeque::new()),
-            next_grid_ns: None,
-            last_t_ns: None,
-            stats: TimebaseStats::default(),
-        }
+        Timebase { cfg, joints: std::array::from_fn(|_| VecDeque::new()), next_grid_ns: None, last_t_ns: None, stats: TimebaseStats::default() }
     }
 
     pub fn stats(&self) -> TimebaseStats {

@@ -10,9 +10,7 @@
 //! [`ResetReason::ClockJump`] when the time base cannot follow it by itself.
 
 use crate::imu::{self, FeatureLayout, Pose};
-use crate::stream_clock::{
-    ClockEvent, MAX_AHEAD_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockConfigError, StreamClockStats,
-};
+use crate::stream_clock::{ClockEvent, MAX_AHEAD_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockConfigError, StreamClockStats};
 use crate::timebase::{Observation, ResetReason, Timebase, TimebaseConfig, TimebaseEvent};
 use std::collections::VecDeque;
 use thiserror::Error;
@@ -44,8 +42,7 @@ pub const MAX_WINDOW_N: usize = 10_000;
 /// than 1 s older than the newest is no reordering; and a forged stamp up to 10 s ahead, which
 /// the stream clock cannot tell from a long gap, then freezes the track for at most about 1 s:
 /// the genuine poses behind it resynchronise the clock instead of waiting for it to catch up.
-pub const WINDOW_CLOCK: StreamClockConfig =
-    StreamClockConfig { max_ahead_ns: MAX_AHEAD_NS, max_behind_ns: 1_000_000_000, resync_after: RESYNC_AFTER };
+pub const WINDOW_CLOCK: StreamClockConfig = StreamClockConfig { max_ahead_ns: MAX_AHEAD_NS, max_behind_ns: 1_000_000_000, resync_after: RESYNC_AFTER };
 
 #[derive(Debug, Error, PartialEq)]
 pub enum WindowConfigError {
@@ -313,9 +310,7 @@ mod tests {
         stamps.extend(310..313);
         stamps.extend(420..500);
         stamps.extend(800..880);
-        for cfg in
-            [WindowConfig { n: 5, ..Default::default() }, WindowConfig { n: 1, stride: 2, ..Default::default() }, WindowConfig::default()]
-        {
+        for cfg in [WindowConfig { n: 5, ..Default::default() }, WindowConfig { n: 1, stride: 2, ..Default::default() }, WindowConfig::default()] {
             let before = run(StreamClockConfig::unguarded(), cfg, &stamps);
             let after = run(WINDOW_CLOCK, cfg, &stamps);
             assert_eq!(after, before, "n = {}", cfg.n);

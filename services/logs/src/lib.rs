@@ -168,8 +168,7 @@ pub fn info(path: &Path) -> Result<RecordingInfo> {
     let size_bytes = std::fs::metadata(path).map_err(|source| LogsError::Io { path: path.into(), source })?.len();
     let r = RecordingReader::open_recovering(path)?;
     let stats = r.stats()?;
-    let channels: Vec<ChannelInfo> =
-        r.channels()?.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
+    let channels: Vec<ChannelInfo> = r.channels()?.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
     let meta = r.metadata(diverwatch_proto::RECORDING_METADATA)?.unwrap_or_default();
     let robot = meta.get("robot").cloned().or_else(|| {
         let mut by_robot: BTreeMap<String, u64> = BTreeMap::new();
@@ -338,11 +337,7 @@ fn answer_inner(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
         }
         ZenohRequest::Get { name, slice: s } => {
             let path = resolve(dir, name)?;
-            if s.is_whole() {
-                std::fs::read(&path).map_err(|source| LogsError::Io { path, source })
-            } else {
-                Ok(slice(&path, s)?.0)
-            }
+            if s.is_whole() { std::fs::read(&path).map_err(|source| LogsError::Io { path, source }) } else { Ok(slice(&path, s)?.0) }
         }
     }
 }
@@ -397,11 +392,7 @@ async fn download_handler(State(dir): State<Arc<PathBuf>>, UrlPath(name): UrlPat
     Ok(res)
 }
 
-async fn slice_handler(
-    State(dir): State<Arc<PathBuf>>,
-    UrlPath(name): UrlPath<String>,
-    Query(q): Query<SliceRequest>,
-) -> Result<Response> {
+async fn slice_handler(State(dir): State<Arc<PathBuf>>, UrlPath(name): UrlPath<String>, Query(q): Query<SliceRequest>) -> Result<Response> {
     let path = resolve(&dir, &name)?;
     let (bytes, rep) = blocking(move || slice(&path, &q)).await.map_err(|e| e.for_client(&dir))?;
     let out_name = format!("{}_slice.mcap", name.trim_end_matches(".mcap"));

@@ -95,10 +95,7 @@ fn zenoh_queries_parse_into_list_and_slices() {
     assert_eq!(zenoh_request("list", "").unwrap(), ZenohRequest::List);
     assert_eq!(
         zenoh_request("r.mcap", "start_s=1.5;end_s=2;channels=a,b").unwrap(),
-        ZenohRequest::Get {
-            name: "r.mcap".into(),
-            slice: SliceRequest { start_s: Some(1.5), end_s: Some(2.0), channels: Some("a,b".into()) }
-        }
+        ZenohRequest::Get { name: "r.mcap".into(), slice: SliceRequest { start_s: Some(1.5), end_s: Some(2.0), channels: Some("a,b".into()) } }
     );
     assert!(matches!(zenoh_request("../r.mcap", ""), Err(LogsError::BadName(_))));
     assert!(zenoh_request("r.mcap", "start_s=soon").unwrap_err().to_string().contains("not a number"));

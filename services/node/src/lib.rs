@@ -19,16 +19,16 @@ use serde::de::DeserializeOwned;
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
-use std::sync::{Arc, Mutex};
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 
 pub use metrics::Metrics;
 pub use period::{LatencySummary, LatencyWindow};
-pub use zenoh_io::{zenoh_config, zenoh_config_from, zenoh_file_mode};
 /// A queryable and the queries it receives (the recordings over Zenoh).
 pub use zenoh_io::{Query, Queryable};
+pub use zenoh_io::{zenoh_config, zenoh_config_from, zenoh_file_mode};
 
 /// How a node joins the Zenoh network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -278,7 +278,10 @@ impl Node {
             } else {
                 match tokio::time::timeout(left.max(ConnectRetry::MIN_TRY), attempt).await {
                     Ok(r) => r,
-                    Err(_) => Err(NodeError::Open { stage: stage.to_string(), what: format!("no answer within {:.1} s", left.max(ConnectRetry::MIN_TRY).as_secs_f64()) }),
+                    Err(_) => Err(NodeError::Open {
+                        stage: stage.to_string(),
+                        what: format!("no answer within {:.1} s", left.max(ConnectRetry::MIN_TRY).as_secs_f64()),
+                    }),
                 }
             };
             let what = match r {
@@ -381,11 +384,8 @@ impl Node {
 
     /// Subscribes to a key expression (wildcards allowed, e.g. [`KeyExpr::any_diver`]).
     pub async fn subscribe(&self, key_expr: &str) -> Result<Subscription, NodeError> {
-        let inner = self.session.subscribe(key_expr).await.map_err(|what| NodeError::Subscribe {
-            stage: self.stage.clone(),
-            key: key_expr.to_string(),
-            what,
-        })?;
+        let inner =
+            self.session.subscribe(key_expr).await.map_err(|what| NodeError::Subscribe { stage: self.stage.clone(), key: key_expr.to_string(), what })?;
         Ok(Subscription { inner, counters: self.counters.clone(), metrics: self.metrics.clone(), last_kind: Mutex::new("foreign") })
     }
 

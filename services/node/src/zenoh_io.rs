@@ -51,7 +51,11 @@ pub fn zenoh_config_from(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>)
 /// the configuration file's.
 pub fn endpoints(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>) -> String {
     let from = |key: &str| -> Vec<String> {
-        zenoh_config_from(cfg, zenoh_file).ok().and_then(|z| z.get_json(key).ok()).and_then(|v| serde_json::from_str::<Vec<String>>(&v).ok()).unwrap_or_default()
+        zenoh_config_from(cfg, zenoh_file)
+            .ok()
+            .and_then(|z| z.get_json(key).ok())
+            .and_then(|v| serde_json::from_str::<Vec<String>>(&v).ok())
+            .unwrap_or_default()
     };
     let connect = if cfg.connect.is_empty() { from("connect/endpoints") } else { cfg.connect.clone() };
     if !connect.is_empty() {

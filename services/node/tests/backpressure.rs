@@ -39,9 +39,9 @@ with zenoh.open(conf) as session:
 
 /// The Python of the project's set-up (scripts/setup.sh), as the other interop tests find it.
 fn python() -> PathBuf {
-    let p = std::env::var_os("DIVERWATCH_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python")
-    });
+    let p = std::env::var_os("DIVERWATCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python"));
     assert!(p.exists(), "{} is missing: run scripts/setup.sh (or scripts/test.sh) first", p.display());
     p
 }

@@ -14,11 +14,7 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
     if p.joints.len() != JOINTS || p.confidence.len() != JOINTS {
         return None;
     }
-    Some(Observation {
-        t_ns: p.header.capture_ns,
-        points: std::array::from_fn(|j| p.joints[j]),
-        confidence: std::array::from_fn(|j| p.confidence[j]),
-    })
+    Some(Observation { t_ns: p.header.capture_ns, points: std::array::from_fn(|j| p.joints[j]), confidence: std::array::from_fn(|j| p.confidence[j]) })
 }
 
 pub struct FeaturesStage {
@@ -80,9 +76,7 @@ impl Stage for FeaturesStage {
         let b = match self.builders.entry((key.robot.clone(), track)) {
             Entry::Occupied(e) => e.into_mut(),
             // The configuration was validated in `new`, so this cannot fail; refuse rather than panic.
-            Entry::Vacant(e) => e.insert(
-                WindowBuilder::new(self.cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() })?,
-            ),
+            Entry::Vacant(e) => e.insert(WindowBuilder::new(self.cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() })?),
         };
         for ev in b.push(&obs) {
             let WindowEvent::Window(w) = ev else { continue };

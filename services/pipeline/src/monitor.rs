@@ -7,9 +7,7 @@ use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::limits::{Refused, TrackLimits, TrackSet};
 use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
 use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
-use diverwatch_proto::{
-    Alert, AlertAck, AlertKind, AlertStatus, DiverState, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic,
-};
+use diverwatch_proto::{Alert, AlertAck, AlertKind, AlertStatus, DiverState, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic};
 use std::collections::BTreeMap;
 
 /// The longest `Pose3d::delay_ns` the monitor accepts (10 s: far above any lifter's).
@@ -45,13 +43,7 @@ struct Robot {
 
 impl Default for Robot {
     fn default() -> Self {
-        Robot {
-            divers: BTreeMap::new(),
-            clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(),
-            newest_ns: 0,
-            led: None,
-            pipeline_down: None,
-        }
+        Robot { divers: BTreeMap::new(), clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(), newest_ns: 0, led: None, pipeline_down: None }
     }
 }
 
@@ -64,9 +56,7 @@ impl Robot {
             LedColor::Green => 1,
             LedColor::Off => 0,
         };
-        self.divers.values().map(|d| d.led()).fold((LedColor::Off, false), |(c, b), (c2, b2)| {
-            (if rank(c2) > rank(c) { c2 } else { c }, b || b2)
-        })
+        self.divers.values().map(|d| d.led()).fold((LedColor::Off, false), |(c, b), (c2, b2)| (if rank(c2) > rank(c) { c2 } else { c }, b || b2))
     }
 }
 
@@ -99,13 +89,7 @@ pub struct Decision {
 impl MonitorStage {
     pub fn new(cfg: MonitorConfig) -> Result<Self, StageError> {
         cfg.validate().map_err(|e| StageError::Config(format!("monitor configuration: {e}")))?;
-        Ok(MonitorStage {
-            cfg,
-            robots: BTreeMap::new(),
-            tracks: TrackSet::new(TrackLimits::default()),
-            stamp: Stamper::default(),
-            decisions: Vec::new(),
-        })
+        Ok(MonitorStage { cfg, robots: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default(), decisions: Vec::new() })
     }
 
     /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
@@ -176,9 +160,7 @@ impl MonitorStage {
     /// Capture times dropped as far from their stream, and clock jumps followed, over every
     /// robot and diver.
     pub fn clock_stats(&self) -> StreamClockStats {
-        self.robots
-            .values()
-            .fold(StreamClockStats::default(), |acc, r| r.divers.values().fold(acc + r.clock.stats(), |a, d| a + d.clock_stats()))
+        self.robots.values().fold(StreamClockStats::default(), |acc, r| r.divers.values().fold(acc + r.clock.stats(), |a, d| a + d.clock_stats()))
     }
 
     fn diver<'a>(cfg: MonitorConfig, r: &'a mut Robot, track: u32) -> &'a mut DiverMonitor {
@@ -327,9 +309,7 @@ impl MonitorStage {
                     continue;
                 }
                 MonitorEvent::AlertRaised { kind, at_ns, reason } => alert(kind, AlertStatus::Raised, at_ns, at_ns, reason, None),
-                MonitorEvent::AlertResolved { kind, raised_ns, at_ns, reason } => {
-                    alert(kind, AlertStatus::Resolved, raised_ns, at_ns, reason, None)
-                }
+                MonitorEvent::AlertResolved { kind, raised_ns, at_ns, reason } => alert(kind, AlertStatus::Resolved, raised_ns, at_ns, reason, None),
                 MonitorEvent::AlertAcknowledged { kind, raised_ns, at_ns, by } => {
                     alert(kind, AlertStatus::Acknowledged, raised_ns, at_ns, String::new(), Some(by))
                 }
@@ -548,7 +528,9 @@ mod tests {
             m.on_tick(&mut out);
         }
         let stale = |track: u32| {
-            out.iter().any(|o| matches!(o, Output::State(_, s) if s.track_id == track && s.state == DiverStateKind::Stale && s.reason.contains("features stage of r")))
+            out.iter().any(
+                |o| matches!(o, Output::State(_, s) if s.track_id == track && s.state == DiverStateKind::Stale && s.reason.contains("features stage of r")),
+            )
         };
         let alerted = |track: u32| {
             out.iter().any(|o| matches!(o, Output::Alert(_, a) if a.track_id == track && a.kind == AlertKind::PipelineStale && a.status == AlertStatus::Raised))

@@ -38,9 +38,7 @@ pub enum StageError {
     Window { key: String, reason: String },
     #[error("the camera calibration is not usable: {info}")]
     Calibration { info: String },
-    #[error(
-        "no calibration of camera {camera} of robot {robot} yet (diverwatch/{robot}/camera/{camera}/info): its 2D poses are dropped until one arrives"
-    )]
+    #[error("no calibration of camera {camera} of robot {robot} yet (diverwatch/{robot}/camera/{camera}/info): its 2D poses are dropped until one arrives")]
     Uncalibrated { robot: String, camera: String },
     #[error("2D pose of diver {track} dropped: {reason}")]
     MalformedPose2d { track: u32, reason: String },
@@ -120,12 +118,7 @@ pub enum Output {
 impl Output {
     pub fn key(&self) -> &KeyExpr {
         match self {
-            Output::Pose3d(k, _)
-            | Output::Imu(k, _)
-            | Output::Prediction(k, _)
-            | Output::State(k, _)
-            | Output::Alert(k, _)
-            | Output::Led(k, _) => k,
+            Output::Pose3d(k, _) | Output::Imu(k, _) | Output::Prediction(k, _) | Output::State(k, _) | Output::Alert(k, _) | Output::Led(k, _) => k,
         }
     }
 

@@ -10,15 +10,14 @@
 //! Conversions are pure: a message in, a display message out.
 
 use diverwatch_core::layout::KeypointLayout;
-use diverwatch_proto::{ChannelSpec, Detections2d, Keypoint2d, KeyExpr, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
+use diverwatch_proto::{ChannelSpec, Detections2d, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
 
 /// Bones of the 12 canonical joints (canonical indices, `diverwatch_core::layout` order):
 /// shoulders, arms, torso sides, hips, legs.
-pub const SKELETON: [(usize, usize); 12] =
-    [(0, 1), (0, 2), (2, 4), (1, 3), (3, 5), (0, 6), (1, 7), (6, 7), (6, 8), (8, 10), (7, 9), (9, 11)];
+pub const SKELETON: [(usize, usize); 12] = [(0, 1), (0, 2), (2, 4), (1, 3), (3, 5), (0, 6), (1, 7), (6, 7), (6, 8), (8, 10), (7, 9), (9, 11)];
 
 /// Diameter of a joint's sphere, m.
 const JOINT_DIAMETER_M: f64 = 0.06;
@@ -90,8 +89,7 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose =
-        Pose { position: Vector3 { x: 0.0, y: 0.0, z: 0.0 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
+    pub const IDENTITY: Pose = Pose { position: Vector3 { x: 0.0, y: 0.0, z: 0.0 }, orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 } };
 }
 
 /// RGBA, each in [0, 1].
@@ -381,11 +379,8 @@ pub fn scene_update(p: &Pose3d) -> SceneUpdate {
 /// at the top-left of the box.
 fn annotate(out: &mut ImageAnnotations, t: Time, layout: &str, bbox: [f32; 4], keypoints: &[Keypoint2d], label: String) {
     let visible = |k: &Keypoint2d| k.confidence > 0.0 && k.x.is_finite() && k.y.is_finite();
-    let (points, colors): (Vec<Point2>, Vec<Color>) = keypoints
-        .iter()
-        .filter(|k| visible(k))
-        .map(|k| (Point2 { x: f64::from(k.x), y: f64::from(k.y) }, Color::confidence(k.confidence)))
-        .unzip();
+    let (points, colors): (Vec<Point2>, Vec<Color>) =
+        keypoints.iter().filter(|k| visible(k)).map(|k| (Point2 { x: f64::from(k.x), y: f64::from(k.y) }, Color::confidence(k.confidence))).unzip();
     if !points.is_empty() {
         out.points.push(PointsAnnotation {
             timestamp: t,

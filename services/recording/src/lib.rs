@@ -16,8 +16,7 @@ pub mod rolling;
 pub use recover::{RecoveryReport, recover_bytes, recover_file};
 
 use diverwatch_proto::{
-    ChannelSpec, DATASET_METADATA, DATASET_TOPIC, DatasetInfo, DatasetWindow, KeyExpr, MESSAGE_ENCODING,
-    SCHEMA_ENCODING, dataset_window_spec,
+    ChannelSpec, DATASET_METADATA, DATASET_TOPIC, DatasetInfo, DatasetWindow, KeyExpr, MESSAGE_ENCODING, SCHEMA_ENCODING, dataset_window_spec,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -37,9 +36,7 @@ pub enum RecordingError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: not an MCAP file (it does not start with the MCAP magic bytes)")]
     Foreign { path: PathBuf },
-    #[error(
-        "{path}: the MCAP file is truncated (no footer): it was not closed cleanly; `diverwatch recover {path}` rebuilds it"
-    )]
+    #[error("{path}: the MCAP file is truncated (no footer): it was not closed cleanly; `diverwatch recover {path}` rebuilds it")]
     Truncated { path: PathBuf },
     #[error("{path}: MCAP error: {source}")]
     Mcap { path: PathBuf, source: mcap::McapError },
@@ -92,19 +89,14 @@ impl RecordingWriter {
 
     /// Like [`create`](Self::create), but refuses to overwrite an existing file.
     pub fn create_new(path: &Path, synthetic: bool) -> Result<Self> {
-        let file = File::options()
-            .write(true)
-            .create_new(true)
-            .open(path)
-            .map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        let file = File::options().write(true).create_new(true).open(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
         Self::from_file(path, file, synthetic)
     }
 
     fn from_file(path: &Path, file: File, synthetic: bool) -> Result<Self> {
         let io = |source| RecordingError::Io { path: path.into(), source };
         let handle = file.try_clone().map_err(io)?;
-        let writer =
-            write_options().create(BufWriter::new(file)).map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
+        let writer = write_options().create(BufWriter::new(file)).map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
         Ok(RecordingWriter {
             path: path.into(),
             writer,
@@ -219,8 +211,7 @@ impl RecordingWriter {
     pub fn write_key_bytes(&mut self, key: &KeyExpr, log_ns: i64, data: &[u8]) -> Result<()> {
         let topic = key.to_string();
         let display = if self.display { foxglove::display(key, data).map(|d| (foxglove::display_topic(&topic), d)) } else { None };
-        let new = usize::from(!self.channels.contains_key(&topic))
-            + usize::from(display.as_ref().is_some_and(|(t, _)| !self.channels.contains_key(t)));
+        let new = usize::from(!self.channels.contains_key(&topic)) + usize::from(display.as_ref().is_some_and(|(t, _)| !self.channels.contains_key(t)));
         self.room_for(new, &topic)?;
         self.write_bytes_with(&topic, || key.topic.channel_spec(), log_ns, data)?;
         if let Some((display_topic, d)) = display {
@@ -297,8 +288,7 @@ impl RecordingReader {
         if bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC) {
             return Ok(RecordingReader { path: path.into(), bytes, recovered: None });
         }
-        let (report, out) = recover_bytes(&bytes, std::io::Cursor::new(Vec::new()))
-            .map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
+        let (report, out) = recover_bytes(&bytes, std::io::Cursor::new(Vec::new())).map_err(|source| RecordingError::Mcap { path: path.into(), source })?;
         Ok(RecordingReader { path: path.into(), bytes: out.into_inner(), recovered: Some(report) })
     }
 
@@ -350,12 +340,7 @@ impl RecordingReader {
 
     /// Decodes a message's JSON payload.
     pub fn decode<T: DeserializeOwned>(&self, m: &RawMessage<'_>) -> Result<T> {
-        serde_json::from_slice(&m.data).map_err(|source| RecordingError::Decode {
-            path: self.path.clone(),
-            topic: m.topic.clone(),
-            log_ns: m.log_ns,
-            source,
-        })
+        serde_json::from_slice(&m.data).map_err(|source| RecordingError::Decode { path: self.path.clone(), topic: m.topic.clone(), log_ns: m.log_ns, source })
     }
 
     fn summary(&self) -> Result<mcap::Summary> {
@@ -558,8 +543,8 @@ pub fn read_dataset(path: &Path) -> Result<(DatasetInfo, Vec<DatasetWindow>)> {
     let meta = r
         .metadata(DATASET_METADATA)?
         .ok_or_else(|| invalid(format!("not a dataset: no `{DATASET_METADATA}` metadata (is it a recording? run `diverwatch features` on it)")))?;
-    let info: DatasetInfo = serde_json::from_str(meta.get("info").map(String::as_str).unwrap_or(""))
-        .map_err(|e| invalid(format!("dataset metadata does not decode: {e}")))?;
+    let info: DatasetInfo =
+        serde_json::from_str(meta.get("info").map(String::as_str).unwrap_or("")).map_err(|e| invalid(format!("dataset metadata does not decode: {e}")))?;
     let expected = info.n * info.layout.channels();
     let mut windows = Vec::new();
     for m in r.messages()? {

@@ -8,8 +8,8 @@
 
 use crate::{MAGIC, write_options};
 use mcap::McapError;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use mcap::records::Record;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, Write};
@@ -167,8 +167,7 @@ pub fn recover_file(input: &Path, output: &Path) -> Result<RecoveryReport, crate
         return Err(RecordingError::Foreign { path: input.into() });
     }
     let file = File::create(output).map_err(io(output))?;
-    let (report, out) =
-        recover_bytes(&bytes, BufWriter::new(file)).map_err(|source| RecordingError::Mcap { path: input.into(), source })?;
+    let (report, out) = recover_bytes(&bytes, BufWriter::new(file)).map_err(|source| RecordingError::Mcap { path: input.into(), source })?;
     let file = out.into_inner().map_err(|e| RecordingError::Io { path: output.into(), source: e.into_error() })?;
     file.sync_all().map_err(io(output))?;
     Ok(report)

@@ -88,15 +88,7 @@ pub struct Anthropometry {
 /// Mean segment lengths as fractions of height (Winter, Biomechanics and Motor Control of
 /// Human Movement, segment-length diagram; hip width is the keypoint spacing detectors mark,
 /// which lies between the joint centres and the trochanters).
-const FRACTIONS: Fractions = Fractions {
-    shoulder_width: 0.245,
-    hip_width: 0.125,
-    trunk: 0.288,
-    upper_arm: 0.186,
-    forearm: 0.146,
-    thigh: 0.245,
-    shank: 0.246,
-};
+const FRACTIONS: Fractions = Fractions { shoulder_width: 0.245, hip_width: 0.125, trunk: 0.288, upper_arm: 0.186, forearm: 0.146, thigh: 0.245, shank: 0.246 };
 
 struct Fractions {
     shoulder_width: f64,
@@ -126,11 +118,7 @@ impl Anthropometry {
 
     /// A random body: height uniform in `height_range_m`, each proportion scaled by
     /// `1 + N(0, proportion_sd)` clipped to +-2.5 sd, so that no two divers share a shape.
-    pub(crate) fn sample(
-        rng: &mut ChaCha8Rng,
-        height_range_m: (f64, f64),
-        proportion_sd: f64,
-    ) -> Self {
+    pub(crate) fn sample(rng: &mut ChaCha8Rng, height_range_m: (f64, f64), proportion_sd: f64) -> Self {
         let h = uniform(rng, height_range_m);
         let mut a = Anthropometry::from_height(h);
         let mut jitter = |v: &mut f64| {
@@ -228,51 +216,27 @@ fn limb_dir(flex: f64, abd: f64, left: bool) -> Vector3<f64> {
 /// Joint positions in the body frame for a body and its joint angles.
 pub(crate) fn body_frame_joints(body: &Anthropometry, q: &Angles) -> [Vector3<f64>; JOINTS] {
     let a = &q.0;
-    let spine =
-        Rotation3::from_euler_angles(a[ang::SPINE_LAT], a[ang::SPINE_FLEX], a[ang::SPINE_TWIST]);
+    let spine = Rotation3::from_euler_angles(a[ang::SPINE_LAT], a[ang::SPINE_FLEX], a[ang::SPINE_TWIST]);
     let mut out = [Vector3::zeros(); JOINTS];
     for left in [true, false] {
         let (s, o) = if left { (1.0, 0) } else { (-1.0, ang::SIDE) };
         let (sh, elb, wri, hip, knee, ank) = if left {
-            (
-                joint::L_SHOULDER,
-                joint::L_ELBOW,
-                joint::L_WRIST,
-                joint::L_HIP,
-                joint::L_KNEE,
-                joint::L_ANKLE,
-            )
+            (joint::L_SHOULDER, joint::L_ELBOW, joint::L_WRIST, joint::L_HIP, joint::L_KNEE, joint::L_ANKLE)
         } else {
-            (
-                joint::R_SHOULDER,
-                joint::R_ELBOW,
-                joint::R_WRIST,
-                joint::R_HIP,
-                joint::R_KNEE,
-                joint::R_ANKLE,
-            )
+            (joint::R_SHOULDER, joint::R_ELBOW, joint::R_WRIST, joint::R_HIP, joint::R_KNEE, joint::R_ANKLE)
         };
         // Arms hang from the shoulders, which ride on the bending spine.
         let p_sh = spine * Vector3::new(0.0, s * body.shoulder_width_m / 2.0, body.trunk_m);
         let upper = spine * limb_dir(a[o + ang::SH_FLEX], a[o + ang::SH_ABD], left);
         // Elbow flexion swings the forearm forward in the arm's plane.
-        let fore = spine
-            * limb_dir(
-                a[o + ang::SH_FLEX] + a[o + ang::ELBOW],
-                a[o + ang::SH_ABD],
-                left,
-            );
+        let fore = spine * limb_dir(a[o + ang::SH_FLEX] + a[o + ang::ELBOW], a[o + ang::SH_ABD], left);
         out[sh] = p_sh;
         out[elb] = p_sh + upper * body.upper_arm_m;
         out[wri] = out[elb] + fore * body.forearm_m;
         // Legs hang from the pelvis; knee flexion swings the shank backward.
         let p_hip = Vector3::new(0.0, s * body.hip_width_m / 2.0, 0.0);
         let thigh = limb_dir(a[o + ang::HIP_FLEX], a[o + ang::HIP_ABD], left);
-        let shank = limb_dir(
-            a[o + ang::HIP_FLEX] - a[o + ang::KNEE],
-            a[o + ang::HIP_ABD],
-            left,
-        );
+        let shank = limb_dir(a[o + ang::HIP_FLEX] - a[o + ang::KNEE], a[o + ang::HIP_ABD], left);
         out[hip] = p_hip;
         out[knee] = p_hip + thigh * body.thigh_m;
         out[ank] = out[knee] + shank * body.shank_m;
@@ -296,12 +260,7 @@ pub enum Posture {
 
 impl Posture {
     /// All four, in label order.
-    pub const ALL: [Posture; 4] = [
-        Posture::ProneDown,
-        Posture::ProneUp,
-        Posture::Inverted,
-        Posture::Upright,
-    ];
+    pub const ALL: [Posture; 4] = [Posture::ProneDown, Posture::ProneUp, Posture::Inverted, Posture::Upright];
 
     /// Label string (`GroundTruthLabel::posture`).
     pub fn name(self) -> &'static str {
@@ -323,11 +282,7 @@ impl Posture {
             Posture::ProneUp => [[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]],
             Posture::Inverted => [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
         };
-        let m = nalgebra::Matrix3::from_columns(&[
-            Vector3::from(cols[0]),
-            Vector3::from(cols[1]),
-            Vector3::from(cols[2]),
-        ]);
+        let m = nalgebra::Matrix3::from_columns(&[Vector3::from(cols[0]), Vector3::from(cols[1]), Vector3::from(cols[2])]);
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m))
     }
 }
@@ -335,21 +290,13 @@ impl Posture {
 /// Moves `q` toward `target` by fraction `s` along the shortest arc. Falls back to a
 /// normalised linear blend where slerp is undefined (exactly opposite orientations, as in a
 /// roll from prone_down to prone_up), so that nothing can panic.
-pub(crate) fn slerp_toward(
-    q: &UnitQuaternion<f64>,
-    target: &UnitQuaternion<f64>,
-    s: f64,
-) -> UnitQuaternion<f64> {
+pub(crate) fn slerp_toward(q: &UnitQuaternion<f64>, target: &UnitQuaternion<f64>, s: f64) -> UnitQuaternion<f64> {
     let s = s.clamp(0.0, 1.0);
     match q.try_slerp(target, s, 1e-9) {
         Some(r) => r,
         None => {
             let blended = q.into_inner() * (1.0 - s) + target.into_inner() * s;
-            if blended.norm() > 1e-9 {
-                UnitQuaternion::new_normalize(blended)
-            } else {
-                *target
-            }
+            if blended.norm() > 1e-9 { UnitQuaternion::new_normalize(blended) } else { *target }
         }
     }
 }

@@ -154,10 +154,7 @@ pub struct BodyConfig {
 
 impl Default for BodyConfig {
     fn default() -> Self {
-        BodyConfig {
-            height_range_m: (1.55, 1.95),
-            proportion_sd: 0.03,
-        }
+        BodyConfig { height_range_m: (1.55, 1.95), proportion_sd: 0.03 }
     }
 }
 
@@ -485,15 +482,11 @@ impl Default for NoiseConfig {
             common_jitter_px: 1.5,
             outlier_prob: 0.005,
             outlier_px: (15.0, 40.0),
-            base_confidence: [
-                0.9, 0.9, 0.85, 0.85, 0.78, 0.78, 0.9, 0.9, 0.85, 0.85, 0.78, 0.78,
-            ],
+            base_confidence: [0.9, 0.9, 0.85, 0.85, 0.78, 0.78, 0.9, 0.9, 0.85, 0.85, 0.78, 0.78],
             confidence_sd: 0.05,
             occlusion_confidence_drop: 0.15,
             occlusion_jitter_gain: 1.0,
-            drop_prob: [
-                0.01, 0.01, 0.015, 0.015, 0.03, 0.03, 0.01, 0.01, 0.015, 0.015, 0.03, 0.03,
-            ],
+            drop_prob: [0.01, 0.01, 0.015, 0.015, 0.03, 0.03, 0.01, 0.01, 0.015, 0.015, 0.03, 0.03],
             miss_prob: 0.02,
             miss_burst_continue: 0.3,
             swap_prob: 0.003,
@@ -518,10 +511,7 @@ impl Check {
         if v.is_finite() && v >= lo && v <= hi {
             Ok(())
         } else {
-            Err(SimError::Parameter {
-                name: name.to_string(),
-                reason: format!("{v} is not in [{lo}, {hi}]"),
-            })
+            Err(SimError::Parameter { name: name.to_string(), reason: format!("{v} is not in [{lo}, {hi}]") })
         }
     }
 
@@ -530,10 +520,7 @@ impl Check {
         if v.is_finite() && (0.0..1.0).contains(&v) {
             Ok(())
         } else {
-            Err(SimError::Parameter {
-                name: name.to_string(),
-                reason: format!("{v} is not a probability in [0, 1)"),
-            })
+            Err(SimError::Parameter { name: name.to_string(), reason: format!("{v} is not a probability in [0, 1)") })
         }
     }
 
@@ -541,17 +528,11 @@ impl Check {
     fn range(name: &str, r: (f64, f64), lo: f64, hi: f64) -> Result<(), SimError> {
         for (end, v) in [("min", r.0), ("max", r.1)] {
             if !(v.is_finite() && v >= lo && v <= hi) {
-                return Err(SimError::Parameter {
-                    name: name.to_string(),
-                    reason: format!("{end} {v} is not in [{lo}, {hi}]"),
-                });
+                return Err(SimError::Parameter { name: name.to_string(), reason: format!("{end} {v} is not in [{lo}, {hi}]") });
             }
         }
         if r.0 > r.1 {
-            return Err(SimError::Parameter {
-                name: name.to_string(),
-                reason: format!("range [{}, {}] has min above max", r.0, r.1),
-            });
+            return Err(SimError::Parameter { name: name.to_string(), reason: format!("range [{}, {}] has min above max", r.0, r.1) });
         }
         Ok(())
     }
@@ -563,10 +544,7 @@ impl SimConfig {
         if self.divers == 0 || self.divers > MAX_DIVERS {
             return Err(SimError::Divers(self.divers));
         }
-        if !(self.duration_s.is_finite()
-            && self.duration_s > 0.0
-            && self.duration_s <= MAX_DURATION_S)
-        {
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0 && self.duration_s <= MAX_DURATION_S) {
             return Err(SimError::Duration(self.duration_s));
         }
         if !(self.fps.is_finite() && self.fps > 0.0 && self.fps <= 1000.0) {
@@ -574,19 +552,10 @@ impl SimConfig {
         }
         if let Some(s) = self.stop_at_s {
             if self.scenario != Scenario::Dive {
-                return Err(SimError::StopAt {
-                    stop_at_s: s,
-                    reason: format!(
-                        "only the dive scenario has a forced stop (scenario is {})",
-                        self.scenario
-                    ),
-                });
+                return Err(SimError::StopAt { stop_at_s: s, reason: format!("only the dive scenario has a forced stop (scenario is {})", self.scenario) });
             }
             if !(s.is_finite() && s >= 0.0 && s < self.duration_s) {
-                return Err(SimError::StopAt {
-                    stop_at_s: s,
-                    reason: format!("must lie in [0, duration_s = {})", self.duration_s),
-                });
+                return Err(SimError::StopAt { stop_at_s: s, reason: format!("must lie in [0, duration_s = {})", self.duration_s) });
             }
         }
         self.camera.validate()?;
@@ -603,31 +572,18 @@ impl SimConfig {
         Check::range("motion.frog_period_s", m.frog_period_s, 1.0, 20.0)?;
         Check::range("motion.scull_hz", m.scull_hz, 0.05, 5.0)?;
         Check::range("motion.hover_correction_s", m.hover_correction_s, 0.5, 60.0)?;
-        Check::finite_in(
-            "motion.hard_negative_fraction",
-            m.hard_negative_fraction,
-            0.0,
-            1.0,
-        )?;
+        Check::finite_in("motion.hard_negative_fraction", m.hard_negative_fraction, 0.0, 1.0)?;
         Check::range("motion.trials_swim_s", m.trials_swim_s, 1.0, 3600.0)?;
         Check::range("motion.trials_still_s", m.trials_still_s, 1.0, 3600.0)?;
         Check::range("motion.cease_s", m.cease_s, 0.05, 5.0)?;
         if m.cease_s.1 >= m.trials_still_s.0 {
             return Err(SimError::Parameter {
                 name: "motion.cease_s".into(),
-                reason: format!(
-                    "the cease ({} s max) must be shorter than the shortest still phase ({} s)",
-                    m.cease_s.1, m.trials_still_s.0
-                ),
+                reason: format!("the cease ({} s max) must be shorter than the shortest still phase ({} s)", m.cease_s.1, m.trials_still_s.0),
             });
         }
         Check::range("motion.buoyancy_mps", m.buoyancy_mps, -2.0, 2.0)?;
-        Check::finite_in(
-            "motion.neutral_buoyancy_fraction",
-            m.neutral_buoyancy_fraction,
-            0.0,
-            1.0,
-        )?;
+        Check::finite_in("motion.neutral_buoyancy_fraction", m.neutral_buoyancy_fraction, 0.0, 1.0)?;
         Check::finite_in("motion.drift_sway_deg", m.drift_sway_deg, 0.0, 45.0)?;
         Check::finite_in("motion.drift_turn_deg_s", m.drift_turn_deg_s, 0.0, 90.0)?;
         Check::finite_in("motion.drift_tilt_deg", m.drift_tilt_deg, 0.0, 90.0)?;
@@ -643,12 +599,7 @@ impl SimConfig {
             Check::finite_in(&format!("motion.styles.{style}.weight"), c.weight, 0.0, 1e6)?;
             // At least 0.5 s: the plan never leaves slivers shorter than a second anyway, and
             // a zero-length segment would stall it.
-            Check::range(
-                &format!("motion.styles.{style}.duration_s"),
-                c.duration_s,
-                0.5,
-                3600.0,
-            )?;
+            Check::range(&format!("motion.styles.{style}.duration_s"), c.duration_s, 0.5, 3600.0)?;
         }
         let all = m.styles.all();
         let active: f64 = all[..3].iter().map(|(_, c)| c.weight).sum();
@@ -656,8 +607,7 @@ impl SimConfig {
         if active <= 0.0 {
             return Err(SimError::Parameter {
                 name: "motion.styles".into(),
-                reason: "the active styles (flutter_kick, frog_kick, scull) all have weight 0"
-                    .into(),
+                reason: "the active styles (flutter_kick, frog_kick, scull) all have weight 0".into(),
             });
         }
         if hard <= 0.0 && m.hard_negative_fraction > 0.0 {
@@ -671,22 +621,12 @@ impl SimConfig {
 
         let r = &self.rig;
         Check::range("rig.distance_range_m", r.distance_range_m, 0.5, 50.0)?;
-        Check::finite_in(
-            "rig.max_distance_m",
-            r.max_distance_m,
-            r.distance_range_m.1,
-            100.0,
-        )?;
+        Check::finite_in("rig.max_distance_m", r.max_distance_m, r.distance_range_m.1, 100.0)?;
         Check::finite_in("rig.follow_tau_s", r.follow_tau_s, 0.0, 60.0)?;
         Check::finite_in("rig.station_error_m", r.station_error_m, 0.0, 5.0)?;
         Check::finite_in("rig.station_error_tau_s", r.station_error_tau_s, 0.1, 600.0)?;
         Check::finite_in("rig.yaw_wobble_deg", r.yaw_wobble_deg, 0.0, 30.0)?;
-        Check::finite_in(
-            "rig.pitch_roll_wobble_deg",
-            r.pitch_roll_wobble_deg,
-            0.0,
-            30.0,
-        )?;
+        Check::finite_in("rig.pitch_roll_wobble_deg", r.pitch_roll_wobble_deg, 0.0, 30.0)?;
         Check::range("rig.wobble_hz", r.wobble_hz, 0.0, 5.0)?;
         Check::finite_in("rig.vibration_deg", r.vibration_deg, 0.0, 10.0)?;
         Check::finite_in("rig.vibration_tau_s", r.vibration_tau_s, 0.01, 10.0)?;
@@ -700,12 +640,7 @@ impl SimConfig {
         let n = &self.noise;
         for j in 0..JOINTS {
             Check::finite_in(&format!("noise.jitter_px[{j}]"), n.jitter_px[j], 0.0, 100.0)?;
-            Check::finite_in(
-                &format!("noise.base_confidence[{j}]"),
-                n.base_confidence[j],
-                0.0,
-                1.0,
-            )?;
+            Check::finite_in(&format!("noise.base_confidence[{j}]"), n.base_confidence[j], 0.0, 1.0)?;
             Check::prob(&format!("noise.drop_prob[{j}]"), n.drop_prob[j])?;
         }
         Check::prob("noise.jitter_correlation", n.jitter_correlation)?;
@@ -713,18 +648,8 @@ impl SimConfig {
         Check::prob("noise.outlier_prob", n.outlier_prob)?;
         Check::range("noise.outlier_px", n.outlier_px, 0.0, 1000.0)?;
         Check::finite_in("noise.confidence_sd", n.confidence_sd, 0.0, 1.0)?;
-        Check::finite_in(
-            "noise.occlusion_confidence_drop",
-            n.occlusion_confidence_drop,
-            0.0,
-            1.0,
-        )?;
-        Check::finite_in(
-            "noise.occlusion_jitter_gain",
-            n.occlusion_jitter_gain,
-            0.0,
-            10.0,
-        )?;
+        Check::finite_in("noise.occlusion_confidence_drop", n.occlusion_confidence_drop, 0.0, 1.0)?;
+        Check::finite_in("noise.occlusion_jitter_gain", n.occlusion_jitter_gain, 0.0, 10.0)?;
         Check::prob("noise.miss_prob", n.miss_prob)?;
         Check::prob("noise.miss_burst_continue", n.miss_burst_continue)?;
         Check::prob("noise.swap_prob", n.swap_prob)?;
@@ -736,18 +661,8 @@ impl SimConfig {
         }
         // A quarter period of clipped jitter keeps capture times strictly increasing.
         let quarter_period_ms = 250.0 / self.fps;
-        Check::finite_in(
-            "noise.timestamp_jitter_ms",
-            n.timestamp_jitter_ms,
-            0.0,
-            1000.0,
-        )?;
-        Check::finite_in(
-            "noise.timestamp_jitter_max_ms",
-            n.timestamp_jitter_max_ms,
-            0.0,
-            quarter_period_ms,
-        )?;
+        Check::finite_in("noise.timestamp_jitter_ms", n.timestamp_jitter_ms, 0.0, 1000.0)?;
+        Check::finite_in("noise.timestamp_jitter_max_ms", n.timestamp_jitter_max_ms, 0.0, quarter_period_ms)?;
         Check::prob("noise.dropped_frame_prob", n.dropped_frame_prob)?;
         Check::prob("noise.lifter_smoothing", n.lifter_smoothing)?;
         Check::finite_in("noise.depth_error_m", n.depth_error_m, 0.0, 10.0)?;
@@ -762,11 +677,7 @@ impl SimConfig {
     pub fn frame_slots(&self) -> u64 {
         // validate() bounds duration and fps, so this is at most 8.64e8 and exact in f64.
         let n = (self.duration_s * self.fps - 1e-9).ceil();
-        if n.is_finite() && n > 0.0 {
-            n as u64
-        } else {
-            0
-        }
+        if n.is_finite() && n > 0.0 { n as u64 } else { 0 }
     }
 
     /// Nominal frame period, nanoseconds.
@@ -793,148 +704,27 @@ mod tests {
     fn bad_configs_are_refused_with_clear_errors() {
         let ok = SimConfig::default();
         let cases: Vec<(SimConfig, &str)> = vec![
-            (
-                SimConfig {
-                    divers: 0,
-                    ..ok.clone()
-                },
-                "divers must be between 1 and 8, got 0",
-            ),
-            (
-                SimConfig {
-                    divers: 9,
-                    ..ok.clone()
-                },
-                "got 9",
-            ),
-            (
-                SimConfig {
-                    duration_s: 0.0,
-                    ..ok.clone()
-                },
-                "duration_s",
-            ),
-            (
-                SimConfig {
-                    duration_s: -3.0,
-                    ..ok.clone()
-                },
-                "duration_s",
-            ),
-            (
-                SimConfig {
-                    duration_s: f64::NAN,
-                    ..ok.clone()
-                },
-                "duration_s",
-            ),
-            (
-                SimConfig {
-                    duration_s: f64::INFINITY,
-                    ..ok.clone()
-                },
-                "duration_s",
-            ),
-            (
-                SimConfig {
-                    fps: 0.0,
-                    ..ok.clone()
-                },
-                "fps",
-            ),
-            (
-                SimConfig {
-                    fps: -10.0,
-                    ..ok.clone()
-                },
-                "fps",
-            ),
-            (
-                SimConfig {
-                    fps: f64::NAN,
-                    ..ok.clone()
-                },
-                "fps",
-            ),
-            (
-                SimConfig {
-                    stop_at_s: Some(400.0),
-                    ..ok.clone()
-                },
-                "stop_at_s = 400",
-            ),
-            (
-                SimConfig {
-                    stop_at_s: Some(f64::NAN),
-                    ..ok.clone()
-                },
-                "stop_at_s",
-            ),
-            (
-                SimConfig {
-                    stop_at_s: Some(10.0),
-                    scenario: Scenario::Trials,
-                    ..ok.clone()
-                },
-                "only the dive",
-            ),
-            (
-                SimConfig {
-                    camera: PinholeCamera {
-                        fx: -1.0,
-                        ..paper_camera()
-                    },
-                    ..ok.clone()
-                },
-                "invalid camera",
-            ),
-            (
-                SimConfig {
-                    noise: NoiseConfig {
-                        miss_prob: 1.5,
-                        ..NoiseConfig::default()
-                    },
-                    ..ok.clone()
-                },
-                "noise.miss_prob",
-            ),
-            (
-                SimConfig {
-                    noise: NoiseConfig {
-                        timestamp_jitter_max_ms: 40.0,
-                        ..NoiseConfig::default()
-                    },
-                    ..ok.clone()
-                },
-                "noise.timestamp_jitter_max_ms",
-            ),
-            (
-                SimConfig {
-                    motion: MotionConfig {
-                        speed_range_mps: (0.6, 0.2),
-                        ..MotionConfig::default()
-                    },
-                    ..ok.clone()
-                },
-                "min above max",
-            ),
-            (
-                SimConfig {
-                    noise: NoiseConfig {
-                        swap_frames: (0, 3),
-                        ..NoiseConfig::default()
-                    },
-                    ..ok
-                },
-                "noise.swap_frames",
-            ),
+            (SimConfig { divers: 0, ..ok.clone() }, "divers must be between 1 and 8, got 0"),
+            (SimConfig { divers: 9, ..ok.clone() }, "got 9"),
+            (SimConfig { duration_s: 0.0, ..ok.clone() }, "duration_s"),
+            (SimConfig { duration_s: -3.0, ..ok.clone() }, "duration_s"),
+            (SimConfig { duration_s: f64::NAN, ..ok.clone() }, "duration_s"),
+            (SimConfig { duration_s: f64::INFINITY, ..ok.clone() }, "duration_s"),
+            (SimConfig { fps: 0.0, ..ok.clone() }, "fps"),
+            (SimConfig { fps: -10.0, ..ok.clone() }, "fps"),
+            (SimConfig { fps: f64::NAN, ..ok.clone() }, "fps"),
+            (SimConfig { stop_at_s: Some(400.0), ..ok.clone() }, "stop_at_s = 400"),
+            (SimConfig { stop_at_s: Some(f64::NAN), ..ok.clone() }, "stop_at_s"),
+            (SimConfig { stop_at_s: Some(10.0), scenario: Scenario::Trials, ..ok.clone() }, "only the dive"),
+            (SimConfig { camera: PinholeCamera { fx: -1.0, ..paper_camera() }, ..ok.clone() }, "invalid camera"),
+            (SimConfig { noise: NoiseConfig { miss_prob: 1.5, ..NoiseConfig::default() }, ..ok.clone() }, "noise.miss_prob"),
+            (SimConfig { noise: NoiseConfig { timestamp_jitter_max_ms: 40.0, ..NoiseConfig::default() }, ..ok.clone() }, "noise.timestamp_jitter_max_ms"),
+            (SimConfig { motion: MotionConfig { speed_range_mps: (0.6, 0.2), ..MotionConfig::default() }, ..ok.clone() }, "min above max"),
+            (SimConfig { noise: NoiseConfig { swap_frames: (0, 3), ..NoiseConfig::default() }, ..ok }, "noise.swap_frames"),
         ];
         for (cfg, needle) in cases {
             let err = cfg.validate().expect_err(needle);
-            assert!(
-                err.to_string().contains(needle),
-                "`{err}` should mention `{needle}`"
-            );
+            assert!(err.to_string().contains(needle), "`{err}` should mention `{needle}`");
         }
     }
 
@@ -944,29 +734,17 @@ mod tests {
         assert_eq!("dive".parse::<Scenario>(), Ok(Scenario::Dive));
         let err = "swim".parse::<Scenario>().expect_err("unknown");
         let msg = err.to_string();
-        assert!(
-            msg.contains("swim") && msg.contains("trials") && msg.contains("dive"),
-            "{msg}"
-        );
+        assert!(msg.contains("swim") && msg.contains("trials") && msg.contains("dive"), "{msg}");
         assert_eq!(Scenario::Trials.to_string(), "trials");
     }
 
     #[test]
     fn frame_slots_cover_the_duration() {
-        let cfg = SimConfig {
-            duration_s: 10.0,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { duration_s: 10.0, ..SimConfig::default() };
         assert_eq!(cfg.frame_slots(), 100);
-        let cfg = SimConfig {
-            duration_s: 10.05,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { duration_s: 10.05, ..SimConfig::default() };
         assert_eq!(cfg.frame_slots(), 101);
-        let cfg = SimConfig {
-            duration_s: 0.01,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { duration_s: 0.01, ..SimConfig::default() };
         assert_eq!(cfg.frame_slots(), 1);
     }
 }

@@ -7,15 +7,11 @@ use nalgebra::{UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::body::{
-    ANGLES, Angles, Anthropometry, JOINTS, Posture, body_frame_joints, slerp_toward,
-};
+use crate::body::{ANGLES, Angles, Anthropometry, JOINTS, Posture, body_frame_joints, slerp_toward};
 use crate::config::{MotionConfig, SimConfig};
 use crate::rng::{Ou, SmoothOu, normal, stream_rng, streams, uniform, unit};
 use crate::scenario::{Segment, SegmentKind, plan};
-use crate::styles::{
-    Preferences, Style, StyleInput, StyleParams, evaluate, mean_angles, rest_pose,
-};
+use crate::styles::{Preferences, Style, StyleInput, StyleParams, evaluate, mean_angles, rest_pose};
 
 /// Who a simulated diver is: fixed for the whole dive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -63,11 +59,7 @@ struct Sway {
 
 impl Sway {
     fn sample(rng: &mut ChaCha8Rng, amp_rad: f64) -> Self {
-        let mut s = Sway {
-            amp: [0.0; 2],
-            hz: [0.0; 2],
-            phase: [0.0; 2],
-        };
+        let mut s = Sway { amp: [0.0; 2], hz: [0.0; 2], phase: [0.0; 2] };
         for k in 0..2 {
             s.amp[k] = amp_rad * uniform(rng, (0.4, 1.0)) / 2f64.sqrt();
             s.hz[k] = uniform(rng, (0.05, 0.25));
@@ -77,9 +69,7 @@ impl Sway {
     }
 
     fn at(&self, t_s: f64) -> f64 {
-        (0..2)
-            .map(|k| self.amp[k] * (TAU * self.hz[k] * t_s + self.phase[k]).sin())
-            .sum()
+        (0..2).map(|k| self.amp[k] * (TAU * self.hz[k] * t_s + self.phase[k]).sin()).sum()
     }
 }
 
@@ -164,26 +154,15 @@ impl DiverSim {
     pub fn new(cfg: &SimConfig, track_id: u32) -> Self {
         let m = &cfg.motion;
         let mut prof_rng = stream_rng(cfg.seed, streams::diver(track_id, streams::PROFILE));
-        let anthropometry = Anthropometry::sample(
-            &mut prof_rng,
-            cfg.body.height_range_m,
-            cfg.body.proportion_sd,
-        );
+        let anthropometry = Anthropometry::sample(&mut prof_rng, cfg.body.height_range_m, cfg.body.proportion_sd);
         let pref = Preferences::sample(&mut prof_rng, m);
-        let buoyancy_mps = if unit(&mut prof_rng) < m.neutral_buoyancy_fraction {
-            uniform(&mut prof_rng, (-0.02, 0.02))
-        } else {
-            uniform(&mut prof_rng, m.buoyancy_mps)
-        };
+        let buoyancy_mps =
+            if unit(&mut prof_rng) < m.neutral_buoyancy_fraction { uniform(&mut prof_rng, (-0.02, 0.02)) } else { uniform(&mut prof_rng, m.buoyancy_mps) };
         let r = m.home_radius_m * unit(&mut prof_rng).sqrt();
         let a = TAU * unit(&mut prof_rng);
         let home_depth = m.depth_m + uniform(&mut prof_rng, (-0.4, 0.4));
         let home = Vector3::new(r * a.cos(), r * a.sin(), -home_depth);
-        let start_offset = Vector3::new(
-            normal(&mut prof_rng) * 0.5,
-            normal(&mut prof_rng) * 0.5,
-            normal(&mut prof_rng) * 0.2,
-        );
+        let start_offset = Vector3::new(normal(&mut prof_rng) * 0.5, normal(&mut prof_rng) * 0.5, normal(&mut prof_rng) * 0.2);
         let heading = TAU * unit(&mut prof_rng);
         let breath_period_s = uniform(&mut prof_rng, m.breathing_period_s);
 
@@ -193,10 +172,7 @@ impl DiverSim {
         let mut rng = stream_rng(cfg.seed, streams::diver(track_id, streams::MOTION));
         let deg = f64::to_radians;
         let turn = SmoothOu::stationary(&mut rng, deg(8.0), 6.0, 1.0);
-        let current = [
-            SmoothOu::stationary(&mut rng, m.water_current_mps, 30.0, 5.0),
-            SmoothOu::stationary(&mut rng, m.water_current_mps, 30.0, 5.0),
-        ];
+        let current = [SmoothOu::stationary(&mut rng, m.water_current_mps, 30.0, 5.0), SmoothOu::stationary(&mut rng, m.water_current_mps, 30.0, 5.0)];
         let trim = [
             SmoothOu::stationary(&mut rng, deg(2.0), 12.0, 2.0),
             SmoothOu::stationary(&mut rng, deg(4.0), 12.0, 2.0),
@@ -204,24 +180,16 @@ impl DiverSim {
         ];
         let freq_mod = SmoothOu::stationary(&mut rng, 0.06, 8.0, 1.0);
         let amp_mod = SmoothOu::stationary(&mut rng, 0.1, 6.0, 1.0);
-        let tremor = (0..ANGLES)
-            .map(|_| SmoothOu::stationary(&mut rng, deg(m.tremor_deg), 0.6, 0.2))
-            .collect();
+        let tremor = (0..ANGLES).map(|_| SmoothOu::stationary(&mut rng, deg(m.tremor_deg), 0.6, 0.2)).collect();
         let first = segments.first();
         let posture = first.map_or(Posture::ProneDown, |s| s.posture);
         let last_swim = match first.map(|s| &s.kind) {
             Some(SegmentKind::Swim { style, params }) => (*style, params.clone()),
-            _ => (
-                Style::Hover,
-                StyleParams::sample(&mut rng, Style::Hover, &pref, m),
-            ),
+            _ => (Style::Hover, StyleParams::sample(&mut rng, Style::Hover, &pref, m)),
         };
         let angles = mean_angles(last_swim.0, &last_swim.1);
         let pos = home + start_offset;
-        let drift_tilt = [
-            SmoothOu::at_rest(0.0, 1.0, 1.0),
-            SmoothOu::at_rest(0.0, 1.0, 1.0),
-        ];
+        let drift_tilt = [SmoothOu::at_rest(0.0, 1.0, 1.0), SmoothOu::at_rest(0.0, 1.0, 1.0)];
         let floor_z = -(m.depth_m + m.floor_below_m) + REST_ABOVE_FLOOR_M;
         let surface_z = -FLOAT_BELOW_SURFACE_M;
         let mut diver = DiverSim {
@@ -263,11 +231,7 @@ impl DiverSim {
             correction: None,
             next_correction_s: 0.0,
             tremor,
-            sway: [Sway {
-                amp: [0.0; 2],
-                hz: [0.0; 2],
-                phase: [0.0; 2],
-            }; ANGLES],
+            sway: [Sway { amp: [0.0; 2], hz: [0.0; 2], phase: [0.0; 2] }; ANGLES],
             life: 1.0,
             angles,
             blend_from: angles,
@@ -314,11 +278,7 @@ impl DiverSim {
         while self.t_s < t_s {
             let dt = (t_s - self.t_s).min(MAX_STEP_S);
             // Land exactly on the requested time, whatever the rounding of the sum.
-            let t = if t_s - self.t_s <= MAX_STEP_S {
-                t_s
-            } else {
-                self.t_s + dt
-            };
+            let t = if t_s - self.t_s <= MAX_STEP_S { t_s } else { self.t_s + dt };
             self.substep(t, dt);
         }
     }
@@ -337,11 +297,7 @@ impl DiverSim {
     /// Handles entry into segment `i` at time `t_s`.
     fn enter(&mut self, i: usize, t_s: f64) {
         let seg_len_s = |s: &Segment| {
-            if s.end_ns == i64::MAX {
-                0.5
-            } else {
-                (s.end_ns - s.start_ns) as f64 * 1e-9
-            }
+            if s.end_ns == i64::MAX { 0.5 } else { (s.end_ns - s.start_ns) as f64 * 1e-9 }
         };
         let kind = self.segments[i].kind.clone();
         match kind {
@@ -356,8 +312,7 @@ impl DiverSim {
                     self.drift_yaw = 0.0;
                 }
                 if matches!(style, Style::Hover | Style::FinPivot) {
-                    self.next_correction_s =
-                        t_s + uniform(&mut self.rng, (0.3, 1.0)) * params.correction_s.1;
+                    self.next_correction_s = t_s + uniform(&mut self.rng, (0.3, 1.0)) * params.correction_s.1;
                 }
                 self.last_swim = (style, params);
             }
@@ -370,8 +325,7 @@ impl DiverSim {
                 self.limp_target = mean.lerp(&self.rest, 0.5);
                 self.relax_tau_s = uniform(&mut self.rng, m.relax_tau_s);
                 // Each stop sinks or rises a little differently (air in the BCD, posture).
-                self.stop_buoyancy_mps =
-                    self.profile.buoyancy_mps * uniform(&mut self.rng, (0.8, 1.2));
+                self.stop_buoyancy_mps = self.profile.buoyancy_mps * uniform(&mut self.rng, (0.8, 1.2));
                 let sway_amp = m.drift_sway_deg.to_radians();
                 for s in self.sway.iter_mut() {
                     *s = Sway::sample(&mut self.rng, sway_amp);
@@ -381,10 +335,7 @@ impl DiverSim {
                 let tilt = m.drift_tilt_deg.to_radians();
                 self.drift_yaw_rate = Ou::starting_at(0.0, 0.0, turn, 8.0);
                 // Smoothed, so the body turns slowly rather than jittering.
-                self.drift_tilt = [
-                    SmoothOu::at_rest(tilt, 15.0, 4.0),
-                    SmoothOu::at_rest(tilt, 15.0, 4.0),
-                ];
+                self.drift_tilt = [SmoothOu::at_rest(tilt, 15.0, 4.0), SmoothOu::at_rest(tilt, 15.0, 4.0)];
                 self.correction = None;
             }
             SegmentKind::Drift => {
@@ -411,15 +362,8 @@ impl DiverSim {
         let freq_mod = self.freq_mod.step(&mut self.rng, dt);
         let amp_mod = self.amp_mod.step(&mut self.rng, dt);
         let turn = self.turn.step(&mut self.rng, dt);
-        let current = [
-            self.current[0].step(&mut self.rng, dt),
-            self.current[1].step(&mut self.rng, dt),
-        ];
-        let trim = [
-            self.trim[0].step(&mut self.rng, dt),
-            self.trim[1].step(&mut self.rng, dt),
-            self.trim[2].step(&mut self.rng, dt),
-        ];
+        let current = [self.current[0].step(&mut self.rng, dt), self.current[1].step(&mut self.rng, dt)];
+        let trim = [self.trim[0].step(&mut self.rng, dt), self.trim[1].step(&mut self.rng, dt), self.trim[2].step(&mut self.rng, dt)];
         let mut tremor = [0.0; ANGLES];
         for (t, p) in tremor.iter_mut().zip(self.tremor.iter_mut()) {
             *t = p.step(&mut self.rng, dt);
@@ -430,9 +374,7 @@ impl DiverSim {
 
         // Life: 1 conscious, ramping down over the cease, 0 limp, back up on resuming.
         let cease_s = match seg_kind {
-            SegmentKind::Cease => {
-                crate::rng::smoothstep((t_s - self.cease_start_s) / self.cease_dur_s)
-            }
+            SegmentKind::Cease => crate::rng::smoothstep((t_s - self.cease_start_s) / self.cease_dur_s),
             SegmentKind::Drift => 1.0,
             SegmentKind::Swim { .. } => 0.0,
         };
@@ -448,20 +390,10 @@ impl DiverSim {
         // Fin corrections of hovering divers.
         let mut correction = 0.0;
         let mut correction_side = 1.0;
-        if matches!(
-            seg_kind,
-            SegmentKind::Swim {
-                style: Style::Hover | Style::FinPivot,
-                ..
-            }
-        ) {
+        if matches!(seg_kind, SegmentKind::Swim { style: Style::Hover | Style::FinPivot, .. }) {
             if t_s >= self.next_correction_s {
                 let side = if unit(&mut self.rng) < 0.5 { 1.0 } else { -1.0 };
-                self.correction = Some(Correction {
-                    start_s: t_s,
-                    dur_s: uniform(&mut self.rng, (0.6, 1.2)),
-                    side,
-                });
+                self.correction = Some(Correction { start_s: t_s, dur_s: uniform(&mut self.rng, (0.6, 1.2)), side });
                 self.next_correction_s = t_s + uniform(&mut self.rng, params.correction_s);
             }
             if let Some(c) = self.correction {
@@ -473,13 +405,7 @@ impl DiverSim {
             }
         }
 
-        let input = StyleInput {
-            cycles: self.cycles,
-            amp: (1.0 + amp_mod) * (1.0 - cease_s),
-            breath_cycles: self.breath_cycles,
-            correction,
-            correction_side,
-        };
+        let input = StyleInput { cycles: self.cycles, amp: (1.0 + amp_mod) * (1.0 - cease_s), breath_cycles: self.breath_cycles, correction, correction_side };
         let out = evaluate(style, &params, &input);
 
         // Joint angles.
@@ -490,11 +416,7 @@ impl DiverSim {
         }
         let mut angles = match seg_kind {
             SegmentKind::Swim { .. } => {
-                let u = if self.blend_dur_s > 0.0 {
-                    (t_s - self.blend_start_s) / self.blend_dur_s
-                } else {
-                    1.0
-                };
+                let u = if self.blend_dur_s > 0.0 { (t_s - self.blend_start_s) / self.blend_dur_s } else { 1.0 };
                 self.blend_from.lerp(&out.angles, crate::rng::smoothstep(u))
             }
             SegmentKind::Cease => out.angles.lerp(&self.limp_target, cease_s),
@@ -516,17 +438,12 @@ impl DiverSim {
             let leash = m.home_radius_m.max(1.5) + 1.0;
             let pull = ((dist - 0.6 * leash) / leash).clamp(0.0, 1.0);
             let err = wrap(to_home.y.atan2(to_home.x) - self.heading);
-            let omega = (turn * style.turn_factor() + 0.4 * err * pull)
-                .clamp(-MAX_TURN_RAD_S, MAX_TURN_RAD_S);
+            let omega = (turn * style.turn_factor() + 0.4 * err * pull).clamp(-MAX_TURN_RAD_S, MAX_TURN_RAD_S);
             self.heading = wrap(self.heading + omega * dt);
             self.speed = approach(self.speed, out.speed_mps, style.speed_tau_s(), dt);
             let vz_target = (0.4 * (self.home.z - self.pos.z)).clamp(-0.15, 0.15);
             self.vz = approach(self.vz, vz_target, 2.0, dt);
-            let q = slerp_toward(
-                &self.posture_q,
-                &posture.base_rotation(),
-                1.0 - (-dt / POSTURE_TAU_S).exp(),
-            );
+            let q = slerp_toward(&self.posture_q, &posture.base_rotation(), 1.0 - (-dt / POSTURE_TAU_S).exp());
             // Renormalise: thousands of chained slerps would otherwise drift off unit norm and
             // stretch the bones.
             self.posture_q = UnitQuaternion::new_normalize(q.into_inner());
@@ -558,13 +475,8 @@ impl DiverSim {
 
         // Orientation: heading, posture, trim and stroke oscillation, then the drift tilt.
         let tilt_now = [self.drift_tilt[0].y, self.drift_tilt[1].y];
-        let osc = Vector3::new(
-            trim[0] + out.body_osc[0],
-            trim[1] + out.body_osc[1] + tilt_now[0],
-            trim[2] + out.body_osc[2] + tilt_now[1],
-        );
-        let yaw =
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.heading + self.drift_yaw);
+        let osc = Vector3::new(trim[0] + out.body_osc[0], trim[1] + out.body_osc[1] + tilt_now[0], trim[2] + out.body_osc[2] + tilt_now[1]);
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.heading + self.drift_yaw);
         self.body_q = yaw * self.posture_q * UnitQuaternion::from_scaled_axis(osc);
 
         // Breathing bob and fin-pivot heave ride on top of the integrated position.

@@ -33,10 +33,7 @@ mod scenario;
 mod styles;
 
 pub use body::{Anthropometry, JOINTS, MIRROR, Posture, RIGID_BONES, joint};
-pub use config::{
-    BodyConfig, MAX_DIVERS, MAX_DURATION_S, MotionConfig, NoiseConfig, RigConfig, Scenario,
-    SimConfig, SimError, StyleConfig, StylesConfig,
-};
+pub use config::{BodyConfig, MAX_DIVERS, MAX_DURATION_S, MotionConfig, NoiseConfig, RigConfig, Scenario, SimConfig, SimError, StyleConfig, StylesConfig};
 pub use diver::DiverProfile;
 pub use file::{EvalDives, ScenarioError, ScenarioFile, dive_configs};
 pub use noise::DROP_CONFIDENCE;
@@ -122,10 +119,7 @@ impl Simulator {
         for k in 0..cfg.divers {
             let track = u32::try_from(k).map_err(|_| SimError::Divers(cfg.divers))?;
             divers.push(DiverSim::new(&cfg, track));
-            noise.push(DetectorNoise::new(
-                &cfg.noise,
-                stream_rng(cfg.seed, streams::diver(track, streams::NOISE)),
-            ));
+            noise.push(DetectorNoise::new(&cfg.noise, stream_rng(cfg.seed, streams::diver(track, streams::NOISE))));
         }
         let profiles = divers.iter().map(|d| d.profile().clone()).collect();
         let rig = Rig::new(&cfg.rig, &cfg.camera, stream_rng(cfg.seed, streams::RIG));
@@ -170,10 +164,7 @@ impl Simulator {
         for d in self.divers.iter_mut() {
             d.advance_to(t_s);
             let j = d.joints_world();
-            let (l, r) = (
-                Vector3::from(j[joint::L_HIP]),
-                Vector3::from(j[joint::R_HIP]),
-            );
+            let (l, r) = (Vector3::from(j[joint::L_HIP]), Vector3::from(j[joint::R_HIP]));
             pelvis.push((l + r) / 2.0);
         }
         self.rig.advance_to(t_s, &pelvis);
@@ -192,20 +183,13 @@ impl Simulator {
                 }
             }
             let hip = pose.to_camera(&pelvis[k]);
-            let hip_in = hip.z > MIN_VISIBLE_DEPTH_M
-                && cam
-                    .project([hip.x, hip.y, hip.z])
-                    .is_some_and(|px| cam.in_view(px));
+            let hip_in = hip.z > MIN_VISIBLE_DEPTH_M && cam.project([hip.x, hip.y, hip.z]).is_some_and(|px| cam.in_view(px));
             let in_view = hip_in && visible >= MIN_VISIBLE_JOINTS;
 
             let q = d.body_rotation();
             let left = pose.dir_to_camera(&(q * Vector3::y()));
             let anterior = pose.dir_to_camera(&(q * Vector3::x()));
-            let view = if hip.norm() > 1e-9 {
-                hip.normalize()
-            } else {
-                Vector3::z()
-            };
+            let view = if hip.norm() > 1e-9 { hip.normalize() } else { Vector3::z() };
             let occ = occlusion(&left, &anterior, &view);
             let obs = self.noise[k].observe(cam, &truth_camera, &occ, in_view);
 
@@ -227,11 +211,7 @@ impl Simulator {
                 stop_ns: seg.stop_ns,
             });
         }
-        SimFrame {
-            frame_index,
-            capture_ns,
-            divers: out,
-        }
+        SimFrame { frame_index, capture_ns, divers: out }
     }
 }
 
@@ -248,8 +228,7 @@ impl Iterator for Simulator {
             // Two clock draws per slot, dropped or not, so the clock stream stays aligned.
             let n = &self.cfg.noise;
             let max_ns = n.timestamp_jitter_max_ms * 1e6;
-            let jitter =
-                (normal(&mut self.clock) * n.timestamp_jitter_ms * 1e6).clamp(-max_ns, max_ns);
+            let jitter = (normal(&mut self.clock) * n.timestamp_jitter_ms * 1e6).clamp(-max_ns, max_ns);
             let u_drop = unit(&mut self.clock);
             // Never the first frame, never two in a row: a drop is one missing frame (0.2 s gap).
             let dropped = k > 0 && !self.last_dropped && u_drop < n.dropped_frame_prob;
@@ -259,9 +238,7 @@ impl Iterator for Simulator {
             }
             // The first frame is not earlier than the start of the dive.
             let jitter = if k == 0 { jitter.abs() } else { jitter };
-            let nominal = i64::try_from(k)
-                .unwrap_or(i64::MAX)
-                .saturating_mul(self.period_ns);
+            let nominal = i64::try_from(k).unwrap_or(i64::MAX).saturating_mul(self.period_ns);
             let capture_ns = nominal.saturating_add(jitter.round() as i64);
             return Some(self.frame(k, capture_ns));
         }

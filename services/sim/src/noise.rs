@@ -48,11 +48,7 @@ pub(crate) struct Observation {
 
 /// Self-occlusion of each joint (0 visible .. 1 hidden behind the body), from the body's
 /// left and anterior axes and the viewing direction, all in the camera frame.
-pub(crate) fn occlusion(
-    left_axis: &Vector3<f64>,
-    anterior: &Vector3<f64>,
-    view_dir: &Vector3<f64>,
-) -> [f64; JOINTS] {
+pub(crate) fn occlusion(left_axis: &Vector3<f64>, anterior: &Vector3<f64>, view_dir: &Vector3<f64>) -> [f64; JOINTS] {
     // left . view > 0: the left side faces away from the camera, the body hides it.
     let side = left_axis.dot(view_dir);
     let left = ((side - 0.35) / 0.5).clamp(0.0, 1.0);
@@ -95,29 +91,13 @@ impl DetectorNoise {
             depth[j] = normal(&mut rng);
         }
         let depth_common = normal(&mut rng);
-        DetectorNoise {
-            cfg: cfg.clone(),
-            rng,
-            jitter,
-            depth,
-            depth_common,
-            lifter: [[0.0; 3]; JOINTS],
-            missing: false,
-            swap_left: 0,
-            swap_kind: SwapKind::All,
-        }
+        DetectorNoise { cfg: cfg.clone(), rng, jitter, depth, depth_common, lifter: [[0.0; 3]; JOINTS], missing: false, swap_left: 0, swap_kind: SwapKind::All }
     }
 
     /// Draws this frame's errors and returns the observation, or `None` when the diver is out
     /// of view or the detector missed it. The random draws per frame are the same whatever the
     /// outcome, so the noise of later frames does not depend on visibility.
-    pub fn observe(
-        &mut self,
-        camera: &PinholeCamera,
-        truth_cam: &[[f64; 3]; JOINTS],
-        occ: &[f64; JOINTS],
-        in_view: bool,
-    ) -> Option<Observation> {
+    pub fn observe(&mut self, camera: &PinholeCamera, truth_cam: &[[f64; 3]; JOINTS], occ: &[f64; JOINTS], in_view: bool) -> Option<Observation> {
         let c = &self.cfg;
         let rng = &mut self.rng;
 
@@ -126,19 +106,12 @@ impl DetectorNoise {
         let cont = c.miss_burst_continue;
         let start = c.miss_prob * (1.0 - cont) / (1.0 - c.miss_prob);
         let u_miss = unit(rng);
-        self.missing = if self.missing {
-            u_miss < cont
-        } else {
-            u_miss < start
-        };
+        self.missing = if self.missing { u_miss < cont } else { u_miss < start };
 
         let (u_swap, u_len, u_kind) = (unit(rng), unit(rng), unit(rng));
         if self.swap_left == 0 && u_swap < c.swap_prob {
             let (lo, hi) = c.swap_frames;
-            self.swap_left = lo
-                + ((f64::from(hi - lo + 1)) * u_len)
-                    .floor()
-                    .min(f64::from(hi - lo)) as u32;
+            self.swap_left = lo + ((f64::from(hi - lo + 1)) * u_len).floor().min(f64::from(hi - lo)) as u32;
             self.swap_kind = if u_kind < 0.5 {
                 SwapKind::All
             } else if u_kind < 0.8 {
@@ -150,10 +123,7 @@ impl DetectorNoise {
         let swap = (self.swap_left > 0).then_some(self.swap_kind);
         self.swap_left = self.swap_left.saturating_sub(1);
 
-        let common = [
-            c.common_jitter_px * normal(rng),
-            c.common_jitter_px * normal(rng),
-        ];
+        let common = [c.common_jitter_px * normal(rng), c.common_jitter_px * normal(rng)];
         let rho_c = c.depth_common_correlation;
         self.depth_common = rho_c * self.depth_common + (1.0 - rho_c * rho_c).sqrt() * normal(rng);
         let depth_common = self.depth_common * c.depth_common_m;
@@ -170,17 +140,13 @@ impl DetectorNoise {
             s[0] = rho * s[0] + w * normal(rng);
             s[1] = rho * s[1] + w * normal(rng);
             self.depth[j] = rho_d * self.depth[j] + w_d * normal(rng);
-            let (u_out, out_angle, out_mag, u_out_conf) =
-                (unit(rng), unit(rng), unit(rng), unit(rng));
+            let (u_out, out_angle, out_mag, u_out_conf) = (unit(rng), unit(rng), unit(rng), unit(rng));
             let (u_drop, u_drop_conf, conf_noise) = (unit(rng), unit(rng), normal(rng));
 
             // Occluded joints are localised worse as well as less confidently.
             let sigma = c.jitter_px[j] * (1.0 + c.occlusion_jitter_gain * occ[j]);
             let mut e = [sigma * s[0] + common[0], sigma * s[1] + common[1]];
-            let mut cf = c.base_confidence[j]
-                - c.occlusion_confidence_drop * occ[j]
-                - 0.06 * s[0].hypot(s[1])
-                + c.confidence_sd * conf_noise;
+            let mut cf = c.base_confidence[j] - c.occlusion_confidence_drop * occ[j] - 0.06 * s[0].hypot(s[1]) + c.confidence_sd * conf_noise;
             if u_out < c.outlier_prob {
                 // Outliers jump to a wrong spot; detectors are often still fairly sure of them.
                 let mag = c.outlier_px.0 + (c.outlier_px.1 - c.outlier_px.0) * out_mag;
@@ -218,11 +184,7 @@ impl DetectorNoise {
             // version of those errors: the paper's translational accelerations of a motionless
             // diver approach zero, which raw per-frame jitter would never allow.
             let z = p[2];
-            let raw = [
-                e[0] * z / camera.fx,
-                e[1] * z / camera.fy,
-                self.depth[j] * c.depth_error_m,
-            ];
+            let raw = [e[0] * z / camera.fx, e[1] * z / camera.fy, self.depth[j] * c.depth_error_m];
             let a = c.lifter_smoothing;
             let l = &mut self.lifter[j];
             for d in 0..3 {
@@ -241,11 +203,7 @@ impl DetectorNoise {
         let keypoints = (0..JOINTS)
             .map(|i| {
                 let k = src(i);
-                Keypoint2d {
-                    x: px[k][0] as f32,
-                    y: px[k][1] as f32,
-                    confidence: conf[k] as f32,
-                }
+                Keypoint2d { x: px[k][0] as f32, y: px[k][1] as f32, confidence: conf[k] as f32 }
             })
             .collect();
         let mut out_lifted = [[0.0; 3]; JOINTS];
@@ -254,11 +212,7 @@ impl DetectorNoise {
             out_lifted[i] = lifted[src(i)];
             out_conf[i] = conf[src(i)] as f32;
         }
-        Some(Observation {
-            keypoints,
-            lifted: out_lifted,
-            confidence: out_conf,
-        })
+        Some(Observation { keypoints, lifted: out_lifted, confidence: out_conf })
     }
 }
 
@@ -279,46 +233,27 @@ mod tests {
     #[test]
     fn jitter_is_larger_at_extremities_and_lifter_shares_it() {
         let cam = paper_camera();
-        let cfg = NoiseConfig {
-            outlier_prob: 0.0,
-            swap_prob: 0.0,
-            miss_prob: 0.0,
-            lifter_smoothing: 0.0,
-            ..NoiseConfig::default()
-        };
+        let cfg = NoiseConfig { outlier_prob: 0.0, swap_prob: 0.0, miss_prob: 0.0, lifter_smoothing: 0.0, ..NoiseConfig::default() };
         let mut noise = DetectorNoise::new(&cfg, stream_rng(11, 3));
         let truth = body_at(4.0);
         let occ = [0.0; JOINTS];
         let mut sq = [0.0; JOINTS];
         let n = 3000;
         for _ in 0..n {
-            let o = noise
-                .observe(&cam, &truth, &occ, true)
-                .expect("no misses configured");
+            let o = noise.observe(&cam, &truth, &occ, true).expect("no misses configured");
             for j in 0..JOINTS {
                 let q = cam.project(truth[j]).expect("in front");
-                let (du, dv) = (
-                    f64::from(o.keypoints[j].x) - q[0],
-                    f64::from(o.keypoints[j].y) - q[1],
-                );
+                let (du, dv) = (f64::from(o.keypoints[j].x) - q[0], f64::from(o.keypoints[j].y) - q[1]);
                 sq[j] += du * du + dv * dv;
                 // Without smoothing the lifter's lateral error is the same pixel error, scaled
                 // to metres at the joint's depth.
                 let lx = (o.lifted[j][0] - truth[j][0]) * cam.fx / truth[j][2];
                 let ly = (o.lifted[j][1] - truth[j][1]) * cam.fy / truth[j][2];
-                assert!(
-                    (lx - du).abs() < 1e-3 && (ly - dv).abs() < 1e-3,
-                    "{lx} vs {du}"
-                );
+                assert!((lx - du).abs() < 1e-3 && (ly - dv).abs() < 1e-3, "{lx} vs {du}");
             }
         }
         let rms = |j: usize| (sq[j] / f64::from(n) / 2.0).sqrt();
-        assert!(
-            rms(joint::L_WRIST) > 1.5 * rms(joint::L_SHOULDER),
-            "{} {}",
-            rms(4),
-            rms(0)
-        );
+        assert!(rms(joint::L_WRIST) > 1.5 * rms(joint::L_SHOULDER), "{} {}", rms(4), rms(0));
         // Per-axis rms ~ sqrt(sigma^2 + common^2).
         let expect = (cfg.jitter_px[0].powi(2) + cfg.common_jitter_px.powi(2)).sqrt();
         assert!((rms(joint::L_SHOULDER) - expect).abs() < 0.3, "{}", rms(0));
@@ -330,17 +265,8 @@ mod tests {
         let truth = body_at(4.0);
         let occ = [0.0; JOINTS];
         // Same stream, with and without smoothing: the smoothed error is the filtered raw one.
-        let base = NoiseConfig {
-            miss_prob: 0.0,
-            swap_prob: 0.0,
-            depth_error_m: 0.0,
-            depth_common_m: 0.0,
-            ..NoiseConfig::default()
-        };
-        let raw_cfg = NoiseConfig {
-            lifter_smoothing: 0.0,
-            ..base.clone()
-        };
+        let base = NoiseConfig { miss_prob: 0.0, swap_prob: 0.0, depth_error_m: 0.0, depth_common_m: 0.0, ..NoiseConfig::default() };
+        let raw_cfg = NoiseConfig { lifter_smoothing: 0.0, ..base.clone() };
         let mut raw = DetectorNoise::new(&raw_cfg, stream_rng(4, 3));
         let mut smooth = DetectorNoise::new(&base, stream_rng(4, 3));
         let a = base.lifter_smoothing;
@@ -367,21 +293,11 @@ mod tests {
     #[test]
     fn occluded_side_gets_low_confidence() {
         let left = Vector3::new(0.0, 0.0, 1.0); // left side pointing away from the camera
-        let occ = occlusion(
-            &left,
-            &Vector3::new(1.0, 0.0, 0.0),
-            &Vector3::new(0.0, 0.0, 1.0),
-        );
+        let occ = occlusion(&left, &Vector3::new(1.0, 0.0, 0.0), &Vector3::new(0.0, 0.0, 1.0));
         assert_eq!(occ[joint::L_KNEE], 1.0);
         assert_eq!(occ[joint::R_KNEE], 0.0);
         let cam = paper_camera();
-        let mut noise = DetectorNoise::new(
-            &NoiseConfig {
-                miss_prob: 0.0,
-                ..NoiseConfig::default()
-            },
-            stream_rng(1, 1),
-        );
+        let mut noise = DetectorNoise::new(&NoiseConfig { miss_prob: 0.0, ..NoiseConfig::default() }, stream_rng(1, 1));
         let truth = body_at(4.0);
         let (mut l, mut r) = (0.0, 0.0);
         for _ in 0..500 {

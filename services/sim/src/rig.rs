@@ -91,31 +91,17 @@ impl Rig {
             let hz = uniform(rng, cfg.wobble_hz);
             let amp = deg(amp_deg) * uniform(rng, (0.7, 1.3));
             [
-                Wobble {
-                    amp,
-                    hz,
-                    phase: TAU * unit(rng),
-                },
+                Wobble { amp, hz, phase: TAU * unit(rng) },
                 // A weaker, faster second component keeps the wobble from being a pure tone.
-                Wobble {
-                    amp: amp * 0.4,
-                    hz: hz * uniform(rng, (1.3, 1.9)),
-                    phase: TAU * unit(rng),
-                },
+                Wobble { amp: amp * 0.4, hz: hz * uniform(rng, (1.3, 1.9)), phase: TAU * unit(rng) },
             ]
         };
-        let wobble = [
-            wobble_axis(&mut rng, cfg.yaw_wobble_deg),
-            wobble_axis(&mut rng, cfg.pitch_roll_wobble_deg),
-            wobble_axis(&mut rng, cfg.pitch_roll_wobble_deg),
-        ];
+        let wobble =
+            [wobble_axis(&mut rng, cfg.yaw_wobble_deg), wobble_axis(&mut rng, cfg.pitch_roll_wobble_deg), wobble_axis(&mut rng, cfg.pitch_roll_wobble_deg)];
         let v = deg(cfg.vibration_deg);
         let vt = cfg.vibration_tau_s;
-        let vibration = [
-            SmoothOu::stationary(&mut rng, v, vt, vt / 2.0),
-            SmoothOu::stationary(&mut rng, v, vt, vt / 2.0),
-            SmoothOu::stationary(&mut rng, v, vt, vt / 2.0),
-        ];
+        let vibration =
+            [SmoothOu::stationary(&mut rng, v, vt, vt / 2.0), SmoothOu::stationary(&mut rng, v, vt, vt / 2.0), SmoothOu::stationary(&mut rng, v, vt, vt / 2.0)];
         let azimuth = TAU * unit(&mut rng);
         let azimuth_rate = SmoothOu::stationary(&mut rng, deg(cfg.orbit_rate_deg_s), 20.0, 3.0);
         let mut distance = SmoothOu::stationary(&mut rng, (dhi - dlo) / 4.0, 20.0, 3.0);
@@ -123,11 +109,7 @@ impl Rig {
         let height = SmoothOu::stationary(&mut rng, 0.2, 15.0, 3.0);
         let e = cfg.station_error_m;
         let tau = cfg.station_error_tau_s;
-        let station = [
-            SmoothOu::stationary(&mut rng, e, tau, 1.0),
-            SmoothOu::stationary(&mut rng, e, tau, 1.0),
-            SmoothOu::stationary(&mut rng, e, tau, 1.0),
-        ];
+        let station = [SmoothOu::stationary(&mut rng, e, tau, 1.0), SmoothOu::stationary(&mut rng, e, tau, 1.0), SmoothOu::stationary(&mut rng, e, tau, 1.0)];
         let heading_err = SmoothOu::stationary(&mut rng, deg(cfg.heading_error_deg), 10.0, 2.0);
         Rig {
             cfg: cfg.clone(),
@@ -147,10 +129,7 @@ impl Rig {
             wobble,
             vibration,
             look_away: None,
-            pose: CameraPose {
-                position: Vector3::zeros(),
-                r_wc: Matrix3::identity(),
-            },
+            pose: CameraPose { position: Vector3::zeros(), r_wc: Matrix3::identity() },
         }
     }
 
@@ -175,13 +154,8 @@ impl Rig {
         }
         while self.t_s < t_s {
             let dt = (t_s - self.t_s).min(MAX_STEP_S);
-            let t = if t_s - self.t_s <= MAX_STEP_S {
-                t_s
-            } else {
-                self.t_s + dt
-            };
-            self.azimuth =
-                (self.azimuth + self.azimuth_rate.step(&mut self.rng, dt) * dt).rem_euclid(TAU);
+            let t = if t_s - self.t_s <= MAX_STEP_S { t_s } else { self.t_s + dt };
+            self.azimuth = (self.azimuth + self.azimuth_rate.step(&mut self.rng, dt) * dt).rem_euclid(TAU);
             self.distance.step(&mut self.rng, dt);
             self.height.step(&mut self.rng, dt);
             for s in self.station.iter_mut() {
@@ -210,11 +184,7 @@ impl Rig {
             // The robot's idea of where the divers are lags their true centroid a little.
             self.target += (centroid - self.target) * (1.0 - (-dt / 1.0).exp());
             let desired = self.desired_position(divers);
-            let k = if self.cfg.follow_tau_s > 0.0 {
-                1.0 - (-dt / self.cfg.follow_tau_s).exp()
-            } else {
-                1.0
-            };
+            let k = if self.cfg.follow_tau_s > 0.0 { 1.0 - (-dt / self.cfg.follow_tau_s).exp() } else { 1.0 };
             self.pos += (desired - self.pos) * k;
             self.t_s = t;
         }
@@ -236,18 +206,11 @@ impl Rig {
         }
         // Back off so that every diver (with ~0.7 m of body around the pelvis) fits in view.
         let margin = 0.85;
-        let need = ((lateral + 0.7) / (self.tan_half_h.atan() * margin).tan())
-            .max((vertical + 0.7) / (self.tan_half_v.atan() * margin).tan());
+        let need = ((lateral + 0.7) / (self.tan_half_h.atan() * margin).tan()).max((vertical + 0.7) / (self.tan_half_v.atan() * margin).tan());
         let nominal = ((dlo + dhi) / 2.0 + self.distance.y).clamp(dlo, dhi);
         let d = nominal.max(need.min(self.cfg.max_distance_m));
         let s = &self.station;
-        self.target
-            + away * d
-            + Vector3::new(
-                s[0].y,
-                s[1].y,
-                s[2].y + self.cfg.height_above_m + self.height.y,
-            )
+        self.target + away * d + Vector3::new(s[0].y, s[1].y, s[2].y + self.cfg.height_above_m + self.height.y)
     }
 
     /// Points the camera at the target, then adds the controller's errors.
@@ -260,25 +223,16 @@ impl Rig {
             let down = 1.0 - smoothstep((u - LOOK_AWAY_RAMP_S - l.hold_s) / LOOK_AWAY_RAMP_S);
             l.angle * up.min(down)
         });
-        let w = |axis: usize| {
-            self.wobble[axis][0].at(t_s) + self.wobble[axis][1].at(t_s) + self.vibration[axis].y
-        };
+        let w = |axis: usize| self.wobble[axis][0].at(t_s) + self.wobble[axis][1].at(t_s) + self.vibration[axis].y;
         let yaw = to.y.atan2(to.x) + self.heading_err.y + w(0) + look_away;
         let pitch_down = ((-to.z).atan2(horiz) + w(1)).clamp(-PI / 2.0 + 0.01, PI / 2.0 - 0.01);
         let roll = w(2);
-        let fwd = Vector3::new(
-            yaw.cos() * pitch_down.cos(),
-            yaw.sin() * pitch_down.cos(),
-            -pitch_down.sin(),
-        );
+        let fwd = Vector3::new(yaw.cos() * pitch_down.cos(), yaw.sin() * pitch_down.cos(), -pitch_down.sin());
         let right0 = Vector3::new(yaw.sin(), -yaw.cos(), 0.0);
         let down0 = fwd.cross(&right0);
         let right = right0 * roll.cos() + down0 * roll.sin();
         let down = down0 * roll.cos() - right0 * roll.sin();
-        self.pose = CameraPose {
-            position: self.pos,
-            r_wc: Matrix3::from_columns(&[right, down, fwd]),
-        };
+        self.pose = CameraPose { position: self.pos, r_wc: Matrix3::from_columns(&[right, down, fwd]) };
     }
 }
 
@@ -290,10 +244,7 @@ mod tests {
 
     #[test]
     fn camera_frame_is_right_handed_and_looks_at_the_diver() {
-        let cfg = RigConfig {
-            look_away_per_min: 0.0,
-            ..RigConfig::default()
-        };
+        let cfg = RigConfig { look_away_per_min: 0.0, ..RigConfig::default() };
         let mut rig = Rig::new(&cfg, &paper_camera(), stream_rng(5, 2));
         let diver = Vector3::new(1.0, -2.0, -3.5);
         for i in 0..600 {

@@ -86,22 +86,12 @@ pub(crate) struct Ou {
 impl Ou {
     /// A process started from a draw of its stationary distribution.
     pub fn stationary(rng: &mut ChaCha8Rng, mean: f64, sigma: f64, tau_s: f64) -> Self {
-        Ou {
-            x: mean + sigma * normal(rng),
-            mean,
-            sigma,
-            tau_s,
-        }
+        Ou { x: mean + sigma * normal(rng), mean, sigma, tau_s }
     }
 
     /// A process started at `x0` (e.g. a drift that begins at rest).
     pub fn starting_at(x0: f64, mean: f64, sigma: f64, tau_s: f64) -> Self {
-        Ou {
-            x: x0,
-            mean,
-            sigma,
-            tau_s,
-        }
+        Ou { x: x0, mean, sigma, tau_s }
     }
 
     /// Advances by `dt_s` and returns the new value.
@@ -132,30 +122,18 @@ impl SmoothOu {
     pub fn stationary(rng: &mut ChaCha8Rng, sigma: f64, tau_s: f64, smooth_tau_s: f64) -> Self {
         let ou = Ou::stationary(rng, 0.0, sigma, tau_s);
         let y = ou.x;
-        SmoothOu {
-            ou,
-            y,
-            smooth_tau_s,
-        }
+        SmoothOu { ou, y, smooth_tau_s }
     }
 
     /// A process at rest at 0 (e.g. a drift that begins at the moment of a stop).
     pub fn at_rest(sigma: f64, tau_s: f64, smooth_tau_s: f64) -> Self {
-        SmoothOu {
-            ou: Ou::starting_at(0.0, 0.0, sigma, tau_s),
-            y: 0.0,
-            smooth_tau_s,
-        }
+        SmoothOu { ou: Ou::starting_at(0.0, 0.0, sigma, tau_s), y: 0.0, smooth_tau_s }
     }
 
     /// Advances by `dt_s` and returns the new value.
     pub fn step(&mut self, rng: &mut ChaCha8Rng, dt_s: f64) -> f64 {
         let x = self.ou.step(rng, dt_s);
-        let a = if self.smooth_tau_s > 0.0 {
-            (-dt_s / self.smooth_tau_s).exp()
-        } else {
-            0.0
-        };
+        let a = if self.smooth_tau_s > 0.0 { (-dt_s / self.smooth_tau_s).exp() } else { 0.0 };
         self.y = x + (self.y - x) * a;
         self.y
     }

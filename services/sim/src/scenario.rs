@@ -82,48 +82,19 @@ fn fill_swim(
         if end_ns - end < ns(1.0) {
             end = end_ns;
         }
-        let posture =
-            posture.unwrap_or_else(|| Posture::ALL[weighted_index(rng, &DIVE_POSTURE_WEIGHTS)]);
-        out.push(Segment {
-            start_ns: t,
-            end_ns: end,
-            kind: SegmentKind::Swim { style, params },
-            posture,
-            stop_ns,
-        });
+        let posture = posture.unwrap_or_else(|| Posture::ALL[weighted_index(rng, &DIVE_POSTURE_WEIGHTS)]);
+        out.push(Segment { start_ns: t, end_ns: end, kind: SegmentKind::Swim { style, params }, posture, stop_ns });
         previous = Some(style);
         t = end;
     }
 }
 
 /// Appends a stop at `stop_ns`: ceasing, then drift until `end_ns`.
-fn push_stop(
-    rng: &mut ChaCha8Rng,
-    m: &MotionConfig,
-    stop_ns: i64,
-    end_ns: i64,
-    posture: Posture,
-    label: Option<i64>,
-    out: &mut Vec<Segment>,
-) {
-    let cease_end = stop_ns
-        .saturating_add(ns(uniform(rng, m.cease_s)))
-        .min(end_ns);
-    out.push(Segment {
-        start_ns: stop_ns,
-        end_ns: cease_end,
-        kind: SegmentKind::Cease,
-        posture,
-        stop_ns: label,
-    });
+fn push_stop(rng: &mut ChaCha8Rng, m: &MotionConfig, stop_ns: i64, end_ns: i64, posture: Posture, label: Option<i64>, out: &mut Vec<Segment>) {
+    let cease_end = stop_ns.saturating_add(ns(uniform(rng, m.cease_s))).min(end_ns);
+    out.push(Segment { start_ns: stop_ns, end_ns: cease_end, kind: SegmentKind::Cease, posture, stop_ns: label });
     if cease_end < end_ns {
-        out.push(Segment {
-            start_ns: cease_end,
-            end_ns,
-            kind: SegmentKind::Drift,
-            posture,
-            stop_ns: label,
-        });
+        out.push(Segment { start_ns: cease_end, end_ns, kind: SegmentKind::Drift, posture, stop_ns: label });
     }
 }
 
@@ -133,12 +104,7 @@ fn last_posture(out: &[Segment], fallback: Posture) -> Posture {
 }
 
 /// The plan of one diver for the whole recording, plus every stop onset in it.
-pub(crate) fn plan(
-    rng: &mut ChaCha8Rng,
-    cfg: &SimConfig,
-    track_id: u32,
-    pref: &Preferences,
-) -> (Vec<Segment>, Vec<i64>) {
+pub(crate) fn plan(rng: &mut ChaCha8Rng, cfg: &SimConfig, track_id: u32, pref: &Preferences) -> (Vec<Segment>, Vec<i64>) {
     let m = &cfg.motion;
     let end = cfg.end_ns();
     let mut out = Vec::new();
@@ -151,14 +117,7 @@ pub(crate) fn plan(
                 let stop = t.saturating_add(ns(uniform(rng, m.trials_swim_s)));
                 let still_end = stop.saturating_add(ns(uniform(rng, m.trials_still_s)));
                 let label = (stop < end).then_some(stop);
-                fill_swim(
-                    rng,
-                    (m, pref),
-                    (t, stop.min(end)),
-                    Some(posture),
-                    label,
-                    &mut out,
-                );
+                fill_swim(rng, (m, pref), (t, stop.min(end)), Some(posture), label, &mut out);
                 if stop < end {
                     stops.push(stop);
                     push_stop(rng, m, stop, still_end.min(end), posture, label, &mut out);
@@ -192,10 +151,7 @@ pub(crate) fn plan(
         out.push(Segment {
             start_ns: 0,
             end_ns: end.max(1),
-            kind: SegmentKind::Swim {
-                style: Style::Hover,
-                params,
-            },
+            kind: SegmentKind::Swim { style: Style::Hover, params },
             posture: Posture::Upright,
             stop_ns: None,
         });
@@ -223,12 +179,7 @@ mod tests {
     fn plans_are_contiguous() {
         for scenario in [Scenario::Trials, Scenario::Dive] {
             for seed in 0..20 {
-                let cfg = SimConfig {
-                    seed,
-                    scenario,
-                    duration_s: 400.0,
-                    ..SimConfig::default()
-                };
+                let cfg = SimConfig { seed, scenario, duration_s: 400.0, ..SimConfig::default() };
                 let (segs, _) = plan_for(&cfg, 0);
                 assert_eq!(segs[0].start_ns, 0);
                 for w in segs.windows(2) {
@@ -241,31 +192,18 @@ mod tests {
 
     #[test]
     fn trials_episodes_have_configured_lengths() {
-        let cfg = SimConfig {
-            scenario: Scenario::Trials,
-            duration_s: 2000.0,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { scenario: Scenario::Trials, duration_s: 2000.0, ..SimConfig::default() };
         let (segs, stops) = plan_for(&cfg, 3);
         assert!(stops.len() > 40, "{}", stops.len());
         // Swim phase 8-25 s, still phase 5-15 s.
         let mut swim_start = 0;
         for (i, stop) in stops.iter().enumerate() {
             let swim = (stop - swim_start) as f64 * 1e-9;
-            assert!(
-                (8.0 - 1e-6..=25.0 + 1e-6).contains(&swim),
-                "episode {i}: swim {swim}"
-            );
-            let resume = segs
-                .iter()
-                .find(|s| s.start_ns > *stop && s.swimming())
-                .map(|s| s.start_ns);
+            assert!((8.0 - 1e-6..=25.0 + 1e-6).contains(&swim), "episode {i}: swim {swim}");
+            let resume = segs.iter().find(|s| s.start_ns > *stop && s.swimming()).map(|s| s.start_ns);
             if let Some(r) = resume {
                 let still = (r - stop) as f64 * 1e-9;
-                assert!(
-                    (5.0 - 1e-6..=15.0 + 1e-6).contains(&still),
-                    "episode {i}: still {still}"
-                );
+                assert!((5.0 - 1e-6..=15.0 + 1e-6).contains(&still), "episode {i}: still {still}");
                 swim_start = r;
             }
         }

@@ -72,11 +72,7 @@ impl Style {
     /// Draws a style: a hard negative with probability `m.hard_negative_fraction`, then one of
     /// its group by the configured weights.
     pub fn sample(rng: &mut ChaCha8Rng, m: &MotionConfig) -> Style {
-        let table: &[Style] = if unit(rng) < m.hard_negative_fraction {
-            &HARD_NEGATIVE
-        } else {
-            &ACTIVE
-        };
+        let table: &[Style] = if unit(rng) < m.hard_negative_fraction { &HARD_NEGATIVE } else { &ACTIVE };
         let weights: Vec<f64> = table.iter().map(|st| st.config(&m.styles).weight).collect();
         table[weighted_index(rng, &weights)]
     }
@@ -125,11 +121,7 @@ impl Preferences {
             frog_period_s: uniform(rng, m.frog_period_s),
             scull_hz: uniform(rng, m.scull_hz),
             // Hands clasped under the chest or along the body; divers differ.
-            arm_pose_deg: [
-                uniform(rng, (10.0, 50.0)),
-                uniform(rng, (5.0, 25.0)),
-                uniform(rng, (40.0, 100.0)),
-            ],
+            arm_pose_deg: [uniform(rng, (10.0, 50.0)), uniform(rng, (5.0, 25.0)), uniform(rng, (40.0, 100.0))],
         }
     }
 }
@@ -163,12 +155,7 @@ fn clamp_to(v: f64, r: (f64, f64)) -> f64 {
 impl StyleParams {
     /// Parameters for a new segment: the diver's preference times a per-segment factor, kept
     /// inside the configured ranges (so that frequency and amplitude vary over the dive).
-    pub fn sample(
-        rng: &mut ChaCha8Rng,
-        style: Style,
-        pref: &Preferences,
-        m: &MotionConfig,
-    ) -> Self {
+    pub fn sample(rng: &mut ChaCha8Rng, style: Style, pref: &Preferences, m: &MotionConfig) -> Self {
         let f = |rng: &mut ChaCha8Rng| uniform(rng, (0.85, 1.15));
         let freq_hz = match style {
             Style::Flutter => clamp_to(pref.kick_hz * f(rng), m.flutter_hz),
@@ -291,11 +278,7 @@ pub(crate) fn evaluate(style: Style, p: &StyleParams, input: &StyleInput) -> Sty
             // The trunk counter-rotates a little against the legs.
             q.0[ang::SPINE_TWIST] = rad(1.5 * amp * phi.sin());
             q.0[ang::SPINE_LAT] = rad(1.0 * amp * (phi + 0.5).sin());
-            body_osc = [
-                rad(1.0 * amp * phi.sin()),
-                rad(0.7 * amp * (2.0 * phi).sin()),
-                rad(p.roll_deg * amp * phi.sin()),
-            ];
+            body_osc = [rad(1.0 * amp * phi.sin()), rad(0.7 * amp * (2.0 * phi).sin()), rad(p.roll_deg * amp * phi.sin())];
             speed *= 1.0 + 0.08 * (2.0 * phi).sin();
         }
         Style::Frog => {
@@ -350,12 +333,7 @@ pub(crate) fn evaluate(style: Style, p: &StyleParams, input: &StyleInput) -> Sty
         }
         Style::Glide | Style::Pause => {}
     }
-    StyleOutput {
-        angles: q,
-        body_osc,
-        speed_mps: speed,
-        heave_m: heave,
-    }
+    StyleOutput { angles: q, body_osc, speed_mps: speed, heave_m: heave }
 }
 
 /// Cubic ease (see [`crate::rng::smoothstep`]).
@@ -389,13 +367,7 @@ mod tests {
     use crate::rng::stream_rng;
 
     fn input(cycles: f64) -> StyleInput {
-        StyleInput {
-            cycles,
-            amp: 1.0,
-            breath_cycles: 0.0,
-            correction: 0.0,
-            correction_side: 1.0,
-        }
+        StyleInput { cycles, amp: 1.0, breath_cycles: 0.0, correction: 0.0, correction_side: 1.0 }
     }
 
     #[test]
@@ -414,11 +386,7 @@ mod tests {
             khi = khi.max(out.angles.0[ang::KNEE]);
         }
         let swing = (hi - lo).to_degrees();
-        assert!(
-            (swing - p.hip_swing_deg).abs() < 0.1,
-            "{swing} vs {}",
-            p.hip_swing_deg
-        );
+        assert!((swing - p.hip_swing_deg).abs() < 0.1, "{swing} vs {}", p.hip_swing_deg);
         assert!((15.0..=30.0).contains(&p.hip_swing_deg));
         let bend = (khi - klo).to_degrees();
         assert!((bend - p.knee_bend_deg).abs() < 0.2 && (20.0..=60.0).contains(&p.knee_bend_deg));
@@ -429,12 +397,7 @@ mod tests {
         let mut rng = stream_rng(2, 2);
         let n = 5000;
         let hard = (0..n)
-            .filter(|_| {
-                matches!(
-                    Style::sample(&mut rng, &MotionConfig::default()),
-                    Style::Glide | Style::Hover | Style::Pause | Style::FinPivot
-                )
-            })
+            .filter(|_| matches!(Style::sample(&mut rng, &MotionConfig::default()), Style::Glide | Style::Hover | Style::Pause | Style::FinPivot))
             .count();
         let frac = hard as f64 / f64::from(n);
         assert!((frac - 0.35).abs() < 0.03, "{frac}");

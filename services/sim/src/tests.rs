@@ -10,13 +10,7 @@ fn run(cfg: SimConfig) -> (Vec<SimFrame>, Vec<DiverProfile>) {
 }
 
 fn trials(seed: u64, divers: usize, duration_s: f64) -> SimConfig {
-    SimConfig {
-        seed,
-        divers,
-        duration_s,
-        scenario: Scenario::Trials,
-        ..SimConfig::default()
-    }
+    SimConfig { seed, divers, duration_s, scenario: Scenario::Trials, ..SimConfig::default() }
 }
 
 fn mid(a: [f64; 3], b: [f64; 3]) -> Vector3<f64> {
@@ -31,10 +25,7 @@ fn same_seed_same_frames_different_seed_different_frames() {
     assert_eq!(pa, pb);
     let (c, _) = run(trials(43, 2, 40.0));
     assert_ne!(a[10].divers[0].truth_world, c[10].divers[0].truth_world);
-    assert_ne!(
-        a.iter().map(|f| f.capture_ns).collect::<Vec<_>>(),
-        c.iter().map(|f| f.capture_ns).collect::<Vec<_>>()
-    );
+    assert_ne!(a.iter().map(|f| f.capture_ns).collect::<Vec<_>>(), c.iter().map(|f| f.capture_ns).collect::<Vec<_>>());
 }
 
 #[test]
@@ -58,11 +49,7 @@ fn capture_times_increase_with_jitter_and_occasional_drops() {
     let mut off_grid = 0;
     for w in frames.windows(2) {
         let gap = w[1].capture_ns - w[0].capture_ns;
-        assert!(
-            gap > 0,
-            "not strictly increasing at frame {}",
-            w[1].frame_index
-        );
+        assert!(gap > 0, "not strictly increasing at frame {}", w[1].frame_index);
         let slots = w[1].frame_index - w[0].frame_index;
         assert!(slots == 1 || slots == 2, "{slots}");
         let nominal = period * slots as i64;
@@ -83,36 +70,18 @@ fn capture_times_increase_with_jitter_and_occasional_drops() {
 #[test]
 fn dive_labels_switch_at_the_stop_in_the_middle_third() {
     for seed in 0..4 {
-        let cfg = SimConfig {
-            seed,
-            divers: 3,
-            duration_s: 120.0,
-            scenario: Scenario::Dive,
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { seed, divers: 3, duration_s: 120.0, scenario: Scenario::Dive, ..SimConfig::default() };
         let end_ns = cfg.end_ns();
         let (frames, profiles) = run(cfg);
         assert_eq!(profiles[0].stop_ns.len(), 1);
         let stop = profiles[0].stop_ns[0];
-        assert!(
-            stop >= end_ns / 3 && stop <= 2 * end_ns / 3,
-            "stop {stop} not in the middle third"
-        );
+        assert!(stop >= end_ns / 3 && stop <= 2 * end_ns / 3, "stop {stop} not in the middle third");
         for f in &frames {
             let d0 = &f.divers[0];
             assert_eq!(d0.stop_ns, Some(stop));
-            assert_eq!(
-                d0.swimming,
-                f.capture_ns < stop,
-                "frame at {} with stop {stop}",
-                f.capture_ns
-            );
+            assert_eq!(d0.swimming, f.capture_ns < stop, "frame at {} with stop {stop}", f.capture_ns);
             if !d0.swimming {
-                assert!(
-                    d0.activity == "ceasing" || d0.activity == "drift",
-                    "{}",
-                    d0.activity
-                );
+                assert!(d0.activity == "ceasing" || d0.activity == "drift", "{}", d0.activity);
             }
             for other in &f.divers[1..] {
                 assert!(other.swimming && other.stop_ns.is_none());
@@ -120,56 +89,32 @@ fn dive_labels_switch_at_the_stop_in_the_middle_third() {
         }
         assert!(profiles[1..].iter().all(|p| p.stop_ns.is_empty()));
         // The cease lasts 0.3-1 s, then drift to the end.
-        let cease: Vec<_> = frames
-            .iter()
-            .filter(|f| f.divers[0].activity == "ceasing")
-            .collect();
-        assert!(
-            (2..=11).contains(&cease.len()),
-            "{} ceasing frames",
-            cease.len()
-        );
+        let cease: Vec<_> = frames.iter().filter(|f| f.divers[0].activity == "ceasing").collect();
+        assert!((2..=11).contains(&cease.len()), "{} ceasing frames", cease.len());
         assert_eq!(frames.last().map(|f| f.divers[0].activity), Some("drift"));
     }
 }
 
 #[test]
 fn forced_stop_time_is_honoured() {
-    let cfg = SimConfig {
-        seed: 9,
-        duration_s: 60.0,
-        stop_at_s: Some(12.5),
-        ..SimConfig::default()
-    };
+    let cfg = SimConfig { seed: 9, duration_s: 60.0, stop_at_s: Some(12.5), ..SimConfig::default() };
     let (frames, profiles) = run(cfg);
     assert_eq!(profiles[0].stop_ns, vec![12_500_000_000]);
-    let first_still = frames
-        .iter()
-        .find(|f| !f.divers[0].swimming)
-        .map(|f| f.capture_ns);
-    assert!(
-        first_still.is_some_and(|t| (12_500_000_000..12_650_000_000).contains(&t)),
-        "{first_still:?}"
-    );
+    let first_still = frames.iter().find(|f| !f.divers[0].swimming).map(|f| f.capture_ns);
+    assert!(first_still.is_some_and(|t| (12_500_000_000..12_650_000_000).contains(&t)), "{first_still:?}");
 }
 
 #[test]
 fn trials_alternate_swimming_and_still_with_all_postures() {
     let (frames, profiles) = run(trials(3, 2, 400.0));
     for (k, p) in profiles.iter().enumerate() {
-        assert!(
-            p.stop_ns.len() >= 10,
-            "diver {k}: {} stops",
-            p.stop_ns.len()
-        );
+        assert!(p.stop_ns.len() >= 10, "diver {k}: {} stops", p.stop_ns.len());
         // Every swimming -> still transition is a listed stop, and vice versa.
         let mut onsets = Vec::new();
         for w in frames.windows(2) {
             if w[0].divers[k].swimming && !w[1].divers[k].swimming {
                 onsets.push(w[1].capture_ns);
-                let s = w[1].divers[k]
-                    .stop_ns
-                    .expect("still frames carry their stop");
+                let s = w[1].divers[k].stop_ns.expect("still frames carry their stop");
                 assert!(s > w[0].capture_ns && s <= w[1].capture_ns);
             }
         }
@@ -184,14 +129,7 @@ fn trials_alternate_swimming_and_still_with_all_postures() {
         }
     }
     assert_eq!(postures.len(), 4, "{postures:?}");
-    for a in [
-        "flutter_kick",
-        "frog_kick",
-        "ceasing",
-        "drift",
-        "hover",
-        "glide",
-    ] {
+    for a in ["flutter_kick", "frog_kick", "ceasing", "drift", "hover", "glide"] {
         assert!(activities.contains(a), "{a} missing from {activities:?}");
     }
 }
@@ -235,21 +173,13 @@ fn in_view_divers_project_into_the_image_and_keypoints_follow_truth() {
             }
             in_view += 1;
             let projected: Vec<_> = d.truth_camera.iter().map(|p| cam.project(*p)).collect();
-            let inside = projected
-                .iter()
-                .filter(|p| p.is_some_and(|q| cam.in_view(q)))
-                .count();
-            assert!(
-                inside >= 8,
-                "in view with only {inside} joints in the image"
-            );
+            let inside = projected.iter().filter(|p| p.is_some_and(|q| cam.in_view(q))).count();
+            assert!(inside >= 8, "in view with only {inside} joints in the image");
             assert_eq!(d.observed_2d.is_some(), d.observed_3d.is_some());
             if let Some(kps) = &d.observed_2d {
                 assert_eq!(kps.len(), JOINTS);
                 for (kp, p) in kps.iter().zip(projected.iter()) {
-                    assert!(
-                        cam.in_view([f64::from(kp.x), f64::from(kp.y)]) || kp.confidence == 0.0
-                    );
+                    assert!(cam.in_view([f64::from(kp.x), f64::from(kp.y)]) || kp.confidence == 0.0);
                     assert!((0.0..=1.0).contains(&kp.confidence));
                     if let (true, Some(q)) = (kp.confidence >= DROP_CONFIDENCE, p) {
                         errors.push((f64::from(kp.x) - q[0]).hypot(f64::from(kp.y) - q[1]));
@@ -264,10 +194,7 @@ fn in_view_divers_project_into_the_image_and_keypoints_follow_truth() {
     errors.sort_by(f64::total_cmp);
     let median = errors[errors.len() / 2];
     // Jitter is a few pixels; swaps and outliers are rare.
-    assert!(
-        median > 1.5 && median < 8.0,
-        "median keypoint error {median:.2} px"
-    );
+    assert!(median > 1.5 && median < 8.0, "median keypoint error {median:.2} px");
 }
 
 #[test]
@@ -293,20 +220,10 @@ fn missed_frames_dropped_joints_and_distance_are_in_their_bands() {
     let miss = missed as f64 / seen as f64;
     assert!((0.01..=0.04).contains(&miss), "missed-frame rate {miss:.4}");
     let drop = dropped as f64 / joints as f64;
-    assert!(
-        (0.02..=0.25).contains(&drop),
-        "dropped-joint rate {drop:.4}"
-    );
+    assert!((0.02..=0.25).contains(&drop), "dropped-joint rate {drop:.4}");
     depths.sort_by(f64::total_cmp);
-    let (lo, med, hi) = (
-        depths[depths.len() / 20],
-        depths[depths.len() / 2],
-        depths[depths.len() * 19 / 20],
-    );
-    assert!(
-        lo > 2.5 && (3.0..=5.0).contains(&med) && hi < 6.0,
-        "distance {lo:.2} {med:.2} {hi:.2}"
-    );
+    let (lo, med, hi) = (depths[depths.len() / 20], depths[depths.len() / 2], depths[depths.len() * 19 / 20]);
+    assert!(lo > 2.5 && (3.0..=5.0).contains(&med) && hi < 6.0, "distance {lo:.2} {med:.2} {hi:.2}");
 }
 
 /// Mean speed of the joints relative to the mid-hip, m/s, between consecutive frames.
@@ -325,12 +242,7 @@ fn relative_joint_speed(a: &SimDiverFrame, b: &SimDiverFrame, dt: f64) -> f64 {
 #[test]
 fn stopping_cuts_limb_motion_by_a_large_factor_but_not_to_zero() {
     for seed in 0..3 {
-        let cfg = SimConfig {
-            seed,
-            duration_s: 240.0,
-            stop_at_s: Some(100.0),
-            ..SimConfig::default()
-        };
+        let cfg = SimConfig { seed, duration_s: 240.0, stop_at_s: Some(100.0), ..SimConfig::default() };
         let (frames, _) = run(cfg);
         let (mut swim, mut ns, mut still, mut nd) = (0.0, 0, 0.0, 0);
         let mut min_still = f64::MAX;
@@ -348,18 +260,9 @@ fn stopping_cuts_limb_motion_by_a_large_factor_but_not_to_zero() {
             }
         }
         let (swim, still) = (swim / f64::from(ns), still / f64::from(nd));
-        assert!(
-            swim > 0.15,
-            "seed {seed}: swimming limb speed {swim:.3} m/s"
-        );
-        assert!(
-            swim / still > 5.0,
-            "seed {seed}: swim {swim:.3} vs still {still:.4} m/s"
-        );
-        assert!(
-            still > 0.002 && min_still > 0.0,
-            "seed {seed}: the limp diver is perfectly still"
-        );
+        assert!(swim > 0.15, "seed {seed}: swimming limb speed {swim:.3} m/s");
+        assert!(swim / still > 5.0, "seed {seed}: swim {swim:.3} vs still {still:.4} m/s");
+        assert!(still > 0.002 && min_still > 0.0, "seed {seed}: the limp diver is perfectly still");
     }
 }
 
@@ -386,48 +289,25 @@ fn swimmers_cruise_at_diver_speeds_and_are_seen_from_all_sides() {
         bins[bin] += 1;
     }
     let mean = speed / f64::from(n);
-    assert!(
-        (0.18..=0.65).contains(&mean),
-        "flutter cruising speed {mean:.3} m/s"
-    );
+    assert!((0.18..=0.65).contains(&mean), "flutter cruising speed {mean:.3} m/s");
     let total: usize = bins.iter().sum();
     for (i, b) in bins.iter().enumerate() {
-        assert!(
-            *b as f64 / total as f64 > 0.04,
-            "relative yaw bin {i} has {b} of {total}: {bins:?}"
-        );
+        assert!(*b as f64 / total as f64 > 0.04, "relative yaw bin {i} has {b} of {total}: {bins:?}");
     }
 }
 
 #[test]
 fn new_refuses_bad_configs() {
     for cfg in [
-        SimConfig {
-            divers: 0,
-            ..SimConfig::default()
-        },
-        SimConfig {
-            divers: MAX_DIVERS + 1,
-            ..SimConfig::default()
-        },
-        SimConfig {
-            duration_s: f64::NAN,
-            ..SimConfig::default()
-        },
-        SimConfig {
-            fps: 0.0,
-            ..SimConfig::default()
-        },
+        SimConfig { divers: 0, ..SimConfig::default() },
+        SimConfig { divers: MAX_DIVERS + 1, ..SimConfig::default() },
+        SimConfig { duration_s: f64::NAN, ..SimConfig::default() },
+        SimConfig { fps: 0.0, ..SimConfig::default() },
     ] {
         assert!(Simulator::new(cfg).is_err());
     }
     // Eight divers and odd frame rates work.
-    let cfg = SimConfig {
-        divers: 8,
-        fps: 7.5,
-        duration_s: 4.0,
-        ..SimConfig::default()
-    };
+    let cfg = SimConfig { divers: 8, fps: 7.5, duration_s: 4.0, ..SimConfig::default() };
     let (frames, profiles) = run(cfg);
     assert_eq!(profiles.len(), 8);
     assert!(frames.iter().all(|f| f.divers.len() == 8));
@@ -455,12 +335,7 @@ fn default_dives_are_unchanged_since_the_config_became_a_file() {
     // `MotionConfig::styles` (issue 13): the built-in defaults must still give the same dives
     // bit for bit, or every figure measured on them so far would silently change.
     assert_eq!(fingerprint(SimConfig::default()), GOLDEN_DEFAULT);
-    let held_out = SimConfig {
-        seed: 900_000,
-        divers: 3,
-        duration_s: 180.0,
-        ..SimConfig::default()
-    };
+    let held_out = SimConfig { seed: 900_000, divers: 3, duration_s: 180.0, ..SimConfig::default() };
     assert_eq!(fingerprint(held_out), GOLDEN_HELD_OUT_900000);
 }
 
@@ -489,41 +364,19 @@ fn every_scenario_file_loads_validates_and_says_what_it_tests() {
     for p in &files {
         let f = ScenarioFile::load(p).unwrap_or_else(|e| panic!("{e}"));
         let text = std::fs::read_to_string(p).expect("readable");
-        assert!(
-            text.starts_with("# "),
-            "{}: starts with a comment saying what it tests",
-            p.display()
-        );
-        assert!(
-            text.contains("SYNTHETIC"),
-            "{}: says its data is synthetic",
-            p.display()
-        );
+        assert!(text.starts_with("# "), "{}: starts with a comment saying what it tests", p.display());
+        assert!(text.contains("SYNTHETIC"), "{}: says its data is synthetic", p.display());
         assert!(f.eval.is_some(), "{}: has an [eval] table", p.display());
         // A short dive of it runs.
-        let cfg = SimConfig {
-            duration_s: 5.0,
-            stop_at_s: None,
-            ..f.sim
-        };
-        assert!(
-            Simulator::new(cfg).expect("valid").count() >= 45,
-            "{}",
-            p.display()
-        );
+        let cfg = SimConfig { duration_s: 5.0, stop_at_s: None, ..f.sim };
+        assert!(Simulator::new(cfg).expect("valid").count() >= 45, "{}", p.display());
     }
 }
 
 #[test]
 fn the_held_out_scenario_is_evals_default_set() {
     let f = ScenarioFile::load(&scenarios_dir().join("held-out.toml")).expect("loads");
-    let expected = SimConfig {
-        seed: 900_000,
-        divers: 3,
-        duration_s: 180.0,
-        scenario: Scenario::Dive,
-        ..SimConfig::default()
-    };
+    let expected = SimConfig { seed: 900_000, divers: 3, duration_s: 180.0, scenario: Scenario::Dive, ..SimConfig::default() };
     assert_eq!(f.sim, expected);
     assert_eq!(f.seeds(), 900_000..900_050);
     assert_eq!(f.name, "held-out");
@@ -551,26 +404,14 @@ fn longest_run_s(cfg: SimConfig, activity: &str) -> f64 {
 fn hard_case_scenarios_contain_their_hard_case() {
     // Each file's comment promises a behaviour the default dive does not have; the first dive
     // of each must show it (and the default dive must not, or the file tests nothing new).
-    let cases = [
-        ("long-glides.toml", "glide", 8.0),
-        ("hovering.toml", "hover", 10.0),
-        ("pauses-near-threshold.toml", "pause", 3.0),
-    ];
+    let cases = [("long-glides.toml", "glide", 8.0), ("hovering.toml", "hover", 10.0), ("pauses-near-threshold.toml", "pause", 3.0)];
     for (file, activity, at_least_s) in cases {
         let f = ScenarioFile::load(&scenarios_dir().join(file)).expect("loads");
         let run = longest_run_s(f.sim.clone(), activity);
         assert!(run >= at_least_s, "{file}: longest {activity} {run:.1} s");
-        let default = SimConfig {
-            seed: f.sim.seed,
-            divers: f.sim.divers,
-            duration_s: f.sim.duration_s,
-            ..SimConfig::default()
-        };
+        let default = SimConfig { seed: f.sim.seed, divers: f.sim.divers, duration_s: f.sim.duration_s, ..SimConfig::default() };
         let default = longest_run_s(default, activity);
-        assert!(
-            run > default,
-            "{file}: {activity} {run:.1} s, default dive {default:.1} s"
-        );
+        assert!(run > default, "{file}: {activity} {run:.1} s, default dive {default:.1} s");
     }
     // The slow sinker: diver 0 after its stop sinks, slowly.
     let f = ScenarioFile::load(&scenarios_dir().join("slow-sinking.toml")).expect("loads");

@@ -252,7 +252,8 @@ async fn ack(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Bytes
     if !known {
         return (StatusCode::NOT_FOUND, Json(json!({ "error": format!("no robot `{}` has been heard from", req.robot) }))).into_response();
     }
-    let mut record = AckRecord { robot: req.robot.clone(), track_id: req.track_id, kind: req.kind, by: who.name.clone(), at_ms: now_ms(), alert_ids, confirmed_ms: None };
+    let mut record =
+        AckRecord { robot: req.robot.clone(), track_id: req.track_id, kind: req.kind, by: who.name.clone(), at_ms: now_ms(), alert_ids, confirmed_ms: None };
     // Recorded before it is published, so the log knows the request when the robot's
     // confirmation arrives. A failure to record does not hold the acknowledgement back: the
     // person at the screen must be able to silence an alarm they have seen.

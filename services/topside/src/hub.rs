@@ -8,8 +8,7 @@
 //! as the monitor does).
 
 use diverwatch_proto::{
-    Alert, AlertAck, AlertStatus, DiverState, FrameMeta, Heartbeat, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction,
-    Topic, TrackedPose2d,
+    Alert, AlertAck, AlertStatus, DiverState, FrameMeta, Heartbeat, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction, Topic, TrackedPose2d,
 };
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -76,9 +75,7 @@ fn event(topic: &str, key: &KeyExpr, rx_ms: i64, msg: impl Serialize, extra: Val
 pub fn new_rows(w: &ImuWindow, previous_end_ns: Option<i64>) -> usize {
     let step_ns = w.dt * 1e9;
     match previous_end_ns {
-        Some(prev) if w.end_ns > prev && step_ns > 0.0 && w.n > 0 => {
-            (((w.end_ns as f64 - prev as f64) / step_ns).round() as usize).clamp(1, w.n)
-        }
+        Some(prev) if w.end_ns > prev && step_ns > 0.0 && w.n > 0 => (((w.end_ns as f64 - prev as f64) / step_ns).round() as usize).clamp(1, w.n),
         _ => w.n,
     }
 }

@@ -23,9 +23,9 @@ for f in text_string_to_metric_families(sys.stdin.read()):
 "#;
 
 fn python() -> PathBuf {
-    let p = std::env::var_os("DIVERWATCH_PYTHON").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python")
-    });
+    let p = std::env::var_os("DIVERWATCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/diverwatch/venv/bin/python"));
     assert!(p.exists(), "{} is missing: run scripts/setup.sh (or scripts/test.sh) first", p.display());
     p
 }
@@ -43,13 +43,7 @@ fn get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
 
 /// What the PyPI parser makes of `text`: (`name type samples` lines, or its error).
 fn parse(text: &str) -> Result<String, String> {
-    let mut py = Command::new(python())
-        .args(["-c", PARSE])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python runs");
+    let mut py = Command::new(python()).args(["-c", PARSE]).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("python runs");
     py.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
     let out = py.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();

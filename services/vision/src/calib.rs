@@ -64,8 +64,11 @@ pub fn kalibr_camchain(text: &str, camera: Option<&str>, what: &str) -> Result<P
         None => cams.keys().find(|k| k.starts_with("cam")).cloned().ok_or_else(|| invalid(what, "no camera (cam0, cam1, ...) in the camchain"))?,
     };
     let value = cams.get(&name).ok_or_else(|| invalid(what, format!("no camera `{name}` in the camchain (it has {:?})", cams.keys().collect::<Vec<_>>())))?;
-    let c: KalibrCamera =
-        serde_norway::from_value(value.clone()).map_err(|e| CalibError::Yaml { what: format!("{what} ({name})"), format: "a Kalibr camera", detail: e.to_string() })?;
+    let c: KalibrCamera = serde_norway::from_value(value.clone()).map_err(|e| CalibError::Yaml {
+        what: format!("{what} ({name})"),
+        format: "a Kalibr camera",
+        detail: e.to_string(),
+    })?;
     let what = format!("{what} ({name})");
     if c.camera_model != "pinhole" {
         return Err(invalid(&what, format!("camera_model `{}` is not supported: only pinhole", c.camera_model)));
@@ -90,7 +93,8 @@ pub fn kalibr_camchain(text: &str, camera: Option<&str>, what: &str) -> Result<P
 /// Reads a ROS camera_info YAML (camera_calibration_parsers' format). Plumb-bob with a non-zero
 /// k3 is refused: the radtan model has no k3.
 pub fn ros_camera_info(text: &str, what: &str) -> Result<PinholeCamera, CalibError> {
-    let c: RosCameraInfo = serde_norway::from_str(text).map_err(|e| CalibError::Yaml { what: what.into(), format: "a ROS camera_info", detail: e.to_string() })?;
+    let c: RosCameraInfo =
+        serde_norway::from_str(text).map_err(|e| CalibError::Yaml { what: what.into(), format: "a ROS camera_info", detail: e.to_string() })?;
     let k = &c.camera_matrix.data;
     if k.len() != 9 {
         return Err(invalid(what, format!("camera_matrix has {} values, expected 9 (3 x 3, row-major)", k.len())));
@@ -108,7 +112,9 @@ pub fn ros_camera_info(text: &str, what: &str) -> Result<PinholeCamera, CalibErr
             Distortion::Radtan { k1: d[0], k2: d[1], p1: d[2], p2: d[3] }
         }
         ("equidistant", 4) => Distortion::Equidistant { k1: d[0], k2: d[1], k3: d[2], k4: d[3] },
-        (m @ ("plumb_bob" | "equidistant"), n) => return Err(invalid(what, format!("distortion_model {m} with {n} coefficients: plumb_bob takes 5 (k3 = 0), equidistant 4"))),
+        (m @ ("plumb_bob" | "equidistant"), n) => {
+            return Err(invalid(what, format!("distortion_model {m} with {n} coefficients: plumb_bob takes 5 (k3 = 0), equidistant 4")));
+        }
         (other, _) => return Err(invalid(what, format!("distortion_model `{other}` is not supported: plumb_bob or equidistant"))),
     };
     checked(what, PinholeCamera { width: c.image_width, height: c.image_height, fx: k[0], fy: k[4], cx: k[2], cy: k[5], distortion })
@@ -119,7 +125,8 @@ pub fn ros_camera_info(text: &str, what: &str) -> Result<PinholeCamera, CalibErr
 pub fn read_calibration(path: &Path, camera: Option<&str>) -> Result<PinholeCamera, CalibError> {
     let what = path.display().to_string();
     let text = std::fs::read_to_string(path).map_err(|source| CalibError::Io { path: what.clone(), source })?;
-    let top: serde_norway::Value = serde_norway::from_str(&text).map_err(|e| CalibError::Yaml { what: what.clone(), format: "a calibration", detail: e.to_string() })?;
+    let top: serde_norway::Value =
+        serde_norway::from_str(&text).map_err(|e| CalibError::Yaml { what: what.clone(), format: "a calibration", detail: e.to_string() })?;
     if top.get("camera_matrix").is_some() {
         ros_camera_info(&text, &what)
     } else if top.as_mapping().is_some_and(|m| m.keys().any(|k| k.as_str().is_some_and(|s| s.starts_with("cam")))) {

@@ -147,16 +147,19 @@ pub fn decode_yolo(output: &[f32], shape: &[usize], cfg: &YoloConfig, lb: &Lette
 
 /// Decodes a MoveNet multipose output (`[1, 6, 56]`) for a frame of `frame_w x frame_h` that
 /// went through `lb`. Detections sorted by score, highest first.
-pub fn decode_movenet(output: &[f32], shape: &[usize], cfg: &MoveNetConfig, lb: &Letterbox, frame_w: u32, frame_h: u32) -> Result<Vec<Detection2d>, DecodeError> {
+pub fn decode_movenet(
+    output: &[f32],
+    shape: &[usize],
+    cfg: &MoveNetConfig,
+    lb: &Letterbox,
+    frame_w: u32,
+    frame_h: u32,
+) -> Result<Vec<Detection2d>, DecodeError> {
     const NAME: &str = "MoveNet decoder";
     let people = match *shape {
         [1, p, MOVENET_VALUES] => p,
         _ => {
-            return Err(DecodeError::Shape {
-                decoder: NAME,
-                shape: shape.to_vec(),
-                expected: format!("[1, people, {MOVENET_VALUES}]"),
-            });
+            return Err(DecodeError::Shape { decoder: NAME, shape: shape.to_vec(), expected: format!("[1, people, {MOVENET_VALUES}]") });
         }
     };
     if output.len() != people * MOVENET_VALUES {

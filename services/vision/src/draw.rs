@@ -6,28 +6,13 @@ use image::RgbImage;
 use plotters::prelude::*;
 
 /// Bones of COCO-17 (also the first 17 points of the diver layout).
-pub const COCO_BONES: [(usize, usize); 16] = [
-    (0, 1),
-    (0, 2),
-    (1, 3),
-    (2, 4),
-    (5, 6),
-    (5, 7),
-    (7, 9),
-    (6, 8),
-    (8, 10),
-    (5, 11),
-    (6, 12),
-    (11, 12),
-    (11, 13),
-    (13, 15),
-    (12, 14),
-    (14, 16),
-];
+pub const COCO_BONES: [(usize, usize); 16] =
+    [(0, 1), (0, 2), (1, 3), (2, 4), (5, 6), (5, 7), (7, 9), (6, 8), (8, 10), (5, 11), (6, 12), (11, 12), (11, 13), (13, 15), (12, 14), (14, 16)];
 
 /// A colour per track (or per detection), cycling.
 fn palette(i: usize) -> RGBColor {
-    const C: [RGBColor; 6] = [RGBColor(230, 25, 75), RGBColor(60, 180, 75), RGBColor(255, 225, 25), RGBColor(0, 130, 200), RGBColor(245, 130, 48), RGBColor(145, 30, 180)];
+    const C: [RGBColor; 6] =
+        [RGBColor(230, 25, 75), RGBColor(60, 180, 75), RGBColor(255, 225, 25), RGBColor(0, 130, 200), RGBColor(245, 130, 48), RGBColor(145, 30, 180)];
     C[i % C.len()]
 }
 

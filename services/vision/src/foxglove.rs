@@ -111,11 +111,17 @@ pub fn decode_image_message(schema: &str, encoding: &str, data: &[u8]) -> Result
         }
         (RAW_IMAGE, "protobuf") => {
             let m = RawImage::decode(data).map_err(|e| format!("not a protobuf {RAW_IMAGE}: {e}"))?;
-            Ok(ImageMessage { stamp_ns: m.timestamp.and_then(|t| stamp(t.seconds, t.nanos.into())), image: decode_raw(m.width, m.height, &m.encoding, m.step, &m.data)? })
+            Ok(ImageMessage {
+                stamp_ns: m.timestamp.and_then(|t| stamp(t.seconds, t.nanos.into())),
+                image: decode_raw(m.width, m.height, &m.encoding, m.step, &m.data)?,
+            })
         }
         (RAW_IMAGE, "json") => {
             let m: JsonRawImage = serde_json::from_slice(data).map_err(|e| format!("not a JSON {RAW_IMAGE}: {e}"))?;
-            Ok(ImageMessage { stamp_ns: m.timestamp.and_then(|t| stamp(t.sec, t.nsec)), image: decode_raw(m.width, m.height, &m.encoding, m.step, &b64(&m.data)?)? })
+            Ok(ImageMessage {
+                stamp_ns: m.timestamp.and_then(|t| stamp(t.sec, t.nsec)),
+                image: decode_raw(m.width, m.height, &m.encoding, m.step, &b64(&m.data)?)?,
+            })
         }
         (s, e) => Err(format!("schema `{s}` in encoding `{e}` is not an image channel ({COMPRESSED_IMAGE} or {RAW_IMAGE}, protobuf or json)")),
     }
@@ -175,7 +181,8 @@ mod tests {
         let img = RgbImage::from_fn(3, 2, |x, y| image::Rgb([x as u8 * 50, y as u8 * 100, 7]));
         let mut png = Vec::new();
         img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
-        let pb = CompressedImage { timestamp: Some(Timestamp { seconds: 2, nanos: 5 }), frame_id: "cam".into(), data: png.clone(), format: "png".into() }.encode_to_vec();
+        let pb = CompressedImage { timestamp: Some(Timestamp { seconds: 2, nanos: 5 }), frame_id: "cam".into(), data: png.clone(), format: "png".into() }
+            .encode_to_vec();
         let m = decode_image_message(COMPRESSED_IMAGE, "protobuf", &pb).unwrap();
         assert_eq!((m.stamp_ns, m.image.as_raw()), (Some(2_000_000_005), img.as_raw()));
         let json = serde_json::to_vec(&JsonCompressedImage {

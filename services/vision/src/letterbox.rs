@@ -32,15 +32,7 @@ impl Letterbox {
         let scale = (width as f32 / fw).min(height as f32 / fh);
         let inner_width = ((fw * scale).round() as u32).clamp(1, width.max(1));
         let inner_height = ((fh * scale).round() as u32).clamp(1, height.max(1));
-        Letterbox {
-            width,
-            height,
-            scale,
-            pad_x: (width - inner_width) / 2,
-            pad_y: (height - inner_height) / 2,
-            inner_width,
-            inner_height,
-        }
+        Letterbox { width, height, scale, pad_x: (width - inner_width) / 2, pad_y: (height - inner_height) / 2, inner_width, inner_height }
     }
 
     /// The input size for a network that takes any size that is a multiple of `multiple`: the
@@ -258,7 +250,12 @@ mod tests {
         let data: Vec<u8> = (0..sw * sh * 3).map(|v| (v.wrapping_mul(2654435761) >> 24) as u8).collect();
         let img = RgbImage::from_raw(sw, sh, data).unwrap();
         // 256 x 192 is an exact third: every weight is 0, the rows are sampled, not blended.
-        for lb in [Letterbox::fit_longer_side(sw, sh, 512, 32), Letterbox::fit_longer_side(sw, sh, 256, 32), Letterbox::fit(sw, sh, 640, 640), Letterbox::fit(sw, sh, 1000, 900)] {
+        for lb in [
+            Letterbox::fit_longer_side(sw, sh, 512, 32),
+            Letterbox::fit_longer_side(sw, sh, 256, 32),
+            Letterbox::fit(sw, sh, 640, 640),
+            Letterbox::fit(sw, sh, 1000, 900),
+        ] {
             let tx = taps(lb.inner_width, sw, sw as f32 / lb.inner_width as f32);
             let ty = taps(lb.inner_height, sh, sh as f32 / lb.inner_height as f32);
             let at = |x: u32, y: u32, c: usize| f64::from(img.get_pixel(x, y)[c]);

@@ -218,7 +218,10 @@ fn ratio(s: &str) -> Option<f64> {
 
 fn tool_error(path: &Path, tool: &str, e: std::io::Error) -> SourceError {
     if e.kind() == std::io::ErrorKind::NotFound {
-        SourceError::Unsupported(format!("{}: video files are decoded by `{tool}`, which is not installed (Debian package ffmpeg; scripts/setup.sh installs it)", path.display()))
+        SourceError::Unsupported(format!(
+            "{}: video files are decoded by `{tool}`, which is not installed (Debian package ffmpeg; scripts/setup.sh installs it)",
+            path.display()
+        ))
     } else {
         SourceError::Io { path: path.into(), source: e }
     }
@@ -274,7 +277,9 @@ impl Video {
         }
         match child.wait() {
             Ok(s) if s.success() => None,
-            Ok(s) => Some(Err(SourceError::Invalid { path: self.path.clone(), what: format!("ffmpeg failed ({s}) after {} frames: {}", self.next, err.trim()) })),
+            Ok(s) => {
+                Some(Err(SourceError::Invalid { path: self.path.clone(), what: format!("ffmpeg failed ({s}) after {} frames: {}", self.next, err.trim()) }))
+            }
             Err(e) => Some(Err(SourceError::Io { path: self.path.clone(), source: e })),
         }
     }
@@ -354,7 +359,13 @@ impl McapImages {
             if topic.is_some_and(|t| t != m.channel.topic) {
                 continue;
             }
-            messages.push(McapMessage { schema, encoding: m.channel.message_encoding.clone(), topic: m.channel.topic.clone(), log_ns: m.log_time, data: m.data.into_owned() });
+            messages.push(McapMessage {
+                schema,
+                encoding: m.channel.message_encoding.clone(),
+                topic: m.channel.topic.clone(),
+                log_ns: m.log_time,
+                data: m.data.into_owned(),
+            });
         }
         if messages.is_empty() {
             return Err(invalid(match topic {

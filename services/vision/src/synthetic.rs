@@ -4,7 +4,8 @@
 //! plus 0 x mean(images), so the input is really consumed. **Synthetic** by construction.
 
 use diverwatch_nn::onnx::proto::{
-    self, Dimension, DimensionValue, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, TensorShapeProto, TypeProto, TypeProtoTensor, ValueInfoProto,
+    self, Dimension, DimensionValue, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, TensorProto, TensorShapeProto, TypeProto, TypeProtoTensor,
+    ValueInfoProto,
 };
 use diverwatch_nn::onnx::{IR_VERSION, OPSET, attr_i};
 use prost::Message;

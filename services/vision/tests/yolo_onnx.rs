@@ -8,7 +8,8 @@ use image::RgbImage;
 
 /// People in input pixels (cx, cy, w, h, score). The second overlaps the first (IoU 0.82) and
 /// must be suppressed; the fourth is under the score threshold.
-const PEOPLE: [[f32; 5]; 4] = [[320.0, 320.0, 100.0, 200.0, 0.9], [330.0, 320.0, 100.0, 200.0, 0.8], [500.0, 300.0, 60.0, 120.0, 0.7], [100.0, 500.0, 50.0, 50.0, 0.1]];
+const PEOPLE: [[f32; 5]; 4] =
+    [[320.0, 320.0, 100.0, 200.0, 0.9], [330.0, 320.0, 100.0, 200.0, 0.8], [500.0, 300.0, 60.0, 120.0, 0.7], [100.0, 500.0, 50.0, 50.0, 0.1]];
 
 /// 640 x 640 input has 80² + 40² + 20² = 8400 anchors, as a real export.
 const ANCHORS: usize = 8400;

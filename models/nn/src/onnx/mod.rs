@@ -4,9 +4,8 @@
 pub mod proto;
 
 use proto::{
-    AttributeProto, Dimension, DimensionValue, GraphProto, ModelProto, NodeProto, OperatorSetIdProto,
-    StringStringEntryProto, TensorProto, TensorShapeProto, TypeProto, TypeProtoTensor, ValueInfoProto,
-    attribute_type,
+    AttributeProto, Dimension, DimensionValue, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto, TensorProto, TensorShapeProto,
+    TypeProto, TypeProtoTensor, ValueInfoProto, attribute_type,
 };
 
 /// ONNX IR version written (8 = ONNX 1.10+, read by every ONNX Runtime since 1.10).
@@ -132,9 +131,7 @@ impl GraphBuilder {
         };
         let value_info = |name: &str, dims: Vec<Dimension>| ValueInfoProto {
             name: name.into(),
-            r#type: Some(TypeProto {
-                tensor_type: Some(TypeProtoTensor { elem_type: proto::FLOAT, shape: Some(TensorShapeProto { dim: dims }) }),
-            }),
+            r#type: Some(TypeProto { tensor_type: Some(TypeProtoTensor { elem_type: proto::FLOAT, shape: Some(TensorShapeProto { dim: dims }) }) }),
         };
         let graph = GraphProto {
             node: self.nodes,
@@ -150,10 +147,7 @@ impl GraphBuilder {
             producer_name: "diverwatch-nn".into(),
             producer_version: env!("CARGO_PKG_VERSION").into(),
             graph: Some(graph),
-            metadata_props: metadata
-                .iter()
-                .map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() })
-                .collect(),
+            metadata_props: metadata.iter().map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() }).collect(),
             ..Default::default()
         }
     }
@@ -161,13 +155,7 @@ impl GraphBuilder {
     /// As [`GraphBuilder::finish`] for graphs of other shapes (the lifter's): one float input
     /// `input.0` of dims `input.1` and one float output `output.0` of dims `output.1`, which the
     /// value `last` is renamed to. A `None` dim is the symbolic `batch`.
-    pub fn finish_io(
-        mut self,
-        input: (&str, &[Option<usize>]),
-        last: &str,
-        output: (&str, &[Option<usize>]),
-        metadata: &[(&str, String)],
-    ) -> ModelProto {
+    pub fn finish_io(mut self, input: (&str, &[Option<usize>]), last: &str, output: (&str, &[Option<usize>]), metadata: &[(&str, String)]) -> ModelProto {
         for node in self.nodes.iter_mut().rev() {
             if let Some(o) = node.output.iter_mut().find(|o| o.as_str() == last) {
                 *o = output.0.into();
@@ -207,10 +195,7 @@ impl GraphBuilder {
             producer_name: "diverwatch-nn".into(),
             producer_version: env!("CARGO_PKG_VERSION").into(),
             graph: Some(graph),
-            metadata_props: metadata
-                .iter()
-                .map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() })
-                .collect(),
+            metadata_props: metadata.iter().map(|(k, v)| StringStringEntryProto { key: (*k).into(), value: v.clone() }).collect(),
             ..Default::default()
         }
     }

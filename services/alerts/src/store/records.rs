@@ -218,9 +218,7 @@ pub(super) fn enum_str<T: Serialize>(v: &T) -> String {
 }
 
 pub(super) fn parse_enum<T: DeserializeOwned>(col: usize, s: String) -> rusqlite::Result<T> {
-    serde_json::from_value(serde_json::Value::String(s)).map_err(|e| {
-        rusqlite::Error::FromSqlConversionFailure(col, rusqlite::types::Type::Text, Box::new(e))
-    })
+    serde_json::from_value(serde_json::Value::String(s)).map_err(|e| rusqlite::Error::FromSqlConversionFailure(col, rusqlite::types::Type::Text, Box::new(e)))
 }
 
 pub(super) fn kind_name(kind: AlertKind) -> String {
@@ -265,9 +263,8 @@ pub(super) const DELIVERY_COLUMNS: &str = "id, receiver, alert_id, event, snapsh
 
 pub(super) fn delivery_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Delivery> {
     let snapshot: String = r.get(4)?;
-    let alert: AlertRecord = serde_json::from_str(&snapshot).map_err(|e| {
-        rusqlite::Error::FromSqlConversionFailure(4, rusqlite::types::Type::Text, Box::new(e))
-    })?;
+    let alert: AlertRecord =
+        serde_json::from_str(&snapshot).map_err(|e| rusqlite::Error::FromSqlConversionFailure(4, rusqlite::types::Type::Text, Box::new(e)))?;
     Ok(Delivery {
         id: r.get(0)?,
         receiver: r.get(1)?,
@@ -289,4 +286,3 @@ pub(super) fn delivery_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<Delivery> 
 pub(super) fn state_name(s: DiverStateKind) -> String {
     enum_str(&s)
 }
-

@@ -35,8 +35,7 @@ fn insert_event(
 /// Queues `event` of the alert (as it is now in the database) for every receiver that wants it.
 fn enqueue(tx: &Transaction<'_>, alert_id: &str, event: WebhookEvent, now: i64, receivers: &[Receiver]) -> rusqlite::Result<Vec<i64>> {
     let Some(rec) = load_alert(tx, alert_id)? else { return Ok(Vec::new()) };
-    let snapshot = serde_json::to_string(&rec)
-        .map_err(|e| rusqlite::Error::ToSqlConversionFailure(Box::new(e)))?;
+    let snapshot = serde_json::to_string(&rec).map_err(|e| rusqlite::Error::ToSqlConversionFailure(Box::new(e)))?;
     let mut ids = Vec::new();
     for r in receivers {
         if !receiver_wants(r.kind, event, rec.resolved.is_some()) {
@@ -85,10 +84,7 @@ pub(super) fn record_tx(tx: &Transaction<'_>, a: &Alert, message: Option<&str>, 
             let by = a.by.as_deref().unwrap_or("");
             if insert_event(tx, &a.alert_id, AlertStatus::Acknowledged, "monitor", at_ns, now, Some(by), &a.reason, message)? {
                 out.new = true;
-                tx.execute(
-                    "UPDATE alerts SET ack_by = ?2, ack_at_ns = ?3, ack_received_ns = ?4 WHERE alert_id = ?1",
-                    params![a.alert_id, by, at_ns, now],
-                )?;
+                tx.execute("UPDATE alerts SET ack_by = ?2, ack_at_ns = ?3, ack_received_ns = ?4 WHERE alert_id = ?1", params![a.alert_id, by, at_ns, now])?;
                 set_status(tx, &a.alert_id, AlertStatus::Acknowledged, now)?;
                 tx.execute(
                     "UPDATE ack_requests SET confirmed_ns = ?1 WHERE confirmed_ns IS NULL AND robot = ?2 AND track_id = ?3
@@ -143,8 +139,7 @@ pub(super) fn ack_request_tx(tx: &Transaction<'_>, req: &AckRequest, receivers: 
         "SELECT alert_id FROM alerts WHERE robot = ?1 AND track_id = ?2 AND (?3 IS NULL OR kind = ?3)
          AND (?4 IS NULL OR alert_id = ?4) AND ack_by IS NULL ORDER BY seq",
     )?;
-    let matched: Vec<String> =
-        stmt.query_map(params![req.robot, req.track_id, kind, req.alert_id], |r| r.get(0))?.collect::<Result<_, _>>()?;
+    let matched: Vec<String> = stmt.query_map(params![req.robot, req.track_id, kind, req.alert_id], |r| r.get(0))?.collect::<Result<_, _>>()?;
     drop(stmt);
     let matched_json = serde_json::to_string(&matched).map_err(|e| rusqlite::Error::ToSqlConversionFailure(Box::new(e)))?;
     tx.execute(

@@ -95,8 +95,20 @@ fn schemas_have_exactly_the_fields_of_foxgloves_definitions() {
     assert_eq!(
         fields(entity),
         sorted(&[
-            "timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes", "spheres", "cylinders",
-            "lines", "triangles", "texts", "models"
+            "timestamp",
+            "frame_id",
+            "id",
+            "lifetime",
+            "frame_locked",
+            "metadata",
+            "arrows",
+            "cubes",
+            "spheres",
+            "cylinders",
+            "lines",
+            "triangles",
+            "texts",
+            "models"
         ])
     );
     assert_eq!(fields(&entity["properties"]["timestamp"]), sorted(&time));
@@ -117,10 +129,7 @@ fn schemas_have_exactly_the_fields_of_foxgloves_definitions() {
     let circle = &ann["properties"]["circles"]["items"];
     assert_eq!(fields(circle), sorted(&["timestamp", "position", "diameter", "thickness", "fill_color", "outline_color"]));
     let points = &ann["properties"]["points"]["items"];
-    assert_eq!(
-        fields(points),
-        sorted(&["timestamp", "type", "points", "outline_color", "outline_colors", "fill_color", "thickness"])
-    );
+    assert_eq!(fields(points), sorted(&["timestamp", "type", "points", "outline_color", "outline_colors", "fill_color", "thickness"]));
     assert_eq!(fields(&points["properties"]["points"]["items"]), sorted(&["x", "y"]));
     let text = &ann["properties"]["texts"]["items"];
     assert_eq!(fields(text), sorted(&["timestamp", "position", "text", "font_size", "text_color", "background_color"]));
@@ -203,9 +212,7 @@ fn skeleton_bones_join_the_twelve_canonical_joints_into_one_body() {
 #[test]
 fn keypoints_become_points_coloured_by_confidence_bones_and_a_label() {
     // COCO-17: face points (0..5) and the body; the left knee (canonical 8 = COCO 13) unseen.
-    let keypoints: Vec<Keypoint2d> = (0..17)
-        .map(|i| Keypoint2d { x: 100.0 + i as f32, y: 200.0, confidence: if i == 13 { 0.0 } else { 0.5 } })
-        .collect();
+    let keypoints: Vec<Keypoint2d> = (0..17).map(|i| Keypoint2d { x: 100.0 + i as f32, y: 200.0, confidence: if i == 13 { 0.0 } else { 0.5 } }).collect();
     let p = TrackedPose2d {
         header: header(2_000_000_000),
         camera: "front".into(),
@@ -229,10 +236,7 @@ fn keypoints_become_points_coloured_by_confidence_bones_and_a_label() {
         header: header(0),
         camera: "front".into(),
         layout: "coco17".into(),
-        detections: vec![
-            Detection2d { bbox: [0.0; 4], score: 0.5, keypoints: keypoints.clone() },
-            Detection2d { bbox: [1.0; 4], score: 0.4, keypoints },
-        ],
+        detections: vec![Detection2d { bbox: [0.0; 4], score: 0.5, keypoints: keypoints.clone() }, Detection2d { bbox: [1.0; 4], score: 0.4, keypoints }],
     };
     let a = detection_annotations(&d);
     assert_eq!((a.points.len(), a.texts.len()), (4, 2));

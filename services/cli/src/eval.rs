@@ -169,6 +169,10 @@ pub struct EvalReport {
     pub swimming_diver_hours: f64,
     pub false_alarms: usize,
     pub false_alarms_per_diver_hour: f64,
+    /// LOST alerts about a diver who had not stopped (out of view for the LOST alert time): not
+    /// false stop alarms, but alarms a supervisor hears all the same.
+    pub lost_alerts_swimming: usize,
+    pub lost_alerts_swimming_per_diver_hour: f64,
     /// Episodes of a diver leaving view for longer than the LOST time.
     pub left_view: usize,
     pub lost_delay_median_s: Option<f64>,
@@ -220,6 +224,13 @@ pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
                 _ => None,
             })
             .collect();
+        for d in outcome.decisions.iter().filter(|d| d.track_id == track) {
+            if let MonitorEvent::AlertRaised { kind: AlertKind::Lost, at_ns, .. } = &d.event
+                && stop.is_none_or(|s| *at_ns < s)
+            {
+                r.lost_alerts_swimming += 1;
+            }
+        }
         for &at in alerts.iter().filter(|&&at| stop.is_none_or(|s| at < s)) {
             let activity = frames.iter().rev().find(|f| f.0 <= at).map(|f| f.3.clone()).unwrap_or_default();
             r.false_alarms += 1;
@@ -403,6 +414,7 @@ impl EvalReport {
         r.stops_leaving_view = DelayFigures::of(r.stop_results.iter().filter(|s| !in_view(s)).map(|s| s.alert_after_s));
         r.any_alert = DelayFigures::of(r.stop_results.iter().map(|s| s.any_alert_after_s));
         r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
+        r.lost_alerts_swimming_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.lost_alerts_swimming as f64 / r.swimming_diver_hours } else { f64::NAN };
         let c = r.window_counts;
         let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
         r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
@@ -458,6 +470,12 @@ fn print_report(r: &EvalReport) {
         r.false_alarms_per_diver_hour,
         "< 0.1",
         verdict(r.false_alarms_per_diver_hour < 0.1)
+    );
+    println!(
+        "{:<44} {:>12} {:>12}",
+        "LOST alerts, diver not stopped (per div.-h)",
+        format!("{} ({:.2})", r.lost_alerts_swimming, r.lost_alerts_swimming_per_diver_hour),
+        ""
     );
     println!("{:<44} {:>12} {:>12}", "divers leaving view (> LOST time + 1 s)", r.left_view, "");
     println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, median", fmt_s(r.lost_delay_median_s), "");

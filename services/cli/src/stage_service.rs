@@ -97,7 +97,8 @@ where
     }
 
     fn refused(&mut self, stage: &S, _: &KeyExpr, e: &StageError) {
-        if self.say_refusals {
+        // Limit refusals are said (rate-limited) by the loop itself.
+        if self.say_refusals && !matches!(e, StageError::Limit { .. }) {
             eprintln!("{}: dropped: {e}", stage.name());
         }
     }
@@ -151,6 +152,10 @@ async fn run_subscribed<S: Stage, H: Shell<S>>(
                             // A clip the lifter failed on is not a dropped input: it stays buffered.
                             if e.is_input_fault() {
                                 feeds.subs[feed].drop_one();
+                            }
+                            // The stage decides which limit refusals are due for the log.
+                            if let StageError::Limit { log: Some(line), .. } = &e {
+                                eprintln!("{line}");
                             }
                             shell.refused(&stage, &key, &e);
                         }

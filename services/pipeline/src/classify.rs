@@ -50,7 +50,7 @@ impl Stage for ClassifyStage {
     fn on_input(&mut self, key: &KeyExpr, w: &ImuWindow, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Imu { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
         // Admitted before the model runs: a refused window costs no inference.
-        self.tracks.admit(&key.robot, track).map_err(|why| StageError::Window { key: key.to_string(), reason: why.to_string() })?;
+        self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit(self.name(), key, why, &self.tracks))?;
         // A window of another layout or length (a misconfigured features stage) is refused by
         // the card check inside predict_raw.
         let p = self.model.predict_raw(&w.data).map_err(|e| StageError::Window { key: key.to_string(), reason: format!("{e:#}") })?;

@@ -65,14 +65,7 @@ impl Stage for FeaturesStage {
     fn on_input(&mut self, key: &KeyExpr, pose: &Pose3d, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Pose3d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
         let obs = observation(pose).ok_or_else(|| StageError::MalformedPose(key.to_string()))?;
-        if let Err(why) = self.tracks.admit(&key.robot, track) {
-            // The one line the stage writes itself (rate-limited): the shells count drops but
-            // do not say why, and a refused diver must be visible in the log.
-            if let Some(line) = self.tracks.log_line(self.name(), &why) {
-                eprintln!("{line}");
-            }
-            return Err(StageError::Window { key: key.to_string(), reason: why.to_string() });
-        }
+        self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit(self.name(), key, why, &self.tracks))?;
         let b = match self.builders.entry((key.robot.clone(), track)) {
             Entry::Occupied(e) => e.into_mut(),
             // The configuration was validated in `new`, so this cannot fail; refuse rather than panic.

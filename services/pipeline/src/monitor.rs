@@ -4,7 +4,7 @@
 //! and says what their events mean on the wire.
 
 use crate::stage::{Output, Stage, StageError, Stamper};
-use diverwatch_core::limits::{Refused, TrackLimits, TrackSet};
+use diverwatch_core::limits::{TrackLimits, TrackSet};
 use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
 use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
 use diverwatch_proto::{Alert, AlertAck, AlertKind, AlertStatus, DiverState, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic};
@@ -113,19 +113,9 @@ impl MonitorStage {
         self.tracks.refused()
     }
 
-    /// Refuses a diver beyond the limits before anything of it is kept, saying so in the log
-    /// (the first time, then every power of ten).
+    /// Refuses a diver beyond the limits before anything of it is kept.
     fn admit(&mut self, key: &KeyExpr, track: u32) -> Result<(), StageError> {
-        self.tracks.admit(&key.robot, track).map_err(|why| {
-            self.say_refused(&why);
-            StageError::Window { key: key.to_string(), reason: why.to_string() }
-        })
-    }
-
-    fn say_refused(&self, why: &Refused) {
-        if let Some(line) = self.tracks.log_line("monitor", why) {
-            eprintln!("{line}");
-        }
+        self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit("monitor", key, why, &self.tracks))
     }
 
     /// Every decision since the last [`MonitorStage::clear_decisions`], in order. The stage
@@ -218,13 +208,10 @@ impl MonitorStage {
 
     /// Time passes on `robot` (a camera frame in which nobody may be seen): its clock moves
     /// to `capture_ns`, then the stage ticks. A robot beyond the limits gets no clock (it is
-    /// counted as refused).
+    /// counted in [`MonitorStage::refused`]; only the offline chain calls this).
     pub fn on_frame(&mut self, robot: &str, capture_ns: i64, out: &mut Vec<Output>) {
-        match self.tracks.admit_robot(robot) {
-            Ok(()) => {
-                self.robot(robot, capture_ns);
-            }
-            Err(why) => self.say_refused(&why),
+        if self.tracks.admit_robot(robot).is_ok() {
+            self.robot(robot, capture_ns);
         }
         self.tick(out);
     }

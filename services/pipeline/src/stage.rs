@@ -48,9 +48,20 @@ pub enum StageError {
     /// A stage's settings are not usable (found when it is built, never while it runs).
     #[error("{0}")]
     Config(String),
+    /// A robot or diver beyond the stage's limits (`diverwatch_core::limits`), refused before
+    /// any state is kept. `log` is the line for the service's log when this refusal is one to
+    /// say (the first, then every power of ten), so that a flood of keys does not flood the log.
+    #[error("{key}: {why}")]
+    Limit { key: String, why: diverwatch_core::limits::Refused, log: Option<String> },
 }
 
 impl StageError {
+    /// `why` a stage refused `key` by its `tracks`' limits, with the log line when one is due.
+    pub fn limit(stage: &str, key: &KeyExpr, why: diverwatch_core::limits::Refused, tracks: &diverwatch_core::limits::TrackSet) -> StageError {
+        let log = tracks.log_line(stage, &why);
+        StageError::Limit { key: key.to_string(), why, log }
+    }
+
     /// Whether the input itself was at fault (dropped and counted) rather than the stage.
     pub fn is_input_fault(&self) -> bool {
         !matches!(self, StageError::Lift { .. } | StageError::Config(_))

@@ -16,7 +16,7 @@ use clap::Args;
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckRefused, AckVerifier};
 use diverwatch_node::pipeline::PipelineWatch;
-use diverwatch_node::{Mode, Node, NodeError, shutdown_signal};
+use diverwatch_node::{Delivery, Mode, Node, NodeError, delivery_of, shutdown_signal};
 use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorInput, MonitorStage, Output, Pacing, Stage};
 use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, KeyExpr, Pose3d, Prediction, Topic};
 use diverwatch_recording::RecordingReader;
@@ -41,7 +41,8 @@ pub struct SourceArgs {
     /// Replay this many times faster than recorded (default 1).
     #[arg(long)]
     pub speed: Option<f64>,
-    /// Replay as fast as possible, ignoring recorded times.
+    /// Replay as fast as possible, ignoring recorded times: every sample is sent reliably, at the
+    /// pace of the slowest subscriber, so a copy of a file loses nothing.
     #[arg(long, conflicts_with = "speed")]
     pub fast: bool,
     /// Re-key the recording under this robot name: keys `diverwatch/<NAME>/...` and every
@@ -165,7 +166,8 @@ pub fn source(a: SourceArgs) -> Result<()> {
 
 /// Puts a recording's camera info and frames, 2D and 3D poses and labels onto Zenoh in
 /// recorded order, paced at `speed` times the recorded rate (`None`: as fast as possible),
-/// re-keyed to `as_robot` when given; returns how many messages went out. The `source`
+/// re-keyed to `as_robot` when given (as fast as possible, every sample goes reliably);
+/// returns how many messages went out. The `source`
 /// service and the demo play dives through this.
 pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option<f64>, as_robot: Option<&str>) -> Result<u64> {
     let t0 = tokio::time::Instant::now();
@@ -180,13 +182,17 @@ pub async fn play_recording(node: &Node, reader: &RecordingReader, speed: Option
         if let Some(due) = pacing.due(i64::try_from(m.log_ns).unwrap_or(i64::MAX)) {
             tokio::time::sleep_until(t0 + due).await;
         }
-        match as_robot {
+        let (k, payload) = match as_robot {
             Some(robot) => {
                 let (k, payload) = rekey(&key, &m.data, robot);
-                node.publish_raw(&k, payload.unwrap_or_else(|| m.data.into_owned())).await?;
+                (k, payload.unwrap_or_else(|| m.data.into_owned()))
             }
-            None => node.publish_raw(&m.topic, m.data.into_owned()).await?,
-        }
+            None => (m.topic.clone(), m.data.into_owned()),
+        };
+        // Paced, the replay is a live robot and keeps each topic's delivery; as fast as
+        // possible, it is a file being copied and must lose nothing.
+        let delivery = if speed.is_some() { delivery_of(&k) } else { Delivery::Reliable };
+        node.publish_raw_as(&k, payload, delivery).await?;
         sent += 1;
     }
     Ok(sent)

@@ -358,7 +358,14 @@ impl Node {
     /// Publishes bytes as they are on `key` (the source replays recorded payloads; tests send
     /// garbage).
     pub async fn publish_raw(&self, key: &str, bytes: Vec<u8>) -> Result<(), NodeError> {
-        self.put(key, bytes).await?;
+        self.publish_raw_as(key, bytes, delivery_of(key)).await
+    }
+
+    /// Publishes bytes on `key` with the given [`Delivery`] instead of the topic's own. A replay
+    /// of a file as fast as possible sends everything `Reliable`: nothing in it is stale, so it
+    /// goes at the pace of its slowest subscriber instead of losing samples on a congested link.
+    pub async fn publish_raw_as(&self, key: &str, bytes: Vec<u8>, delivery: Delivery) -> Result<(), NodeError> {
+        self.put_as(key, bytes, delivery).await?;
         self.counters.messages_out.fetch_add(1, Ordering::Relaxed);
         self.metrics.published(metrics::kind_of(key));
         Ok(())
@@ -366,7 +373,11 @@ impl Node {
 
     /// Every put of the node goes here: the topic's [`Delivery`], and a failure counted.
     async fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), NodeError> {
-        self.session.put(key, bytes, delivery_of(key)).await.map_err(|what| {
+        self.put_as(key, bytes, delivery_of(key)).await
+    }
+
+    async fn put_as(&self, key: &str, bytes: Vec<u8>, delivery: Delivery) -> Result<(), NodeError> {
+        self.session.put(key, bytes, delivery).await.map_err(|what| {
             self.metrics.unsent(metrics::kind_of(key));
             NodeError::Publish { stage: self.stage.clone(), key: key.to_string(), what }
         })

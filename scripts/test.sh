@@ -18,4 +18,6 @@ if [ -d "$CARGO_TARGET_DIR/debug/deps" ]; then
 fi
 # The layout of the code is rustfmt's (rustfmt.toml), checked before anything is built.
 cargo fmt --all -- --check
+# Lints are checked before the tests build: clippy fails fast where a test build would take minutes.
+cargo clippy --workspace --all-targets --quiet -- -D warnings
 cargo test --workspace --quiet "$@"

@@ -30,12 +30,12 @@ impl Drop for Driver {
 
 fn out_dir() -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard");
-    std::fs::create_dir_all(&d).unwrap();
+    std::fs::create_dir_all(&d).expect("cannot create the screenshot directory");
     d
 }
 
 async fn js(c: &fantoccini::Client, script: &str) -> Value {
-    c.execute(script, vec![]).await.unwrap()
+    c.execute(script, vec![]).await.expect("the script failed in the browser")
 }
 
 /// Polls `script` until it returns `want`; panics after `within` with what it returned last.
@@ -52,10 +52,10 @@ async fn wait_for(c: &fantoccini::Client, script: &str, want: Value, within: Dur
 }
 
 async fn screenshot(c: &fantoccini::Client, name: &str) -> PathBuf {
-    let png = c.screenshot().await.unwrap();
+    let png = c.screenshot().await.expect("cannot take a screenshot");
     assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
     let p = out_dir().join(name);
-    std::fs::write(&p, png).unwrap();
+    std::fs::write(&p, png).expect("cannot write the screenshot");
     p
 }
 

@@ -6,14 +6,17 @@ use serde_json::Value;
 use std::collections::BTreeMap;
 use support::*;
 
+/// Per diver: (t_ns, 12 x 3 joints) samples, by track id.
+type Samples = BTreeMap<u64, Vec<(i64, Vec<[f64; 3]>)>>;
+
 /// Every message of an MCAP file as (topic, JSON), read with the `mcap` crate directly.
 fn read_json(path: &std::path::Path) -> Vec<(String, Value)> {
-    let bytes = std::fs::read(path).unwrap();
+    let bytes = std::fs::read(path).expect("cannot read the MCAP file");
     mcap::MessageStream::new(&bytes)
-        .unwrap()
+        .expect("not an MCAP file")
         .map(|m| {
-            let m = m.unwrap();
-            (m.channel.topic.clone(), serde_json::from_slice(&m.data).unwrap())
+            let m = m.expect("an unreadable MCAP message");
+            (m.channel.topic.clone(), serde_json::from_slice(&m.data).expect("a message that is not JSON"))
         })
         .collect()
 }
@@ -27,7 +30,7 @@ fn translational_windows_match_a_plain_recomputation_from_the_ground_truth() {
     diverwatch_ok(&["features", "--in", path_str(&dive), "--source", "truth", "--layout", "trans", "--n", "50", "--stride", "7", "--out", path_str(&data)]);
 
     // Ground truth per diver: (t_ns, 12 x 3), in recording order.
-    let mut truth: BTreeMap<u64, Vec<(i64, Vec<[f64; 3]>)>> = BTreeMap::new();
+    let mut truth: Samples = BTreeMap::new();
     for (topic, v) in read_json(&dive) {
         if topic.ends_with("/truth/pose3d") {
             let joints = v["joints"].as_array().unwrap().iter().map(|j| {
@@ -40,7 +43,7 @@ fn translational_windows_match_a_plain_recomputation_from_the_ground_truth() {
     // Resample onto a 100 ms grid starting at the first sample, restarting after gaps over
     // 300 ms, by linear interpolation: the SPEC's time base, written out plainly.
     let dt = 100_000_000i64;
-    let mut grids: BTreeMap<u64, Vec<(i64, Vec<[f64; 3]>)>> = BTreeMap::new();
+    let mut grids: Samples = BTreeMap::new();
     for (track, samples) in &truth {
         let grid = grids.entry(*track).or_default();
         let mut start = 0;

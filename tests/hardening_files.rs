@@ -23,7 +23,7 @@ fn records(bytes: &[u8]) -> Vec<(usize, u8, u64)> {
     let mut pos = 8;
     while pos + 9 <= bytes.len() {
         let op = bytes[pos];
-        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().expect("an 8-byte record length"));
         out.push((pos, op, len));
         if op == 0x02 {
             break;
@@ -95,7 +95,7 @@ fn damaged(good: &[u8], dir: &Path) -> Vec<PathBuf> {
         .into_iter()
         .map(|(name, bytes)| {
             let p = dir.join(name);
-            std::fs::write(&p, bytes).unwrap();
+            std::fs::write(&p, bytes).expect("cannot write a damaged recording");
             p
         })
         .collect()
@@ -104,19 +104,19 @@ fn damaged(good: &[u8], dir: &Path) -> Vec<PathBuf> {
 /// An uncompressed chunk whose first record claims to run past the end of the chunk (within
 /// the file): the MCAP reader's own arithmetic on it underflows (a panic in debug builds).
 fn overrun() -> Vec<u8> {
-    let mut w = mcap::WriteOptions::new().compression(None).create(std::io::Cursor::new(Vec::new())).unwrap();
-    let schema = w.add_schema("diverwatch.Test", "jsonschema", b"{}").unwrap();
-    let ch = w.add_channel(schema, "diverwatch/r/diver/0/pose3d", "json", &Default::default()).unwrap();
+    let mut w = mcap::WriteOptions::new().compression(None).create(std::io::Cursor::new(Vec::new())).expect("cannot start an MCAP writer");
+    let schema = w.add_schema("diverwatch.Test", "jsonschema", b"{}").expect("cannot add the schema");
+    let ch = w.add_channel(schema, "diverwatch/r/diver/0/pose3d", "json", &Default::default()).expect("cannot add the channel");
     for i in 0..50u32 {
         let h = mcap::records::MessageHeader { channel_id: ch, sequence: i, log_time: u64::from(i) * 100_000_000, publish_time: 0 };
-        w.write_to_known_channel(&h, br#"{"payload":"0123456789abcdef0123456789abcdef"}"#).unwrap();
+        w.write_to_known_channel(&h, br#"{"payload":"0123456789abcdef0123456789abcdef"}"#).expect("cannot write a message");
     }
-    w.finish().unwrap();
+    w.finish().expect("cannot finish the MCAP file");
     let mut b = w.into_inner().into_inner();
     let chunk = records(&b).into_iter().find(|r| r.1 == 0x06).expect("a chunk");
     // Chunk body: start, end, uncompressed size (8 each), crc (4), compression "" (4), records
     // length (8); then the first record's opcode and length.
-    let records_len = u64::from_le_bytes(b[chunk.0 + 9 + 28..chunk.0 + 9 + 36].try_into().unwrap());
+    let records_len = u64::from_le_bytes(b[chunk.0 + 9 + 28..chunk.0 + 9 + 36].try_into().expect("an 8-byte records length"));
     b[chunk.0 + 9 + 20..chunk.0 + 9 + 24].copy_from_slice(&0u32.to_le_bytes()); // no crc to check
     let first = chunk.0 + 9 + 36;
     b[first + 1..first + 9].copy_from_slice(&(records_len + 64).to_le_bytes());
@@ -217,7 +217,7 @@ fn damaged_recordings_give_errors_in_every_reader_and_command_never_a_panic() {
 
 fn tokens_file(dir: &Path) -> String {
     let p = dir.join("tokens.toml");
-    std::fs::write(&p, format!("[[tokens]]\nname = \"vera\"\nrole = \"viewer\"\ntoken = \"{TOKEN}\"\n")).unwrap();
+    std::fs::write(&p, format!("[[tokens]]\nname = \"vera\"\nrole = \"viewer\"\ntoken = \"{TOKEN}\"\n")).expect("cannot write the tokens file");
     path_str(&p).to_string()
 }
 
@@ -226,18 +226,18 @@ fn tokens_file(dir: &Path) -> String {
 fn recordings_dir(root: &Path) -> PathBuf {
     let rec = root.join("recordings");
     let outside = root.join("outside");
-    std::fs::create_dir_all(&rec).unwrap();
-    std::fs::create_dir_all(&outside).unwrap();
+    std::fs::create_dir_all(&rec).expect("cannot create the recordings directory");
+    std::fs::create_dir_all(&outside).expect("cannot create the outside directory");
     let good = rec.join("good.mcap");
     diverwatch_ok(&["simulate", "--duration", "5", "--robot", "auv9", "--out", path_str(&good)]);
-    let bytes = std::fs::read(&good).unwrap();
+    let bytes = std::fs::read(&good).expect("cannot read the good recording");
     damaged(&bytes, &rec);
-    std::fs::write(outside.join("passwd"), SECRET).unwrap();
-    std::fs::copy(&good, outside.join("elsewhere.mcap")).unwrap();
-    std::os::unix::fs::symlink(outside.join("passwd"), rec.join("passwd.mcap")).unwrap();
-    std::os::unix::fs::symlink(outside.join("elsewhere.mcap"), rec.join("elsewhere.mcap")).unwrap();
+    std::fs::write(outside.join("passwd"), SECRET).expect("cannot write the secret");
+    std::fs::copy(&good, outside.join("elsewhere.mcap")).expect("cannot copy the recording outside");
+    std::os::unix::fs::symlink(outside.join("passwd"), rec.join("passwd.mcap")).expect("cannot link to the secret");
+    std::os::unix::fs::symlink(outside.join("elsewhere.mcap"), rec.join("elsewhere.mcap")).expect("cannot link to the outside recording");
     // A relative link that climbs out, too.
-    std::os::unix::fs::symlink("../outside/passwd", rec.join("climb.mcap")).unwrap();
+    std::os::unix::fs::symlink("../outside/passwd", rec.join("climb.mcap")).expect("cannot make the climbing link");
     rec
 }
 

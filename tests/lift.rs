@@ -28,14 +28,14 @@ fn held_out(dir: &Path, seed: u64, duration: &str) -> PathBuf {
 
 /// The rows of `lift eval --json`, one per model.
 fn eval_rows(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<serde_json::Value> {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = tempfile::tempdir().expect("cannot make a temporary directory");
     let json = dir.path().join("eval.json");
     let mut args = vec!["lift", "eval", "--data", path_str(data), "--json", path_str(&json), "--model"];
     args.extend(models.iter().map(|m| path_str(m)));
     args.extend_from_slice(extra);
     diverwatch_ok(&args);
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    v["models"].as_array().unwrap().clone()
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).expect("cannot read the eval JSON")).expect("the eval output is not JSON");
+    v["models"].as_array().expect("no models array in the eval JSON").clone()
 }
 
 /// The figures of `lift eval --json`: (variant, clips, raw mm, aligned mm) per model.
@@ -43,7 +43,12 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
     eval_rows(models, data, extra)
         .iter()
         .map(|m| {
-            (m["variant"].as_str().unwrap().to_string(), m["clips"].as_u64().unwrap(), m["mpjpe_mm"].as_f64().unwrap(), m["aligned_mpjpe_mm"].as_f64().unwrap())
+            (
+                m["variant"].as_str().expect("a variant").to_string(),
+                m["clips"].as_u64().expect("a clip count"),
+                m["mpjpe_mm"].as_f64().expect("an MPJPE"),
+                m["aligned_mpjpe_mm"].as_f64().expect("an aligned MPJPE"),
+            )
         })
         .collect()
 }
@@ -51,10 +56,10 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
 /// The motion figures of `lift eval --json`: (variant, acceleration error, lifted and true mean
 /// acceleration, m/s^2) per model.
 fn accel(models: &[&Path], data: &Path) -> Vec<(String, f64, f64, f64)> {
-    let f = |m: &serde_json::Value, k: &str| m[k].as_f64().unwrap();
+    let f = |m: &serde_json::Value, k: &str| m[k].as_f64().expect("a motion figure");
     eval_rows(models, data, &[])
         .iter()
-        .map(|m| (m["variant"].as_str().unwrap().to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2")))
+        .map(|m| (m["variant"].as_str().expect("a variant").to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2")))
         .collect()
 }
 
@@ -114,7 +119,7 @@ fn user_onnx(path: &Path, joints: usize) {
     let pads = g.constant_i64("pads", &[0, 0, 0, 0, 0, 0, 0, 1]);
     let y = g.node("Pad", &[&m, &pads], vec![]); // [1, 1, J, 3]
     let model = g.finish_io(("keypoints", &[Some(1), Some(27), Some(joints), Some(2)]), &y, ("pose", &[Some(1), Some(1), Some(joints), Some(3)]), &[]);
-    std::fs::write(path, model.encode_to_vec()).unwrap();
+    std::fs::write(path, model.encode_to_vec()).expect("cannot write the ONNX graph");
 }
 
 #[test]

@@ -16,7 +16,7 @@ use std::time::Duration;
 
 /// `diverwatch logs ...` with a token in the environment.
 fn logs(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_diverwatch")).arg("logs").args(args).env("DIVERWATCH_TOKEN", "test-token").output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_diverwatch")).arg("logs").args(args).env("DIVERWATCH_TOKEN", "test-token").output().expect("cannot run diverwatch logs")
 }
 
 fn logs_ok(args: &[&str]) -> String {
@@ -27,24 +27,24 @@ fn logs_ok(args: &[&str]) -> String {
 
 /// Serves the router on 127.0.0.1:0 in this process; returns its address.
 async fn serve(dir: &Path) -> SocketAddr {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("cannot bind the logs router");
+    let addr = listener.local_addr().expect("a bound listener has an address");
     let app = diverwatch_logs::router(dir.to_path_buf());
-    tokio::spawn(async move { axum::serve(listener, app).await.unwrap() });
+    tokio::spawn(async move { axum::serve(listener, app).await.expect("the logs router failed") });
     addr
 }
 
 /// A raw HTTP/1.1 GET: status, headers (lower-case names) and body.
 fn raw_get(addr: SocketAddr, path: &str, extra: &str) -> (u16, Vec<(String, String)>, Vec<u8>) {
-    let mut s = TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: localhost\r\n{extra}Connection: close\r\n\r\n").unwrap();
+    let mut s = TcpStream::connect(addr).expect("cannot connect to the logs router");
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: localhost\r\n{extra}Connection: close\r\n\r\n").expect("cannot send the request");
     let mut buf = Vec::new();
-    s.read_to_end(&mut buf).unwrap();
+    s.read_to_end(&mut buf).expect("cannot read the response");
     let split = buf.windows(4).position(|w| w == b"\r\n\r\n").expect("a header block");
     let head = String::from_utf8_lossy(&buf[..split]).into_owned();
     let mut lines = head.lines();
-    let status: u16 = lines.next().unwrap().split(' ').nth(1).unwrap().parse().unwrap();
+    let status: u16 = lines.next().expect("an HTTP status line").split(' ').nth(1).expect("a status code").parse().expect("a numeric status code");
     let headers: Vec<(String, String)> = lines.filter_map(|l| l.split_once(':')).map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string())).collect();
     (status, headers, buf[split + 4..].to_vec())
 }
@@ -71,9 +71,9 @@ with open(sys.argv[1], "rb") as f:
                       "summary_messages": s.statistics.message_count if s and s.statistics else None,
                       "channels_in_summary": sorted(c.topic for c in s.channels.values()) if s else None}))
 "#;
-    let out = Command::new(python()).args(["-c", script, path_str(path)]).output().unwrap();
+    let out = Command::new(python()).args(["-c", script, path_str(path)]).output().expect("cannot run python");
     assert!(out.status.success(), "python mcap reader failed on {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_slice(&out.stdout).expect("the python mcap reader prints JSON")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -17,7 +17,7 @@ use std::process::Command;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 fn wall_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_nanos() as i64
+    SystemTime::now().duration_since(UNIX_EPOCH).expect("the clock is after 1970").as_nanos() as i64
 }
 
 fn pose(seq: u64, capture_ns: i64) -> Pose3d {
@@ -44,7 +44,7 @@ async fn publish_poses(node: &diverwatch_node::Node, mut until: impl FnMut(u64) 
     while !until(seq) {
         every.tick().await;
         let t = wall_ns();
-        node.publish(&key, &pose(seq, t)).await.unwrap();
+        node.publish(&key, &pose(seq, t)).await.expect("cannot publish a pose");
         sent.push(t);
         seq += 1;
     }
@@ -52,15 +52,24 @@ async fn publish_poses(node: &diverwatch_node::Node, mut until: impl FnMut(u64) 
 }
 
 fn mcap_files(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "mcap")).collect();
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .expect("cannot list the recordings directory")
+        .map(|e| e.expect("cannot read a directory entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
     v.sort();
     v
 }
 
 /// Capture times on the pose topic, in file order.
 fn pose_times(path: &Path) -> Vec<i64> {
-    let r = RecordingReader::open(path).unwrap();
-    r.messages().unwrap().map(|m| m.unwrap()).filter(|m| m.topic == POSE_TOPIC).map(|m| m.log_ns as i64).collect()
+    let r = RecordingReader::open(path).expect("cannot open the recording");
+    r.messages()
+        .expect("cannot read the recording")
+        .map(|m| m.expect("an unreadable message"))
+        .filter(|m| m.topic == POSE_TOPIC)
+        .map(|m| m.log_ns as i64)
+        .collect()
 }
 
 /// What the PyPI `mcap` reader sees: messages per topic, schema per topic, newest log time, and
@@ -82,9 +91,9 @@ with open(sys.argv[1], "rb") as f:
     print(json.dumps({"counts": counts, "schemas": schemas, "newest": newest,
                       "summary_messages": s.statistics.message_count if s and s.statistics else None}))
 "#;
-    let out = Command::new(python()).args(["-c", script, path_str(path)]).output().unwrap();
+    let out = Command::new(python()).args(["-c", script, path_str(path)]).output().expect("cannot run python");
     assert!(out.status.success(), "python mcap reader failed on {}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_slice(&out.stdout).expect("the python mcap reader prints JSON")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

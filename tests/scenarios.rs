@@ -4,7 +4,7 @@
 
 mod support;
 use clap::Parser;
-use diverwatch::simulate::SimulateArgs;
+use diverwatch::simulate::dive_config;
 use diverwatch_recording::RecordingReader;
 use diverwatch_sim::{ScenarioFile, SimConfig};
 use std::path::{Path, PathBuf};
@@ -26,9 +26,7 @@ fn simulate_config(args: &[&str]) -> anyhow::Result<SimConfig> {
 
 /// The configuration eval builds for dive `seed` (services/cli/src/eval.rs, with its defaults).
 fn evals_dive(seed: u64) -> SimConfig {
-    let sim =
-        SimulateArgs { seed, divers: 3, duration: 180.0, scenario: "dive".into(), stop_at: None, robot: "sim-auv".into(), out: PathBuf::from("unused.mcap") };
-    sim.config().expect("eval's settings are valid")
+    dive_config(seed, 3, 180.0, "dive").expect("eval's settings are valid")
 }
 
 #[test]
@@ -56,16 +54,7 @@ fn flags_override_the_file_and_the_file_reaches_every_section() {
     assert_eq!(cfg, SimConfig { seed: 5, divers: 1, stop_at_s: Some(30.0), ..f.sim });
     // Without --config, simulate's defaults are what they always were.
     let plain = simulate_config(&[]).expect("valid");
-    let before = SimulateArgs {
-        seed: 1,
-        divers: 1,
-        duration: 120.0,
-        scenario: "dive".into(),
-        stop_at: None,
-        robot: "sim-auv".into(),
-        out: PathBuf::from("unused.mcap"),
-    };
-    assert_eq!(plain, before.config().expect("valid"));
+    assert_eq!(plain, dive_config(1, 1, 120.0, "dive").expect("valid"));
 }
 
 #[test]

@@ -278,7 +278,7 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     test.publish(&ack_key, &forged).await.unwrap();
     let silenced = tokio::time::timeout(Duration::from_secs(3), async {
         loop {
-            let Some(m) = alerts.recv::<Alert>().await else { return None };
+            let m = alerts.recv::<Alert>().await?;
             if m.msg.status == AlertStatus::Acknowledged {
                 return Some(m.msg);
             }

@@ -8,7 +8,7 @@ use support::*;
 use std::path::Path;
 
 fn read_json(p: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("not JSON")
 }
 
 /// The size `diverwatch::sweep::PLOT_SIZE` says (the binary's, read through the library).

@@ -23,7 +23,7 @@ fn tokens_file(dir: &Path) -> String {
             "[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n\n[[tokens]]\nname = \"bob\"\nrole = \"viewer\"\ntoken = \"{BOB}\"\n"
         ),
     )
-    .unwrap();
+    .expect("cannot write the tokens file");
     path_str(&p).to_string()
 }
 
@@ -63,8 +63,16 @@ async fn publish_until_seen<T: serde::Serialize>(node: &diverwatch_node::Node, k
     let http = reqwest::Client::new();
     let t0 = Instant::now();
     loop {
-        node.publish(key, msg).await.unwrap();
-        let snap = http.get(format!("{base}/api/snapshot")).bearer_auth(token).send().await.unwrap().text().await.unwrap();
+        node.publish(key, msg).await.expect("cannot publish");
+        let snap = http
+            .get(format!("{base}/api/snapshot"))
+            .bearer_auth(token)
+            .send()
+            .await
+            .expect("cannot get the snapshot")
+            .text()
+            .await
+            .expect("the snapshot has a text body");
         if snap.contains(needle) {
             return;
         }

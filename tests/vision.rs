@@ -22,9 +22,9 @@ fn data(name: &str) -> PathBuf {
 /// A directory holding copies of the named opencv-doc files.
 fn photos(dir: &Path, names: &[&str]) -> PathBuf {
     let d = dir.join("photos");
-    std::fs::create_dir_all(&d).unwrap();
+    std::fs::create_dir_all(&d).expect("cannot create the photos directory");
     for n in names {
-        std::fs::copy(data(n), d.join(n)).unwrap();
+        std::fs::copy(data(n), d.join(n)).expect("cannot copy a photo");
     }
     d
 }
@@ -38,14 +38,14 @@ struct Read {
 }
 
 fn read(path: &Path) -> Read {
-    let r = RecordingReader::open(path).unwrap();
+    let r = RecordingReader::open(path).expect("cannot open the recording");
     let mut out = Read::default();
-    for m in r.messages().unwrap() {
-        let m = m.unwrap();
+    for m in r.messages().expect("cannot read the recording") {
+        let m = m.expect("an unreadable message");
         match KeyExpr::parse(&m.topic).map(|k| k.topic) {
-            Some(Topic::CameraInfo { .. }) => out.info.push(r.decode(&m).unwrap()),
-            Some(Topic::Detections { .. }) => out.detections.push(r.decode(&m).unwrap()),
-            Some(Topic::Pose2d { .. }) => out.poses.push(r.decode(&m).unwrap()),
+            Some(Topic::CameraInfo { .. }) => out.info.push(r.decode(&m).expect("an undecodable CameraInfo")),
+            Some(Topic::Detections { .. }) => out.detections.push(r.decode(&m).expect("undecodable Detections2d")),
+            Some(Topic::Pose2d { .. }) => out.poses.push(r.decode(&m).expect("an undecodable TrackedPose2d")),
             _ => {}
         }
     }

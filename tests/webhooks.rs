@@ -26,14 +26,14 @@ struct Hook {
 
 impl Hook {
     fn header(&self, name: &str) -> String {
-        self.headers.get(name).unwrap_or_else(|| panic!("no {name} header")).to_str().unwrap().to_string()
+        self.headers.get(name).unwrap_or_else(|| panic!("no {name} header")).to_str().expect("a header that is not ASCII").to_string()
     }
     fn json(&self) -> serde_json::Value {
-        serde_json::from_slice(&self.body).unwrap()
+        serde_json::from_slice(&self.body).expect("a webhook body that is not JSON")
     }
     /// HMAC-SHA256(secret, "<timestamp>.<body>"), computed here, not by the crate.
     fn signature_valid(&self) -> bool {
-        let mut mac = Hmac::<sha2::Sha256>::new_from_slice(SECRET.as_bytes()).unwrap();
+        let mut mac = Hmac::<sha2::Sha256>::new_from_slice(SECRET.as_bytes()).expect("HMAC takes a key of any length");
         mac.update(format!("{}.", self.header("x-diverwatch-timestamp")).as_bytes());
         mac.update(&self.body);
         self.header("x-diverwatch-signature") == format!("sha256={}", hex::encode(mac.finalize().into_bytes()))
@@ -47,10 +47,10 @@ async fn hook(State(tx): State<mpsc::UnboundedSender<Hook>>, UrlPath(path): UrlP
 
 /// A webhook receiver on `port`; dropping (aborting) the task takes it down.
 async fn receiver(port: u16) -> (mpsc::UnboundedReceiver<Hook>, tokio::task::JoinHandle<()>) {
-    let l = tokio::net::TcpListener::bind(("127.0.0.1", port)).await.unwrap();
+    let l = tokio::net::TcpListener::bind(("127.0.0.1", port)).await.expect("cannot bind the webhook receiver");
     let (tx, rx) = mpsc::unbounded_channel();
     let app = axum::Router::new().route("/{*path}", axum::routing::post(hook)).with_state(tx);
-    (rx, tokio::spawn(async move { axum::serve(l, app).await.unwrap() }))
+    (rx, tokio::spawn(async move { axum::serve(l, app).await.expect("the webhook receiver failed") }))
 }
 
 /// The next webhooks until `n` have arrived, sorted by path; republishes `alert` meanwhile (the
@@ -60,7 +60,7 @@ async fn hooks(rx: &mut mpsc::UnboundedReceiver<Hook>, n: usize, node: &diverwat
     let t0 = Instant::now();
     while got.len() < n {
         assert!(t0.elapsed() < Duration::from_secs(30), "only {} of {n} webhooks arrived", got.len());
-        node.publish(&KeyExpr::new("auv1", Topic::Alert), alert).await.unwrap();
+        node.publish(&KeyExpr::new("auv1", Topic::Alert), alert).await.expect("cannot publish the alert");
         if let Ok(Some(h)) = tokio::time::timeout(Duration::from_millis(300), rx.recv()).await {
             got.push(h);
         }
@@ -70,8 +70,8 @@ async fn hooks(rx: &mut mpsc::UnboundedReceiver<Hook>, n: usize, node: &diverwat
 }
 
 async fn get_json(url: &str) -> serde_json::Value {
-    let body = reqwest::get(url).await.unwrap().error_for_status().unwrap().bytes().await.unwrap();
-    serde_json::from_slice(&body).unwrap()
+    let body = reqwest::get(url).await.expect("cannot GET").error_for_status().expect("an HTTP error status").bytes().await.expect("cannot read the body");
+    serde_json::from_slice(&body).expect("a body that is not JSON")
 }
 
 async fn wait_http(base: &str) {

@@ -22,7 +22,7 @@ impl Children {
     }
 
     pub fn spawn(&mut self, name: &str, args: &[&str]) -> u32 {
-        let log = File::create(self.dir.join(format!("{name}.log"))).unwrap();
+        let log = File::create(self.dir.join(format!("{name}.log"))).expect("cannot create the child log file");
         let child = Command::new(env!("CARGO_BIN_EXE_diverwatch"))
             .args(args)
             .stdout(Stdio::null())
@@ -35,17 +35,17 @@ impl Children {
     }
 
     pub fn get(&mut self, name: &str) -> &mut Child {
-        &mut self.procs.iter_mut().find(|(n, _)| n == name).unwrap().1
+        &mut self.procs.iter_mut().find(|(n, _)| n == name).expect("no child process of that name").1
     }
 
     /// SIGTERM, as systemd would, then waits for a clean exit.
     pub fn terminate(&mut self, name: &str, within: Duration) -> std::process::ExitStatus {
         let child = self.get(name);
-        let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success();
+        let ok = Command::new("kill").args(["-TERM", &child.id().to_string()]).status().expect("cannot run kill").success();
         assert!(ok, "kill -TERM {name}");
         let t0 = Instant::now();
         loop {
-            if let Some(status) = child.try_wait().unwrap() {
+            if let Some(status) = child.try_wait().expect("cannot poll the child process") {
                 return status;
             }
             assert!(t0.elapsed() < within, "{name} did not exit within {within:?} of SIGTERM");
@@ -71,7 +71,7 @@ impl Drop for Children {
 }
 
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0").expect("cannot bind a free port").local_addr().expect("a bound listener has an address").port()
 }
 
 /// Starts `diverwatch router` on a free port; returns its endpoint once it accepts.

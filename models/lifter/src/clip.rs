@@ -123,8 +123,8 @@ impl ClipSet {
             let input = self.input(i);
             let mut flipped = vec![0.0f32; input.len()];
             for f in 0..self.frames {
-                for j in 0..JOINTS {
-                    let src = (f * JOINTS + MIRROR[j]) * 2;
+                for (j, &mirror) in MIRROR.iter().enumerate() {
+                    let src = (f * JOINTS + mirror) * 2;
                     let dst = (f * JOINTS + j) * 2;
                     flipped[dst] = -input[src];
                     flipped[dst + 1] = input[src + 1];

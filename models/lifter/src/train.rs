@@ -160,7 +160,7 @@ pub fn train(
     if !(opts.motion_weight.is_finite() && opts.motion_weight >= 0.0) {
         return Err(format!("motion weight {} must be 0 or more", opts.motion_weight));
     }
-    if motion && (train.len() % 3 != 0 || validation.len() % 3 != 0 || opts.batch_size < 6 || !(dt_s.is_finite() && dt_s > 0.0)) {
+    if motion && !(train.len().is_multiple_of(3) && validation.len().is_multiple_of(3) && opts.batch_size >= 6 && dt_s.is_finite() && dt_s > 0.0) {
         return Err(format!(
             "motion training needs clips in triples (got {} training and {} validation clips), a batch of at least 6 clips (got {}) and a positive frame interval (got {dt_s} s)",
             train.len(),

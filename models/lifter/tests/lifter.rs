@@ -30,14 +30,14 @@ fn ensure_runtime() {
 /// The one diver of a simulated dive (synthetic).
 fn sim_track(seed: u64, duration_s: f64) -> TrackData {
     let cfg = SimConfig { seed, divers: 1, duration_s, scenario: Scenario::Trials, ..SimConfig::default() };
-    let sim = Simulator::new(cfg).unwrap();
+    let sim = Simulator::new(cfg).expect("the simulator refuses the configuration");
     let camera = sim.camera().clone();
     let mut track = TrackData::default();
     for frame in sim {
         let d = &frame.divers[0];
         track.truth.push((frame.capture_ns, d.truth_camera));
         if let Some(kp) = &d.observed_2d {
-            let kp: [_; JOINTS] = kp.as_slice().try_into().unwrap();
+            let kp: [_; JOINTS] = kp.as_slice().try_into().expect("an observation without every joint");
             track.observations.push(clip::undistorted(&camera, frame.capture_ns, &kp));
         }
     }
@@ -113,7 +113,7 @@ fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     assert!(motion.accel_error_ms2 < 0.7 * plain_motion.accel_error_ms2, "{motion:?} vs {plain_motion:?}");
     // Clips not in triples are refused for motion training, with the counts.
     let odd = sim_clips(31, 20.0, Variant::Centred, 5);
-    let odd = if odd.len() % 3 == 0 {
+    let odd = if odd.len().is_multiple_of(3) {
         let mut o = odd.clone();
         o.push(odd.input(0), &[[0.0; 3]; JOINTS]);
         o

@@ -5,7 +5,7 @@
 //! Medians and p99 per stage and in total, per frame and diver.
 
 use crate::shared::{DEFAULT_MODEL, WallClock, percentile};
-use crate::simulate::{SimulateArgs, write_dive};
+use crate::simulate::{dive_config, write_dive};
 use crate::zoo::load_model;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -57,17 +57,9 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
     let model = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
     let model_name = model.card.model.clone();
     let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
-    let sim = SimulateArgs {
-        seed: a.seed,
-        divers: 2,
-        duration: a.duration,
-        scenario: "dive".into(),
-        stop_at: None,
-        robot: "sim-auv".into(),
-        out: dir.path().join("dive.mcap"),
-    };
-    write_dive(sim.config()?, &sim.robot, &sim.out)?;
-    let reader = RecordingReader::open(&sim.out)?;
+    let dive = dir.path().join("dive.mcap");
+    write_dive(dive_config(a.seed, 2, a.duration, "dive")?, "sim-auv", &dive)?;
+    let reader = RecordingReader::open(&dive)?;
     // Decoded beforehand: only the stages are timed.
     let mut poses: Vec<Input> = Vec::new();
     for m in reader.messages()? {

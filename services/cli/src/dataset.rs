@@ -3,7 +3,7 @@
 
 use crate::features::{PoseChoice, extract};
 use crate::lift::{RecordingLifter, TimebaseArgs};
-use crate::simulate::{SimulateArgs, write_dive};
+use crate::simulate::{dive_config, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
@@ -68,16 +68,7 @@ pub fn run(args: DatasetArgs) -> Result<()> {
     for k in 0..args.recordings {
         let seed = args.seed + k;
         let path = dir.join(format!("sim-{}-seed{seed}.mcap", args.scenario));
-        let sim = SimulateArgs {
-            seed,
-            divers: args.divers,
-            duration: args.duration,
-            scenario: args.scenario.clone(),
-            stop_at: None,
-            robot: "sim-auv".into(),
-            out: path.clone(),
-        };
-        write_dive(sim.config()?, &sim.robot, &path)?;
+        write_dive(dive_config(seed, args.divers, args.duration, &args.scenario)?, "sim-auv", &path)?;
         let path = match &mut lift {
             Some(l) => l.lift(&path, dir.join(format!("lifted-{}-seed{seed}.mcap", args.scenario)))?,
             None => path,

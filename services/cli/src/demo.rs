@@ -8,7 +8,7 @@
 use crate::features::{PoseChoice, extract};
 use crate::services::{play_recording, run_classify, run_features, run_monitor};
 use crate::shared::{DEFAULT_MODEL, secs, state_name};
-use crate::simulate::{SimulateArgs, write_dive};
+use crate::simulate::{dive_config, write_dive};
 use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
@@ -108,17 +108,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
     std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
     let dive = args.out_dir.join("dive.mcap");
-    let sim = SimulateArgs {
-        seed: args.seed,
-        divers: args.divers,
-        duration: args.duration,
-        scenario: "dive".into(),
-        stop_at: None,
-        robot: ROBOT.into(),
-        out: dive.clone(),
-    };
     println!("SYNTHETIC DATA: simulated dive, seed {}, {} divers, {:.0} s", args.seed, args.divers, args.duration);
-    let summary = write_dive(sim.config()?, &sim.robot, &dive)?;
+    let summary = write_dive(dive_config(args.seed, args.divers, args.duration, "dive")?, ROBOT, &dive)?;
     println!("recorded {} ({} frames, {} messages)", dive.display(), summary.frames, summary.messages);
     report(&dive)?;
     let plot = args.out_dir.join("dive.png");
@@ -288,7 +279,7 @@ fn since_stop(stops: &[(u32, i64)], track: u32, at_ns: i64) -> String {
         .iter()
         .filter(|(t, s)| *t == track && *s <= at_ns)
         .map(|(_, s)| format!(", {:.1} s after the true stop at {:.1} s", secs(at_ns - s), secs(*s)))
-        .last()
+        .next_back()
         .unwrap_or_else(|| ", no true stop before it: a FALSE ALARM".to_string())
 }
 

@@ -14,9 +14,9 @@
 use crate::lift::{RecordingLifter, TimebaseArgs};
 use crate::replay::{ReplayOutcome, replay_file};
 use crate::shared::{DEFAULT_CAMERA_MODEL, DEFAULT_MODEL, monitor_config, percentile, secs};
-use crate::simulate::{SimulateArgs, write_dive};
+use crate::simulate::{dive_config, write_dive};
 use crate::zoo::load_model;
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::monitor::{AlertKind, MonitorEvent};
 use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
@@ -73,7 +73,34 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE.toml", conflicts_with_all = ["dives", "seed", "divers", "duration"])]
     pub scenario: Option<PathBuf>,
     #[command(flatten)]
-    pub sweep: crate::sweep::SweepArgs,
+    pub sweep: SweepArgs,
+}
+
+/// `eval --sweep`'s arguments (the sweep itself is `crate::sweep`, which reads these).
+#[derive(Debug, Clone, Args)]
+pub struct SweepArgs {
+    /// Sweep the decision rules over their thresholds on the same dives and write
+    /// DIR/operating-curve.json and DIR/operating-curve.png (the operating curve: delay against
+    /// false alarms per diver-hour). Each dive is simulated and classified once per path; its
+    /// predictions are replayed through the monitor per setting. The sweep sets the rule, its
+    /// threshold and the vote interval itself, so --rule, --false-alarms-per-hour,
+    /// --vote-interval-s and --json are refused with it; --evidence-interval-s, --scenario,
+    /// --keep and --model are honoured. With --lifter, the camera path (2D detections -> that
+    /// lifter) is swept beside the observation path: one run gives both paths' curves.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["rule", "false_alarms_per_hour", "vote_interval_s", "json"])]
+    pub sweep: Option<PathBuf>,
+    /// With --sweep: the paper rule's delta values, comma-separated (G = 2 delta + 1, every
+    /// prediction votes); delta 7 (the paper's G = 15) is always included: the marked point.
+    #[arg(long, value_delimiter = ',', default_values_t = [2usize, 3, 5, 7, 10, 15, 20, 30, 50], requires = "sweep")]
+    pub sweep_delta: Vec<usize>,
+    /// With --sweep: the vote intervals of the paper rule at G = 15, delta = 7, comma-separated
+    /// seconds (0: every prediction votes, the paper's).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.25, 0.5, 1.0, 2.0], requires = "sweep", allow_negative_numbers = true)]
+    pub sweep_vote_interval_s: Vec<f64>,
+    /// With --sweep: the evidence rule's false-alarm budgets (its --false-alarms-per-hour) per
+    /// diver-hour, comma-separated.
+    #[arg(long, value_delimiter = ',', default_values_t = [10.0, 1.0, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6], requires = "sweep", allow_negative_numbers = true)]
+    pub sweep_false_alarms_per_hour: Vec<f64>,
 }
 
 /// One true stop and what the chain did about it.
@@ -107,7 +134,7 @@ pub struct DelayFigures {
 }
 
 impl DelayFigures {
-    fn of<'a>(delays: impl Iterator<Item = Option<f64>>) -> DelayFigures {
+    fn of(delays: impl Iterator<Item = Option<f64>>) -> DelayFigures {
         let all: Vec<Option<f64>> = delays.collect();
         let mut d: Vec<f64> = all.iter().flatten().copied().collect();
         d.sort_by(f64::total_cmp);
@@ -314,16 +341,7 @@ pub(crate) fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)>
             if a.dives == 0 {
                 return Err(anyhow!("--dives must be at least 1"));
             }
-            let base = SimulateArgs {
-                seed: a.seed,
-                divers: a.divers,
-                duration: a.duration,
-                scenario: "dive".into(),
-                stop_at: None,
-                robot: ROBOT.into(),
-                out: PathBuf::new(),
-            }
-            .config()?;
+            let base = dive_config(a.seed, a.divers, a.duration, "dive")?;
             Ok((dive_configs(&base, a.seed..a.seed + a.dives as u64).collect(), None))
         }
     }
@@ -332,9 +350,11 @@ pub(crate) fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)>
 /// The robot name of the simulated dives' key expressions.
 pub(crate) const ROBOT: &str = "sim-auv";
 
+/// `diverwatch eval` without `--sweep` (the command's dispatcher sends `--sweep` to
+/// [`crate::sweep::run`]).
 pub fn run(a: EvalArgs) -> Result<()> {
     if a.sweep.sweep.is_some() {
-        return crate::sweep::run(&a);
+        bail!("--sweep is run by the sweep module, not by eval::run");
     }
     let (dives, scenario) = dive_set(&a)?;
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;

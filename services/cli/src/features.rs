@@ -269,10 +269,10 @@ pub fn extract(reader: &RecordingReader, cfg: WindowConfig, source: PoseChoice) 
 }
 
 fn track_entry<'a>(tracks: &'a mut BTreeMap<u32, Track>, id: u32, new: &dyn Fn() -> Result<Track>) -> Result<&'a mut Track> {
-    if !tracks.contains_key(&id) {
-        tracks.insert(id, new()?);
+    match tracks.entry(id) {
+        std::collections::btree_map::Entry::Occupied(e) => Ok(e.into_mut()),
+        std::collections::btree_map::Entry::Vacant(e) => Ok(e.insert(new()?)),
     }
-    tracks.get_mut(&id).ok_or_else(|| anyhow::anyhow!("track {id} vanished"))
 }
 
 /// The label of a window: majority of its steps' labels (the latest label at or before each

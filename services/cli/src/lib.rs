@@ -148,6 +148,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),
         Command::BenchChain(a) => chain_bench::run(a),
+        Command::Eval(a) if a.sweep.sweep.is_some() => sweep::run(&a),
         Command::Eval(a) => eval::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Alerts(a) => alerts::run(a),

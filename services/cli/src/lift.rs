@@ -437,10 +437,10 @@ fn eval(a: EvalArgs) -> Result<()> {
     for model in &a.model {
         let mut lifter = load(model, &a.variant)?;
         let key = (lifter.variant(), lifter.frames());
-        if !cache.contains_key(&key) {
+        if let std::collections::hash_map::Entry::Vacant(e) = cache.entry(key) {
             let (set, _, _) = clips_of(&a.data, key.0, key.1, Clips::Single { stride: 1 })?;
             let (triples, _, _) = clips_of(&a.data, key.0, key.1, Clips::Triples { stride: 1 })?;
-            cache.insert(key, (set, triples));
+            e.insert((set, triples));
         }
         let (set, triples) = &cache[&key];
         if set.is_empty() || triples.is_empty() {

@@ -78,10 +78,10 @@ fn series(args: &PlotArgs) -> Result<Series> {
                 let Some(obs) = observation(&p) else { continue };
                 let t0 = *t0.get_or_insert(obs.t_ns);
                 for ev in builder.push(&obs) {
-                    if let WindowEvent::Reset { .. } = ev {
-                        if s.runs.last() != Some(&s.t.len()) {
-                            s.runs.push(s.t.len());
-                        }
+                    if let WindowEvent::Reset { .. } = ev
+                        && s.runs.last() != Some(&s.t.len())
+                    {
+                        s.runs.push(s.t.len());
                     }
                     if let WindowEvent::Window(w) = ev {
                         let mag = |c: usize| (w.data[c] as f64).hypot(w.data[c + 1] as f64).hypot(w.data[c + 2] as f64);

@@ -7,12 +7,12 @@
 //! start `camera/<cam>/info` (the calibration the lifter undistorts with).
 
 use crate::service_node::{NodeArgs, block_on, start, stop};
+use crate::shared::WallClock;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use diverwatch_core::camera::PinholeCamera;
 use diverwatch_node::shutdown_signal;
-use diverwatch_pipeline::Stamper;
-use diverwatch_proto::{CameraInfo, Detections2d, Distortion, FrameMeta, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
+use diverwatch_pipeline::{Calibration, CameraFrame, Output, PoseStage, Stage, StageError};
+use diverwatch_proto::{CameraInfo, Detections2d, FrameMeta, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::RecordingWriter;
 use diverwatch_vision::decode::{MoveNetConfig, YoloConfig};
 use diverwatch_vision::source::{self, Frame, FrameSource, SourceOptions};
@@ -235,30 +235,20 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
-/// The camera info for frames of `w x h`.
-fn camera_info(a: &VisionArgs, w: u32, h: u32) -> Result<PinholeCamera> {
+/// The calibration the stage announces: `--calibration`'s camera, or one sized by the first frame.
+fn calibration(a: &VisionArgs) -> Result<Calibration> {
     match &a.calibration {
         Some(p) => {
             let cam = calib::read_calibration(p, a.calibration_camera.as_deref()).with_context(|| format!("--calibration {}", p.display()))?;
-            if (cam.width, cam.height) != (w, h) {
-                bail!("--calibration {} is for {} x {} frames, the source's are {w} x {h}", p.display(), cam.width, cam.height);
-            }
-            Ok(cam)
+            Ok(Calibration::Given(cam))
         }
-        None => Ok(PinholeCamera {
-            width: w,
-            height: h,
-            fx: f64::from(w),
-            fy: f64::from(w),
-            cx: f64::from(w) / 2.0,
-            cy: f64::from(h) / 2.0,
-            distortion: Distortion::None,
-        }),
+        None => Ok(Calibration::FromFirstFrame),
     }
 }
 
-/// Runs source -> detector -> tracker, handing every frame's output to `emit` (the camera info
-/// first). Stops when the source ends, at --max-frames, or when `emit` says so (returns false).
+/// Runs source -> pose stage (detector + tracker), handing every frame's output to `emit` (the
+/// camera info first). Stops when the source ends, at --max-frames, or when `emit` says so
+/// (returns false).
 pub fn run_frames(
     a: &VisionArgs,
     robot: &str,
@@ -267,9 +257,8 @@ pub fn run_frames(
 ) -> Result<Summary> {
     let (dcfg, model) = a.detector.config()?;
     let tcfg = a.tracker.config()?;
-    let mut detector = PoseDetector::load(&model, dcfg)?;
-    let layout = detector.layout().to_string();
-    let mut tracker = Tracker::new(tcfg);
+    let calibration = calibration(a)?;
+    let mut stage = PoseStage::new(PoseDetector::load(&model, dcfg)?, Tracker::new(tcfg), calibration).with_clock(WallClock::boxed());
     let mut frames = a.source.open()?;
     if let Some(dir) = &a.draw {
         std::fs::create_dir_all(dir).with_context(|| format!("--draw {}", dir.display()))?;
@@ -282,68 +271,67 @@ pub fn run_frames(
     let bar = ProgressBar::new(total.unwrap_or(0))
         .with_style(ProgressStyle::with_template("pose {bar:30} {pos}/{len} frames {per_sec} {msg}").unwrap_or_else(|_| ProgressStyle::default_bar()));
     let mut s = Summary::default();
-    // One sequence over every message of the run, from 0, as recordings number.
-    let mut stamp = Stamper::starting_at(0);
-    let mut header = |capture_ns: i64| stamp.header(robot, capture_ns);
-    let mut info_sent = false;
+    let key = KeyExpr::new(robot, Topic::Frame { camera: a.camera.clone() });
+    let mut outputs = Vec::new();
     loop {
         if a.source.max_frames.is_some_and(|m| s.frames >= m) {
             break;
         }
         let t_read = Instant::now();
         let Some(frame) = frames.next() else { break };
-        let Frame { index, capture_ns, mut image, origin } = frame?;
+        let Frame { index, capture_ns, image, origin } = frame?;
         s.source.push(t_read.elapsed());
-        let (w, h) = image.dimensions();
-        if !info_sent {
-            let cam = camera_info(a, w, h)?;
-            if !emit_info(cam.to_info(header(capture_ns), &a.camera))? {
-                break;
-            }
-            info_sent = true;
-        }
-        let (detections, t) = detector.detect(&image).with_context(|| format!("frame {origin}"))?;
-        let t0 = Instant::now();
-        let assigned = tracker.update(&detections);
-        s.tracking.push(t0.elapsed());
-        s.timings.push(t);
-        s.frames += 1;
-        s.detections += detections.len() as u64;
-        s.poses += assigned.len() as u64;
-        let poses = assigned
-            .iter()
-            .map(|x| {
-                let d = &detections[x.detection];
-                TrackedPose2d {
-                    header: header(capture_ns),
-                    camera: a.camera.clone(),
-                    track_id: x.track_id,
-                    layout: layout.clone(),
-                    bbox: d.bbox,
-                    score: d.score,
-                    keypoints: d.keypoints.clone(),
+        let frame = CameraFrame { index, capture_ns, image };
+        outputs.clear();
+        stage.on_input(&key, &frame, &mut outputs).map_err(|e| match e {
+            StageError::Calibration { info } => anyhow!("--calibration {} {info}", a.calibration.as_deref().unwrap_or(Path::new("")).display()),
+            StageError::Detector { reason, .. } => anyhow!("frame {origin}: {reason}"),
+            e => anyhow!("frame {origin}: {e}"),
+        })?;
+        let (mut meta, mut detections, mut poses) = (None, None, Vec::new());
+        for o in outputs.drain(..) {
+            match o {
+                Output::CameraInfo(_, info) => {
+                    if !emit_info(info)? {
+                        bar.finish_and_clear();
+                        return Ok(finish(s, &stage));
+                    }
                 }
-            })
-            .collect();
+                Output::Frame(_, m) => meta = Some(m),
+                Output::Detections(_, d) => detections = Some(d),
+                Output::Pose2d(_, p) => poses.push(p),
+                other => bail!("the pose stage wrote a {} message", other.key()),
+            }
+        }
+        let (Some(frame_meta), Some(detections)) = (meta, detections) else { bail!("the pose stage wrote no frame for frame {origin}") };
+        let costs = stage.last_costs();
+        s.tracking.push(costs.tracking);
+        s.timings.push(costs.detector);
+        s.frames += 1;
+        s.detections += detections.detections.len() as u64;
+        s.poses += poses.len() as u64;
         if let Some(dir) = &a.draw {
-            let colours: Vec<usize> = (0..detections.len()).map(|i| assigned.iter().find(|x| x.detection == i).map_or(i, |x| x.track_id as usize)).collect();
-            draw::draw_detections(&mut image, &detections, Some(&colours), 0.3).map_err(|e| anyhow!("{e}"))?;
+            let assigned = stage.last_assignments();
+            let colours: Vec<usize> =
+                (0..detections.detections.len()).map(|i| assigned.iter().find(|x| x.detection == i).map_or(i, |x| x.track_id as usize)).collect();
+            let mut image = frame.image;
+            draw::draw_detections(&mut image, &detections.detections, Some(&colours), 0.3).map_err(|e| anyhow!("{e}"))?;
             let p = dir.join(format!("frame_{index:06}.png"));
             image.save(&p).with_context(|| format!("cannot write {}", p.display()))?;
         }
-        let out = FrameOutput {
-            capture_ns,
-            frame: FrameMeta { header: header(capture_ns), camera: a.camera.clone(), width: w, height: h, frame_index: index },
-            detections: Detections2d { header: header(capture_ns), camera: a.camera.clone(), layout: layout.clone(), detections },
-            poses,
-        };
+        let out = FrameOutput { capture_ns, frame: frame_meta, detections, poses };
         bar.inc(1);
-        bar.set_message(format!("{} people, {} tracks alive", out.detections.detections.len(), tracker.live()));
+        bar.set_message(format!("{} people, {} tracks alive", out.detections.detections.len(), stage.live_tracks()));
         if !emit(out)? {
             break;
         }
     }
     bar.finish_and_clear();
+    Ok(finish(s, &stage))
+}
+
+/// The run's closing line, and its summary.
+fn finish(mut s: Summary, stage: &PoseStage) -> Summary {
     let pre = median(s.timings.iter().map(|t| ms(t.preprocess)).collect());
     let inf = median(s.timings.iter().map(|t| ms(t.inference)).collect());
     let post = median(s.timings.iter().map(|t| ms(t.decode)).collect());
@@ -353,10 +341,10 @@ pub fn run_frames(
         s.frames,
         s.detections,
         s.poses,
-        tracker.identities()
+        stage.identities()
     );
-    s.identities = tracker.identities() as u64;
-    Ok(s)
+    s.identities = u64::from(stage.identities());
+    s
 }
 
 /// `diverwatch pose`.

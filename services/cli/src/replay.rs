@@ -224,7 +224,7 @@ pub fn print_decisions(decisions: &[Decision], stops: &[(u32, i64)], verbose: bo
                         .iter()
                         .filter(|(t, s)| *t == d.track_id && s <= at_ns)
                         .map(|(_, s)| format!(", {:.1} s after the true stop at {:.1} s", secs(at_ns - s), secs(*s)))
-                        .last()
+                        .next_back()
                         .unwrap_or_else(|| ", no true stop before it: a FALSE ALARM".to_string())
                 };
                 println!("  t = {:6.1} s  {who}  ALERT {:?} raised{since}  ({reason})", secs(*at_ns), kind);

@@ -140,6 +140,15 @@ pub fn secs(ns: i64) -> f64 {
     ns as f64 * 1e-9
 }
 
+/// Warns on stderr when a classifier is fed other poses than it was trained on: `lifted` for
+/// the camera path (a lifter in the chain), the simulator's observation model otherwise.
+pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifted: bool) {
+    let fed = if lifted { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
+    if let Some(w) = card.pose_source_warning(fed) {
+        eprintln!("warning: {w}");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::percentile;
@@ -162,14 +171,5 @@ mod tests {
             let card = diverwatch_models::card::ModelCard::load(&root.join(model)).unwrap();
             assert_eq!(card.layout.name(), super::DEFAULT_LAYOUT, "{model}");
         }
-    }
-}
-
-/// Warns on stderr when a classifier is fed other poses than it was trained on: `lifted` for
-/// the camera path (a lifter in the chain), the simulator's observation model otherwise.
-pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifted: bool) {
-    let fed = if lifted { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
-    if let Some(w) = card.pose_source_warning(fed) {
-        eprintln!("warning: {w}");
     }
 }

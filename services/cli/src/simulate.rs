@@ -84,41 +84,14 @@ impl SimulateCommand {
     }
 }
 
-// One dive as the other commands (`eval`, `demo`, `dataset`, `bench-chain`) ask for it; no
-// longer parsed from a command line itself.
-#[derive(Debug, Clone, Args)]
-pub struct SimulateArgs {
-    /// Seed of the simulation: the same seed gives the same file.
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Divers in the water (1 to 8).
-    #[arg(long, default_value_t = 1)]
-    pub divers: usize,
-    /// Length of the dive, seconds.
-    #[arg(long, default_value_t = 120.0)]
-    pub duration: f64,
-    /// `dive`: diver 0 swims, then stops once and stays still; the others swim throughout.
-    /// `trials`: every diver alternates swimming and stopping (training data).
-    #[arg(long, default_value = "dive")]
-    pub scenario: String,
-    /// Force diver 0's stop to this many seconds into a `dive`.
-    #[arg(long)]
-    pub stop_at: Option<f64>,
-    /// Robot name used in the key expressions.
-    #[arg(long, default_value = "sim-auv")]
-    pub robot: String,
-    /// Output MCAP file.
-    #[arg(long)]
-    pub out: PathBuf,
-}
-
-impl SimulateArgs {
-    pub fn config(&self) -> Result<SimConfig> {
-        let scenario: Scenario = self.scenario.parse().map_err(|e| anyhow::anyhow!("--scenario: {e}"))?;
-        let cfg = SimConfig { seed: self.seed, divers: self.divers, duration_s: self.duration, scenario, stop_at_s: self.stop_at, ..SimConfig::default() };
-        cfg.validate().context("invalid simulation settings")?;
-        Ok(cfg)
-    }
+/// One simulated dive as the other commands (`eval`, `demo`, `dataset`, `bench-chain`) ask for
+/// it: `scenario` (`dive`: diver 0 swims, then stops once; `trials`: every diver alternates),
+/// the simulator's other settings at their defaults, validated.
+pub fn dive_config(seed: u64, divers: usize, duration_s: f64, scenario: &str) -> Result<SimConfig> {
+    let scenario: Scenario = scenario.parse().map_err(|e| anyhow::anyhow!("--scenario: {e}"))?;
+    let cfg = SimConfig { seed, divers, duration_s, scenario, ..SimConfig::default() };
+    cfg.validate().context("invalid simulation settings")?;
+    Ok(cfg)
 }
 
 /// What was written.

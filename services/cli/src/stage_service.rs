@@ -18,10 +18,13 @@ use std::future::Future;
 use std::task::Poll;
 use std::time::Duration;
 
+/// What a feed's payloads become: `None` for a payload that does not decode.
+type Decoder<E> = Box<dyn Fn(&[u8]) -> Option<E> + Send + Sync>;
+
 /// One key expression a service subscribes to, and what its payloads become.
 pub struct Feed<E> {
     key_expr: String,
-    decode: Box<dyn Fn(&[u8]) -> Option<E> + Send + Sync>,
+    decode: Decoder<E>,
 }
 
 impl<E: 'static> Feed<E> {

@@ -9,14 +9,13 @@
 //! so this is the same as a full replay per setting; every run checks it on the paper's default
 //! setting against the full chain's own decisions.
 
-use crate::eval::{EvalArgs, EvalReport, ROBOT, dive_set, score_dive, truth};
+use crate::eval::{EvalArgs, EvalReport, ROBOT, SweepArgs, dive_set, score_dive, truth};
 use crate::lift::RecordingLifter;
 use crate::replay::{ReplayOutcome, recorded_inputs};
 use crate::shared::{monitor_config, secs};
 use crate::simulate::write_dive;
 use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow, bail};
-use clap::Args;
 use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
 use diverwatch_models::LoadedModel;
@@ -40,32 +39,6 @@ const GOAL_P95_S: f64 = 7.0;
 
 /// The paper's delta (G = 2 delta + 1 = 15): always on the delta curve, the marked point.
 const PAPER_DELTA: usize = 7;
-
-#[derive(Debug, Clone, Args)]
-pub struct SweepArgs {
-    /// Sweep the decision rules over their thresholds on the same dives and write
-    /// DIR/operating-curve.json and DIR/operating-curve.png (the operating curve: delay against
-    /// false alarms per diver-hour). Each dive is simulated and classified once per path; its
-    /// predictions are replayed through the monitor per setting. The sweep sets the rule, its
-    /// threshold and the vote interval itself, so --rule, --false-alarms-per-hour,
-    /// --vote-interval-s and --json are refused with it; --evidence-interval-s, --scenario,
-    /// --keep and --model are honoured. With --lifter, the camera path (2D detections -> that
-    /// lifter) is swept beside the observation path: one run gives both paths' curves.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["rule", "false_alarms_per_hour", "vote_interval_s", "json"])]
-    pub sweep: Option<PathBuf>,
-    /// With --sweep: the paper rule's delta values, comma-separated (G = 2 delta + 1, every
-    /// prediction votes); delta 7 (the paper's G = 15) is always included: the marked point.
-    #[arg(long, value_delimiter = ',', default_values_t = [2usize, 3, 5, 7, 10, 15, 20, 30, 50], requires = "sweep")]
-    pub sweep_delta: Vec<usize>,
-    /// With --sweep: the vote intervals of the paper rule at G = 15, delta = 7, comma-separated
-    /// seconds (0: every prediction votes, the paper's).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.25, 0.5, 1.0, 2.0], requires = "sweep", allow_negative_numbers = true)]
-    pub sweep_vote_interval_s: Vec<f64>,
-    /// With --sweep: the evidence rule's false-alarm budgets (its --false-alarms-per-hour) per
-    /// diver-hour, comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = [10.0, 1.0, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6], requires = "sweep", allow_negative_numbers = true)]
-    pub sweep_false_alarms_per_hour: Vec<f64>,
-}
 
 /// Which threshold a curve moves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

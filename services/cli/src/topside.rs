@@ -348,7 +348,7 @@ async fn publish_tick(node: &Node, stamp: &mut Stamper, divers: u32, frame_index
 /// server's CPU and the delivery latency (publish to browser receipt, same wall clock).
 pub fn bench(a: BenchTopsideArgs) -> Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
-    if a.clients == 0 || !(a.hz > 0.0 && a.hz.is_finite()) || !(a.seconds > 0.0) {
+    if a.clients == 0 || !(a.hz > 0.0 && a.hz.is_finite()) || a.seconds.is_nan() || a.seconds <= 0.0 {
         bail!("--clients, --hz and --seconds must be positive");
     }
     let free = || -> Result<u16> { Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port()) };
@@ -478,26 +478,6 @@ pub fn bench(a: BenchTopsideArgs) -> Result<()> {
     r
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_capture_time_is_read_from_an_event() {
-        assert_eq!(capture_ns_of(r#"{"msg":{"header":{"robot":"r","seq":1,"capture_ns":123456}},"topic":"state"}"#), Some(123456));
-        assert_eq!(capture_ns_of(r#"{"msg":{"capture_ns":-5,"rows":[]}}"#), Some(-5));
-        assert_eq!(capture_ns_of("{}"), None);
-    }
-
-    #[test]
-    fn percentiles_of_sorted_values() {
-        let v: Vec<f64> = (0..=100).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 50.0);
-        assert_eq!(percentile(&v, 0.99), 99.0);
-        assert!(percentile(&[], 0.5).is_nan());
-    }
-}
-
 /// A random token: 24 bytes of the system's randomness, hex.
 fn random_token() -> Result<String> {
     use std::io::Read;
@@ -547,5 +527,25 @@ impl DemoTopside {
         self.hb.abort();
         self.running.stop().await?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_capture_time_is_read_from_an_event() {
+        assert_eq!(capture_ns_of(r#"{"msg":{"header":{"robot":"r","seq":1,"capture_ns":123456}},"topic":"state"}"#), Some(123456));
+        assert_eq!(capture_ns_of(r#"{"msg":{"capture_ns":-5,"rows":[]}}"#), Some(-5));
+        assert_eq!(capture_ns_of("{}"), None);
+    }
+
+    #[test]
+    fn percentiles_of_sorted_values() {
+        let v: Vec<f64> = (0..=100).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.5), 50.0);
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert!(percentile(&[], 0.5).is_nan());
     }
 }

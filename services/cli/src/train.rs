@@ -81,19 +81,19 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
     let mut pose_sources = Vec::new();
     for p in paths {
         let (i, w) = read_dataset(p)?;
-        if let Some(first) = &info {
-            if (first.layout, first.n, first.dt) != (i.layout, i.n, i.dt) {
-                bail!(
-                    "{}: layout {} N {} dt {} differs from the first dataset's {} N {} dt {}",
-                    p.display(),
-                    i.layout.name(),
-                    i.n,
-                    i.dt,
-                    first.layout.name(),
-                    first.n,
-                    first.dt
-                );
-            }
+        if let Some(first) = &info
+            && (first.layout, first.n, first.dt) != (i.layout, i.n, i.dt)
+        {
+            bail!(
+                "{}: layout {} N {} dt {} differs from the first dataset's {} N {} dt {}",
+                p.display(),
+                i.layout.name(),
+                i.n,
+                i.dt,
+                first.layout.name(),
+                first.n,
+                first.dt
+            );
         }
         if !pose_sources.contains(&i.source) {
             pose_sources.push(i.source);

@@ -82,7 +82,7 @@ impl EvidenceConfig {
 /// sample per `sample_interval_ns` of calibrated, independent LLRs (Lorden's bound
 /// `ARL0 >= e^h`). NaN for a budget or interval that is not positive.
 pub fn threshold_for_budget(alarms_per_hour: f64, sample_interval_ns: i64) -> f64 {
-    if !(alarms_per_hour > 0.0) || sample_interval_ns <= 0 {
+    if alarms_per_hour.is_nan() || alarms_per_hour <= 0.0 || sample_interval_ns <= 0 {
         return f64::NAN;
     }
     let samples_per_hour = 3600e9 / sample_interval_ns as f64;

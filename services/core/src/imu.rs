@@ -397,10 +397,10 @@ mod tests {
                 .map(|i| {
                     let t = i as f64 * DT;
                     let mut p = body();
-                    for j in 0..JOINTS {
-                        for a in 0..3 {
+                    for (j, joint) in p.iter_mut().enumerate() {
+                        for (a, v) in joint.iter_mut().enumerate() {
                             let k = (j * 3 + a) * 3;
-                            p[j][a] += 0.05 * c[k] * t + 0.02 * c[k + 1] * t * t + 0.03 * (c[k + 2] * 7.0 + freq * t).sin();
+                            *v += 0.05 * c[k] * t + 0.02 * c[k + 1] * t * t + 0.03 * (c[k + 2] * 7.0 + freq * t).sin();
                         }
                     }
                     p

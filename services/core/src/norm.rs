@@ -58,7 +58,7 @@ impl NormStats {
     /// Normalises a time-major window in place.
     pub fn apply(&self, window: &mut [f32]) -> Result<(), NormError> {
         let channels = self.channels();
-        if channels == 0 || window.len() % channels != 0 {
+        if channels == 0 || !window.len().is_multiple_of(channels) {
             return Err(NormError::Ragged { len: window.len(), channels });
         }
         if let Some(i) = window.iter().position(|v| !v.is_finite()) {

@@ -99,10 +99,10 @@ async fn measure(publisher: &Arc<Node>, sub: &Subscription, key: &str, payload: 
     let start = Instant::now();
     let mut per_second = vec![0u64; seconds];
     while start.elapsed() < Duration::from_secs(seconds as u64) {
-        if let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(100), sub.recv_raw()).await {
-            if let Some(n) = per_second.get_mut(start.elapsed().as_secs() as usize) {
-                *n += 1;
-            }
+        if let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(100), sub.recv_raw()).await
+            && let Some(n) = per_second.get_mut(start.elapsed().as_secs() as usize)
+        {
+            *n += 1;
         }
     }
     pace.abort();

@@ -210,9 +210,9 @@ impl Chain {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
+    //! The chain's tests, and the fixtures the driver's tests share (a one-model chain, a pose).
     use super::*;
-    use crate::driver::{Driver, Pacing, Step};
     use diverwatch_models::{Classifier, ModelCard, ModelError};
     use diverwatch_proto::{Header, PoseFrame, PoseSource, Topic};
 
@@ -233,7 +233,7 @@ mod tests {
 
     const N: usize = 10;
 
-    fn chain() -> Chain {
+    pub(crate) fn chain() -> Chain {
         let card: ModelCard = serde_json::from_value(serde_json::json!({
             "format_version": diverwatch_models::card::FORMAT_VERSION,
             "model": "still",
@@ -251,7 +251,7 @@ mod tests {
         Chain::new(LoadedModel::new(card, Box::new(Still)), MonitorConfig::default()).unwrap()
     }
 
-    fn pose(k: i64) -> Input {
+    pub(crate) fn pose(k: i64) -> Input {
         let t = k * 100_000_000;
         // A body drifting sideways with a wobble: every joint has an acceleration.
         let x = 0.01 * (k as f64) + 0.02 * ((k as f64) * 0.7).sin();
@@ -302,28 +302,5 @@ mod tests {
         let mut out = Vec::new();
         c.on_input(&Input::Pose3d(key, p), &mut out).unwrap();
         assert_eq!(c.refused, 1);
-    }
-
-    #[test]
-    fn the_driver_hands_over_what_the_chain_makes_of_each_input() {
-        let (mut direct, mut expected) = (chain(), Vec::new());
-        for k in 0..30 {
-            direct.on_input(&pose(k), &mut expected).unwrap();
-        }
-        let mut driver = Driver::new(chain(), Pacing::as_fast_as_possible());
-        let (mut got, mut decisions, mut waits) = (Vec::new(), 0, 0);
-        driver
-            .run((0..30).map(|k| Ok::<_, StageError>(pose(k))), &mut |_| waits += 1, &mut |step: Step<'_>| {
-                got.extend_from_slice(step.outputs);
-                decisions += step.decisions.len();
-                Ok(())
-            })
-            .unwrap();
-        assert_eq!(got, expected);
-        assert_eq!(decisions, direct.decisions().len());
-        // As fast as possible: nobody is asked to wait.
-        assert_eq!(waits, 0);
-        // The driver passed the decisions on and cleared them.
-        assert!(driver.chain().decisions().is_empty());
     }
 }

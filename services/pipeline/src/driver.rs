@@ -105,6 +105,7 @@ impl Driver {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::chain::tests::{chain, pose};
 
     #[test]
     fn pacing_counts_from_the_first_input() {
@@ -116,5 +117,28 @@ mod tests {
         assert_eq!(paced.due(11_000_000_000), Some(Duration::from_millis(500)));
         // An input older than the first is due at once, not before it.
         assert_eq!(paced.due(9_000_000_000), Some(Duration::ZERO));
+    }
+
+    #[test]
+    fn the_driver_hands_over_what_the_chain_makes_of_each_input() {
+        let (mut direct, mut expected) = (chain(), Vec::new());
+        for k in 0..30 {
+            direct.on_input(&pose(k), &mut expected).unwrap();
+        }
+        let mut driver = Driver::new(chain(), Pacing::as_fast_as_possible());
+        let (mut got, mut decisions, mut waits) = (Vec::new(), 0, 0);
+        driver
+            .run((0..30).map(|k| Ok::<_, StageError>(pose(k))), &mut |_| waits += 1, &mut |step: Step<'_>| {
+                got.extend_from_slice(step.outputs);
+                decisions += step.decisions.len();
+                Ok(())
+            })
+            .unwrap();
+        assert_eq!(got, expected);
+        assert_eq!(decisions, direct.decisions().len());
+        // As fast as possible: nobody is asked to wait.
+        assert_eq!(waits, 0);
+        // The driver passed the decisions on and cleared them.
+        assert!(driver.chain().decisions().is_empty());
     }
 }

@@ -7,6 +7,7 @@
 //! replay give the same answer at any speed, run after run. Where a caller wants to know what
 //! a stage cost, it hands the [`Chain`] a [`Clock`]; this crate never reads one itself.
 //!
+//! - [`pose`]: camera frames -> the 2D pose network and the tracker -> 2D tracks;
 //! - [`lift`]: 2D tracks -> 3D poses (optional: recordings may carry 3D poses already);
 //! - [`features`]: 3D poses -> pseudo-IMU windows;
 //! - [`classify`]: windows -> the classifier -> predictions;
@@ -21,6 +22,7 @@ pub mod driver;
 pub mod features;
 pub mod lift;
 pub mod monitor;
+pub mod pose;
 pub mod stage;
 
 pub use chain::{Chain, Clock, Input, NoClock, StageTimes};
@@ -29,4 +31,5 @@ pub use driver::{Driver, Pacing, Step};
 pub use features::FeaturesStage;
 pub use lift::{LiftInput, LiftStage};
 pub use monitor::{Decision, MonitorInput, MonitorStage};
+pub use pose::{Calibration, CameraFrame, PoseCosts, PoseStage};
 pub use stage::{KeyedStamper, Output, Stage, StageError, Stamper};

@@ -153,7 +153,7 @@ impl MonitorStage {
         self.robots.values().fold(StreamClockStats::default(), |acc, r| r.divers.values().fold(acc + r.clock.stats(), |a, d| a + d.clock_stats()))
     }
 
-    fn diver<'a>(cfg: MonitorConfig, r: &'a mut Robot, track: u32) -> &'a mut DiverMonitor {
+    fn diver(cfg: MonitorConfig, r: &mut Robot, track: u32) -> &mut DiverMonitor {
         let (down, now) = (&r.pipeline_down, r.newest_ns);
         r.divers.entry(track).or_insert_with(|| {
             // Validated in `new`.

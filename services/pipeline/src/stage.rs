@@ -1,6 +1,6 @@
 //! The contract every stage keeps, what a stage may publish, and why it may refuse an input.
 
-use diverwatch_proto::{Alert, DiverState, Header, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction};
+use diverwatch_proto::{Alert, CameraInfo, Detections2d, DiverState, FrameMeta, Header, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction, TrackedPose2d};
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -42,6 +42,9 @@ pub enum StageError {
     Uncalibrated { robot: String, camera: String },
     #[error("2D pose of diver {track} dropped: {reason}")]
     MalformedPose2d { track: u32, reason: String },
+    /// The pose network failed on a camera frame (not the frame's fault: the shell stops).
+    #[error("frame {frame}: {reason}")]
+    Detector { frame: u64, reason: String },
     /// The lifter failed on a clip: not the input's fault (it stays in the track's buffer).
     #[error("clip of diver {track} not lifted: {reason}")]
     Lift { track: u32, reason: String },
@@ -64,7 +67,7 @@ impl StageError {
 
     /// Whether the input itself was at fault (dropped and counted) rather than the stage.
     pub fn is_input_fault(&self) -> bool {
-        !matches!(self, StageError::Lift { .. } | StageError::Config(_))
+        !matches!(self, StageError::Lift { .. } | StageError::Detector { .. } | StageError::Config(_))
     }
 }
 
@@ -118,6 +121,10 @@ impl KeyedStamper {
 /// One message a stage wants published.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Output {
+    CameraInfo(KeyExpr, CameraInfo),
+    Frame(KeyExpr, FrameMeta),
+    Detections(KeyExpr, Detections2d),
+    Pose2d(KeyExpr, TrackedPose2d),
     Pose3d(KeyExpr, Pose3d),
     Imu(KeyExpr, ImuWindow),
     Prediction(KeyExpr, Prediction),
@@ -129,13 +136,26 @@ pub enum Output {
 impl Output {
     pub fn key(&self) -> &KeyExpr {
         match self {
-            Output::Pose3d(k, _) | Output::Imu(k, _) | Output::Prediction(k, _) | Output::State(k, _) | Output::Alert(k, _) | Output::Led(k, _) => k,
+            Output::CameraInfo(k, _)
+            | Output::Frame(k, _)
+            | Output::Detections(k, _)
+            | Output::Pose2d(k, _)
+            | Output::Pose3d(k, _)
+            | Output::Imu(k, _)
+            | Output::Prediction(k, _)
+            | Output::State(k, _)
+            | Output::Alert(k, _)
+            | Output::Led(k, _) => k,
         }
     }
 
     /// The message's capture time: the log time it is recorded under.
     pub fn capture_ns(&self) -> i64 {
         match self {
+            Output::CameraInfo(_, m) => m.header.capture_ns,
+            Output::Frame(_, m) => m.header.capture_ns,
+            Output::Detections(_, m) => m.header.capture_ns,
+            Output::Pose2d(_, m) => m.header.capture_ns,
             Output::Pose3d(_, m) => m.header.capture_ns,
             Output::Imu(_, m) => m.header.capture_ns,
             Output::Prediction(_, m) => m.header.capture_ns,
@@ -151,6 +171,10 @@ impl Output {
             serde_json::to_value(m)
         }
         match self {
+            Output::CameraInfo(_, m) => v(m),
+            Output::Frame(_, m) => v(m),
+            Output::Detections(_, m) => v(m),
+            Output::Pose2d(_, m) => v(m),
             Output::Pose3d(_, m) => v(m),
             Output::Imu(_, m) => v(m),
             Output::Prediction(_, m) => v(m),

@@ -108,7 +108,7 @@ pub struct SimConfig {
     /// The robot's camera (default: the paper's, with radtan distortion). In a scenario file
     /// `[camera]` (width, height, fx, fy, cx, cy) and `[camera.distortion]` (`model` = `none`,
     /// `radtan` or `equidistant`, and its coefficients).
-    #[serde(with = "crate::file::camera")]
+    #[serde(with = "crate::camera_file")]
     pub camera: PinholeCamera,
     /// Dive scenario only: force diver 0's stop onset to this time (seconds from the start)
     /// instead of a random time in the middle third.

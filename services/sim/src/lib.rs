@@ -23,6 +23,7 @@
 //! [`SimConfig::from_toml_file`], or [`ScenarioFile::load`] for a file's set of dives.
 
 mod body;
+mod camera_file;
 mod config;
 mod diver;
 mod file;

@@ -15,35 +15,36 @@ const ALICE: &str = "alice-supervisor-token-0123456789";
 const KEYS: &str = "[robots.auv-s]\nkey = \"5e1f0a3b7c9d2e4f60718293a4b5c6d7e8f90a1b2c3d4e5f60718293a4b5c6d7\"\n";
 
 fn post_ack(addr: std::net::SocketAddr, body: &str) -> (String, String) {
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    let mut s = std::net::TcpStream::connect(addr).expect("cannot connect to the topside");
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
     write!(
         s,
         "POST /api/ack HTTP/1.1\r\nHost: test\r\nAuthorization: Bearer {ALICE}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     )
-    .unwrap();
+    .expect("cannot send the ack");
     let mut raw = String::new();
-    s.read_to_string(&mut raw).unwrap();
+    s.read_to_string(&mut raw).expect("cannot read the response");
     let (head, body) = raw.split_once("\r\n\r\n").expect("an HTTP response");
     (head.to_string(), body.to_string())
 }
 
 async fn topside(keys: Option<AckKeys>) -> (Arc<Node>, diverwatch_topside::Running) {
-    let node = Arc::new(Node::open(&NodeConfig { mode: Mode::Peer, ..NodeConfig::default() }, "topside", "topside").await.unwrap());
+    let node =
+        Arc::new(Node::open(&NodeConfig { mode: Mode::Peer, ..NodeConfig::default() }, "topside", "topside").await.expect("cannot open the topside node"));
     let mut tokens = TokenBook::empty(false);
     tokens.insert("alice", Role::Supervisor, ALICE);
-    let mut t = Topside::new(TopsideConfig { http: "127.0.0.1:0".parse().unwrap(), tokens }, node.clone());
+    let mut t = Topside::new(TopsideConfig { http: "127.0.0.1:0".parse().expect("a socket address"), tokens }, node.clone());
     if let Some(k) = keys {
         t = t.ack_keys(k);
     }
-    (node.clone(), t.spawn().await.unwrap())
+    (node.clone(), t.spawn().await.expect("cannot start the topside"))
 }
 
 /// Makes the robot known to the topside (its state arrives), then acknowledges diver 2 and
 /// returns the `AlertAck` that went out on Zenoh, with the HTTP answer.
 async fn acknowledge(node: &Node, addr: std::net::SocketAddr) -> (AlertAck, String) {
-    let acks = node.subscribe("diverwatch/*/ack").await.unwrap();
+    let acks = node.subscribe("diverwatch/*/ack").await.expect("cannot subscribe to acks");
     let state = DiverState {
         header: Header { robot: "auv-s".into(), seq: 0, capture_ns: 70_000_000_000 },
         track_id: 2,
@@ -56,9 +57,10 @@ async fn acknowledge(node: &Node, addr: std::net::SocketAddr) -> (AlertAck, Stri
     };
     let body = tokio::time::timeout(Duration::from_secs(20), async {
         loop {
-            node.publish(&KeyExpr::new("auv-s", Topic::State { track: 2 }), &state).await.unwrap();
+            node.publish(&KeyExpr::new("auv-s", Topic::State { track: 2 }), &state).await.expect("cannot publish the state");
             tokio::time::sleep(Duration::from_millis(100)).await;
-            let (head, body) = tokio::task::spawn_blocking(move || post_ack(addr, r#"{"robot":"auv-s","track_id":2}"#)).await.unwrap();
+            let (head, body) =
+                tokio::task::spawn_blocking(move || post_ack(addr, r#"{"robot":"auv-s","track_id":2}"#)).await.expect("the ack request panicked");
             if head.starts_with("HTTP/1.1 202") {
                 return body;
             }
@@ -66,7 +68,7 @@ async fn acknowledge(node: &Node, addr: std::net::SocketAddr) -> (AlertAck, Stri
     })
     .await
     .expect("the topside accepts the ack once it knows the robot");
-    let m = tokio::time::timeout(Duration::from_secs(10), acks.recv::<AlertAck>()).await.expect("an AlertAck on Zenoh").unwrap();
+    let m = tokio::time::timeout(Duration::from_secs(10), acks.recv::<AlertAck>()).await.expect("an AlertAck on Zenoh").expect("the ack subscription ended");
     (m.msg, body)
 }
 

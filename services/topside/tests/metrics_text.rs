@@ -32,11 +32,11 @@ fn python() -> PathBuf {
 
 /// `GET path` over plain HTTP/1.1: (head, body).
 fn get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
-    let mut s = std::net::TcpStream::connect(addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
-    write!(s, "GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n").unwrap();
+    let mut s = std::net::TcpStream::connect(addr).expect("cannot connect to the topside");
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n").expect("cannot send the request");
     let mut raw = String::new();
-    s.read_to_string(&mut raw).unwrap();
+    s.read_to_string(&mut raw).expect("cannot read the response");
     let (head, body) = raw.split_once("\r\n\r\n").expect("an HTTP response");
     (head.to_string(), body.to_string())
 }
@@ -44,8 +44,8 @@ fn get(addr: std::net::SocketAddr, path: &str) -> (String, String) {
 /// What the PyPI parser makes of `text`: (`name type samples` lines, or its error).
 fn parse(text: &str) -> Result<String, String> {
     let mut py = Command::new(python()).args(["-c", PARSE]).stdin(Stdio::piped()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("python runs");
-    py.stdin.take().unwrap().write_all(text.as_bytes()).unwrap();
-    let out = py.wait_with_output().unwrap();
+    py.stdin.take().expect("python has a piped stdin").write_all(text.as_bytes()).expect("cannot write to python");
+    let out = py.wait_with_output().expect("python did not finish");
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     if out.status.success() { Ok(stdout) } else { Err(String::from_utf8_lossy(&out.stderr).into_owned()) }
 }

@@ -238,9 +238,9 @@ projection_matrix:
         // camchain: the core's hand-computed point (0.3, 0.4, 1) -> (376.2626, 315.0168) px.
         let fish = kalibr_camchain(CAMCHAIN, Some("cam1"), "camchain").unwrap();
         let mut d = vec![Detection2d {
-            bbox: [376.2626085, 315.0168114, 376.2626085, 315.0168114],
+            bbox: [376.262_6, 315.016_8, 376.262_6, 315.016_8],
             score: 1.0,
-            keypoints: vec![Keypoint2d { x: 376.2626085, y: 315.0168114, confidence: 0.9 }],
+            keypoints: vec![Keypoint2d { x: 376.262_6, y: 315.016_8, confidence: 0.9 }],
         }];
         undistort_detections(&fish, &mut d);
         let k = d[0].keypoints[0];

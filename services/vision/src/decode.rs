@@ -117,8 +117,8 @@ pub fn decode_yolo(output: &[f32], shape: &[usize], cfg: &YoloConfig, lb: &Lette
     let mut scores = Vec::new();
     for a in 0..anchors {
         let s = at(4, a);
-        // NaN fails this comparison too.
-        if !(s >= cfg.score_threshold) {
+        // Below the threshold, or not comparable with it (a NaN score or threshold).
+        if matches!(s.partial_cmp(&cfg.score_threshold), None | Some(std::cmp::Ordering::Less)) {
             continue;
         }
         let (cx, cy, w, h) = (at(0, a), at(1, a), at(2, a), at(3, a));

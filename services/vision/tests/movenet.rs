@@ -10,7 +10,7 @@ const DATA: &str = "/usr/share/doc/opencv-doc/examples/data";
 fn detector() -> PoseDetector {
     let p = default_movenet_path();
     assert!(p.is_file(), "{} is missing: run scripts/fetch_pose_model.sh (scripts/setup.sh does)", p.display());
-    PoseDetector::load(&p, DetectorConfig::movenet()).unwrap()
+    PoseDetector::load(&p, DetectorConfig::movenet()).expect("cannot load MoveNet")
 }
 
 fn photo(name: &str) -> image::RgbImage {

@@ -28,7 +28,7 @@ fn model(dir: &std::path::Path, k: usize, transposed: bool) -> std::path::PathBu
         dims = vec![1, a, c];
     }
     let p = dir.join(format!("yolo-k{k}-{transposed}.onnx"));
-    std::fs::write(&p, constant_yolo_onnx(640, &dims, &table)).unwrap();
+    std::fs::write(&p, constant_yolo_onnx(640, &dims, &table)).expect("cannot write the ONNX graph");
     p
 }
 

@@ -89,6 +89,12 @@ fn bad_configuration_files_are_errors_naming_what_is_wrong() {
     std::fs::write(&bad_zenoh, "{ mode: ").unwrap();
     let err = diverwatch_err(&["monitor", "--zenoh-config", path_str(&bad_zenoh)]);
     assert!(err.contains("bad.json5"), "{err}");
+    // The robot name from the flag is held to the file's rule (issue 14: `--robot ""` published
+    // on `diverwatch//...`), before any session opens.
+    for robot in ["", "auv 1", "a/b", "auv*"] {
+        let err = diverwatch_err(&["imu", "--robot", robot, "--mode", "peer", "--listen", "tcp/127.0.0.1:0"]);
+        assert!(err.contains("--robot") && err.contains("a robot name must be non-empty"), "{robot:?}: {err}");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

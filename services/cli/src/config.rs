@@ -189,9 +189,9 @@ impl Config {
             // The robot is a chunk of every key the process publishes (issue 14: `robot = ""`
             // was accepted).
             if let Some(r) = &n.robot
-                && (r.is_empty() || r.chars().any(|ch| "/*$?#".contains(ch) || ch.is_whitespace()))
+                && let Err(why) = check_robot_name(r)
             {
-                return Err(anyhow!("[{name}] robot = {r:?}: a robot name must be non-empty, without spaces or any of / * $ ? #"));
+                return Err(anyhow!("[{name}] robot = {r:?}: {why}"));
             }
         }
         c.monitor.apply(MonitorConfig::default())?;
@@ -242,6 +242,17 @@ pub fn load(path: &Path) -> Result<Config> {
 /// `load(path)` when a path is given, else the empty configuration (every key unset).
 pub fn load_opt(path: Option<&Path>) -> Result<Config> {
     path.map_or_else(|| Ok(Config::default()), load)
+}
+
+/// Whether `robot` can name a robot: it is a chunk of every key the process publishes
+/// (`diverwatch/<robot>/...`), so it must be non-empty, without spaces or a Zenoh wildcard or
+/// separator. The file's `robot`, `--robot` and `source --as-robot` all go through this.
+pub fn check_robot_name(robot: &str) -> std::result::Result<(), &'static str> {
+    if robot.is_empty() || robot.chars().any(|ch| "/*$?#".contains(ch) || ch.is_whitespace()) {
+        Err("a robot name must be non-empty, without spaces or any of / * $ ? #")
+    } else {
+        Ok(())
+    }
 }
 
 #[cfg(test)]

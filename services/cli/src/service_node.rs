@@ -93,6 +93,7 @@ impl NodeArgs {
         let pick = |flag: &[String], file: &Option<Vec<String>>| if flag.is_empty() { file.clone().unwrap_or_default() } else { flag.to_vec() };
         let mode = if self.mode != Mode::default() { self.mode } else { file_mode.or(zenoh_mode).unwrap_or_default() };
         let robot = if self.robot != DEFAULT_ROBOT { self.robot.clone() } else { file.robot.clone().unwrap_or_else(|| DEFAULT_ROBOT.to_string()) };
+        config::check_robot_name(&robot).map_err(|why| anyhow::anyhow!("--robot {robot:?}: {why}"))?;
         Ok(ResolvedNode {
             config: NodeConfig { mode, connect: pick(&self.connect, &file.connect), listen: pick(&self.listen, &file.listen) },
             zenoh_file,

@@ -133,9 +133,9 @@ pub fn source(a: SourceArgs) -> Result<()> {
         return Err(anyhow!("--speed must be a positive number, got {speed}"));
     }
     if let Some(r) = &as_robot
-        && (r.is_empty() || r.contains(['/', '*', '$', '#', '?']))
+        && let Err(why) = crate::config::check_robot_name(r)
     {
-        return Err(anyhow!("--as-robot `{r}`: a robot name must be non-empty, without / * $ # ?"));
+        return Err(anyhow!("--as-robot `{r}`: {why}"));
     }
     let recording = a.recording.clone().or(file.recording).ok_or_else(|| anyhow!("--recording is required (or `[source] recording` in --config)"))?;
     let reader = RecordingReader::open(&recording).with_context(|| format!("--recording {}", recording.display()))?;

@@ -1,15 +1,20 @@
 //! Issue 14, over real Zenoh on loopback (a router of ours, multicast scouting off, every stage a
 //! process of the real binary): heartbeats are judged per robot, so one robot's live features
 //! stage no longer hides another robot's dead one; and a stage started before its router waits
-//! for it instead of exiting.
+//! for it instead of exiting; and on the shipped secure router file
+//! (`deploy/zenoh/topside-router-secure.json5`: usrpwd authentication, access control by user
+//! name) a node without credentials or with a wrong password opens no session, and a node
+//! holding another robot's credentials cannot publish this robot's alerts, acknowledgements,
+//! states or heartbeats (the router drops them), while each node's own messages still flow.
 
 mod support;
 use support::procs::*;
 use support::*;
 
+use diverwatch_node::{Mode, Node, NodeConfig};
 use diverwatch_proto::{Alert, AlertKind, AlertStatus, DiverState, DiverStateKind, Heartbeat, KeyExpr, Topic};
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -155,4 +160,135 @@ async fn a_stage_started_before_its_router_joins_it_when_it_comes_up() {
     assert!(took >= Duration::from_millis(1500) && took < Duration::from_secs(15), "gave up after {took:?}");
     let err = diverwatch_err(&["imu", "--mode", "client", "--connect", &nobody, "--connect-retry-s=-1"]);
     assert!(err.contains("--connect-retry-s"), "{err}");
+}
+
+/// `text` with `from` replaced by `to`, failing when the shipped file no longer holds `from`
+/// (the test must not silently test another file than the one shipped).
+fn patched(text: &str, from: &str, to: &str) -> String {
+    assert!(text.contains(from), "the shipped file no longer contains {from:?}");
+    text.replace(from, to)
+}
+
+/// The shipped router file with its credentials file in `dir` (user:password per line).
+fn start_secure_router(children: &mut Children, dir: &Path) -> String {
+    let creds = dir.join("credentials.txt");
+    std::fs::write(&creds, "auv-1:pw-auv-1\nauv-2:pw-auv-2\ntopside:pw-topside\n").expect("cannot write the credentials file");
+    let shipped = std::fs::read_to_string(deploy("zenoh/topside-router-secure.json5")).expect("the shipped secure router file");
+    let file = dir.join("router.json5");
+    std::fs::write(&file, patched(&shipped, "dictionary_file: \"credentials.txt\"", &format!("dictionary_file: {:?}", creds.display().to_string())))
+        .expect("cannot write the router file");
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    children.spawn("router", &["router", "--zenoh-config", path_str(&file), "--listen", &ep]);
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(30), "secure router did not listen on {ep}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    ep
+}
+
+/// The shipped robot client file with `user` and `password` in place of auv-1's.
+fn client_file(dir: &Path, user: &str, password: &str) -> PathBuf {
+    let shipped = std::fs::read_to_string(deploy("zenoh/robot-client-secure.json5")).expect("the shipped secure client file");
+    let text = patched(&shipped, "user: \"auv-1\", password: \"change-me-auv-1\"", &format!("user: {user:?}, password: {password:?}"));
+    let file = dir.join(format!("client-{user}-{password}.json5"));
+    std::fs::write(&file, text).expect("cannot write the client file");
+    file
+}
+
+async fn open(ep: &str, file: Option<&Path>, robot: &str) -> Result<Node, String> {
+    let cfg = NodeConfig { mode: Mode::Client, connect: vec![ep.to_string()], ..NodeConfig::default() };
+    Node::open_from(&cfg, file, robot, "test").await.map_err(|e| e.to_string())
+}
+
+/// Opens a node with credentials, retried for a while: on a loaded machine the router may accept
+/// TCP before its Zenoh transport answers.
+async fn open_retrying(ep: &str, file: &Path, robot: &str) -> Node {
+    let t0 = Instant::now();
+    loop {
+        match open(ep, Some(file), robot).await {
+            Ok(n) => return n,
+            Err(e) if t0.elapsed() < Duration::from_secs(20) => {
+                eprintln!("{robot}: {e}; retrying");
+                tokio::time::sleep(Duration::from_millis(250)).await;
+            }
+            Err(e) => panic!("{robot} cannot join the secure router at {ep}: {e}"),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn only_a_robots_own_credentials_publish_its_alerts_acks_and_heartbeats() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut children = Children::new(dir.path());
+    let ep = start_secure_router(&mut children, dir.path());
+    let topside = open_retrying(&ep, &client_file(dir.path(), "topside", "pw-topside"), "topside").await;
+    let auv1 = open_retrying(&ep, &client_file(dir.path(), "auv-1", "pw-auv-1"), "auv-1").await;
+    let auv2 = open_retrying(&ep, &client_file(dir.path(), "auv-2", "pw-auv-2"), "auv-2").await;
+    // The robot's monitor: a session of its own with the robot's credentials (a session's own
+    // publications reach its own subscribers without the router, so it cannot be `auv1`).
+    let auv1_monitor = open_retrying(&ep, &client_file(dir.path(), "auv-1", "pw-auv-1"), "auv-1").await;
+
+    // No credentials, or a wrong password: no session at all.
+    let anonymous = open(&ep, None, "auv-1").await;
+    assert!(anonymous.is_err(), "a node without credentials opened a session on the secure router");
+    let wrong = open(&ep, Some(&client_file(dir.path(), "auv-1", "guessed")), "auv-1").await;
+    assert!(wrong.is_err(), "a node with a wrong password opened a session on the secure router");
+
+    let watch = topside.subscribe("diverwatch/**").await.unwrap();
+    let robot_view = auv1_monitor.subscribe("diverwatch/*/ack").await.unwrap();
+    // Subscriptions reach the router before anything is published.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    // (publisher, key): what each publishes, the forgeries and the controls that must pass.
+    let sends: [(&Node, &str, &str); 9] = [
+        (&auv2, "diverwatch/auv-1/alert", "forged alert"),
+        (&auv2, "diverwatch/auv-1/ack", "forged ack"),
+        (&auv2, "diverwatch/auv-1/health/features", "spoofed heartbeat"),
+        (&auv2, "diverwatch/auv-1/diver/0/state", "forged state"),
+        (&auv1, "diverwatch/auv-1/ack", "robot's own ack"),
+        (&auv1, "diverwatch/auv-1/alert", "auv-1 alert"),
+        (&auv1, "diverwatch/auv-1/health/features", "auv-1 heartbeat"),
+        (&auv2, "diverwatch/auv-2/alert", "auv-2 alert"),
+        (&topside, "diverwatch/auv-1/ack", "topside ack"),
+    ];
+    for (node, key, what) in sends {
+        node.publish_raw(key, what.as_bytes().to_vec()).await.unwrap();
+    }
+
+    let collect = |sub: diverwatch_node::Subscription| async move {
+        let mut got = BTreeSet::new();
+        let until = Instant::now() + Duration::from_secs(3);
+        while let Some(left) = until.checked_duration_since(Instant::now()) {
+            match tokio::time::timeout(left, sub.recv_raw()).await {
+                Ok(Some(s)) => {
+                    got.insert((s.key, String::from_utf8_lossy(&s.payload).into_owned()));
+                }
+                Ok(None) | Err(_) => break,
+            }
+        }
+        got
+    };
+    let seen: BTreeSet<(String, String)> =
+        collect(watch).await.into_iter().filter(|(k, _)| !k.contains("/health/") || k.starts_with("diverwatch/auv-1/health")).collect();
+    let want: BTreeSet<(String, String)> = [
+        ("diverwatch/auv-1/alert", "auv-1 alert"),
+        ("diverwatch/auv-1/health/features", "auv-1 heartbeat"),
+        ("diverwatch/auv-2/alert", "auv-2 alert"),
+        ("diverwatch/auv-1/ack", "topside ack"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect();
+    assert_eq!(seen, want, "what the topside saw: forgeries must be dropped, each node's own messages delivered");
+    // What the robot's monitor reads: only the topside's acknowledgement, not the other robot's
+    // nor one from another stage of the same robot.
+    let acks = collect(robot_view).await;
+    assert_eq!(acks.into_iter().map(|(_, v)| v).collect::<Vec<_>>(), ["topside ack"]);
+
+    topside.close().await;
+    auv1.close().await;
+    auv1_monitor.close().await;
+    auv2.close().await;
 }

@@ -11,8 +11,8 @@ fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).expect("not JSON")
 }
 
-/// The size `diverwatch::sweep::PLOT_SIZE` says (the binary's, read through the library).
-const PLOT_SIZE: (u32, u32) = diverwatch::sweep::PLOT_SIZE;
+/// The size `diverwatch::eval::sweep::PLOT_SIZE` says (the binary's, read through the library).
+const PLOT_SIZE: (u32, u32) = diverwatch::eval::sweep::PLOT_SIZE;
 
 /// 2 short dives, both paths, 2-3 thresholds per rule: the curves, the paper's point (the same
 /// figures as `eval`), and the plot.

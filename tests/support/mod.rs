@@ -42,6 +42,11 @@ pub fn python() -> PathBuf {
     p
 }
 
+/// A file of the repository's `deploy/` directory.
+pub fn deploy(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy").join(rel)
+}
+
 pub fn path_str(p: &Path) -> &str {
     p.to_str().expect("test paths are UTF-8")
 }

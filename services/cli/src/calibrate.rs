@@ -66,7 +66,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
 /// The reliability diagram: observed fraction not swimming against predicted p(not swimming),
 /// before and after, with the diagonal of perfect calibration.
 fn draw(c: &Calibration, model: &str, path: &std::path::Path) -> Result<()> {
-    crate::plot::register_font()?;
+    crate::shared::register_font()?;
     let root = BitMapBackend::new(path, (640, 560)).into_drawing_area();
     root.fill(&WHITE).context("drawing the reliability diagram")?;
     let mut chart = ChartBuilder::on(&root)

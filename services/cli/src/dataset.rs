@@ -1,8 +1,9 @@
 //! `diverwatch dataset`: many simulated dives (synthetic) -> one labelled dataset file, the
 //! training and benchmark data of the classifiers.
 
-use crate::features::{PoseChoice, extract};
-use crate::lift::{RecordingLifter, TimebaseArgs};
+use crate::arg_groups::TimebaseArgs;
+use crate::lifted_recording::RecordingLifter;
+use crate::recorded_windows::{PoseChoice, extract, recording_name, save_dataset};
 use crate::simulate::{dive_config, write_dive};
 use anyhow::{Context, Result};
 use clap::Args;
@@ -75,11 +76,11 @@ pub fn run(args: DatasetArgs) -> Result<()> {
         };
         let (w, _) = extract(&RecordingReader::open(&path)?, cfg, PoseChoice::Observed)?;
         windows.extend(w);
-        names.push(crate::features::recording_name(&path));
+        names.push(recording_name(&path));
         bar.inc(1);
     }
     bar.finish_and_clear();
     let source = if args.lifter.is_some() { PoseSource::Lifted } else { PoseSource::SimulatedObservation };
-    crate::features::save_dataset(&args.out, cfg, source, true, names, &windows)?;
+    save_dataset(&args.out, cfg, source, true, names, &windows)?;
     Ok(())
 }

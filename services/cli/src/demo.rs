@@ -5,7 +5,7 @@
 //! ground-truth timeline, the diver states and alerts as they come, with the seconds since the
 //! true stop, and a verdict per stop (alerted / MISSED / FALSE ALARM).
 
-use crate::features::{PoseChoice, extract};
+use crate::recorded_windows::{PoseChoice, extract};
 use crate::services::{play_recording, run_classify, run_features, run_monitor};
 use crate::shared::{DEFAULT_MODEL, secs, state_name};
 use crate::simulate::{dive_config, write_dive};
@@ -113,7 +113,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("recorded {} ({} frames, {} messages)", dive.display(), summary.frames, summary.messages);
     report(&dive)?;
     let plot = args.out_dir.join("dive.png");
-    crate::plot::run(crate::plot::PlotArgs { input: dive.clone(), track: 0, source: PoseChoice::Observed, out: plot })?;
+    crate::plot::plot_diver(&dive, 0, PoseChoice::Observed, &plot)?;
     let recording = args.out_dir.join("demo-run.mcap");
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
     let alerts = rt.block_on(live(&args, model, &dive, &recording, &summary.stops))?;

@@ -4,6 +4,7 @@
 
 pub mod alerts;
 pub mod analyse;
+pub mod arg_groups;
 pub mod bench;
 pub mod calibrate;
 pub mod chain_bench;
@@ -14,9 +15,11 @@ pub mod eval;
 pub mod features;
 pub mod inspect;
 pub mod lift;
+pub mod lifted_recording;
 pub mod logs;
 pub mod plot;
 pub mod pose;
+pub mod recorded_windows;
 pub mod recorder;
 pub mod recover;
 pub mod replay;
@@ -27,8 +30,8 @@ pub mod services;
 pub mod shared;
 pub mod simulate;
 pub mod stage_service;
-pub mod sweep;
 pub mod topside;
+pub mod topside_bench;
 pub mod train;
 pub mod zoo;
 
@@ -121,7 +124,7 @@ pub enum Command {
     Topside(topside::TopsideArgs),
     /// Benchmark the dashboard's fan-out: N event-stream clients, a robot publishing at a rate;
     /// server CPU and delivery latency.
-    BenchTopside(topside::BenchTopsideArgs),
+    BenchTopside(topside_bench::BenchTopsideArgs),
     /// Benchmark: N robots (separate source processes, 2 simulated divers each) into one
     /// topside router; per-hop latency p50/p99 and CPU per stage for each N, as a table and JSON.
     BenchScale(scale::BenchScaleArgs),
@@ -148,7 +151,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),
         Command::BenchChain(a) => chain_bench::run(a),
-        Command::Eval(a) if a.sweep.sweep.is_some() => sweep::run(&a),
+        Command::Eval(a) if a.sweep.sweep.is_some() => eval::sweep::run(&a),
         Command::Eval(a) => eval::run(a),
         Command::Replay(a) => replay::run(a),
         Command::Alerts(a) => alerts::run(a),
@@ -164,7 +167,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pose(a) => pose::run(a),
         Command::BenchPose(a) => pose::bench(a),
         Command::Topside(a) => topside::run(a),
-        Command::BenchTopside(a) => topside::bench(a),
+        Command::BenchTopside(a) => topside_bench::bench(a),
         Command::BenchScale(a) => scale::run(a),
         Command::Analyse(a) => analyse::run(a),
         Command::BenchVideo(a) => analyse::bench(a),

@@ -1,7 +1,8 @@
 //! `diverwatch plot`: one diver's pseudo-IMU and label over time, as a PNG.
 
-use crate::features::PoseChoice;
-use anyhow::{Context, Result, anyhow, bail};
+use crate::recorded_windows::PoseChoice;
+use crate::shared::register_font;
+use anyhow::{Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
@@ -9,10 +10,7 @@ use diverwatch_pipeline::features::observation;
 use diverwatch_proto::{GroundTruthLabel, KeyExpr, Pose3d, Topic};
 use diverwatch_recording::RecordingReader;
 use plotters::prelude::*;
-use std::path::PathBuf;
-
-/// Fonts tried in order (Debian's fonts-dejavu-core; the set-up script installs it).
-const FONTS: [&str; 2] = ["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf"];
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, Args)]
 pub struct PlotArgs {
@@ -28,17 +26,6 @@ pub struct PlotArgs {
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
-}
-
-pub(crate) fn register_font() -> Result<()> {
-    let path = FONTS
-        .iter()
-        .find(|p| std::path::Path::new(p).exists())
-        .ok_or_else(|| anyhow!("no font for the plot's text: install Debian's fonts-dejavu-core (scripts/setup.sh does)"))?;
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read font {path}"))?;
-    // plotters keeps fonts for the life of the process.
-    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-    plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).map_err(|_| anyhow!("{path} is not a usable font"))
 }
 
 struct Series {
@@ -102,6 +89,12 @@ fn series(args: &PlotArgs) -> Result<Series> {
         bail!("{}: no poses for diver {} to plot", args.input.display(), args.track);
     }
     Ok(s)
+}
+
+/// Draws diver `track` of the recording `input` from its `source` poses into the PNG `out`
+/// (what `demo` draws of its dive).
+pub fn plot_diver(input: &Path, track: u32, source: PoseChoice, out: &Path) -> Result<()> {
+    run(PlotArgs { input: input.to_path_buf(), track, source, out: out.to_path_buf() })
 }
 
 pub fn run(args: PlotArgs) -> Result<()> {

@@ -6,6 +6,7 @@
 //! person), `diver/<track>/pose2d` (TrackedPose2d, one per confirmed track), and once at the
 //! start `camera/<cam>/info` (the calibration the lifter undistorts with).
 
+use crate::arg_groups::{DetectorArgs, VisionArgs};
 use crate::service_node::{NodeArgs, block_on, start, stop};
 use crate::shared::WallClock;
 use anyhow::{Context, Result, anyhow, bail};
@@ -14,177 +15,12 @@ use diverwatch_node::shutdown_signal;
 use diverwatch_pipeline::{Calibration, CameraFrame, Output, PoseStage, Stage, StageError};
 use diverwatch_proto::{CameraInfo, Detections2d, FrameMeta, KeyExpr, RECORDING_METADATA, Topic, TrackedPose2d};
 use diverwatch_recording::RecordingWriter;
-use diverwatch_vision::decode::{MoveNetConfig, YoloConfig};
-use diverwatch_vision::source::{self, Frame, FrameSource, SourceOptions};
-use diverwatch_vision::{Architecture, DetectorConfig, PoseDetector, Timings, Tracker, TrackerConfig, calib, default_movenet_path, draw};
+use diverwatch_vision::source::{self, Frame, SourceOptions};
+use diverwatch_vision::{PoseDetector, Timings, Tracker, TrackerConfig, calib, draw};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// The pose network and its decoding.
-#[derive(Debug, Clone, Args)]
-pub struct DetectorArgs {
-    /// Network family: `movenet` (MoveNet multipose, COCO-17, up to 6 people) or `yolo` (a
-    /// YOLOv8 / YOLO11-pose ONNX export, output [1, 5 + 3K, anchors]).
-    #[arg(long, default_value = "movenet")]
-    pub detector: String,
-    /// ONNX model file. Default for movenet: the one `scripts/fetch_pose_model.sh` puts in
-    /// $DIVERWATCH_CACHE/models (default ~/.cache/diverwatch/models). Required for yolo.
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// yolo: keypoint layout name of the export (`coco17`, `diver20` = the paper's 20 points,
-    /// or any other name together with --keypoints).
-    #[arg(long, default_value = "coco17")]
-    pub layout: String,
-    /// yolo: keypoints per person (K); default: the layout's count.
-    #[arg(long)]
-    pub keypoints: Option<usize>,
-    /// Network input size: movenet's longer side (multiple of 32, default 256); yolo's square
-    /// side when the export's size is dynamic (default 640).
-    #[arg(long)]
-    pub input_size: Option<u32>,
-    /// Person score threshold (default 0.2 for movenet, 0.25 for yolo).
-    #[arg(long)]
-    pub score: Option<f32>,
-    /// yolo: IoU above which non-maximum suppression drops the lower-scoring box.
-    #[arg(long, default_value_t = 0.45)]
-    pub iou: f32,
-    /// yolo: at most this many people per frame.
-    #[arg(long, default_value_t = 20)]
-    pub max_people: usize,
-    /// ONNX Runtime intra-op threads.
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
-}
-
-impl DetectorArgs {
-    /// The detector configuration and the model path.
-    pub fn config(&self) -> Result<(DetectorConfig, PathBuf)> {
-        let arch: Architecture = self.detector.parse().map_err(|e: String| anyhow!("--detector: {e}"))?;
-        if let Some(s) = self.score
-            && !(0.0..=1.0).contains(&s)
-        {
-            bail!("--score {s} must be in [0, 1]");
-        }
-        if !(0.0..=1.0).contains(&self.iou) {
-            bail!("--iou {} must be in [0, 1]", self.iou);
-        }
-        if self.input_size == Some(0) {
-            bail!("--input-size must be positive");
-        }
-        let mut cfg = match arch {
-            Architecture::MoveNet => {
-                if self.keypoints.is_some_and(|k| k != 17) || self.layout != "coco17" {
-                    bail!("movenet emits the 17 COCO keypoints: --layout and --keypoints are for yolo");
-                }
-                let mut c = DetectorConfig::movenet();
-                c.movenet = MoveNetConfig { score_threshold: self.score.unwrap_or(MoveNetConfig::default().score_threshold) };
-                c
-            }
-            Architecture::Yolo => {
-                let known = diverwatch_core::layout::KeypointLayout::by_name(&self.layout).ok();
-                let k = match (known, self.keypoints) {
-                    (Some(l), Some(k)) if k != l.points => bail!("--layout {} has {} keypoints, not --keypoints {k}", l.name, l.points),
-                    (Some(l), _) => l.points,
-                    (None, Some(k)) if k > 0 => k,
-                    (None, _) => bail!("--layout {} is not a known layout (coco17, diver20, blazepose33, canonical12): give --keypoints K too", self.layout),
-                };
-                DetectorConfig::yolo(YoloConfig {
-                    keypoints: k,
-                    layout: self.layout.clone(),
-                    score_threshold: self.score.unwrap_or(YoloConfig::default().score_threshold),
-                    iou_threshold: self.iou,
-                    max_detections: self.max_people.max(1),
-                })
-            }
-        };
-        cfg.input_size = self.input_size;
-        cfg.threads = self.threads.max(1);
-        let model = match (&self.model, arch) {
-            (Some(m), _) => m.clone(),
-            (None, Architecture::MoveNet) => default_movenet_path(),
-            (None, Architecture::Yolo) => bail!("--detector yolo needs --model FILE (your YOLOv8/YOLO11-pose ONNX export)"),
-        };
-        Ok((cfg, model))
-    }
-}
-
-/// The diver tracker.
-#[derive(Debug, Clone, Args)]
-pub struct TrackerArgs {
-    /// Consecutive detections before a person gets a track identity.
-    #[arg(long, default_value_t = 3)]
-    pub birth_hits: u32,
-    /// Consecutive frames without a detection after which a track ends (its identity is not reused).
-    #[arg(long, default_value_t = 5)]
-    pub death_misses: u32,
-    /// Largest assignment cost accepted (0 = same place, 1 = nothing in common).
-    #[arg(long, default_value_t = 0.8)]
-    pub max_cost: f32,
-}
-
-impl TrackerArgs {
-    pub fn config(&self) -> Result<TrackerConfig> {
-        let c = TrackerConfig { birth_hits: self.birth_hits, death_misses: self.death_misses, max_cost: self.max_cost, ..TrackerConfig::default() };
-        c.validate().map_err(|e| anyhow!("tracker: {e}"))?;
-        Ok(c)
-    }
-}
-
-/// Where frames come from.
-#[derive(Debug, Clone, Args)]
-pub struct SourceArgs {
-    /// Frames: a directory of PNG/JPEG images (file-name order), a video file (decoded by the
-    /// ffmpeg command), an MCAP file with foxglove.CompressedImage or foxglove.RawImage
-    /// channels, or a V4L2 camera /dev/videoN (read through ffmpeg, frames stamped with the wall clock).
-    #[arg(long)]
-    pub source: PathBuf,
-    /// Frame rate of image directories; with --resample, the rate a video is resampled to.
-    #[arg(long, default_value_t = 10.0)]
-    pub fps: f64,
-    /// Resample a video to --fps (the method runs at 10 Hz).
-    #[arg(long)]
-    pub resample: bool,
-    /// MCAP sources: only this image topic.
-    #[arg(long)]
-    pub topic: Option<String>,
-    /// Stop after this many frames.
-    #[arg(long)]
-    pub max_frames: Option<u64>,
-}
-
-impl SourceArgs {
-    fn open(&self) -> Result<FrameSource> {
-        let opts = SourceOptions { fps: self.fps, resample: self.resample, topic: self.topic.clone() };
-        source::open(&self.source, &opts).with_context(|| format!("--source {}", self.source.display()))
-    }
-}
-
-/// Frames -> pose network -> tracker: what `pose` and `analyse` share.
-#[derive(Debug, Clone, Args)]
-pub struct VisionArgs {
-    #[command(flatten)]
-    pub source: SourceArgs,
-    #[command(flatten)]
-    pub detector: DetectorArgs,
-    #[command(flatten)]
-    pub tracker: TrackerArgs,
-    /// Camera name in the keys (`diverwatch/<robot>/camera/<cam>/...`).
-    #[arg(long, default_value = "front")]
-    pub camera: String,
-    /// Calibration: a Kalibr camchain or ROS camera_info YAML, published as the camera info
-    /// (the lifter undistorts with it). Without it: a nominal pinhole, no distortion, fx = fy =
-    /// the frame width (about 53 degrees across), principal point at the centre.
-    #[arg(long)]
-    pub calibration: Option<PathBuf>,
-    /// Kalibr camchains: which camera (default: the first, cam0).
-    #[arg(long)]
-    pub calibration_camera: Option<String>,
-    /// Also draw every frame's skeletons (colour = track) as PNGs into this directory.
-    #[arg(long)]
-    pub draw: Option<PathBuf>,
-}
 
 #[derive(Debug, Clone, Args)]
 pub struct PoseArgs {

@@ -44,7 +44,7 @@ pub struct ReplayArgs {
     #[arg(long)]
     pub vote_interval_s: Option<f64>,
     #[command(flatten)]
-    pub rule: crate::shared::RuleArgs,
+    pub rule: crate::arg_groups::RuleArgs,
     /// Print every state change and alert.
     #[arg(long)]
     pub verbose: bool,

@@ -2,9 +2,9 @@
 //! states and numbers are put on screen. Subcommands import this, never each other's modules
 //! for it, so no two modules depend on each other.
 
+use anyhow::anyhow;
 use anyhow::{Context, Result};
-use diverwatch_core::evidence::EvidenceConfig;
-use diverwatch_core::monitor::{DecisionRule, MonitorConfig};
+use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_pipeline::Clock;
 use diverwatch_proto::DiverStateKind;
 use diverwatch_recording::RecordingReader;
@@ -41,57 +41,6 @@ pub fn monitor_config(vote_interval_s: Option<f64>) -> Result<MonitorConfig> {
     }
     cfg.validate().context("monitor configuration")?;
     Ok(cfg)
-}
-
-/// How window predictions become a stop decision (flattened into replay, eval and analyse).
-#[derive(Debug, Clone, clap::Args)]
-pub struct RuleArgs {
-    /// Decision rule: `paper` (the G = 15 / delta = 7 consistency check, the baseline) or
-    /// `evidence` (a CUSUM of the predictions' log-likelihood ratios whose threshold is set
-    /// from --false-alarms-per-hour; see diverwatch_core::evidence).
-    #[arg(long, default_value = "paper", value_parser = ["paper", "evidence"])]
-    pub rule: String,
-    /// The evidence rule's false-alarm budget, alarms per diver-hour of swimming: its stop
-    /// threshold is ln(samples per hour / budget) nats.
-    #[arg(long, default_value_t = diverwatch_core::evidence::DEFAULT_FALSE_ALARMS_PER_HOUR)]
-    pub false_alarms_per_hour: f64,
-    /// The evidence rule's sampling interval, seconds (one evidence sample per interval).
-    #[arg(long, default_value_t = 0.5)]
-    pub evidence_interval_s: f64,
-}
-
-impl RuleArgs {
-    /// `cfg` with the chosen rule.
-    pub fn apply(&self, mut cfg: MonitorConfig) -> Result<MonitorConfig> {
-        if self.rule == "evidence" {
-            let interval = self.evidence_interval_s;
-            if !(interval.is_finite() && interval > 0.0) {
-                anyhow::bail!("--evidence-interval-s must be a number of seconds > 0, got {interval}");
-            }
-            let b = self.false_alarms_per_hour;
-            if !(b.is_finite() && b > 0.0) {
-                anyhow::bail!("--false-alarms-per-hour must be a number > 0, got {b}");
-            }
-            let e = EvidenceConfig::for_budget(b, (interval * 1e9).round() as i64).context("--rule evidence")?;
-            cfg.rule = DecisionRule::Evidence(e);
-        }
-        cfg.validate().context("monitor configuration")?;
-        Ok(cfg)
-    }
-
-    /// A line saying which rule decides, for reports.
-    pub fn describe(cfg: &MonitorConfig) -> Option<String> {
-        match cfg.rule {
-            DecisionRule::Consistency => None,
-            DecisionRule::Evidence(e) => Some(format!(
-                "evidence rule: one sample per {:.2} s, LLR clip {:.1} nats, stop threshold {:.2} nats, swimming threshold {:.1} nats",
-                e.sample_interval_ns as f64 * 1e-9,
-                e.llr_clip,
-                e.stop_threshold,
-                e.swim_threshold
-            )),
-        }
-    }
 }
 
 pub fn state_name(s: DiverStateKind) -> &'static str {
@@ -147,6 +96,21 @@ pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifted: bool)
     if let Some(w) = card.pose_source_warning(fed) {
         eprintln!("warning: {w}");
     }
+}
+
+/// Fonts tried in order (Debian's fonts-dejavu-core; the set-up script installs it).
+const FONTS: [&str; 2] = ["/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "/usr/share/fonts/TTF/DejaVuSans.ttf"];
+
+/// Registers the plots' font with plotters (`plot`, `calibrate`, `eval --sweep`).
+pub fn register_font() -> Result<()> {
+    let path = FONTS
+        .iter()
+        .find(|p| std::path::Path::new(p).exists())
+        .ok_or_else(|| anyhow!("no font for the plot's text: install Debian's fonts-dejavu-core (scripts/setup.sh does)"))?;
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read font {path}"))?;
+    // plotters keeps fonts for the life of the process.
+    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    plotters::style::register_font("sans-serif", plotters::style::FontStyle::Normal, bytes).map_err(|_| anyhow!("{path} is not a usable font"))
 }
 
 #[cfg(test)]

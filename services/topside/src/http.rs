@@ -235,11 +235,20 @@ pub struct AckRequest {
 /// A supervisor acknowledges a diver's alerts: the `AlertAck` goes to the robot over Zenoh
 /// (its monitor answers with `acknowledged` alerts, which clear the dashboards' banners) and
 /// is recorded with the supervisor's name.
-async fn ack(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Bytes) -> Response {
-    // The token first: a request without one learns nothing about the body it should send.
+async fn ack(State(state): State<Arc<AppState>>, headers: HeaderMap, body: Body) -> Response {
+    // The token first, before a byte of the body is read (issue 14: a stranger could hold a
+    // connection open by announcing a body and sending it slowly); a request without one also
+    // learns nothing about the body it should send.
     let who = match state.require(&headers, Role::Supervisor) {
         Ok(p) => p,
         Err(r) => return r.into_response(),
+    };
+    let body = match axum::body::to_bytes(body, MAX_BODY).await {
+        Ok(b) => b,
+        Err(_) => {
+            return (StatusCode::PAYLOAD_TOO_LARGE, Json(json!({ "error": format!("the body must be at most {MAX_BODY} bytes, and complete") })))
+                .into_response();
+        }
     };
     let req: AckRequest = match serde_json::from_slice(&body) {
         Ok(r) => r,

@@ -1,6 +1,7 @@
 //! A supervisor's acknowledgement leaves the topside signed with the robot's key, and the
 //! robot-side verifier (`diverwatch_node::ack_auth::AckVerifier`) accepts it once; the same
-//! bytes replayed, an unsigned ack and one from a topside without the key are refused.
+//! bytes replayed, an unsigned ack and one from a topside without the key are refused. A
+//! request without a supervisor's token is refused before its body is read.
 
 use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckVerifier};
 use diverwatch_node::{Mode, Node, NodeConfig};
@@ -101,4 +102,29 @@ async fn a_topside_without_the_key_sends_unsigned_acks_that_the_robot_refuses() 
     let mut v = AckVerifier::new(AckKeys::from_toml(KEYS).unwrap(), AckBounds::default());
     assert_eq!(v.verify("auv-s", &ack, ack.header.capture_ns).map_err(|e| e.reason()), Err("unsigned"));
     running.stop().await.unwrap();
+}
+
+/// Issue 14: the body was read before the token was checked, so a stranger could hold a
+/// connection (and a body's worth of memory) by announcing a body and never sending it. Now the
+/// refusal comes at once, with the body still unsent.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_ack_without_a_token_is_refused_before_its_body_is_read() {
+    let (node, running) = topside(None).await;
+    let addr = running.addr;
+    let answer = tokio::task::spawn_blocking(move || {
+        let mut s = std::net::TcpStream::connect(addr).expect("cannot connect to the topside");
+        s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
+        // Headers only: 9000 bytes announced, none sent, the connection left open.
+        write!(s, "POST /api/ack HTTP/1.1\r\nHost: test\r\nContent-Type: application/json\r\nContent-Length: 9000\r\n\r\n").expect("cannot send the headers");
+        let mut buf = [0u8; 512];
+        let n = s.read(&mut buf).expect("no answer within 10 s while the body was unsent: the body is read before the token is checked");
+        String::from_utf8_lossy(&buf[..n]).into_owned()
+    })
+    .await
+    .expect("the client thread");
+    assert!(answer.starts_with("HTTP/1.1 401"), "{answer}");
+    running.stop().await.expect("the topside stops");
+    if let Ok(node) = Arc::try_unwrap(node) {
+        node.close().await;
+    }
 }

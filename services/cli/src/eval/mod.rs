@@ -9,21 +9,24 @@
 //! - stale-pipeline decisions (there should be none: the pipeline is whole).
 //!
 //! `eval --sweep DIR` instead runs each decision rule over a range of thresholds on the same
-//! dives: the operating curve (`crate::sweep`).
+//! dives: the operating curve ([`sweep`]).
 
-use crate::lift::{RecordingLifter, TimebaseArgs};
-use crate::replay::{ReplayOutcome, replay_file};
-use crate::shared::{DEFAULT_CAMERA_MODEL, DEFAULT_MODEL, monitor_config, percentile, secs};
+mod score;
+pub mod sweep;
+
+use crate::arg_groups::TimebaseArgs;
+use crate::lifted_recording::RecordingLifter;
+use crate::replay::replay_file;
+use crate::shared::{DEFAULT_CAMERA_MODEL, DEFAULT_MODEL, monitor_config, secs};
 use crate::simulate::{dive_config, write_dive};
 use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
-use diverwatch_core::monitor::{AlertKind, MonitorEvent};
-use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
 use diverwatch_sim::{Scenario, ScenarioFile, SimConfig, dive_configs};
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::Serialize;
+pub use score::{AFTER_STOP_S, DelayFigures, EvalReport, FalseAlarm, StopResult};
+use score::{score_dive, truth};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -51,7 +54,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub vote_interval_s: Option<f64>,
     #[command(flatten)]
-    pub rule: crate::shared::RuleArgs,
+    pub rule: crate::arg_groups::RuleArgs,
     /// Write the figures (and every stop's delay) as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -76,7 +79,7 @@ pub struct EvalArgs {
     pub sweep: SweepArgs,
 }
 
-/// `eval --sweep`'s arguments (the sweep itself is `crate::sweep`, which reads these).
+/// `eval --sweep`'s arguments (the sweep itself is [`sweep`], which reads these).
 #[derive(Debug, Clone, Args)]
 pub struct SweepArgs {
     /// Sweep the decision rules over their thresholds on the same dives and write
@@ -103,56 +106,21 @@ pub struct SweepArgs {
     pub sweep_false_alarms_per_hour: Vec<f64>,
 }
 
-/// One true stop and what the chain did about it.
-#[derive(Debug, Clone, Serialize)]
-pub struct StopResult {
-    pub seed: u64,
-    pub track: u32,
-    pub stop_s: f64,
-    /// Seconds from the true stop to the stop alert; `None`: missed.
-    pub alert_after_s: Option<f64>,
-    /// Seconds from the true stop to the first alert of any kind about this diver (the stop
-    /// alert, or the LOST alert of a limp diver who drifted out of the camera's view): when the
-    /// supervisor is first told. `None`: never.
-    pub any_alert_after_s: Option<f64>,
-    /// Share of the camera frames in the [`AFTER_STOP_S`] after the stop in which the diver was
-    /// in view (ground truth). No camera cue exists while a limp diver is out of view.
-    pub in_view_after_stop: f64,
-}
-
-/// How long after a stop [`StopResult::in_view_after_stop`] looks.
-pub const AFTER_STOP_S: f64 = 30.0;
-
-/// Alert-delay figures of a set of stops.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct DelayFigures {
-    pub stops: usize,
-    pub missed: usize,
-    pub median_s: Option<f64>,
-    pub p95_s: Option<f64>,
-    pub max_s: Option<f64>,
-}
-
-impl DelayFigures {
-    fn of(delays: impl Iterator<Item = Option<f64>>) -> DelayFigures {
-        let all: Vec<Option<f64>> = delays.collect();
-        let mut d: Vec<f64> = all.iter().flatten().copied().collect();
-        d.sort_by(f64::total_cmp);
-        DelayFigures { stops: all.len(), missed: all.len() - d.len(), median_s: percentile(&d, 0.5), p95_s: percentile(&d, 0.95), max_s: d.last().copied() }
-    }
-}
-
-/// A stop alert for a diver who had not stopped.
-#[derive(Debug, Clone, Serialize)]
-pub struct FalseAlarm {
-    pub seed: u64,
-    pub track: u32,
-    pub at_s: f64,
-    /// What the diver was doing then (ground truth).
-    pub activity: String,
-}
-
 impl EvalArgs {
+    /// Where the dives and the replays' outputs go: `--keep`, else a temporary directory that
+    /// lives as long as the returned guard.
+    pub(crate) fn work_dir(&self) -> Result<(tempfile::TempDir, PathBuf)> {
+        let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
+        let dir = match &self.keep {
+            Some(d) => {
+                std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+                d.clone()
+            }
+            None => tmp.path().to_path_buf(),
+        };
+        Ok((tmp, dir))
+    }
+
     /// The classifier of one path: `--model` when given, else that path's shipped default.
     pub fn model_for(&self, camera: bool) -> PathBuf {
         match (&self.model, camera) {
@@ -161,165 +129,6 @@ impl EvalArgs {
             (None, true) => PathBuf::from(DEFAULT_CAMERA_MODEL),
         }
     }
-}
-
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct EvalReport {
-    pub model: String,
-    /// The scenario file the dives came from (its name, e.g. `long-glides`); `None`: the
-    /// command line's dives.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub scenario: Option<String>,
-    /// The lifter the 3D poses came from (`None`: the simulator's observation model).
-    pub lifter: Option<String>,
-    pub synthetic: bool,
-    pub dives: usize,
-    pub divers_per_dive: usize,
-    pub dive_s: f64,
-    pub vote_interval_s: f64,
-    /// The decision rule when it is not the paper's.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub rule: Option<String>,
-    pub seeds: (u64, u64),
-    pub stops: usize,
-    pub missed: usize,
-    pub alert_delay_median_s: Option<f64>,
-    pub alert_delay_p95_s: Option<f64>,
-    pub alert_delay_max_s: Option<f64>,
-    /// The stop alert, over the stops whose diver stayed in view for all of the
-    /// [`AFTER_STOP_S`] after the stop (what a camera can judge).
-    pub stops_in_view: DelayFigures,
-    /// The stop alert, over the stops whose diver was out of view some of that time.
-    pub stops_leaving_view: DelayFigures,
-    /// The first alert of any kind (stop, or LOST), over all stops.
-    pub any_alert: DelayFigures,
-    pub swimming_diver_hours: f64,
-    pub false_alarms: usize,
-    pub false_alarms_per_diver_hour: f64,
-    /// LOST alerts about a diver who had not stopped (out of view for the LOST alert time): not
-    /// false stop alarms, but alarms a supervisor hears all the same.
-    pub lost_alerts_swimming: usize,
-    pub lost_alerts_swimming_per_diver_hour: f64,
-    /// Episodes of a diver leaving view for longer than the LOST time.
-    pub left_view: usize,
-    pub lost_delay_median_s: Option<f64>,
-    pub lost_delay_max_s: Option<f64>,
-    pub stale_decisions: usize,
-    /// Window predictions that match the ground truth at the window's end.
-    pub window_accuracy: f64,
-    /// Of the windows labelled not swimming, the fraction predicted so.
-    pub window_recall_not_swimming: f64,
-    #[serde(skip)]
-    window_counts: [[u64; 2]; 2],
-    #[serde(skip)]
-    lost_delays: Vec<f64>,
-    pub stop_results: Vec<StopResult>,
-    pub false_alarm_list: Vec<FalseAlarm>,
-}
-
-/// Per-diver ground truth: (capture ns, swimming, in view, activity) per frame.
-pub(crate) type Truth = BTreeMap<u32, Vec<(i64, bool, bool, String)>>;
-
-pub(crate) fn truth(reader: &RecordingReader) -> Result<Truth> {
-    let mut out = Truth::new();
-    for m in reader.messages()? {
-        let m = m?;
-        let Some(KeyExpr { topic: Topic::Label { track }, .. }) = KeyExpr::parse(&m.topic) else { continue };
-        let l: GroundTruthLabel = reader.decode(&m)?;
-        out.entry(track).or_default().push((l.header.capture_ns, l.swimming == 1, l.in_view, l.activity));
-    }
-    Ok(out)
-}
-
-/// Scores one dive's decisions against its ground truth, adding to `r`.
-pub(crate) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
-    let is_stop_alert = |k: &AlertKind| matches!(k, AlertKind::Stopped | AlertKind::NeverSwimming);
-    for (&track, frames) in truth {
-        let stop = stops.iter().find(|(t, _)| *t == track).map(|&(_, s)| s);
-        // Swimming time: frames labelled swimming, each worth the time to the next frame.
-        for w in frames.windows(2) {
-            if w[0].1 {
-                r.swimming_diver_hours += secs(w[1].0 - w[0].0) / 3600.0;
-            }
-        }
-        let alerts: Vec<i64> = outcome
-            .decisions
-            .iter()
-            .filter(|d| d.track_id == track)
-            .filter_map(|d| match &d.event {
-                MonitorEvent::AlertRaised { kind, at_ns, .. } if is_stop_alert(kind) => Some(*at_ns),
-                _ => None,
-            })
-            .collect();
-        for d in outcome.decisions.iter().filter(|d| d.track_id == track) {
-            if let MonitorEvent::AlertRaised { kind: AlertKind::Lost, at_ns, .. } = &d.event
-                && stop.is_none_or(|s| *at_ns < s)
-            {
-                r.lost_alerts_swimming += 1;
-            }
-        }
-        for &at in alerts.iter().filter(|&&at| stop.is_none_or(|s| at < s)) {
-            let activity = frames.iter().rev().find(|f| f.0 <= at).map(|f| f.3.clone()).unwrap_or_default();
-            r.false_alarms += 1;
-            r.false_alarm_list.push(FalseAlarm { seed, track, at_s: secs(at), activity });
-        }
-        if let Some(s) = stop {
-            let first = alerts.iter().copied().filter(|&at| at >= s).min();
-            let first_any = outcome
-                .decisions
-                .iter()
-                .filter(|d| d.track_id == track)
-                .filter_map(|d| match &d.event {
-                    MonitorEvent::AlertRaised { kind, at_ns, .. } if (is_stop_alert(kind) || matches!(kind, AlertKind::Lost)) && *at_ns >= s => Some(*at_ns),
-                    _ => None,
-                })
-                .min();
-            let after: Vec<bool> = frames.iter().filter(|f| f.0 >= s && secs(f.0 - s) <= AFTER_STOP_S).map(|f| f.2).collect();
-            let in_view_after_stop = if after.is_empty() { 0.0 } else { after.iter().filter(|&&v| v).count() as f64 / after.len() as f64 };
-            r.stops += 1;
-            r.stop_results.push(StopResult {
-                seed,
-                track,
-                stop_s: secs(s),
-                alert_after_s: first.map(|a| secs(a - s)),
-                any_alert_after_s: first_any.map(|a| secs(a - s)),
-                in_view_after_stop,
-            });
-        }
-        // Leaving view: a run of out-of-view frames longer than the LOST time + 1 s.
-        let mut i = 0;
-        while i < frames.len() {
-            if frames[i].2 {
-                i += 1;
-                continue;
-            }
-            let left = frames[i].0;
-            let mut j = i;
-            while j < frames.len() && !frames[j].2 {
-                j += 1;
-            }
-            let back = frames.get(j).map_or(outcome.end_ns, |f| f.0);
-            if secs(back - left) > lost_after_s + 1.0 {
-                r.left_view += 1;
-                let lost = outcome.decisions.iter().find_map(|d| match &d.event {
-                    MonitorEvent::StateChanged { to: DiverStateKind::Lost, at_ns, .. } if d.track_id == track && *at_ns >= left && *at_ns <= back => {
-                        Some(secs(at_ns - left))
-                    }
-                    _ => None,
-                });
-                if let Some(l) = lost {
-                    r.lost_delays.push(l);
-                }
-            }
-            i = j;
-        }
-    }
-    for (_, track, end_ns, label) in &outcome.predictions {
-        let Some(frames) = truth.get(track) else { continue };
-        let Some(f) = frames.iter().rev().find(|f| f.0 <= *end_ns) else { continue };
-        r.window_counts[usize::from(f.1)][usize::from(*label != 0)] += 1;
-    }
-    r.stale_decisions += outcome.decisions.iter().filter(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Stale, .. })).count();
 }
 
 /// The dives to evaluate on, one configuration each (in seed order), and the scenario's name
@@ -351,7 +160,7 @@ pub(crate) fn dive_set(a: &EvalArgs) -> Result<(Vec<SimConfig>, Option<String>)>
 pub(crate) const ROBOT: &str = "sim-auv";
 
 /// `diverwatch eval` without `--sweep` (the command's dispatcher sends `--sweep` to
-/// [`crate::sweep::run`]).
+/// [`sweep::run`]).
 pub fn run(a: EvalArgs) -> Result<()> {
     if a.sweep.sweep.is_some() {
         bail!("--sweep is run by the sweep module, not by eval::run");
@@ -364,18 +173,11 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let model_name = format!("{} ({})", probe.card.model, model_path.display());
     crate::shared::warn_pose_source(&probe.card, a.lifter.is_some());
     drop(probe);
-    let tmp = tempfile::tempdir().context("cannot create a temporary directory")?;
-    let dir = match &a.keep {
-        Some(d) => {
-            std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
-            d.clone()
-        }
-        None => tmp.path().to_path_buf(),
-    };
+    let (_tmp, dir) = a.work_dir()?;
     let mut r =
         EvalReport { model: model_name, scenario, synthetic: true, dives: dives.len(), divers_per_dive: divers, dive_s, seeds, ..EvalReport::default() };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
-    r.rule = crate::shared::RuleArgs::describe(&monitor);
+    r.rule = crate::arg_groups::RuleArgs::describe(&monitor);
     let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
@@ -417,33 +219,6 @@ pub fn run(a: EvalArgs) -> Result<()> {
         println!("figures written to {}", p.display());
     }
     Ok(())
-}
-
-impl EvalReport {
-    /// The summary figures from what [`score_dive`] gathered (call once, after the last dive).
-    pub(crate) fn finish(&mut self) {
-        let r = self;
-        let mut delays: Vec<f64> = r.stop_results.iter().filter_map(|s| s.alert_after_s).collect();
-        delays.sort_by(f64::total_cmp);
-        r.missed = r.stops - delays.len();
-        r.alert_delay_median_s = percentile(&delays, 0.5);
-        r.alert_delay_p95_s = percentile(&delays, 0.95);
-        r.alert_delay_max_s = delays.last().copied();
-        let in_view = |s: &&StopResult| s.in_view_after_stop >= 1.0;
-        r.stops_in_view = DelayFigures::of(r.stop_results.iter().filter(in_view).map(|s| s.alert_after_s));
-        r.stops_leaving_view = DelayFigures::of(r.stop_results.iter().filter(|s| !in_view(s)).map(|s| s.alert_after_s));
-        r.any_alert = DelayFigures::of(r.stop_results.iter().map(|s| s.any_alert_after_s));
-        r.false_alarms_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.false_alarms as f64 / r.swimming_diver_hours } else { f64::NAN };
-        r.lost_alerts_swimming_per_diver_hour = if r.swimming_diver_hours > 0.0 { r.lost_alerts_swimming as f64 / r.swimming_diver_hours } else { f64::NAN };
-        let c = r.window_counts;
-        let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
-        r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
-        r.window_recall_not_swimming = c[0][0] as f64 / (c[0][0] + c[0][1]).max(1) as f64;
-        let mut lost = std::mem::take(&mut r.lost_delays);
-        lost.sort_by(f64::total_cmp);
-        r.lost_delay_median_s = percentile(&lost, 0.5);
-        r.lost_delay_max_s = lost.last().copied();
-    }
 }
 
 fn fmt_s(v: Option<f64>) -> String {

@@ -1,0 +1,88 @@
+//! `diverwatch lift eval`: MPJPE (raw and scale-aligned) and the error of the lifted
+//! acceleration (what the pseudo-IMU reads) of one or more models on recordings, through the
+//! serving path (ONNX Runtime).
+
+use super::recordings::{Clips, clips_of};
+use crate::arg_groups::VariantArg;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use diverwatch_core::timebase::TimebaseConfig;
+use diverwatch_lifter::clip::ClipSet;
+use diverwatch_lifter::{JOINTS, MotionError, Mpjpe, OnnxLifter, Variant};
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// Lifters (directories or ONNX files), each evaluated on the same clips.
+    #[arg(long, required = true, num_args = 1..)]
+    pub model: Vec<PathBuf>,
+    /// Recordings with 2D observations, 3D truth and calibration.
+    #[arg(long, required = true, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    #[command(flatten)]
+    pub variant: VariantArg,
+    /// Also write the figures as JSON.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// A served lifter's poses of every clip of `set`.
+fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; JOINTS]>> {
+    (0..set.len()).map(|i| Ok(lifter.lift(set.input(i))?)).collect()
+}
+
+pub(super) fn eval(a: EvalArgs) -> Result<()> {
+    let mut rows = Vec::new();
+    // Per (variant, frames): every clip, and the clips in triples for the acceleration figures.
+    let mut cache: HashMap<(Variant, usize), (ClipSet, ClipSet)> = HashMap::new();
+    let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
+    println!("| model | variant | channels | clips | MPJPE mm | scale-aligned MPJPE mm | acceleration error m/s^2 | lifted / true acceleration m/s^2 |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for model in &a.model {
+        let mut lifter = super::load(model, &a.variant)?;
+        let key = (lifter.variant(), lifter.frames());
+        if let std::collections::hash_map::Entry::Vacant(e) = cache.entry(key) {
+            let (set, _, _) = clips_of(&a.data, key.0, key.1, Clips::Single { stride: 1 })?;
+            let (triples, _, _) = clips_of(&a.data, key.0, key.1, Clips::Triples { stride: 1 })?;
+            e.insert((set, triples));
+        }
+        let (set, triples) = &cache[&key];
+        if set.is_empty() || triples.is_empty() {
+            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", key.1 + 2);
+        }
+        let m = Mpjpe::of(&served_poses(&mut lifter, set)?, (0..set.len()).map(|i| set.target(i)));
+        let targets: Vec<&[f32]> = (0..triples.len()).map(|i| triples.target(i)).collect();
+        let motion = MotionError::of(&served_poses(&mut lifter, triples)?, &targets, dt_s);
+        let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
+        println!(
+            "| {} | {} | {channels} | {} | {:.1} | {:.1} | {:.2} | {:.2} / {:.2} |",
+            model.display(),
+            key.0.name(),
+            m.poses,
+            m.raw_m * 1e3,
+            m.aligned_m * 1e3,
+            motion.accel_error_ms2,
+            motion.predicted_accel_ms2,
+            motion.true_accel_ms2
+        );
+        rows.push(serde_json::json!({
+            "model": model.display().to_string(),
+            "variant": key.0.name(),
+            "channels": channels,
+            "clips": m.poses,
+            "mpjpe_mm": m.raw_m * 1e3,
+            "aligned_mpjpe_mm": m.aligned_m * 1e3,
+            "accel_error_ms2": motion.accel_error_ms2,
+            "lifted_accel_ms2": motion.predicted_accel_ms2,
+            "true_accel_ms2": motion.true_accel_ms2,
+            "accel_triples": motion.triples,
+        }));
+    }
+    if let Some(path) = &a.json {
+        let data: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();
+        let v = serde_json::json!({ "data": data, "models": rows });
+        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n").with_context(|| format!("--json {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -260,13 +260,21 @@ fn pose_publishes_tracks_and_camera_info_on_zenoh() {
         test.close().await;
     });
     // The source ends: pose exits by itself, successfully.
-    let status = loop {
-        if let Some(s) = children.get("pose").try_wait().unwrap() {
+    let exited = |children: &mut Children, name: &str| loop {
+        if let Some(s) = children.get(name).try_wait().unwrap() {
             break s;
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    assert!(status.success());
+    assert!(exited(&mut children, "pose").success());
+    // A calibration of another camera than the frames': no later frame can be better, so the
+    // service stops at the first one and says which flag is at fault.
+    let hd = dir.path().join("hd.yaml");
+    std::fs::write(&hd, "image_width: 1280\nimage_height: 720\ncamera_matrix:\n  rows: 3\n  cols: 3\n  data: [900, 0, 640, 0, 900, 360, 0, 0, 1]\ndistortion_model: plumb_bob\ndistortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [0, 0, 0, 0, 0]\n").unwrap();
+    children.spawn("pose-hd", &["pose", "--mode", "client", "--connect", &ep, "--source", path_str(&src), "--calibration", path_str(&hd)]);
+    assert!(!exited(&mut children, "pose-hd").success());
+    let log = std::fs::read_to_string(dir.path().join("pose-hd.log")).unwrap();
+    assert!(log.contains("--calibration") && log.contains("1280 x 720"), "{log}");
 }
 
 #[test]

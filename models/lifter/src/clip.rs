@@ -5,7 +5,9 @@
 use crate::{JOINTS, ROOT, Variant};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::layout::MIRROR;
+use diverwatch_core::stream_clock::{ClockEvent, StreamClock, StreamClockStats};
 use diverwatch_core::timebase::{Observation, Timebase, TimebaseConfig, TimebaseEvent};
+use diverwatch_core::window::WINDOW_CLOCK;
 use diverwatch_proto::Keypoint2d;
 use std::collections::VecDeque;
 
@@ -265,6 +267,12 @@ pub enum BufferEvent {
 pub struct LiftBuffer {
     variant: Variant,
     frames: usize,
+    /// Judges each 2D pose's capture time against the track's history before the time base
+    /// sees it, as in front of the features stage's windows (issue 14): one pose stamped far
+    /// ahead no longer becomes the track's newest time, after which every genuine pose was
+    /// dropped as out of order and the diver was never lifted again (found by `diverwatch
+    /// fuzz`, which exercises the 2D path the hardening tests did not).
+    clock: StreamClock<Observation<2>>,
     timebase: Timebase<2>,
     min_confidence: f32,
     samples: VecDeque<(i64, [[f64; 2]; JOINTS])>,
@@ -278,6 +286,8 @@ impl LiftBuffer {
         LiftBuffer {
             variant,
             frames: frames.max(1),
+            // WINDOW_CLOCK's bounds are valid constants.
+            clock: StreamClock::new(WINDOW_CLOCK).unwrap_or_default(),
             min_confidence: timebase.min_confidence,
             timebase: Timebase::new(timebase),
             samples: VecDeque::new(),
@@ -290,8 +300,15 @@ impl LiftBuffer {
         self.timebase.stats()
     }
 
+    /// Capture times dropped as far from the track's, and clock jumps followed.
+    pub fn clock_stats(&self) -> StreamClockStats {
+        self.clock.stats()
+    }
+
     fn confidence_at(&self, t_ns: i64) -> [f32; JOINTS] {
-        let nearest = self.recent.iter().min_by_key(|(t, _)| (t - t_ns).abs());
+        // abs_diff: times come from outside, and i64::MIN - t overflows (found by `diverwatch
+        // fuzz`: a 2D pose stamped near i64::MIN panicked the lift stage at its next clip).
+        let nearest = self.recent.iter().min_by_key(|(t, _)| t.abs_diff(t_ns));
         let floor = self.min_confidence.max(ACCEPTED_CONFIDENCE);
         match nearest {
             Some((_, c)) => c.map(|c| if c >= floor { c } else { floor }),
@@ -302,6 +319,27 @@ impl LiftBuffer {
     /// Feeds one observation (undistorted, see [`undistorted`]); returns resets and clips.
     pub fn push(&mut self, obs: &Observation<2>) -> Vec<BufferEvent> {
         let mut out = Vec::new();
+        for ev in self.clock.push(obs.t_ns, obs.clone()) {
+            match ev {
+                ClockEvent::Use { item, .. } => self.feed(&item, &mut out),
+                ClockEvent::Resync { from_ns, to_ns } => {
+                    // As in the window builder: a jump the time base would not reset on by
+                    // itself (backwards, or within its gap limit) restarts it.
+                    if to_ns <= from_ns || !self.timebase.too_long(to_ns.saturating_sub(from_ns)) {
+                        self.timebase.restart();
+                        self.samples.clear();
+                        self.recent.clear();
+                        out.push(BufferEvent::Reset);
+                    }
+                }
+                // Counted in the clock's stats.
+                ClockEvent::Dropped(_) => {}
+            }
+        }
+        out
+    }
+
+    fn feed(&mut self, obs: &Observation<2>, out: &mut Vec<BufferEvent>) {
         self.recent.push_back((obs.t_ns, obs.confidence));
         // The predicted frame is at most `frames` grid steps old; keep a little more.
         while self.recent.len() > 2 * self.frames + 4 {
@@ -330,7 +368,6 @@ impl LiftBuffer {
                 }
             }
         }
-        out
     }
 }
 
@@ -359,6 +396,26 @@ mod tests {
         assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-5));
         // A degenerate pose gives no clip.
         assert_eq!(normalise(&vec![[[1.0, 1.0]; JOINTS]; 27], 13), None);
+    }
+
+    #[test]
+    fn a_pose_stamped_at_the_ends_of_time_neither_panics_nor_blinds_the_track() {
+        // Found by `diverwatch fuzz` (target stages): the clip's confidence looked for the
+        // nearest raw observation by `(t - t_ns).abs()`, which overflows for such a stamp; and
+        // with no stream clock in front of the time base, a stamp far ahead made every later
+        // genuine pose out of order: the diver was never lifted again.
+        for extreme in [i64::MIN, i64::MAX, i64::MIN + 1] {
+            let mut b = LiftBuffer::new(Variant::Causal, 27, TimebaseConfig::default());
+            let mut clips = 0;
+            for k in 0..40i64 {
+                let t_ns = if k == 5 { extreme } else { k * 100_000_000 };
+                let obs = Observation { t_ns, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] };
+                clips += b.push(&obs).iter().filter(|e| matches!(e, BufferEvent::Clip(_))).count();
+            }
+            // Every good pose after the bad one lifts: 34 of them, 27 to fill the clip.
+            assert!(clips >= 34 - 26, "{extreme}: {clips} clips; the good poses around the bad one must still lift");
+            assert_eq!(b.clock_stats().dropped(), 1, "{extreme}");
+        }
     }
 
     #[test]

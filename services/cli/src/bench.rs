@@ -83,11 +83,6 @@ fn paper(model: &str, layout: FeatureLayout) -> Option<f64> {
     })
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
 pub fn run(args: BenchArgs) -> Result<()> {
     if let Some(dir) = &args.uea {
         let json = diverwatch_models::uea::compare_basicmotions(dir)?;
@@ -162,7 +157,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 balanced_accuracy: m.balanced_accuracy * 100.0,
                 recall_not_swimming: m.recall_not_swimming * 100.0,
                 train_seconds,
-                inference_ms_median: median(timings),
+                inference_ms_median: crate::shared::median(&timings).unwrap_or(f64::NAN),
                 test_windows: m.n,
                 paper_accuracy: paper(name, layout),
             };

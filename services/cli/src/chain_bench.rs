@@ -4,7 +4,7 @@
 //! one thread (ONNX Runtime with one intra-op thread), over a simulated dive (synthetic).
 //! Medians and p99 per stage and in total, per frame and diver.
 
-use crate::shared::{DEFAULT_MODEL, WallClock, percentile};
+use crate::shared::{DEFAULT_MODEL, WallClock, ms, percentile};
 use crate::simulate::{dive_config, write_dive};
 use crate::zoo::load_model;
 use anyhow::{Context, Result};
@@ -72,7 +72,6 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
     let chain = Chain::new(model, MonitorConfig::default())?.with_clock(WallClock::boxed());
     let mut driver = Driver::new(chain, Pacing::as_fast_as_possible());
     let (mut t_features, mut t_classify, mut t_monitor, mut t_total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
     for pose in &poses {
         driver.feed(pose, &mut |_| {}, &mut |step: Step<'_>| -> Result<()> {
             let spent = step.spent;

@@ -13,12 +13,14 @@ pub mod dataset;
 pub mod demo;
 pub mod eval;
 pub mod features;
+pub mod fuzz;
 pub mod inspect;
 pub mod lift;
 pub mod lifted_recording;
 pub mod logs;
 pub mod plot;
 pub mod pose;
+pub mod pose_bench;
 pub mod recorded_windows;
 pub mod recorder;
 pub mod recover;
@@ -106,6 +108,10 @@ pub enum Command {
     /// Rebuild an MCAP file that a crash left without its summary (up to its last complete
     /// record) into a valid, indexed file.
     Recover(recover::RecoverArgs),
+    /// Feed every decoder of outside bytes (each message type into the stages and the topside,
+    /// MCAP reading and recovery, calibrations, configuration, tokens, webhooks, keys) mutated
+    /// well-formed inputs; an input that panics is saved and fails the run.
+    Fuzz(fuzz::FuzzArgs),
     /// Recordings from afar: `logs list`, `logs get NAME [--start-s --end-s --channels]` over
     /// the topside's HTTP API (bearer token) or over Zenoh; `logs serve --dir` answers over Zenoh.
     Logs(logs::LogsArgs),
@@ -118,7 +124,7 @@ pub enum Command {
     Pose(pose::PoseArgs),
     /// Benchmark the pose front end: our letterbox and decoding against ONNX Runtime's raw
     /// inference time on the same frames (medians).
-    BenchPose(pose::BenchPoseArgs),
+    BenchPose(pose_bench::BenchPoseArgs),
     /// Service: the supervisor's dashboard and its API over HTTP (live streams of every robot,
     /// acknowledgements with a supervisor token, alert history, recordings), until Ctrl-C.
     Topside(topside::TopsideArgs),
@@ -162,10 +168,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Monitor(a) => services::monitor(a),
         Command::Recorder(a) => recorder::recorder(a),
         Command::Recover(a) => recover::run(a),
+        Command::Fuzz(a) => fuzz::run(a),
         Command::Logs(a) => logs::run(a),
         Command::Lift(a) => lift::run(a),
         Command::Pose(a) => pose::run(a),
-        Command::BenchPose(a) => pose::bench(a),
+        Command::BenchPose(a) => pose_bench::run(a),
         Command::Topside(a) => topside::run(a),
         Command::BenchTopside(a) => topside_bench::bench(a),
         Command::BenchScale(a) => scale::run(a),

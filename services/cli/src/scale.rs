@@ -4,6 +4,7 @@
 //! topside side, all separate OS processes on loopback. It reports each stage's per-hop latency
 //! (from the stages' own heartbeats) and CPU (from /proc/<pid>/stat over the replay).
 
+use crate::shared::median;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use diverwatch_node::{Mode, Node, NodeConfig};
@@ -68,17 +69,6 @@ pub struct ScaleReport {
     pub synthetic: bool,
     pub machine: String,
     pub runs: Vec<RunFigures>,
-}
-
-/// Median of values (mean of the middle two for an even count); `None` for none.
-pub fn median(values: &[f64]) -> Option<f64> {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let m = v.len() / 2;
-    Some(if v.len() % 2 == 1 { v[m] } else { (v[m - 1] + v[m]) / 2.0 })
 }
 
 /// A stage's figures from its heartbeats of the measured span and its CPU time.
@@ -399,13 +389,6 @@ mod tests {
             rate_in_hz: rate,
             rate_out_hz: 0.0,
         }
-    }
-
-    #[test]
-    fn medians_of_odd_even_and_empty_lists() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(median(&[]), None);
     }
 
     #[test]

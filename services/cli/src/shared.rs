@@ -59,6 +59,22 @@ pub fn is_synthetic(reader: &RecordingReader) -> bool {
     reader.metadata(diverwatch_proto::RECORDING_METADATA).ok().flatten().is_some_and(|m| m.get("synthetic").is_some_and(|v| v == "true"))
 }
 
+/// Median of the finite values (mean of the middle two for an even count); `None` for none.
+pub fn median(values: &[f64]) -> Option<f64> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    Some(if v.len() % 2 == 1 { v[m] } else { (v[m - 1] + v[m]) / 2.0 })
+}
+
+/// A duration in milliseconds.
+pub fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
 /// Linear-interpolated percentile `q` in [0, 1] of sorted `v`.
 pub fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
     if sorted.is_empty() {
@@ -115,7 +131,14 @@ pub fn register_font() -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::percentile;
+    use super::{median, percentile};
+
+    #[test]
+    fn medians_of_odd_even_and_empty_lists() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median(&[]), None);
+    }
 
     #[test]
     fn percentiles_interpolate() {

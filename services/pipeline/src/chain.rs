@@ -1,12 +1,13 @@
-//! The stages joined in one process, fed in recorded order: optional lift -> features ->
-//! classify -> monitor. What `replay`, `eval`, `analyse` and `bench-chain` run, through
-//! [`crate::Driver`].
+//! The stages joined in one process, fed in recorded order: optional pose -> optional lift ->
+//! features -> classify -> monitor. What `replay`, `eval`, `analyse` and `bench-chain` run,
+//! through [`crate::Driver`].
 
 use crate::classify::ClassifyStage;
 use crate::features::FeaturesStage;
 use crate::lift::LiftStage;
 use crate::monitor::{Decision, MonitorStage};
-use crate::stage::{Output, Stage, StageError};
+use crate::pose::{CameraFrame, PoseStage};
+use crate::stage::{Clock, NoClock, Output, Stage, StageError};
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_models::LoadedModel;
 use diverwatch_proto::{CameraInfo, FrameMeta, KeyExpr, Pose3d, TrackedPose2d};
@@ -15,6 +16,8 @@ use std::time::Duration;
 /// One input of the chain with the key it came on.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Input {
+    /// A camera's image, for the pose stage (a chain [`Chain::with_pose`]), on `camera/<cam>/frame`.
+    Camera(KeyExpr, CameraFrame),
     CameraInfo(KeyExpr, CameraInfo),
     Pose2d(KeyExpr, TrackedPose2d),
     Pose3d(KeyExpr, Pose3d),
@@ -25,13 +28,14 @@ pub enum Input {
 impl Input {
     pub fn key(&self) -> &KeyExpr {
         match self {
-            Input::CameraInfo(k, _) | Input::Pose2d(k, _) | Input::Pose3d(k, _) | Input::Frame(k, _) => k,
+            Input::Camera(k, _) | Input::CameraInfo(k, _) | Input::Pose2d(k, _) | Input::Pose3d(k, _) | Input::Frame(k, _) => k,
         }
     }
 
     /// Capture time of the frame the input descends from.
     pub fn capture_ns(&self) -> i64 {
         match self {
+            Input::Camera(_, f) => f.capture_ns,
             Input::CameraInfo(_, m) => m.header.capture_ns,
             Input::Pose2d(_, m) => m.header.capture_ns,
             Input::Pose3d(_, m) => m.header.capture_ns,
@@ -40,25 +44,10 @@ impl Input {
     }
 }
 
-/// A monotonic clock the chain times its stages with, handed in by the caller (this crate
-/// reads none): the time since some fixed instant.
-pub trait Clock {
-    fn now(&self) -> Duration;
-}
-
-/// No clock: every stage costs nothing (what a caller that does not report costs gets).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct NoClock;
-
-impl Clock for NoClock {
-    fn now(&self) -> Duration {
-        Duration::ZERO
-    }
-}
-
 /// Time each stage spent, summed since the last [`Chain::take_spent`].
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StageTimes {
+    pub pose: Duration,
     pub lift: Duration,
     pub features: Duration,
     pub classify: Duration,
@@ -66,6 +55,9 @@ pub struct StageTimes {
 }
 
 pub struct Chain {
+    /// Turns camera images into tracked 2D poses; without it, images are refused (the input
+    /// carries poses already).
+    pub pose: Option<PoseStage>,
     /// Lifts 2D poses to 3D; without it, 2D poses and calibrations are ignored (the input
     /// carries 3D poses already).
     pub lift: Option<LiftStage>,
@@ -84,6 +76,7 @@ impl Chain {
     pub fn new(model: LoadedModel, monitor: MonitorConfig) -> Result<Self, StageError> {
         let features = FeaturesStage::new(model.card.layout, model.card.n)?;
         Ok(Chain {
+            pose: None,
             lift: None,
             features,
             classify: ClassifyStage::new(model),
@@ -92,6 +85,12 @@ impl Chain {
             spent: StageTimes::default(),
             clock: Box::new(NoClock),
         })
+    }
+
+    /// The chain with the pose stage in front (of the lifter, which it needs to go further).
+    pub fn with_pose(mut self, pose: PoseStage) -> Self {
+        self.pose = Some(pose);
+        self
     }
 
     /// The chain with a lifter in front.
@@ -125,6 +124,7 @@ impl Chain {
     /// on (the lifter failed, or a camera's calibration is not usable).
     pub fn on_input(&mut self, input: &Input, out: &mut Vec<Output>) -> Result<(), StageError> {
         match input {
+            Input::Camera(key, frame) => self.on_camera(key, frame, out)?,
             Input::CameraInfo(key, info) => {
                 if let Some(lift) = &mut self.lift {
                     lift.on_calibration(key, info)?;
@@ -133,6 +133,47 @@ impl Chain {
             Input::Pose2d(key, pose) => self.on_pose2d(key, pose, out)?,
             Input::Pose3d(key, pose) => self.on_pose(key, pose, out),
             Input::Frame(key, frame) => self.on_frame(&key.robot, frame.header.capture_ns, out),
+        }
+        Ok(())
+    }
+
+    /// An image through the pose stage: its messages first, in its publishing order; then what
+    /// the rest makes of them, as if they had come one by one: the calibration, each tracked
+    /// person, and last the frame (time passing on the robot, whoever was seen).
+    fn on_camera(&mut self, key: &KeyExpr, frame: &CameraFrame, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let Some(pose) = &mut self.pose else {
+            return Err(StageError::Config(format!("an image on {key}, but the chain has no pose stage to read it")));
+        };
+        let first = out.len();
+        let t = self.clock.now();
+        let r = pose.on_input(key, frame, out);
+        self.spent.pose += self.clock.now().saturating_sub(t);
+        match r {
+            Ok(()) => {}
+            // Not a frame key: this input is refused. A frame the calibration does not fit, or
+            // a detector that fails, would be the same on every frame: the chain cannot go on.
+            Err(StageError::WrongKey(_)) => {
+                self.refused += 1;
+                return Ok(());
+            }
+            Err(e) => return Err(e),
+        }
+        let produced: Vec<Output> = out[first..].to_vec();
+        let mut passed = None;
+        for o in &produced {
+            match o {
+                Output::CameraInfo(k, info) => {
+                    if let Some(lift) = &mut self.lift {
+                        lift.on_calibration(k, info)?;
+                    }
+                }
+                Output::Pose2d(k, p) => self.on_pose2d(k, p, out)?,
+                Output::Frame(k, m) => passed = Some((k, m.header.capture_ns)),
+                _ => {}
+            }
+        }
+        if let Some((k, capture_ns)) = passed {
+            self.on_frame(&k.robot, capture_ns, out);
         }
         Ok(())
     }
@@ -302,5 +343,37 @@ pub(crate) mod tests {
         let mut out = Vec::new();
         c.on_input(&Input::Pose3d(key, p), &mut out).unwrap();
         assert_eq!(c.refused, 1);
+    }
+
+    #[test]
+    fn an_image_goes_through_the_pose_stage_first_and_its_messages_come_first() {
+        use crate::pose::Calibration;
+        use crate::pose::tests::{frame, kinds, stage};
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = chain().with_pose(stage(dir.path(), Calibration::FromFirstFrame));
+        let key = KeyExpr::new("auv", Topic::Frame { camera: "front".into() });
+        let mut out = Vec::new();
+        c.on_input(&Input::Camera(key.clone(), frame(0)), &mut out).unwrap();
+        // The pose stage's own order; without a lifter the 2D poses go no further.
+        assert_eq!(
+            kinds(&out),
+            [
+                "diverwatch/auv/camera/front/info#0",
+                "diverwatch/auv/camera/front/frame#3",
+                "diverwatch/auv/camera/front/detections#4",
+                "diverwatch/auv/diver/0/pose2d#1",
+                "diverwatch/auv/diver/1/pose2d#2"
+            ]
+        );
+        assert_eq!(c.pose.as_ref().map(PoseStage::identities), Some(2));
+        // An image on another key is refused and counted; the stage stamped nothing for it.
+        out.clear();
+        c.on_input(&Input::Camera(KeyExpr::new("auv", Topic::Pose2d { track: 0 }), frame(1)), &mut out).unwrap();
+        assert_eq!((c.refused, out.len()), (1, 0));
+        c.on_input(&Input::Camera(key.clone(), frame(1)), &mut out).unwrap();
+        assert_eq!(kinds(&out)[0], "diverwatch/auv/camera/front/frame#7");
+        // A chain without a pose stage cannot read images at all: a setting error, not a refusal.
+        let e = chain().on_input(&Input::Camera(key, frame(0)), &mut out).unwrap_err();
+        assert!(matches!(e, StageError::Config(_)) && e.to_string().contains("no pose stage"), "{e}");
     }
 }

@@ -25,11 +25,11 @@ pub mod monitor;
 pub mod pose;
 pub mod stage;
 
-pub use chain::{Chain, Clock, Input, NoClock, StageTimes};
+pub use chain::{Chain, Input, StageTimes};
 pub use classify::ClassifyStage;
 pub use driver::{Driver, Pacing, Step};
 pub use features::FeaturesStage;
 pub use lift::{LiftInput, LiftStage};
 pub use monitor::{Decision, MonitorInput, MonitorStage};
 pub use pose::{Calibration, CameraFrame, PoseCosts, PoseStage};
-pub use stage::{KeyedStamper, Output, Stage, StageError, Stamper};
+pub use stage::{Clock, KeyedStamper, NoClock, Output, Stage, StageError, Stamper};

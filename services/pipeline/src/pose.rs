@@ -6,8 +6,7 @@
 //! The shell around it (`diverwatch pose`, `analyse`) reads the camera, draws, shows progress and
 //! publishes or records; the stage only turns pixels into messages.
 
-use crate::chain::{Clock, NoClock};
-use crate::stage::{Output, Stage, StageError, Stamper};
+use crate::stage::{Clock, NoClock, Output, Stage, StageError, Stamper};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_proto::{Detections2d, Distortion, FrameMeta, KeyExpr, Topic, TrackedPose2d};
 use diverwatch_vision::{Assignment, PoseDetector, Timings, Tracker};
@@ -15,7 +14,7 @@ use image::RgbImage;
 use std::time::Duration;
 
 /// One camera frame, keyed `diverwatch/<robot>/camera/<cam>/frame`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct CameraFrame {
     /// Index of the frame in its source.
     pub index: u64,
@@ -175,14 +174,15 @@ impl Stage for PoseStage {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
+    //! The pose stage's tests, and the fixtures the chain's tests share (a stage, a frame).
     use super::*;
     use diverwatch_vision::decode::YoloConfig;
     use diverwatch_vision::synthetic::{constant_yolo_onnx, yolo_table};
     use diverwatch_vision::{DetectorConfig, TrackerConfig};
 
     /// A weightless YOLO-pose graph (synthetic) that sees two people in every frame.
-    fn stage(dir: &std::path::Path, calibration: Calibration) -> PoseStage {
+    pub(crate) fn stage(dir: &std::path::Path, calibration: Calibration) -> PoseStage {
         let people = [[320.0, 320.0, 100.0, 200.0, 0.9], [500.0, 300.0, 60.0, 120.0, 0.7]];
         let (dims, table) = yolo_table(17, &people, 8400 - people.len());
         let path = dir.join("two.onnx");
@@ -192,11 +192,11 @@ mod tests {
         PoseStage::new(PoseDetector::load(&path, cfg).unwrap(), tracker, calibration)
     }
 
-    fn frame(index: u64) -> CameraFrame {
+    pub(crate) fn frame(index: u64) -> CameraFrame {
         CameraFrame { index, capture_ns: index as i64 * 100_000_000, image: RgbImage::from_pixel(640, 640, image::Rgb([20, 60, 90])) }
     }
 
-    fn kinds(out: &[Output]) -> Vec<String> {
+    pub(crate) fn kinds(out: &[Output]) -> Vec<String> {
         out.iter().map(|o| format!("{}#{}", o.key(), o.to_json().unwrap()["header"]["seq"])).collect()
     }
 

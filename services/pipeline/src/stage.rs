@@ -3,6 +3,7 @@
 use diverwatch_proto::{Alert, CameraInfo, Detections2d, DiverState, FrameMeta, Header, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction, TrackedPose2d};
 use serde::Serialize;
 use std::collections::HashMap;
+use std::time::Duration;
 
 /// One stage of the chain: a state machine over the dive's clock. The shells around it (a Zenoh
 /// service, [`crate::Chain`], a test) subscribe, decode, call and publish; the stage itself
@@ -22,6 +23,22 @@ pub trait Stage {
     /// such as a diver turning LOST. Most stages decide nothing.
     fn on_tick(&mut self, out: &mut Vec<Output>) {
         let _ = out;
+    }
+}
+
+/// A monotonic clock the chain times its stages with, handed in by the caller (this crate
+/// reads none): the time since some fixed instant.
+pub trait Clock {
+    fn now(&self) -> Duration;
+}
+
+/// No clock: every stage costs nothing (what a caller that does not report costs gets).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NoClock;
+
+impl Clock for NoClock {
+    fn now(&self) -> Duration {
+        Duration::ZERO
     }
 }
 
@@ -165,23 +182,47 @@ impl Output {
         }
     }
 
-    /// The message as the JSON the services publish.
+    /// The message as a JSON value (its keys sorted: what `replay` and `analyse` record for
+    /// the stages' outputs).
     pub fn to_json(&self) -> serde_json::Result<serde_json::Value> {
-        fn v<T: Serialize>(m: &T) -> serde_json::Result<serde_json::Value> {
-            serde_json::to_value(m)
-        }
+        self.message().value()
+    }
+
+    /// The message as JSON bytes, serialised from the message itself (fields in declaration
+    /// order): what the services publish, and what `pose --out` records.
+    pub fn to_json_bytes(&self) -> serde_json::Result<Vec<u8>> {
+        self.message().bytes()
+    }
+
+    fn message(&self) -> &dyn Encode {
         match self {
-            Output::CameraInfo(_, m) => v(m),
-            Output::Frame(_, m) => v(m),
-            Output::Detections(_, m) => v(m),
-            Output::Pose2d(_, m) => v(m),
-            Output::Pose3d(_, m) => v(m),
-            Output::Imu(_, m) => v(m),
-            Output::Prediction(_, m) => v(m),
-            Output::State(_, m) => v(m),
-            Output::Alert(_, m) => v(m),
-            Output::Led(_, m) => v(m),
+            Output::CameraInfo(_, m) => m,
+            Output::Frame(_, m) => m,
+            Output::Detections(_, m) => m,
+            Output::Pose2d(_, m) => m,
+            Output::Pose3d(_, m) => m,
+            Output::Imu(_, m) => m,
+            Output::Prediction(_, m) => m,
+            Output::State(_, m) => m,
+            Output::Alert(_, m) => m,
+            Output::Led(_, m) => m,
         }
+    }
+}
+
+/// A message of any type, encoded either way.
+trait Encode {
+    fn value(&self) -> serde_json::Result<serde_json::Value>;
+    fn bytes(&self) -> serde_json::Result<Vec<u8>>;
+}
+
+impl<T: Serialize> Encode for T {
+    fn value(&self) -> serde_json::Result<serde_json::Value> {
+        serde_json::to_value(self)
+    }
+
+    fn bytes(&self) -> serde_json::Result<Vec<u8>> {
+        serde_json::to_vec(self)
     }
 }
 

@@ -273,7 +273,16 @@ impl RecordingReader {
     /// Reads `path`, refusing foreign and truncated files with an error naming the problem
     /// (a truncated file: run `diverwatch recover`, or use [`open_recovering`](Self::open_recovering)).
     pub fn open(path: &Path) -> Result<Self> {
-        let bytes = read_mcap(path)?;
+        let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        RecordingReader::from_bytes(path, bytes)
+    }
+
+    /// The bytes of an MCAP file, refused as [`open`](Self::open) refuses them; `path` names
+    /// it in errors (the fuzzing harness feeds files this way, without the disk).
+    pub fn from_bytes(path: &Path, bytes: Vec<u8>) -> Result<Self> {
+        if !bytes.starts_with(MAGIC) {
+            return Err(RecordingError::Foreign { path: path.into() });
+        }
         if bytes.len() < 2 * MAGIC.len() || !bytes.ends_with(MAGIC) {
             return Err(RecordingError::Truncated { path: path.into() });
         }

@@ -14,7 +14,7 @@ pub use report::{AnalyseReport, CROSSING_SPEED, SpeedGroup, StageCost, TrackRepo
 use report::{cost, image_speed};
 
 use crate::arg_groups::{TimebaseArgs, VariantArg, VisionArgs, load_lifter};
-use crate::pose::{self, FrameOutput};
+use crate::pose::{self, FrameOutput, ImageStep};
 use crate::replay::print_decisions;
 use crate::shared::{DEFAULT_LIFTER, PAPER_LAYOUT_MODEL, WallClock, monitor_config, state_name};
 use crate::zoo::load_model;
@@ -22,10 +22,9 @@ use anyhow::{Context, Result};
 use clap::Args;
 use diverwatch_core::monitor::MonitorEvent;
 use diverwatch_pipeline::monitor::kind_name;
-use diverwatch_pipeline::{Chain, Decision, Driver, Input, LiftStage, Output, Pacing, StageTimes, Step};
-use diverwatch_proto::{DiverStateKind, KeyExpr, RECORDING_METADATA, Topic};
+use diverwatch_pipeline::{Chain, Decision, Driver, Input, LiftStage, Output, Pacing, PoseStage, StageError, StageTimes, Step};
+use diverwatch_proto::{DiverStateKind, RECORDING_METADATA};
 use diverwatch_recording::RecordingWriter;
-use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -82,9 +81,34 @@ struct Costs {
     monitor: Vec<Duration>,
 }
 
+/// The chain behind the camera, and what its last image came to.
+struct Analysed {
+    driver: Driver,
+    decisions: Vec<Decision>,
+    spent: StageTimes,
+}
+
+impl ImageStep for Analysed {
+    fn pose_stage(&self) -> Option<&PoseStage> {
+        self.driver.chain().pose.as_ref()
+    }
+
+    fn step(&mut self, image: &Input, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let (decisions, spent) = (&mut self.decisions, &mut self.spent);
+        decisions.clear();
+        self.driver.feed(image, &mut |_| {}, &mut |step: Step<'_>| {
+            out.extend_from_slice(step.outputs);
+            decisions.extend_from_slice(step.decisions);
+            *spent = step.spent;
+            Ok::<(), StageError>(())
+        })
+    }
+}
+
 /// Runs the chain; returns the report (and prints the decisions unless `quiet`).
 pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let timebase = a.timebase.config()?;
+    let pose = pose::pose_stage(&a.vision)?;
     let lift = LiftStage::new(load_lifter("--lifter", &a.lifter, &a.variant)?, timebase);
     let variant = lift.lifter().variant();
     let model = load_model(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
@@ -92,112 +116,74 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     if !quiet {
         crate::shared::warn_pose_source(&model.card, true);
     }
-    let chain = Chain::new(model, a.rule.apply(monitor_config(a.vote_interval_s)?)?)?.with_lift(lift).with_clock(WallClock::boxed());
-    // Both closures below (camera info, frames) feed the driver and write the recording.
-    let driver = RefCell::new(Driver::new(chain, Pacing::as_fast_as_possible()));
-    let writer = RefCell::new(match &a.out {
+    let chain = Chain::new(model, a.rule.apply(monitor_config(a.vote_interval_s)?)?)?.with_pose(pose).with_lift(lift).with_clock(WallClock::boxed());
+    let mut analysed = Analysed { driver: Driver::new(chain, Pacing::as_fast_as_possible()), decisions: Vec::new(), spent: StageTimes::default() };
+    let mut writer = match &a.out {
         Some(p) => Some(RecordingWriter::create(p, false).with_context(|| format!("--out {}", p.display()))?),
         None => None,
-    });
-    let robot = a.robot.clone();
+    };
     let mut tracks: BTreeMap<u32, TrackReport> = BTreeMap::new();
     let mut boxes: BTreeMap<u32, Vec<(i64, [f32; 4])>> = BTreeMap::new();
     let mut decisions: Vec<Decision> = Vec::new();
-    let mut printed = 0;
     let mut costs = Costs::default();
     let (mut lifted_poses, mut windows, mut predictions) = (0u64, 0u64, 0u64);
     let mut end_ns = 0i64;
     let started = Instant::now();
-    let key = |t: Topic| KeyExpr::new(robot.clone(), t);
-    let summary = pose::run_frames(
-        &a.vision,
-        &robot,
-        |info| {
-            let k = key(Topic::CameraInfo { camera: a.vision.camera.clone() });
-            let t = info.header.capture_ns.max(0);
-            driver.borrow_mut().feed(&Input::CameraInfo(k.clone(), info.clone()), &mut |_| {}, &mut |_| Ok::<(), anyhow::Error>(()))?;
-            if let Some(w) = writer.borrow_mut().as_mut() {
-                w.write_key(&k, t, &info)?;
-            }
-            Ok(true)
-        },
-        |o: FrameOutput| {
-            let mut driver = driver.borrow_mut();
-            let mut writer = writer.borrow_mut();
-            end_ns = end_ns.max(o.capture_ns);
+    let summary = pose::run_frames(&a.vision, &a.robot, &mut analysed, |step, o: FrameOutput| {
+        end_ns = end_ns.max(o.capture_ns);
+        let t = o.capture_ns.max(0);
+        // What the camera made (calibration, frame, detections, tracked people) is recorded
+        // first, then the frame's lifted poses, then what the stages made of them.
+        let from_camera = |o: &Output| matches!(o, Output::CameraInfo(..) | Output::Frame(..) | Output::Detections(..) | Output::Pose2d(..));
+        for out in o.outputs.iter().filter(|o| from_camera(o)) {
             if let Some(w) = writer.as_mut() {
-                let t = o.capture_ns.max(0);
-                w.write_key(&key(Topic::Frame { camera: a.vision.camera.clone() }), t, &o.frame)?;
-                w.write_key(&key(Topic::Detections { camera: a.vision.camera.clone() }), t, &o.detections)?;
-                for p in &o.poses {
-                    w.write_key(&key(Topic::Pose2d { track: p.track_id }), t, p)?;
-                }
+                w.write_key_bytes(out.key(), t, &out.to_json_bytes()?)?;
             }
-            // Every tracked person of this frame through the chain (lifted, then downstream),
-            // then the frame itself; what came out and what it cost, summed over the frame.
-            let mut outputs: Vec<Output> = Vec::new();
-            let mut spent = StageTimes::default();
-            let mut sink = |step: Step<'_>| -> Result<()> {
-                outputs.extend_from_slice(step.outputs);
-                decisions.extend_from_slice(step.decisions);
-                spent.lift += step.spent.lift;
-                spent.features += step.spent.features;
-                spent.classify += step.spent.classify;
-                spent.monitor += step.spent.monitor;
-                Ok(())
-            };
-            for p in o.poses {
-                let t = tracks.entry(p.track_id).or_insert_with(|| TrackReport {
-                    track: p.track_id,
-                    first_s: o.capture_ns as f64 * 1e-9,
-                    ..TrackReport::default()
-                });
-                t.poses_2d += 1;
-                t.last_s = o.capture_ns as f64 * 1e-9;
-                boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
-                driver.feed(&Input::Pose2d(key(Topic::Pose2d { track: p.track_id }), p), &mut |_| {}, &mut sink)?;
+            let Output::Pose2d(_, p) = out else { continue };
+            let track =
+                tracks.entry(p.track_id).or_insert_with(|| TrackReport { track: p.track_id, first_s: o.capture_ns as f64 * 1e-9, ..TrackReport::default() });
+            track.poses_2d += 1;
+            track.last_s = o.capture_ns as f64 * 1e-9;
+            boxes.entry(p.track_id).or_default().push((p.header.capture_ns, p.bbox));
+        }
+        costs.lift.push(step.spent.lift);
+        costs.features.push(step.spent.features);
+        costs.classify.push(step.spent.classify);
+        costs.monitor.push(step.spent.monitor);
+        for out in &o.outputs {
+            let Output::Pose3d(k, msg) = out else { continue };
+            if let Some(w) = writer.as_mut() {
+                w.write_key_bytes(k, msg.header.capture_ns.max(0), &out.to_json_bytes()?)?;
             }
-            driver.feed(&Input::Frame(key(Topic::Frame { camera: a.vision.camera.clone() }), o.frame), &mut |_| {}, &mut sink)?;
-            costs.lift.push(spent.lift);
-            costs.features.push(spent.features);
-            costs.classify.push(spent.classify);
-            costs.monitor.push(spent.monitor);
-            // The frame's lifted poses are recorded before what the stages made of them.
-            for out in &outputs {
-                let Output::Pose3d(k, msg) = out else { continue };
-                if let Some(w) = writer.as_mut() {
-                    w.write_key(k, msg.header.capture_ns.max(0), msg)?;
-                }
-                lifted_poses += 1;
-                if let Some(t) = tracks.get_mut(&msg.track_id) {
-                    t.lifted += 1;
-                }
+            lifted_poses += 1;
+            if let Some(t) = tracks.get_mut(&msg.track_id) {
+                t.lifted += 1;
             }
-            for out in &outputs {
-                match out {
-                    Output::Pose3d(..) => continue,
-                    Output::Imu(..) => windows += 1,
-                    Output::Prediction(_, p) => {
-                        predictions += 1;
-                        if let Some(t) = tracks.get_mut(&p.track_id) {
-                            t.predictions += 1;
-                            t.moving_predictions += u64::from(p.label == 1);
-                        }
+        }
+        for out in o.outputs.iter().filter(|o| !from_camera(o)) {
+            match out {
+                Output::Pose3d(..) => continue,
+                Output::Imu(..) => windows += 1,
+                Output::Prediction(_, p) => {
+                    predictions += 1;
+                    if let Some(t) = tracks.get_mut(&p.track_id) {
+                        t.predictions += 1;
+                        t.moving_predictions += u64::from(p.label == 1);
                     }
-                    _ => {}
                 }
-                if let Some(w) = writer.as_mut() {
-                    w.write_key(out.key(), out.capture_ns().max(0), &out.to_json()?)?;
-                }
+                _ => {}
             }
-            if !quiet {
-                print_decisions(&decisions[printed..], &[], a.verbose);
-                printed = decisions.len();
+            if let Some(w) = writer.as_mut() {
+                w.write_key(out.key(), out.capture_ns().max(0), &out.to_json()?)?;
             }
-            Ok(true)
-        },
-    )?;
-    let refused = driver.into_inner().chain().refused;
+        }
+        if !quiet {
+            print_decisions(&step.decisions, &[], a.verbose);
+        }
+        decisions.extend_from_slice(&step.decisions);
+        Ok(true)
+    })?;
+    let refused = analysed.driver.chain().refused;
     // Seconds in each state while in view: from the first 2D pose to the last lifted one
     // (LOST and what follows is the person having left).
     for (id, t) in tracks.iter_mut() {
@@ -226,7 +212,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
         }
         add(state.1, state.0, in_view_until.min(end_ns), &mut t.seconds);
     }
-    if let Some(mut w) = writer.into_inner() {
+    if let Some(mut w) = writer {
         let mut meta = BTreeMap::new();
         meta.insert("synthetic".into(), "false".into());
         meta.insert("generator".into(), concat!("diverwatch analyse ", env!("CARGO_PKG_VERSION")).into());

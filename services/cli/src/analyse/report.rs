@@ -1,7 +1,7 @@
 //! What `analyse` reports: per track (time in each state, predictions, alerts, how fast the
 //! person crosses the image), tracks grouped by that speed, and each stage's cost per frame.
 
-use crate::shared::percentile;
+use crate::shared::{ms, percentile};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -98,10 +98,6 @@ pub struct AnalyseReport {
     /// people in the frame.
     pub stages: Vec<StageCost>,
     pub wall_s: f64,
-}
-
-pub(super) fn ms(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e3
 }
 
 pub(super) fn cost(stage: &str, v: &[Duration]) -> StageCost {

@@ -189,7 +189,7 @@ fn trace(recording: &Path, model: LoadedModel, monitor: MonitorConfig) -> Result
                 calls.push(MonitorCall::Tick);
             }
             Input::Frame(k, f) => calls.push(MonitorCall::Frame(k.robot.clone(), f.header.capture_ns)),
-            Input::CameraInfo(..) | Input::Pose2d(..) => {}
+            Input::Camera(..) | Input::CameraInfo(..) | Input::Pose2d(..) => {}
         }
         Ok(())
     })?;

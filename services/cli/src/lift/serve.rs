@@ -71,7 +71,7 @@ impl Shell<LiftStage> for LiftShell {
         Route::Stage(input)
     }
 
-    fn refused(&mut self, _: &LiftStage, key: &KeyExpr, e: &StageError) {
+    fn refused(&mut self, _: &LiftStage, key: &KeyExpr, e: &StageError) -> anyhow::Result<()> {
         match e {
             StageError::WrongKey(_) => {}
             StageError::Calibration { .. } => {
@@ -86,5 +86,6 @@ impl Shell<LiftStage> for LiftShell {
             }
             _ => eprintln!("{STAGE}: {e}"),
         }
+        Ok(())
     }
 }

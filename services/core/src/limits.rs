@@ -99,6 +99,16 @@ impl TrackSet {
     }
 
     /// Whether diver `track` of `robot` is held.
+    /// Gives `track`'s place back (the stage forgot the diver); whether it was held. The robot
+    /// stays held.
+    pub fn release(&mut self, robot: &str, track: u32) -> bool {
+        let released = self.held.get_mut(robot).is_some_and(|t| t.remove(&track));
+        if released {
+            self.tracks -= 1;
+        }
+        released
+    }
+
     pub fn holds(&self, robot: &str, track: u32) -> bool {
         self.held.get(robot).is_some_and(|t| t.contains(&track))
     }
@@ -153,6 +163,10 @@ mod tests {
         // Room for one more diver in all, whichever robot.
         assert!(s.admit("b", 8).is_ok());
         assert_eq!(s.admit("b", 9), Err(Refused::AllTracks { robot: "b".into(), track: 9, limit: 5 }));
+        assert_eq!((s.tracks(), s.refused()), (5, 4));
+        // A released place is free again, for this robot or another.
+        assert!(s.release("a", 1) && !s.release("a", 1) && !s.release("z", 0));
+        assert!(s.admit("b", 9).is_ok());
         assert_eq!((s.tracks(), s.refused()), (5, 4));
     }
 

@@ -204,6 +204,10 @@ pub struct DiverMonitor {
     /// The newest prediction that called the diver swimming, ns (the paper's rule; the
     /// evidence rule's accumulator keeps its own).
     last_moving_ns: Option<i64>,
+    /// A supervisor acknowledged the lost alert of this absence: it is not raised again until
+    /// the diver has been seen again (it was raised anew at the next tick, so a diver out of
+    /// view could never be acknowledged, nor forgotten by the monitor stage).
+    lost_acknowledged: bool,
 }
 
 fn secs(ns: i64) -> f64 {
@@ -231,6 +235,7 @@ impl DiverMonitor {
                 DecisionRule::Evidence(e) => Some(Evidence::new(e)?),
             },
             last_moving_ns: None,
+            lost_acknowledged: false,
         })
     }
 
@@ -336,6 +341,7 @@ impl DiverMonitor {
 
     fn seen(&mut self, t_ns: i64, out: &mut Vec<MonitorEvent>) {
         self.last_seen_ns = Some(self.last_seen_ns.map_or(t_ns, |s| s.max(t_ns)));
+        self.lost_acknowledged = false;
         if self.state == DiverStateKind::Lost {
             self.history.clear();
             self.vote = None;
@@ -541,7 +547,7 @@ impl DiverMonitor {
             let reason = format!("not observed for {:.1} s", secs(unseen));
             self.transition(DiverStateKind::Lost, now_ns, reason, &mut out);
         }
-        if self.state == DiverStateKind::Lost && unseen > self.cfg.lost_alert_after_ns {
+        if self.state == DiverStateKind::Lost && unseen > self.cfg.lost_alert_after_ns && !self.lost_acknowledged {
             let reason = format!("diver out of view for {:.1} s", secs(unseen));
             self.raise(AlertKind::Lost, now_ns, reason, &mut out);
         }
@@ -577,13 +583,17 @@ impl DiverMonitor {
     /// A person acknowledged the latched alerts (of one kind, or all): they stop latching.
     pub fn acknowledge(&mut self, kind: Option<AlertKind>, by: &str, at_ns: i64) -> Vec<MonitorEvent> {
         let mut out = Vec::new();
+        let lost = self.state == DiverStateKind::Lost;
+        let mut lost_acknowledged = false;
         self.alerts.retain(|a| {
             let hit = kind.is_none_or(|k| k == a.kind);
             if hit {
+                lost_acknowledged |= lost && a.kind == AlertKind::Lost;
                 out.push(MonitorEvent::AlertAcknowledged { kind: a.kind, raised_ns: a.raised_ns, at_ns, by: by.to_string() });
             }
             !hit
         });
+        self.lost_acknowledged |= lost_acknowledged;
         out
     }
 }
@@ -632,6 +642,22 @@ mod tests {
 
     fn raised(events: &[MonitorEvent]) -> Vec<AlertKind> {
         events.iter().filter_map(|e| if let MonitorEvent::AlertRaised { kind, .. } = e { Some(*kind) } else { None }).collect()
+    }
+
+    #[test]
+    fn an_acknowledged_lost_alert_stays_quiet_until_the_diver_is_seen_and_lost_again() {
+        let mut m = DiverMonitor::new(MonitorConfig::default()).unwrap();
+        m.on_seen(0);
+        let lost_alerts = |ev: &[MonitorEvent]| raised(ev).iter().filter(|k| **k == AlertKind::Lost).count();
+        let tick = |m: &mut DiverMonitor, from_s: i64, to_s: i64| (from_s * 10..to_s * 10).flat_map(|k| m.on_tick(k * S / 10)).collect::<Vec<_>>();
+        assert_eq!(lost_alerts(&tick(&mut m, 0, 20)), 1);
+        m.acknowledge(Some(AlertKind::Lost), "sup", 20 * S);
+        assert!(m.latched_alerts().is_empty());
+        assert_eq!(lost_alerts(&tick(&mut m, 20, 120)), 0, "acknowledged: not raised again while the diver stays away");
+        assert_eq!(m.state(), Lost);
+        // Back, then away again: a new absence, a new alert.
+        m.on_seen(120 * S);
+        assert_eq!(lost_alerts(&tick(&mut m, 120, 140)), 1);
     }
 
     #[test]

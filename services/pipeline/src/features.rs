@@ -1,8 +1,10 @@
 //! The features stage: 3D poses -> one window builder per (robot, track) -> `ImuWindow`s.
 
+use crate::monitor::ROBOT_CLOCK;
 use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::layout::JOINTS;
 use diverwatch_core::limits::{TrackLimits, TrackSet};
+use diverwatch_core::stream_clock::StreamClock;
 use diverwatch_core::timebase::Observation;
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
 use diverwatch_proto::{FeatureLayout, ImuWindow, KeyExpr, Pose3d, Topic};
@@ -17,9 +19,30 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
     Some(Observation { t_ns: p.header.capture_ns, points: std::array::from_fn(|j| p.joints[j]), confidence: std::array::from_fn(|j| p.confidence[j]) })
 }
 
+/// A diver with no pose for this long, on its robot's clock, is forgotten: its window builder
+/// goes and its place under the limits is free (issue 14: a tracker that hands out new
+/// identities over a long dive filled the 256 places a robot has, and the next real diver was
+/// refused). A window needs 5 s of poses without a gap longer than the time base bridges, so a
+/// diver seen again a minute later starts a new one whatever the stage kept.
+pub const FORGET_AFTER_NS: i64 = 60_000_000_000;
+
+/// One diver's window builder, and its robot's time when it last had a pose.
+struct Held {
+    builder: WindowBuilder,
+    seen_ns: i64,
+}
+
+/// A robot's clock: its poses' capture times, judged against its history so that one stamp
+/// far ahead cannot make every diver look idle.
+struct RobotTime {
+    clock: StreamClock<()>,
+    swept_ns: i64,
+}
+
 pub struct FeaturesStage {
     cfg: WindowConfig,
-    builders: BTreeMap<(String, u32), WindowBuilder>,
+    builders: BTreeMap<(String, u32), Held>,
+    robots: BTreeMap<String, RobotTime>,
     /// Which divers may have a builder (issue 14: every new track key cost a builder, 135 MB
     /// for 20 000 of them).
     tracks: TrackSet,
@@ -30,7 +53,7 @@ impl FeaturesStage {
     pub fn new(layout: FeatureLayout, n: usize) -> Result<Self, StageError> {
         let cfg = WindowConfig { layout, n, stride: 1, ..WindowConfig::default() };
         cfg.validate().map_err(|e| StageError::Config(format!("window length: {e}")))?;
-        Ok(FeaturesStage { cfg, builders: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default() })
+        Ok(FeaturesStage { cfg, builders: BTreeMap::new(), robots: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default() })
     }
 
     /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
@@ -52,6 +75,35 @@ impl FeaturesStage {
     pub fn config(&self) -> &WindowConfig {
         &self.cfg
     }
+
+    /// `robot`'s clock after a pose stamped `t_ns`; `None` while it has accepted none.
+    fn robot_time(&mut self, robot: &str, t_ns: i64) -> Option<i64> {
+        let r =
+            self.robots.entry(robot.to_string()).or_insert_with(|| RobotTime { clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(), swept_ns: i64::MIN });
+        // What the clock drops or holds is the window builders' to judge again; here only its
+        // time matters.
+        let _ = r.clock.push(t_ns, ());
+        r.clock.newest_ns()
+    }
+
+    /// Forgets `robot`'s divers idle for [`FORGET_AFTER_NS`], at most once a second of its time.
+    fn forget_idle(&mut self, robot: &str, now_ns: i64) {
+        let Some(r) = self.robots.get_mut(robot) else { return };
+        if now_ns.saturating_sub(r.swept_ns) < 1_000_000_000 {
+            return;
+        }
+        r.swept_ns = now_ns;
+        let idle: Vec<(String, u32)> = self
+            .builders
+            .range((robot.to_string(), 0)..=(robot.to_string(), u32::MAX))
+            .filter(|(_, h)| now_ns.saturating_sub(h.seen_ns) >= FORGET_AFTER_NS)
+            .map(|(k, _)| k.clone())
+            .collect();
+        for key in idle {
+            self.builders.remove(&key);
+            self.tracks.release(&key.0, key.1);
+        }
+    }
 }
 
 impl Stage for FeaturesStage {
@@ -65,13 +117,24 @@ impl Stage for FeaturesStage {
     fn on_input(&mut self, key: &KeyExpr, pose: &Pose3d, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Pose3d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
         let obs = observation(pose).ok_or_else(|| StageError::MalformedPose(key.to_string()))?;
+        // Idle divers go first: their places may be the one this diver needs.
+        let now = self.robot_time(&key.robot, obs.t_ns);
+        if let Some(now) = now {
+            self.forget_idle(&key.robot, now);
+        }
         self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit(self.name(), key, why, &self.tracks))?;
-        let b = match self.builders.entry((key.robot.clone(), track)) {
+        let held = match self.builders.entry((key.robot.clone(), track)) {
             Entry::Occupied(e) => e.into_mut(),
             // The configuration was validated in `new`, so this cannot fail; refuse rather than panic.
-            Entry::Vacant(e) => e.insert(WindowBuilder::new(self.cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() })?),
+            Entry::Vacant(e) => e.insert(Held {
+                builder: WindowBuilder::new(self.cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() })?,
+                seen_ns: i64::MIN,
+            }),
         };
-        for ev in b.push(&obs) {
+        if let Some(now) = now {
+            held.seen_ns = now;
+        }
+        for ev in held.builder.push(&obs) {
             let WindowEvent::Window(w) = ev else { continue };
             let msg = ImuWindow {
                 header: self.stamp.header(&key.robot, w.newest_ns),
@@ -128,5 +191,39 @@ mod tests {
             s.on_input(&KeyExpr::new("r", Topic::Pose3d { track: 3 }), &pose("r", 3, k * 100_000_000), &mut out).unwrap();
         }
         assert!(out.iter().any(|o| matches!(o.key().topic, Topic::Imu { track: 3 })), "{out:?}");
+    }
+
+    #[test]
+    fn divers_idle_for_a_minute_are_forgotten_and_free_their_places() {
+        let limits = TrackLimits { robots: 1, tracks_per_robot: 3, tracks: 3 };
+        let mut s = FeaturesStage::new(FeatureLayout::Trans, 5).unwrap().with_limits(limits);
+        let mut out = Vec::new();
+        let feed = |s: &mut FeaturesStage, track: u32, t: i64, out: &mut Vec<Output>| {
+            s.on_input(&KeyExpr::new("r", Topic::Pose3d { track }), &pose("r", track, t), out)
+        };
+        for track in 0..3 {
+            feed(&mut s, track, 0, &mut out).unwrap();
+        }
+        assert!(feed(&mut s, 3, 0, &mut out).is_err(), "three places, three divers");
+        // Diver 0 swims on; 1 and 2 are gone. One stamp far ahead (a forged or broken one) does
+        // not make them look idle early.
+        feed(&mut s, 0, 3_600_000_000_000, &mut out).unwrap();
+        for k in 1..=590i64 {
+            feed(&mut s, 0, k * 100_000_000, &mut out).unwrap();
+        }
+        assert_eq!(s.tracks_held(), 3, "59 s idle: kept");
+        assert!(feed(&mut s, 3, 59_100_000_000, &mut out).is_err());
+        for k in 592..=610i64 {
+            feed(&mut s, 0, k * 100_000_000, &mut out).unwrap();
+        }
+        assert_eq!(s.tracks_held(), 1, "61 s idle: forgotten");
+        feed(&mut s, 3, 61_100_000_000, &mut out).unwrap();
+        assert_eq!(s.tracks_held(), 2);
+        // The diver who stayed still has its builder: its windows go on.
+        out.clear();
+        for k in 612..620i64 {
+            feed(&mut s, 0, k * 100_000_000, &mut out).unwrap();
+        }
+        assert!(out.iter().any(|o| matches!(o.key().topic, Topic::Imu { track: 0 })), "{out:?}");
     }
 }

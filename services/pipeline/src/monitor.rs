@@ -7,11 +7,15 @@ use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::limits::{TrackLimits, TrackSet};
 use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
 use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
-use diverwatch_proto::{Alert, AlertAck, AlertKind, AlertStatus, DiverState, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic};
+use diverwatch_proto::{Alert, AlertAck, AlertKind, AlertStatus, DiverState, DiverStateKind, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic};
 use std::collections::BTreeMap;
 
 /// The longest `Pose3d::delay_ns` the monitor accepts (10 s: far above any lifter's).
 pub const MAX_POSE_DELAY_NS: i64 = 10_000_000_000;
+
+/// How long past its lost alert's time a LOST diver with nothing latched is kept
+/// ([`MonitorStage`] forgets it then).
+pub const FORGET_LOST_AFTER_NS: i64 = 60_000_000_000;
 
 /// What the monitor reads.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,7 +28,7 @@ pub enum MonitorInput {
 
 /// The robot clock's guard: room behind for predictions, which are as old as their window
 /// (up to MAX_POSE_DELAY_NS behind the sightings).
-const ROBOT_CLOCK: StreamClockConfig =
+pub(crate) const ROBOT_CLOCK: StreamClockConfig =
     StreamClockConfig { max_ahead_ns: MAX_AHEAD_NS, max_behind_ns: MAX_BEHIND_NS + MAX_POSE_DELAY_NS, resync_after: RESYNC_AFTER };
 
 /// What the monitor keeps per robot.
@@ -216,7 +220,8 @@ impl MonitorStage {
         self.tick(out);
     }
 
-    /// Lets the robots' clocks act: LOST and stale-pipeline decisions, lost alerts.
+    /// Lets the robots' clocks act: LOST and stale-pipeline decisions, lost alerts, and the
+    /// divers long gone forgotten.
     fn tick(&mut self, out: &mut Vec<Output>) {
         let robots: Vec<String> = self.robots.keys().cloned().collect();
         for robot in robots {
@@ -228,6 +233,38 @@ impl MonitorStage {
                     self.publish(&robot, track, events, out);
                 }
             }
+            self.forget_gone(&robot, out);
+        }
+    }
+
+    /// Forgets `robot`'s divers LOST for [`FORGET_LOST_AFTER_NS`] past the time their lost alert
+    /// was due, with no alert latched (the supervisor acknowledged it, or none was raised): their
+    /// state machines go and their places under the limits are free (issue 14: a tracker that
+    /// hands out new identities over a long dive filled the places, and the next real diver was
+    /// refused). A diver with an alert nobody acknowledged is never forgotten. The dashboard keeps
+    /// the last state it was sent (LOST); a diver seen again under the same identity starts
+    /// afresh, as on first sight.
+    fn forget_gone(&mut self, robot: &str, out: &mut Vec<Output>) {
+        let Some(r) = self.robots.get_mut(robot) else { return };
+        let now = r.newest_ns;
+        let after = self.cfg.lost_alert_after_ns.saturating_add(FORGET_LOST_AFTER_NS);
+        let gone: Vec<u32> = r
+            .divers
+            .iter()
+            .filter(|(_, d)| d.state() == DiverStateKind::Lost && d.latched_alerts().is_empty() && now.saturating_sub(d.since_ns()) >= after)
+            .map(|(&t, _)| t)
+            .collect();
+        if gone.is_empty() {
+            return;
+        }
+        for track in gone {
+            r.divers.remove(&track);
+            self.tracks.release(robot, track);
+        }
+        let led = r.led();
+        if r.led != Some(led) {
+            r.led = Some(led);
+            out.push(Output::Led(KeyExpr::new(robot, Topic::Led), LedCommand { header: self.stamp.header(robot, now), color: led.0, blink: led.1 }));
         }
     }
 
@@ -381,6 +418,72 @@ mod tests {
             }
         }
         m.decisions().iter().any(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Lost, .. }))
+    }
+
+    #[test]
+    fn a_diver_long_lost_is_forgotten_once_nothing_is_latched_and_frees_its_place() {
+        let limits = TrackLimits { robots: 1, tracks_per_robot: 2, tracks: 2 };
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap().with_limits(limits);
+        let mut out = Vec::new();
+        let see = |m: &mut MonitorStage, track: u32, t: i64, out: &mut Vec<Output>| {
+            m.on_pose(&KeyExpr::new("r", Topic::Pose3d { track }), &Pose3d { track_id: track, ..pose(t, 0) }, out)
+        };
+        // Divers 0 and 1 in view for 1 s, then gone: LOST at 2 s, a lost alert each at 11 s.
+        for k in 0..10i64 {
+            see(&mut m, 0, k * 100_000_000, &mut out).unwrap();
+            see(&mut m, 1, k * 100_000_000, &mut out).unwrap();
+        }
+        for k in 10..2000i64 {
+            m.on_frame("r", k * 100_000_000, &mut out);
+        }
+        // 200 s later both alerts are latched: both divers are kept, a third is refused.
+        assert_eq!(m.tracks_held(), 2);
+        assert!(see(&mut m, 2, 200_000_000_000, &mut out).is_err());
+        // The supervisor acknowledges diver 0: nothing latched, LOST long enough, forgotten at
+        // the next tick; diver 1, unacknowledged, stays.
+        let ack =
+            AlertAck { header: Header { robot: "r".into(), seq: 0, capture_ns: 200_000_000_000 }, track_id: 0, kind: None, by: "sup".into(), signature: None };
+        m.on_ack(&KeyExpr::new("r", Topic::Ack), &ack, &mut out).unwrap();
+        m.on_frame("r", 200_100_000_000, &mut out);
+        assert_eq!(m.tracks_held(), 1);
+        assert!(see(&mut m, 2, 200_200_000_000, &mut out).is_ok(), "the freed place takes a new diver");
+        assert_eq!(m.tracks_held(), 2);
+        assert!(m.robots.get("r").is_some_and(|r| r.divers.contains_key(&1) && !r.divers.contains_key(&0)));
+    }
+
+    #[test]
+    fn a_lost_diver_is_kept_until_well_after_its_lost_alert_was_due() {
+        // With no alert latched (the ack came before the lost alert was due), the diver is
+        // still kept for FORGET_LOST_AFTER_NS past that time.
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let mut out = Vec::new();
+        let key = KeyExpr::new("r", Topic::Pose3d { track: 1 });
+        for k in 0..10i64 {
+            m.on_pose(&key, &pose(k * 100_000_000, 0), &mut out).unwrap();
+        }
+        // Last seen at 0.9 s, LOST at 2.0 s (unseen for more than 1 s); forgotten when LOST for
+        // the lost alert's 10 s and FORGET_LOST_AFTER_NS more: at 72.0 s.
+        let mut forgotten_at = None;
+        for k in 10..1000i64 {
+            m.on_frame("r", k * 100_000_000, &mut out);
+            if let Some(r) = m.robots.get("r")
+                && r.divers.get(&1).is_some_and(|d| !d.latched_alerts().is_empty())
+            {
+                let ack = AlertAck {
+                    header: Header { robot: "r".into(), seq: 0, capture_ns: k * 100_000_000 },
+                    track_id: 1,
+                    kind: None,
+                    by: "sup".into(),
+                    signature: None,
+                };
+                m.on_ack(&KeyExpr::new("r", Topic::Ack), &ack, &mut out).unwrap();
+            }
+            if forgotten_at.is_none() && m.tracks_held() == 0 {
+                forgotten_at = Some(k);
+            }
+        }
+        let at = forgotten_at.expect("the diver was never forgotten") as f64 / 10.0;
+        assert!((71.95..72.15).contains(&at), "forgotten at {at} s");
     }
 
     #[test]

@@ -19,6 +19,8 @@ need_apt=()
 [ -f /usr/share/doc/opencv-doc/examples/data/vtest.avi ] || need_apt+=(opencv-doc)
 command -v ffmpeg >/dev/null || need_apt+=(ffmpeg)
 command -v npm >/dev/null || need_apt+=(npm)
+# deploy/zenoh/make-certs.sh (the secure files' TLS certificates; tests/hardening_zenoh.rs).
+command -v openssl >/dev/null || need_apt+=(openssl)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "setup: installing Debian packages: ${need_apt[*]}"
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"

@@ -2,10 +2,12 @@
 //! process of the real binary): heartbeats are judged per robot, so one robot's live features
 //! stage no longer hides another robot's dead one; and a stage started before its router waits
 //! for it instead of exiting; and on the shipped secure router file
-//! (`deploy/zenoh/topside-router-secure.json5`: usrpwd authentication, access control by user
-//! name) a node without credentials or with a wrong password opens no session, and a node
-//! holding another robot's credentials cannot publish this robot's alerts, acknowledgements,
-//! states or heartbeats (the router drops them), while each node's own messages still flow.
+//! (`deploy/zenoh/topside-router-secure.json5`: mutual TLS with certificates from the shipped
+//! `make-certs.sh`, usrpwd authentication, access control by user name) a node without
+//! credentials, with a wrong password, with a certificate of another CA or over plain TCP opens
+//! no session, and a node holding another robot's credentials cannot publish this robot's
+//! alerts, acknowledgements, states or heartbeats (the router drops them), while each node's own
+//! messages still flow.
 
 mod support;
 use support::procs::*;
@@ -169,16 +171,33 @@ fn patched(text: &str, from: &str, to: &str) -> String {
     text.replace(from, to)
 }
 
-/// The shipped router file with its credentials file in `dir` (user:password per line).
+/// Certificates made by the shipped script into `dir/<name>`: a CA, the router's for 127.0.0.1,
+/// and the three nodes'.
+fn make_certs(dir: &Path, name: &str) -> PathBuf {
+    let certs = dir.join(name);
+    let ok = Command::new("bash")
+        .arg(deploy("zenoh/make-certs.sh"))
+        .args([path_str(&certs), "127.0.0.1", "auv-1", "auv-2", "topside"])
+        .status()
+        .expect("cannot run deploy/zenoh/make-certs.sh")
+        .success();
+    assert!(ok, "deploy/zenoh/make-certs.sh failed");
+    certs
+}
+
+/// The shipped router file with its credentials file and certificates in `dir` (user:password
+/// per line; `dir/certs` from the shipped script).
 fn start_secure_router(children: &mut Children, dir: &Path) -> String {
     let creds = dir.join("credentials.txt");
     std::fs::write(&creds, "auv-1:pw-auv-1\nauv-2:pw-auv-2\ntopside:pw-topside\n").expect("cannot write the credentials file");
+    let certs = make_certs(dir, "certs");
     let shipped = std::fs::read_to_string(deploy("zenoh/topside-router-secure.json5")).expect("the shipped secure router file");
+    let text = patched(&shipped, "dictionary_file: \"credentials.txt\"", &format!("dictionary_file: {:?}", creds.display().to_string()));
+    let text = patched(&text, "\"certs/", &format!("\"{}/", certs.display()));
     let file = dir.join("router.json5");
-    std::fs::write(&file, patched(&shipped, "dictionary_file: \"credentials.txt\"", &format!("dictionary_file: {:?}", creds.display().to_string())))
-        .expect("cannot write the router file");
+    std::fs::write(&file, text).expect("cannot write the router file");
     let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
+    let ep = format!("tls/127.0.0.1:{port}");
     children.spawn("router", &["router", "--zenoh-config", path_str(&file), "--listen", &ep]);
     let t0 = Instant::now();
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
@@ -188,11 +207,21 @@ fn start_secure_router(children: &mut Children, dir: &Path) -> String {
     ep
 }
 
-/// The shipped robot client file with `user` and `password` in place of auv-1's.
+/// The shipped robot client file with `user` and `password` in place of auv-1's, and `user`'s
+/// certificate from `dir/certs`.
 fn client_file(dir: &Path, user: &str, password: &str) -> PathBuf {
+    client_file_with(dir, user, password, "certs")
+}
+
+/// The same with `user`'s certificate and key from `dir/<certs>` (the CA it trusts stays the
+/// deployment's, `dir/certs/ca.crt`).
+fn client_file_with(dir: &Path, user: &str, password: &str, certs: &str) -> PathBuf {
     let shipped = std::fs::read_to_string(deploy("zenoh/robot-client-secure.json5")).expect("the shipped secure client file");
     let text = patched(&shipped, "user: \"auv-1\", password: \"change-me-auv-1\"", &format!("user: {user:?}, password: {password:?}"));
-    let file = dir.join(format!("client-{user}-{password}.json5"));
+    let text = patched(&text, "\"certs/ca.crt\"", &format!("{:?}", dir.join("certs/ca.crt").display().to_string()));
+    let text = patched(&text, "certs/auv-1.", &format!("certs/{user}."));
+    let text = patched(&text, "\"certs/", &format!("\"{}/", dir.join(certs).display()));
+    let file = dir.join(format!("client-{user}-{password}-{certs}.json5"));
     std::fs::write(&file, text).expect("cannot write the client file");
     file
 }
@@ -235,6 +264,13 @@ async fn only_a_robots_own_credentials_publish_its_alerts_acks_and_heartbeats() 
     assert!(anonymous.is_err(), "a node without credentials opened a session on the secure router");
     let wrong = open(&ep, Some(&client_file(dir.path(), "auv-1", "guessed")), "auv-1").await;
     assert!(wrong.is_err(), "a node with a wrong password opened a session on the secure router");
+    // The right password with a certificate another CA signed (the node itself trusting the
+    // router), or over plain TCP: none either.
+    make_certs(dir.path(), "rogue");
+    let rogue = open(&ep, Some(&client_file_with(dir.path(), "auv-1", "pw-auv-1", "rogue")), "auv-1").await;
+    assert!(rogue.as_ref().is_err_and(|e| !e.contains("No such file")), "a node with a certificate of another CA opened a session: {:?}", rogue.map(|_| ()));
+    let plain = open(&ep.replace("tls/", "tcp/"), Some(&client_file(dir.path(), "auv-1", "pw-auv-1")), "auv-1").await;
+    assert!(plain.is_err(), "a node over plain TCP opened a session on the secure (TLS-only) router");
 
     let watch = topside.subscribe("diverwatch/**").await.unwrap();
     let robot_view = auv1_monitor.subscribe("diverwatch/*/ack").await.unwrap();

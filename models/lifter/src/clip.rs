@@ -323,10 +323,7 @@ impl LiftBuffer {
             match ev {
                 ClockEvent::Use { item, .. } => self.feed(&item, &mut out),
                 ClockEvent::Resync { from_ns, to_ns } => {
-                    // As in the window builder: a jump the time base would not reset on by
-                    // itself (backwards, or within its gap limit) restarts it.
-                    if to_ns <= from_ns || !self.timebase.too_long(to_ns.saturating_sub(from_ns)) {
-                        self.timebase.restart();
+                    if self.timebase.restart_for_jump(from_ns, to_ns) {
                         self.samples.clear();
                         self.recent.clear();
                         out.push(BufferEvent::Reset);

@@ -124,6 +124,18 @@ impl<const D: usize> Timebase<D> {
         self.last_t_ns = None;
     }
 
+    /// The stream's clock jumped from `from_ns` to `to_ns` (confirmed by a stream clock): a
+    /// forward jump long enough for the time base to reset on by itself leaves it alone; a
+    /// backward one, or a forward one its gap limit would interpolate across, restarts it, or
+    /// it would drop the new timeline as out of order. Whether it restarted.
+    pub fn restart_for_jump(&mut self, from_ns: i64, to_ns: i64) -> bool {
+        let restart = to_ns <= from_ns || !self.too_long(to_ns.saturating_sub(from_ns));
+        if restart {
+            self.restart();
+        }
+        restart
+    }
+
     fn clear(&mut self) {
         self.joints.iter_mut().for_each(VecDeque::clear);
         self.next_grid_ns = None;

@@ -161,11 +161,7 @@ impl WindowBuilder {
             match ev {
                 ClockEvent::Use { item, .. } => self.feed(&item, &mut out),
                 ClockEvent::Resync { from_ns, to_ns } => {
-                    // A forward jump the time base takes for a long gap resets it as it always
-                    // did; a backward one (or a forward one its gap limit would interpolate
-                    // across) must restart it, or it drops the new timeline as out of order.
-                    if to_ns <= from_ns || !self.timebase.too_long(to_ns.saturating_sub(from_ns)) {
-                        self.timebase.restart();
+                    if self.timebase.restart_for_jump(from_ns, to_ns) {
                         self.poses.clear();
                         self.steps_since_window = 0;
                         out.push(WindowEvent::Reset { t_ns: to_ns, reason: ResetReason::ClockJump { from_ns, to_ns } });

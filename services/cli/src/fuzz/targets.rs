@@ -13,7 +13,7 @@ use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_lifter::OnnxLifter;
 use diverwatch_node::ack_auth::{AckBounds, AckKey, AckKeys, AckVerifier, sign_with_nonce};
 use diverwatch_pipeline::lift::SERVING_TIMEBASE;
-use diverwatch_pipeline::{Chain, ClassifyStage, FeaturesStage, Input, LiftInput, LiftStage, MonitorInput, MonitorStage, Output, Stage};
+use diverwatch_pipeline::{Chain, FeaturesStage, Input, LiftStage, MonitorInput, MonitorStage, Output, Stage};
 use diverwatch_proto::{AlertAck, AlertKind, Header, Heartbeat, KeyExpr, Topic};
 use diverwatch_recording::{RecordingReader, recover_bytes};
 use diverwatch_topside::auth::TokenBook;
@@ -197,14 +197,16 @@ fn push_kind(seeds: &mut Vec<Vec<u8>>, kinds: &mut std::collections::BTreeMap<St
     }
 }
 
-/// The robot's stages, fed every decoded message of an input in order, the way their
-/// services are. Each input starts from fresh stages (the lifter's network and the classifier
+/// The robot's stages, fed every decoded message of an input in order: what the chain reads
+/// (calibrations, 2D and 3D poses, frames) through the [`Chain`] as the services pass it on, and
+/// what only a service reads from the network (windows, predictions, acknowledgements) straight
+/// to its stage. Each input starts from fresh stages (the lifter's network and the classifier
 /// are loaded once; the lifter's buffers are cleared).
 struct Stages {
     seeds: Vec<Vec<u8>>,
-    lift: LiftStage,
-    model: diverwatch_models::card::ModelCard,
-    classify: ClassifyStage,
+    chain: Chain,
+    layout: diverwatch_proto::FeatureLayout,
+    n: usize,
     out: Vec<Output>,
     reached: std::collections::BTreeMap<String, u64>,
 }
@@ -212,15 +214,20 @@ struct Stages {
 impl Stages {
     fn new(seeds: Vec<Vec<u8>>) -> Result<Stages> {
         let model = load_model(Path::new(DEFAULT_MODEL))?;
+        let (layout, n) = (model.card.layout, model.card.n);
         let lifter = OnnxLifter::load(Path::new(DEFAULT_LIFTER), None).map_err(|e| anyhow::anyhow!("{DEFAULT_LIFTER}: {e}"))?;
-        Ok(Stages {
-            seeds,
-            lift: LiftStage::new(lifter, SERVING_TIMEBASE),
-            model: model.card.clone(),
-            classify: ClassifyStage::new(model),
-            out: Vec::new(),
-            reached: Default::default(),
-        })
+        let chain = Chain::new(model, MonitorConfig::default())?.with_lift(LiftStage::new(lifter, SERVING_TIMEBASE));
+        Ok(Stages { seeds, chain, layout, n, out: Vec::new(), reached: Default::default() })
+    }
+
+    /// Fresh stage state for the next input.
+    fn reset(&mut self) -> Result<()> {
+        if let Some(lift) = &mut self.chain.lift {
+            lift.clear();
+        }
+        self.chain.features = FeaturesStage::new(self.layout, self.n)?;
+        self.chain.monitor = MonitorStage::new(MonitorConfig::default())?;
+        Ok(())
     }
 }
 
@@ -238,83 +245,58 @@ impl Target for Stages {
     }
 
     fn run(&mut self, input: &[u8]) {
-        self.lift.clear();
-        let (Ok(mut features), Ok(mut monitor)) = (FeaturesStage::new(self.model.layout, self.model.n), MonitorStage::new(MonitorConfig::default())) else {
+        if self.reset().is_err() {
             return;
-        };
+        }
         fn json<T: serde::de::DeserializeOwned>(p: &[u8]) -> Option<T> {
             serde_json::from_slice(p).ok()
         }
         for (k, payload) in records(input) {
             let Some(key) = KeyExpr::parse(k) else { continue };
-            let out = &mut self.out;
+            let (chain, out) = (&mut self.chain, &mut self.out);
             out.clear();
-            match &key.topic {
-                Topic::Pose2d { .. } => {
-                    if let Some(p) = json(payload) {
-                        let _ = self.lift.on_input(&key, &LiftInput::Pose2d(p), out);
-                    }
+            let chained = match &key.topic {
+                Topic::Pose2d { .. } => json(payload).map(|p| Input::Pose2d(key.clone(), p)),
+                Topic::CameraInfo { .. } => json(payload).map(|i| Input::CameraInfo(key.clone(), i)),
+                Topic::Pose3d { .. } => json(payload).map(|p| Input::Pose3d(key.clone(), p)),
+                Topic::Frame { .. } => json(payload).map(|f| Input::Frame(key.clone(), f)),
+                _ => None,
+            };
+            match (chained, &key.topic) {
+                // A refusal is counted by the chain; an error (the lifter failed) is an answer too.
+                (Some(i), _) => {
+                    let _ = chain.on_input(&i, out);
                 }
-                Topic::CameraInfo { .. } => {
-                    if let Some(i) = json(payload) {
-                        let _ = self.lift.on_input(&key, &LiftInput::CameraInfo(i), out);
-                    }
-                }
-                Topic::Pose3d { .. } => {
-                    if let Some(p) = json::<diverwatch_proto::Pose3d>(payload) {
-                        let _ = monitor.on_input(&key, &MonitorInput::Seen(p.clone()), out);
-                        let _ = features.on_input(&key, &p, out);
-                    }
-                }
-                Topic::Imu { .. } => {
+                (None, Topic::Imu { .. }) => {
                     if let Some(w) = json(payload) {
-                        let _ = self.classify.on_input(&key, &w, out);
+                        let mut predictions = Vec::new();
+                        let _ = chain.classify.on_input(&key, &w, &mut predictions);
+                        for p in &predictions {
+                            if let Output::Prediction(k, p) = p {
+                                let _ = chain.monitor.on_input(k, &MonitorInput::Prediction(p.clone()), out);
+                            }
+                        }
+                        out.extend(predictions);
                     }
                 }
-                Topic::Prediction { .. } => {
+                (None, Topic::Prediction { .. }) => {
                     if let Some(p) = json(payload) {
-                        let _ = monitor.on_input(&key, &MonitorInput::Prediction(p), out);
+                        let _ = chain.monitor.on_input(&key, &MonitorInput::Prediction(p), out);
                     }
                 }
-                Topic::Ack => {
+                (None, Topic::Ack) => {
                     if let Some(a) = json(payload) {
-                        let _ = monitor.on_input(&key, &MonitorInput::Ack(a), out);
-                    }
-                }
-                Topic::Frame { .. } => {
-                    if let Some(f) = json::<diverwatch_proto::FrameMeta>(payload) {
-                        monitor.on_frame(&key.robot, f.header.capture_ns, out);
+                        let _ = chain.monitor.on_input(&key, &MonitorInput::Ack(a), out);
                     }
                 }
                 _ => {}
             }
-            // The stages' outputs go on as their services pass them: lifted poses to the
-            // features stage and the monitor, windows to the classifier, predictions to the
-            // monitor.
-            let mut i = 0;
-            while i < out.len() {
-                let o = out[i].clone();
-                let mut next = Vec::new();
-                match &o {
-                    Output::Pose3d(k, p) => {
-                        let _ = monitor.on_input(k, &MonitorInput::Seen(p.clone()), &mut next);
-                        let _ = features.on_input(k, p, &mut next);
-                    }
-                    Output::Imu(k, w) => {
-                        let _ = self.classify.on_input(k, w, &mut next);
-                    }
-                    Output::Prediction(k, p) => {
-                        let _ = monitor.on_input(k, &MonitorInput::Prediction(p.clone()), &mut next);
-                    }
-                    _ => {}
-                }
+            chain.monitor.on_tick(out);
+            for o in out.iter() {
                 // What the stages publish must encode.
                 let _ = o.to_json_bytes();
                 *self.reached.entry(diverwatch_node::metrics::kind_of(&o.key().to_string()).to_string()).or_insert(0) += 1;
-                out.extend(next);
-                i += 1;
             }
-            monitor.on_tick(out);
         }
     }
 }

@@ -210,18 +210,18 @@ fn start_secure_router(children: &mut Children, dir: &Path) -> String {
 /// The shipped robot client file with `user` and `password` in place of auv-1's, and `user`'s
 /// certificate from `dir/certs`.
 fn client_file(dir: &Path, user: &str, password: &str) -> PathBuf {
-    client_file_with(dir, user, password, "certs")
+    client_file_with(dir, user, password, "certs", user)
 }
 
-/// The same with `user`'s certificate and key from `dir/<certs>` (the CA it trusts stays the
-/// deployment's, `dir/certs/ca.crt`).
-fn client_file_with(dir: &Path, user: &str, password: &str, certs: &str) -> PathBuf {
+/// The same with the certificate and key of node `cert` from `dir/<certs>` (the CA it trusts
+/// stays the deployment's, `dir/certs/ca.crt`).
+fn client_file_with(dir: &Path, user: &str, password: &str, certs: &str, cert: &str) -> PathBuf {
     let shipped = std::fs::read_to_string(deploy("zenoh/robot-client-secure.json5")).expect("the shipped secure client file");
     let text = patched(&shipped, "user: \"auv-1\", password: \"change-me-auv-1\"", &format!("user: {user:?}, password: {password:?}"));
     let text = patched(&text, "\"certs/ca.crt\"", &format!("{:?}", dir.join("certs/ca.crt").display().to_string()));
-    let text = patched(&text, "certs/auv-1.", &format!("certs/{user}."));
+    let text = patched(&text, "certs/auv-1.", &format!("certs/{cert}."));
     let text = patched(&text, "\"certs/", &format!("\"{}/", dir.join(certs).display()));
-    let file = dir.join(format!("client-{user}-{password}-{certs}.json5"));
+    let file = dir.join(format!("client-{user}-{password}-{certs}-{cert}.json5"));
     std::fs::write(&file, text).expect("cannot write the client file");
     file
 }
@@ -267,19 +267,25 @@ async fn only_a_robots_own_credentials_publish_its_alerts_acks_and_heartbeats() 
     // The right password with a certificate another CA signed (the node itself trusting the
     // router), or over plain TCP: none either.
     make_certs(dir.path(), "rogue");
-    let rogue = open(&ep, Some(&client_file_with(dir.path(), "auv-1", "pw-auv-1", "rogue")), "auv-1").await;
+    let rogue = open(&ep, Some(&client_file_with(dir.path(), "auv-1", "pw-auv-1", "rogue", "auv-1")), "auv-1").await;
     assert!(rogue.as_ref().is_err_and(|e| !e.contains("No such file")), "a node with a certificate of another CA opened a session: {:?}", rogue.map(|_| ()));
     let plain = open(&ep.replace("tls/", "tcp/"), Some(&client_file(dir.path(), "auv-1", "pw-auv-1")), "auv-1").await;
     assert!(plain.is_err(), "a node over plain TCP opened a session on the secure (TLS-only) router");
 
+    // auv-1's password with auv-2's certificate (both genuine): a session, but no subject of the
+    // access control matches it (user name and certificate name must both be auv-1's).
+    let stolen = open_retrying(&ep, &client_file_with(dir.path(), "auv-1", "pw-auv-1", "certs", "auv-2"), "auv-1").await;
+
     let watch = topside.subscribe("diverwatch/**").await.unwrap();
+    let router_health = topside.subscribe("diverwatch/*/health/router").await.unwrap();
     let robot_view = auv1_monitor.subscribe("diverwatch/*/ack").await.unwrap();
     // Subscriptions reach the router before anything is published.
     tokio::time::sleep(Duration::from_millis(500)).await;
 
     // (publisher, key): what each publishes, the forgeries and the controls that must pass.
-    let sends: [(&Node, &str, &str); 9] = [
+    let sends: [(&Node, &str, &str); 10] = [
         (&auv2, "diverwatch/auv-1/alert", "forged alert"),
+        (&stolen, "diverwatch/auv-1/alert", "alert with a stolen password"),
         (&auv2, "diverwatch/auv-1/ack", "forged ack"),
         (&auv2, "diverwatch/auv-1/health/features", "spoofed heartbeat"),
         (&auv2, "diverwatch/auv-1/diver/0/state", "forged state"),
@@ -323,8 +329,24 @@ async fn only_a_robots_own_credentials_publish_its_alerts_acks_and_heartbeats() 
     let acks = collect(robot_view).await;
     assert_eq!(acks.into_iter().map(|(_, v)| v).collect::<Vec<_>>(), ["topside ack"]);
 
+    // Refused, and counted: the router reads Zenoh's access-control drops and reports them in its
+    // heartbeat (`dropped`), its metrics and its log. Six puts were refused: the five forgeries
+    // and the robot's own acknowledgement.
+    let t0 = Instant::now();
+    let mut dropped = 0;
+    while dropped < 6 && t0.elapsed() < Duration::from_secs(20) {
+        if let Ok(Some(s)) = tokio::time::timeout(Duration::from_secs(2), router_health.recv_raw()).await {
+            let hb: serde_json::Value = serde_json::from_slice(&s.payload).expect("the router's heartbeat is JSON");
+            dropped = hb["dropped"].as_u64().expect("a heartbeat has `dropped`");
+        }
+    }
+    let log = std::fs::read_to_string(dir.path().join("router.log")).unwrap_or_default();
+    assert_eq!(dropped, 6, "refusals the router's heartbeat counts; its log:\n{log}");
+    assert!(log.contains("router: access control refused") && log.contains("put"), "the router's log does not say what it refused:\n{log}");
+
     topside.close().await;
     auv1.close().await;
     auv1_monitor.close().await;
     auv2.close().await;
+    stolen.close().await;
 }

@@ -163,11 +163,13 @@ async fn the_recorder_rotates_by_time_and_by_size_into_complete_named_files() {
     let (by_time, by_size) = (dir.path().join("by_time"), dir.path().join("by_size"));
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    let common = ["--synthetic", "--robot", "auv1", "--mode", "client", "--connect", ep.as_str()];
-    let args = |d: &Path, rot: [&str; 2]| -> Vec<String> {
-        ["recorder", "--dir", path_str(d), rot[0], rot[1]].iter().chain(common.iter()).map(|s| s.to_string()).collect()
+    let common = ["--robot", "auv1", "--mode", "client", "--connect", ep.as_str()];
+    let args = |d: &Path, rot: [&str; 3]| -> Vec<String> {
+        ["recorder", "--dir", path_str(d)].iter().chain(rot.iter().filter(|s| !s.is_empty())).chain(common.iter()).map(|s| s.to_string()).collect()
     };
-    for (name, a) in [("time", args(&by_time, ["--rotate-s", "1"])), ("size", args(&by_size, ["--rotate-mb", "0.01"]))] {
+    // The time-rotated recorder is not told the data is synthetic: it must find out from the
+    // poses' source (simulated observation) and mark its files so (issue 14).
+    for (name, a) in [("time", args(&by_time, ["--rotate-s", "1", ""])), ("size", args(&by_size, ["--rotate-mb", "0.01", "--synthetic"]))] {
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
         children.spawn(name, &a);
     }
@@ -201,7 +203,9 @@ async fn the_recorder_rotates_by_time_and_by_size_into_complete_named_files() {
             let r = RecordingReader::open(f).unwrap();
             let meta = r.metadata(RECORDING_METADATA).unwrap().unwrap();
             assert_eq!(meta["sequence"], i.to_string());
-            all.extend(pose_times(f));
+            let poses = pose_times(f);
+            assert!(poses.is_empty() || meta["synthetic"] == "true", "{name} holds simulated poses but is marked {meta:?}");
+            all.extend(poses);
         }
         // Nothing lost or doubled across rotations.
         let set: BTreeSet<i64> = all.iter().copied().collect();

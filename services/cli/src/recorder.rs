@@ -11,7 +11,7 @@ use crate::service_node::{NodeArgs, block_on, start, stop};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use diverwatch_node::shutdown_signal;
-use diverwatch_proto::KeyExpr;
+use diverwatch_proto::{KeyExpr, Topic};
 use diverwatch_recording::RecordingError;
 use diverwatch_recording::rolling::{RollingConfig, RollingWriter, Target};
 use std::path::PathBuf;
@@ -76,6 +76,17 @@ pub fn rolling_config(a: &RecorderArgs, robot: &str) -> Result<RollingConfig> {
     Ok(cfg)
 }
 
+/// Whether a message is simulated data, which a recorder started without `--synthetic` (a
+/// replayed simulated dive) must still record as synthetic: the ground truth of a simulated
+/// dive, or a 3D pose whose source is the simulator.
+pub fn is_simulated(key: &KeyExpr, value: &serde_json::Value) -> bool {
+    match key.topic {
+        Topic::TruthPose3d { .. } => true,
+        Topic::Pose3d { .. } => matches!(value.get("source").and_then(serde_json::Value::as_str), Some("truth" | "simulated_observation")),
+        _ => false,
+    }
+}
+
 /// `diverwatch recorder`.
 pub fn recorder(a: RecorderArgs) -> Result<()> {
     let robot = a.node.resolve("recorder")?.robot;
@@ -115,6 +126,12 @@ pub fn recorder(a: RecorderArgs) -> Result<()> {
                     };
                     // Log time is the capture time, so the recording of a replay keeps the dive's clock.
                     let log_ns = value.pointer("/header/capture_ns").and_then(serde_json::Value::as_i64).unwrap_or(0).max(0);
+                    if !w.synthetic() && is_simulated(&key, &value) {
+                        match w.mark_synthetic() {
+                            Ok(_) => eprintln!("recorder: {key} is simulated data: the recording is marked synthetic from here on"),
+                            Err(e) => break Err(e.into()),
+                        }
+                    }
                     match w.write(&key, log_ns, &s.payload) {
                         Ok(()) => written += 1,
                         // A flood of new keys (issue 14): the file keeps the channels it has.
@@ -152,4 +169,20 @@ pub fn recorder(a: RecorderArgs) -> Result<()> {
         }
         r
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn simulated_data_is_told_from_real_by_its_topic_and_pose_source() {
+        let key = |topic| KeyExpr::new("auv1", topic);
+        let pose = |source: &str| serde_json::json!({ "header": {}, "source": source });
+        assert!(is_simulated(&key(Topic::TruthPose3d { track: 0 }), &serde_json::json!({})));
+        assert!(is_simulated(&key(Topic::Pose3d { track: 0 }), &pose("simulated_observation")));
+        assert!(is_simulated(&key(Topic::Pose3d { track: 0 }), &pose("truth")));
+        assert!(!is_simulated(&key(Topic::Pose3d { track: 0 }), &pose("lifted")));
+        assert!(!is_simulated(&key(Topic::Alert), &pose("truth")));
+    }
 }

@@ -22,6 +22,7 @@ use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, KeyExpr, Pose3d, Pred
 use diverwatch_recording::RecordingReader;
 use std::future::Future;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Args)]
@@ -117,10 +118,43 @@ pub fn router(a: RouterArgs) -> Result<()> {
         node.mode = Mode::Router;
         let (n, hb) = start(&node, "router").await?;
         eprintln!("router: listening on {:?}", node.resolve("router")?.config.listen);
+        let refusals = tokio::spawn(count_access_control_refusals(n.clone()));
         let r = shutdown_signal("router").await;
+        refusals.abort();
+        let _ = refusals.await; // cancelled: its clone of the node is dropped now
         stop(n, hb).await;
         Ok(r?)
     })
+}
+
+/// Every second, what the router's access control refused since the last look (Zenoh drops
+/// such a message silently): counted on the router's node, so it shows in its heartbeat's
+/// `dropped` and its `--metrics` (`diverwatch_messages_refused_total{reason="access-control"}`),
+/// and said on stderr, where a forged acknowledgement or a spoofed heartbeat is seen.
+async fn count_access_control_refusals(node: Arc<Node>) {
+    let mut seen = std::collections::BTreeMap::new();
+    let mut every = tokio::time::interval(Duration::from_secs(1));
+    let mut warned = false;
+    loop {
+        every.tick().await;
+        match node.access_control_refusals().await {
+            Ok(now) => {
+                let new = diverwatch_node::new_refusals(&mut seen, &now);
+                for (kind, n) in &new {
+                    node.count_refused(kind, "access-control", *n);
+                }
+                if !new.is_empty() {
+                    let what: Vec<String> = new.iter().map(|(k, n)| format!("{n} {k}")).collect();
+                    eprintln!("router: access control refused {} (in all {})", what.join(", "), seen.values().sum::<u64>());
+                }
+            }
+            Err(e) if !warned => {
+                eprintln!("router: cannot read its access-control counts, refusals are not counted: {e}");
+                warned = true;
+            }
+            Err(_) => {}
+        }
+    }
 }
 
 /// `diverwatch source`: replays a recording's poses, labels and frames onto Zenoh, then exits.

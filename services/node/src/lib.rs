@@ -435,6 +435,21 @@ impl Node {
         self.put(&key, bytes).await
     }
 
+    /// On a router: what its access control refused at ingress so far, by message kind (see
+    /// [`zenoh_io::Session::access_control_refusals`]).
+    pub async fn access_control_refusals(&self) -> Result<std::collections::BTreeMap<String, u64>, NodeError> {
+        self.session.access_control_refusals().await.map_err(|what| NodeError::Query { stage: self.stage.clone(), key: "@/<zid>/router/metrics".into(), what })
+    }
+
+    /// Counts `n` more messages of `kind` refused for `reason` by the Zenoh layer under this
+    /// node (a router's access control), also as dropped: they reach its heartbeat and metrics.
+    pub fn count_refused(&self, kind: &str, reason: &'static str, n: u64) {
+        const KINDS: [&str; 7] = ["put", "delete", "query", "reply", "declare", "interest", "oam"];
+        let kind = KINDS.into_iter().find(|k| *k == kind).unwrap_or("other");
+        self.counters.dropped.fetch_add(n, Ordering::Relaxed);
+        self.metrics.refused_n(kind, reason, n);
+    }
+
     /// Closes the session (undeclares everything it declared).
     pub async fn close(self) {
         self.session.close().await;
@@ -501,6 +516,21 @@ impl Subscription {
     }
 }
 
+/// What `now` (running totals by kind, as [`Node::access_control_refusals`] reads them) adds
+/// to `seen`, which is updated; a total that went down (counters of closed sessions folded
+/// together) is not counted again when it comes back up.
+pub fn new_refusals(seen: &mut std::collections::BTreeMap<String, u64>, now: &std::collections::BTreeMap<String, u64>) -> Vec<(String, u64)> {
+    let mut new = Vec::new();
+    for (kind, &n) in now {
+        let before = seen.entry(kind.clone()).or_insert(0);
+        if n > *before {
+            new.push((kind.clone(), n - *before));
+            *before = n;
+        }
+    }
+    new
+}
+
 /// Resolves on Ctrl-C or SIGTERM.
 pub async fn shutdown_signal(stage: &str) -> Result<(), NodeError> {
     use tokio::signal::unix::{SignalKind, signal};
@@ -532,6 +562,37 @@ pub async fn heartbeat_loop(node: Arc<Node>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn refusals_are_counted_once_each() {
+        let totals = |v: &[(&str, u64)]| v.iter().map(|(k, n)| (k.to_string(), *n)).collect::<std::collections::BTreeMap<_, _>>();
+        let mut seen = Default::default();
+        assert_eq!(new_refusals(&mut seen, &totals(&[("put", 3)])), [("put".to_string(), 3)]);
+        assert_eq!(new_refusals(&mut seen, &totals(&[("put", 3)])), []);
+        assert_eq!(new_refusals(&mut seen, &totals(&[("put", 5), ("query", 1)])), [("put".to_string(), 2), ("query".to_string(), 1)]);
+        // A total that drops and comes back is not counted twice.
+        assert_eq!(new_refusals(&mut seen, &totals(&[("put", 1), ("query", 1)])), []);
+        assert_eq!(new_refusals(&mut seen, &totals(&[("put", 6), ("query", 1)])), [("put".to_string(), 1)]);
+    }
+
+    #[test]
+    fn ingress_access_control_drops_are_read_from_zenohs_metrics() {
+        // Lines as a zenoh 1.10.2 router wrote them (the shipped secure file, five refused puts),
+        // with a refused query, another reason and the egress direction added.
+        let l = "local_id=\"c07f10a826f1d0478bbda776c104e841\",local_whatami=\"router\"";
+        let text = [
+            format!("zenoh_rx_network_message_dropped_payload_bytes_bucket{{{l},le=\"+Inf\",priority=\"data\",message=\"put\",protocol=\"\",reason=\"access-control\"}} 5"),
+            format!("zenoh_rx_network_message_dropped_payload_bytes_count{{{l},priority=\"data\",message=\"put\",protocol=\"\",reason=\"access-control\"}} 5"),
+            format!("zenoh_rx_network_message_dropped_payload_bytes_sum{{{l},priority=\"data\",message=\"put\",protocol=\"\",reason=\"access-control\"}} 66.0"),
+            format!("zenoh_rx_network_message_dropped_payload_bytes_count{{{l},priority=\"control\",message=\"query\",protocol=\"\",reason=\"access-control\"}} 1"),
+            format!("zenoh_rx_network_message_dropped_payload_bytes_count{{{l},priority=\"data\",message=\"put\",protocol=\"\",reason=\"congestion\"}} 9"),
+            format!("zenoh_tx_network_message_dropped_payload_bytes_count{{{l},priority=\"data\",message=\"put\",protocol=\"\",reason=\"access-control\"}} 7"),
+            "# EOF".to_string(),
+        ]
+        .join("\n");
+        let got = zenoh_io::access_control_refusals_in(&text);
+        assert_eq!(got.into_iter().collect::<Vec<_>>(), [("put".to_string(), 5), ("query".to_string(), 1)]);
+    }
 
     #[test]
     fn modes_parse_and_print() {

@@ -114,6 +114,11 @@ impl Metrics {
     pub fn refused(&self, kind: &'static str, reason: &'static str) {
         self.refused.get_or_create(&[("kind", kind), ("reason", reason)]).inc();
     }
+    /// `n` messages refused at once (a router's access-control count): refused and dropped.
+    pub fn refused_n(&self, kind: &'static str, reason: &'static str, n: u64) {
+        self.dropped.get_or_create(&[("kind", kind)]).inc_by(n);
+        self.refused.get_or_create(&[("kind", kind), ("reason", reason)]).inc_by(n);
+    }
     pub fn hop_latency(&self, kind: &'static str, seconds: f64) {
         self.hop_latency.get_or_create(&[("kind", kind)]).observe(seconds);
     }

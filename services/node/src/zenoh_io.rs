@@ -38,6 +38,11 @@ pub fn zenoh_config_from(cfg: &NodeConfig, zenoh_file: Option<&std::path::Path>)
             z.insert_json5(key, value).map_err(|e| err(key, e))?;
         }
     }
+    // A router reads its own access-control refusals in its admin space
+    // ([`Session::access_control_refusals`]); read only, as Zenoh's default permissions have it.
+    if cfg.mode == Mode::Router {
+        z.insert_json5("adminspace/enabled", "true").map_err(|e| err("adminspace", e))?;
+    }
     if !from_file || !cfg.connect.is_empty() {
         z.insert_json5("connect/endpoints", &json(&cfg.connect)?).map_err(|e| err("connect endpoints", e))?;
     }
@@ -154,6 +159,39 @@ impl Session {
         }
         Ok(out)
     }
+}
+
+impl Session {
+    /// Messages this router's access control refused at ingress so far, by message kind
+    /// (`put`, `query`, `declare`, ...): Zenoh's own counts (its `stats` feature), read from this
+    /// router's admin space, summed over every session it ever had, closed ones included. Zenoh
+    /// drops a refused message silently; this is how the refusal becomes a number.
+    pub async fn access_control_refusals(&self) -> Result<std::collections::BTreeMap<String, u64>, String> {
+        let selector =
+            format!("@/{}/router/metrics?per_transport=false;per_link=false;per_key=false;disconnected=true;compression=false;descriptors=false", self.0.zid());
+        let replies = self.get(&selector, std::time::Duration::from_secs(2)).await?;
+        let sample = replies.into_iter().flatten().next().ok_or_else(|| format!("no answer to {selector} (is the admin space enabled?)"))?;
+        let text = String::from_utf8(sample.payload).map_err(|e| format!("{selector}: not text: {e}"))?;
+        Ok(access_control_refusals_in(&text))
+    }
+}
+
+/// The ingress access-control drops in a Zenoh router's OpenMetrics text, by message kind:
+/// the `_count` of each `zenoh_rx_network_message_dropped_payload` histogram with
+/// `reason="access-control"`.
+pub fn access_control_refusals_in(metrics: &str) -> std::collections::BTreeMap<String, u64> {
+    let mut by_kind = std::collections::BTreeMap::new();
+    for line in metrics.lines().filter(|l| !l.starts_with('#')) {
+        let Some((name, rest)) = line.split_once('{') else { continue };
+        let Some((labels, value)) = rest.rsplit_once('}') else { continue };
+        if !(name.starts_with("zenoh_rx_network_message_dropped_payload") && name.ends_with("_count") && labels.contains("reason=\"access-control\"")) {
+            continue;
+        }
+        let kind = labels.split(',').find_map(|l| l.trim().strip_prefix("message=\"")).map_or("other", |k| k.trim_end_matches('"'));
+        let n = value.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+        *by_kind.entry(kind.to_string()).or_insert(0) += n.max(0.0) as u64;
+    }
+    by_kind
 }
 
 /// A queryable's receiving end.

@@ -124,6 +124,12 @@ impl RecordingWriter {
         self
     }
 
+    /// Channels opened from now on are marked synthetic (see
+    /// [`rolling::RollingWriter::mark_synthetic`]); those already open keep their flag.
+    pub fn mark_synthetic(&mut self) {
+        self.synthetic = true;
+    }
+
     /// Channels in the file so far.
     pub fn channel_count(&self) -> usize {
         self.channels.len()
@@ -376,10 +382,12 @@ impl RecordingReader {
         Ok(out)
     }
 
-    /// The metadata record called `name`, if any.
+    /// The metadata record called `name`, if any (of several, the last).
     pub fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
         let summary = self.summary()?;
-        let Some(index) = summary.metadata_indexes.iter().find(|i| i.name == name) else { return Ok(None) };
+        // The last record of a name wins: a recorder that learns its data is synthetic writes
+        // its recording record again (`RollingWriter::mark_synthetic`).
+        let Some(index) = summary.metadata_indexes.iter().rev().find(|i| i.name == name) else { return Ok(None) };
         Ok(Some(self.read_metadata(index)?.metadata))
     }
 

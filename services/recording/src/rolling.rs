@@ -111,6 +111,9 @@ struct Open {
     opened: Instant,
     last_flush: Instant,
     messages: u64,
+    /// The file's recording record as written, so that [`RollingWriter::mark_synthetic`] can
+    /// write it again with the flag changed.
+    meta: BTreeMap<String, String>,
 }
 
 /// Writes the recorder's files.
@@ -158,11 +161,35 @@ impl RollingWriter {
         if let Some(prev) = self.closed.last().and_then(|p| p.file_name()) {
             meta.insert("previous".to_string(), prev.to_string_lossy().into_owned());
         }
-        writer.write_metadata(RECORDING_METADATA, meta)?;
+        writer.write_metadata(RECORDING_METADATA, meta.clone())?;
         writer.flush()?;
         self.sequence += 1;
-        self.open = Some(Open { writer, opened: now, last_flush: now, messages: 0 });
+        self.open = Some(Open { writer, opened: now, last_flush: now, messages: 0, meta });
         Ok(())
+    }
+
+    /// Whether the file being written (and every later one) is marked synthetic.
+    pub fn synthetic(&self) -> bool {
+        self.cfg.synthetic
+    }
+
+    /// Marks the recording synthetic from now on, for a recorder started without `--synthetic`
+    /// that receives simulated data (issue 14: a replayed simulated dive must not be recorded as
+    /// real). The open file gets its recording record again with `synthetic = true` (readers
+    /// take the last record of a name) and the number of messages written before; channels it
+    /// opens from now on and every later file are synthetic. Returns false if it already was.
+    pub fn mark_synthetic(&mut self) -> Result<bool> {
+        if self.cfg.synthetic {
+            return Ok(false);
+        }
+        self.cfg.synthetic = true;
+        let o = self.current()?;
+        o.writer.mark_synthetic();
+        o.meta.insert("synthetic".to_string(), "true".to_string());
+        o.meta.insert("synthetic_after_messages".to_string(), o.messages.to_string());
+        let meta = o.meta.clone();
+        o.writer.write_metadata(RECORDING_METADATA, meta)?;
+        Ok(true)
     }
 
     fn current(&mut self) -> Result<&mut Open> {
@@ -269,6 +296,34 @@ mod tests {
         assert_eq!(utc(-1), (1969, 12, 31, 23, 59, 59));
         let t = UNIX_EPOCH + Duration::from_secs(1_797_207_300);
         assert_eq!(file_name("auv/1", t, 3), "auv-1_20261214T001500Z_0003.mcap");
+    }
+
+    #[test]
+    fn a_recording_marked_synthetic_midway_reads_synthetic_and_so_do_later_files() {
+        let d = tempfile::tempdir().unwrap();
+        let t0 = Instant::now();
+        let wall = UNIX_EPOCH + Duration::from_secs(1_797_207_300);
+        let mut c = cfg(d.path());
+        c.synthetic = false;
+        c.rotate_after = Some(Duration::from_secs(1));
+        let mut w = RollingWriter::start(c, t0, wall).unwrap();
+        let before = KeyExpr::new("auv1", Topic::Health { stage: "x".into() });
+        let after = KeyExpr::new("auv1", Topic::Health { stage: "y".into() });
+        w.write(&before, 0, &payload(0)).unwrap();
+        assert!(w.mark_synthetic().unwrap());
+        assert!(!w.mark_synthetic().unwrap(), "marked twice");
+        w.write(&after, 1, &payload(1)).unwrap();
+        w.tick(t0 + Duration::from_secs(2), wall + Duration::from_secs(2)).unwrap();
+        w.write(&before, 2, &payload(2)).unwrap();
+        let files = w.finish().unwrap();
+        assert_eq!(files.len(), 2);
+        let first = RecordingReader::open(&files[0]).unwrap();
+        let meta = first.metadata(RECORDING_METADATA).unwrap().unwrap();
+        assert_eq!((meta["synthetic"].as_str(), meta["synthetic_after_messages"].as_str()), ("true", "1"));
+        let flags: Vec<(String, String)> = first.channels().unwrap().into_iter().map(|c| (c.topic, c.metadata["synthetic"].clone())).collect();
+        assert!(flags.contains(&(before.to_string(), "false".into())) && flags.contains(&(after.to_string(), "true".into())), "{flags:?}");
+        let second = RecordingReader::open(&files[1]).unwrap();
+        assert_eq!(second.metadata(RECORDING_METADATA).unwrap().unwrap()["synthetic"], "true");
     }
 
     #[test]

@@ -171,11 +171,22 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let model_path = a.model_for(a.lifter.is_some());
     let probe = load_model(&model_path).with_context(|| format!("--model {}", model_path.display()))?;
     let model_name = format!("{} ({})", probe.card.model, model_path.display());
+    let (window_steps, window_dt_s) = (probe.card.n, probe.card.dt);
     crate::shared::warn_pose_source(&probe.card, a.lifter.is_some());
     drop(probe);
     let (_tmp, dir) = a.work_dir()?;
-    let mut r =
-        EvalReport { model: model_name, scenario, synthetic: true, dives: dives.len(), divers_per_dive: divers, dive_s, seeds, ..EvalReport::default() };
+    let mut r = EvalReport {
+        model: model_name,
+        scenario,
+        synthetic: true,
+        dives: dives.len(),
+        divers_per_dive: divers,
+        dive_s,
+        seeds,
+        window_steps,
+        window_dt_s,
+        ..EvalReport::default()
+    };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
     r.rule = crate::arg_groups::RuleArgs::describe(&monitor);
     let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
@@ -278,6 +289,12 @@ fn print_report(r: &EvalReport) {
     println!("{:<44} {:>12} {:>12}", "stale-pipeline decisions", r.stale_decisions, "0");
     println!("{:<44} {:>11.1}% {:>12}", "window accuracy vs ground truth", 100.0 * r.window_accuracy, "");
     println!("{:<44} {:>11.1}% {:>12}", "window recall of not swimming", 100.0 * r.window_recall_not_swimming, "");
+    // Labelled as the training set labels windows (the figures above label by the truth at
+    // the window's end).
+    if let (Some(a), Some(n)) = (r.window_accuracy_majority, r.window_recall_not_swimming_majority) {
+        println!("{:<44} {:>11.1}% {:>12}", "window accuracy, majority labels", 100.0 * a, "");
+        println!("{:<44} {:>11.1}% {:>12}", "window recall of not swimming, majority", 100.0 * n, "");
+    }
     let mut by_activity: BTreeMap<&str, usize> = BTreeMap::new();
     for f in &r.false_alarm_list {
         *by_activity.entry(f.activity.as_str()).or_default() += 1;

@@ -105,8 +105,22 @@ pub struct EvalReport {
     pub window_accuracy: f64,
     /// Of the windows labelled not swimming, the fraction predicted so.
     pub window_recall_not_swimming: f64,
+    /// The window's length in steps and its step, seconds (the model card's N and dt): what the
+    /// majority labels below are taken over. 0 when unknown (the sweep), and then the two
+    /// majority figures are not computed.
+    pub window_steps: usize,
+    pub window_dt_s: f64,
+    /// The same two figures with each window labelled as the training set labels it: by the
+    /// majority of its steps' ground truth (a tie is not swimming), not by the truth at its end.
+    /// The figures above count the windows that end 0-2.5 s after a stop, still mostly
+    /// swimming, as not swimming, which no classifier trained on majority labels is meant to
+    /// call so.
+    pub window_accuracy_majority: Option<f64>,
+    pub window_recall_not_swimming_majority: Option<f64>,
     #[serde(skip)]
     pub(super) window_counts: [[u64; 2]; 2],
+    #[serde(skip)]
+    pub(super) window_counts_majority: [[u64; 2]; 2],
     #[serde(skip)]
     pub(super) lost_delays: Vec<f64>,
     pub stop_results: Vec<StopResult>,
@@ -125,6 +139,22 @@ pub(super) fn truth(reader: &RecordingReader) -> Result<Truth> {
         out.entry(track).or_default().push((l.header.capture_ns, l.swimming == 1, l.in_view, l.activity));
     }
     Ok(out)
+}
+
+/// Whether the window of `steps` steps of `dt_ns` ending at `end_ns` is labelled swimming, as
+/// the training set labels windows (`recorded_windows::label_window`): more than half of its
+/// steps swimming (the latest frame at or before each step, within half a step); `None` when the
+/// truth does not cover the window.
+fn majority_swimming(frames: &[(i64, bool, bool, String)], end_ns: i64, steps: usize, dt_ns: i64) -> Option<bool> {
+    let half = dt_ns / 2;
+    let start = end_ns.checked_sub(dt_ns.checked_mul(steps.checked_sub(1)? as i64)?)?;
+    let mut swimming = 0usize;
+    for k in 0..steps {
+        let t = start + k as i64 * dt_ns;
+        let i = frames.partition_point(|f| f.0 <= t + half).checked_sub(1)?;
+        swimming += usize::from(frames[i].1);
+    }
+    Some(2 * swimming > steps)
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.
@@ -210,10 +240,16 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
             i = j;
         }
     }
+    let dt_ns = (r.window_dt_s * 1e9).round() as i64;
     for (_, track, end_ns, label) in &outcome.predictions {
         let Some(frames) = truth.get(track) else { continue };
         let Some(f) = frames.iter().rev().find(|f| f.0 <= *end_ns) else { continue };
         r.window_counts[usize::from(f.1)][usize::from(*label != 0)] += 1;
+        if r.window_steps > 0
+            && let Some(swimming) = majority_swimming(frames, *end_ns, r.window_steps, dt_ns)
+        {
+            r.window_counts_majority[usize::from(swimming)][usize::from(*label != 0)] += 1;
+        }
     }
     r.stale_decisions += outcome.decisions.iter().filter(|d| matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Stale, .. })).count();
 }
@@ -238,9 +274,35 @@ impl EvalReport {
         let total = (c[0][0] + c[0][1] + c[1][0] + c[1][1]).max(1) as f64;
         r.window_accuracy = (c[0][0] + c[1][1]) as f64 / total;
         r.window_recall_not_swimming = c[0][0] as f64 / (c[0][0] + c[0][1]).max(1) as f64;
+        if r.window_steps > 0 {
+            let m = r.window_counts_majority;
+            let total = (m[0][0] + m[0][1] + m[1][0] + m[1][1]).max(1) as f64;
+            r.window_accuracy_majority = Some((m[0][0] + m[1][1]) as f64 / total);
+            r.window_recall_not_swimming_majority = Some(m[0][0] as f64 / (m[0][0] + m[0][1]).max(1) as f64);
+        }
         let mut lost = std::mem::take(&mut r.lost_delays);
         lost.sort_by(f64::total_cmp);
         r.lost_delay_median_s = percentile(&lost, 0.5);
         r.lost_delay_max_s = lost.last().copied();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_window_is_labelled_by_the_majority_of_its_steps_as_training_labels_it() {
+        // 10 Hz truth: swimming until 10.0 s, still after.
+        let frames: Vec<(i64, bool, bool, String)> = (0..200).map(|i| (i * 100_000_000, i < 100, true, String::new())).collect();
+        let dt = 100_000_000;
+        // A 50-step window ending 2.0 s after the stop: 29 of its steps swimming.
+        assert_eq!(majority_swimming(&frames, 12_000_000_000, 50, dt), Some(true));
+        // 25 of 50: a tie, labelled not swimming (as `2 * swimming > n` in training).
+        assert_eq!(majority_swimming(&frames, 12_400_000_000, 50, dt), Some(false));
+        assert_eq!(majority_swimming(&frames, 12_300_000_000, 50, dt), Some(true));
+        // Not covered by the truth: no label.
+        assert_eq!(majority_swimming(&frames, 4_000_000_000, 50, dt), None);
+        assert_eq!(majority_swimming(&frames, i64::MIN, 50, dt), None);
     }
 }

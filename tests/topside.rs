@@ -230,3 +230,76 @@ async fn a_supervisor_ack_publishes_an_alert_ack_on_zenoh_and_is_recorded() {
     assert_eq!(hist["alerts"][0]["alert_id"], "auv-t/1/stopped/49000000000", "{hist}");
     node.close().await;
 }
+
+/// Is the server's end of `s` closed (end of file or reset), without waiting?
+fn closed_by_server(s: &std::net::TcpStream) -> bool {
+    use std::io::Read;
+    s.set_nonblocking(true).expect("cannot make a socket non-blocking");
+    let mut b = [0u8; 64];
+    let mut r = s;
+    match r.read(&mut b) {
+        Ok(0) => true,
+        Ok(_) => false,
+        Err(e) => e.kind() != std::io::ErrorKind::WouldBlock,
+    }
+}
+
+/// Issue 14: a socket opened and left idle, or sending half a request's headers, is closed after
+/// the header timeout; a connection beyond the cap is closed at once and counted; a browser's
+/// event stream outlives the timeout; once the idle ones are gone the server answers again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_and_excess_connections_are_closed_and_counted_while_event_streams_live() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let mut children = Children::new(dir.path());
+    let (_ep, base) = start_topside(&mut children, dir.path(), &["--max-connections", "20", "--header-timeout-s", "4"]).await;
+    let addr = base.trim_start_matches("http://").to_string();
+    let mut events = reqwest::Client::new().get(format!("{base}/api/events")).bearer_auth(BOB).send().await.unwrap();
+    assert_eq!(events.status(), StatusCode::OK);
+
+    let mut idle: Vec<std::net::TcpStream> = (0..30).map(|_| std::net::TcpStream::connect(&addr).expect("cannot connect")).collect();
+    for s in &mut idle[..5] {
+        s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n").expect("cannot write half a request");
+    }
+    // Those beyond the cap are closed at once: well before the header timeout (4 s) closes the
+    // others. Polled, so that a loaded machine only makes it slower.
+    let t0 = Instant::now();
+    let mut refused = 0;
+    while t0.elapsed() < Duration::from_millis(2500) {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        refused = idle.iter().filter(|s| closed_by_server(s)).count();
+        if refused >= 11 {
+            break;
+        }
+    }
+    // 20 places, one the event stream's: at least 11 of the 30 had none.
+    assert!(refused >= 11, "only {refused} of 30 connections beyond a cap of 20 were closed at once");
+    assert!(refused < 30, "every connection was closed at once");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(idle.iter().filter(|s| closed_by_server(s)).count(), refused, "more closed before the header timeout");
+
+    let mut open: Vec<usize> = (0..idle.len()).collect();
+    while !open.is_empty() && t0.elapsed() < Duration::from_secs(20) {
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        open.retain(|&i| !closed_by_server(&idle[i]));
+    }
+    assert!(open.is_empty(), "idle connections still open 20 s after connecting with a 4 s header timeout: {open:?}");
+    assert!(t0.elapsed() >= Duration::from_secs(3), "idle connections were closed before their header timeout");
+    // The event stream lives on: its events (the greeting first) and then no end of its body.
+    loop {
+        match tokio::time::timeout(Duration::from_millis(300), events.chunk()).await {
+            Err(_) => break,
+            Ok(Ok(Some(_))) => {}
+            Ok(end) => panic!("the event stream ended: {end:?}"),
+        }
+    }
+
+    let text = reqwest::get(format!("{base}/metrics")).await.unwrap().text().await.unwrap();
+    let counted = format!("diverwatch_topside_refused_requests_total{{reason=\"connection_limit\"}} {refused}");
+    assert!(text.contains(&counted), "want `{counted}` in /metrics:\n{text}");
+    assert!(text.contains("diverwatch_topside_clients 1"), "the event stream's browser is not counted as connected:\n{text}");
+    let err = diverwatch_err(&["topside", "--max-connections", "0"]);
+    assert!(err.contains("--max-connections"), "{err}");
+    let err = diverwatch_err(&["topside", "--header-timeout-s=0"]);
+    assert!(err.contains("--header-timeout-s"), "{err}");
+}

@@ -44,6 +44,29 @@ pub struct TopsideArgs {
     /// acknowledgement is signed for its robot's monitor (started with the same file).
     #[arg(long)]
     pub ack_keys: Option<PathBuf>,
+    /// Connections open at once, at most (each dashboard holds one event stream and a few
+    /// requests); one beyond is closed at once and counted
+    /// (`diverwatch_topside_refused_requests_total{reason="connection_limit"}`).
+    #[arg(long, default_value_t = diverwatch_topside::serve::Limits::default().max_connections)]
+    pub max_connections: usize,
+    /// Seconds a client has to send a request's headers, from connecting or from its previous
+    /// response: a socket left idle is closed then.
+    #[arg(long, default_value_t = diverwatch_topside::serve::Limits::default().header_read_timeout.as_secs_f64())]
+    pub header_timeout_s: f64,
+}
+
+impl TopsideArgs {
+    /// The server's connection bounds from the flags.
+    pub fn limits(&self) -> Result<diverwatch_topside::serve::Limits> {
+        if self.max_connections == 0 || self.max_connections > 1 << 20 {
+            anyhow::bail!("--max-connections must be between 1 and 1048576, got {}", self.max_connections);
+        }
+        let timeout = std::time::Duration::try_from_secs_f64(self.header_timeout_s)
+            .ok()
+            .filter(|d| !d.is_zero() && d.as_secs() <= 3600)
+            .ok_or_else(|| anyhow::anyhow!("--header-timeout-s must be a number of seconds above 0 and at most 3600, got {}", self.header_timeout_s))?;
+        Ok(diverwatch_topside::serve::Limits { max_connections: self.max_connections, header_read_timeout: timeout })
+    }
 }
 
 /// The alert database of `diverwatch-alerts` behind the topside's [`AlertLog`] seam.
@@ -110,7 +133,7 @@ pub fn build(a: &TopsideArgs, node: Arc<Node>) -> Result<(Topside, Option<Arc<di
     if tokens.is_empty() {
         eprintln!("topside: no tokens (--tokens-file): nobody can acknowledge alerts");
     }
-    let mut t = Topside::new(TopsideConfig { http: a.http, tokens }, node);
+    let mut t = Topside::new(TopsideConfig { http: a.http, tokens }, node).limits(a.limits()?);
     if let Some(p) = &a.ack_keys {
         t = t.ack_keys(diverwatch_node::ack_auth::AckKeys::load(p).with_context(|| format!("--ack-keys {}", p.display()))?);
     }
@@ -137,6 +160,7 @@ pub fn build(a: &TopsideArgs, node: Arc<Node>) -> Result<(Topside, Option<Arc<di
 
 /// `diverwatch topside`.
 pub fn run(a: TopsideArgs) -> Result<()> {
+    a.limits()?; // a bad bound is refused before any session opens
     block_on(async move {
         let (node, hb) = start(&a.node, "topside").await?;
         let (topside, outbox) = build(&a, node.clone())?;

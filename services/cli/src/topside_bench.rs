@@ -208,8 +208,10 @@ pub fn bench(a: BenchTopsideArgs) -> Result<()> {
     let ep = format!("tcp/127.0.0.1:{zport}");
     let http = format!("127.0.0.1:{hport}");
     let exe = std::env::current_exe().context("cannot find the diverwatch binary")?;
+    // Room for every client, beyond the default connection cap if need be.
+    let cap = (a.clients + 16).max(diverwatch_topside::serve::Limits::default().max_connections).to_string();
     let mut child = std::process::Command::new(exe)
-        .args(["topside", "--listen", &ep, "--http", &http, "--anonymous-view", "--robot", "bench-topside"])
+        .args(["topside", "--listen", &ep, "--http", &http, "--anonymous-view", "--robot", "bench-topside", "--max-connections", &cap])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()

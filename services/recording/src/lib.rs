@@ -327,13 +327,14 @@ impl RecordingReader {
         Ok(Stats { messages: s.message_count, start_ns: s.message_start_time, end_ns: s.message_end_time })
     }
 
-    /// Every metadata record, by name (a name written twice keeps its first record).
+    /// Every metadata record, by name (of a name written twice, the last record, as
+    /// [`metadata`](Self::metadata) reads it).
     pub fn all_metadata(&self) -> Result<BTreeMap<String, BTreeMap<String, String>>> {
         let summary = self.summary()?;
         let mut out = BTreeMap::new();
         for index in &summary.metadata_indexes {
             let m = self.read_metadata(index)?;
-            out.entry(m.name).or_insert(m.metadata);
+            out.insert(m.name, m.metadata);
         }
         Ok(out)
     }

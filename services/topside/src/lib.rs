@@ -22,6 +22,7 @@ pub mod auth;
 pub mod http;
 pub mod hub;
 pub mod metrics;
+pub mod serve;
 
 use acks::{AlertLog, MemoryLog};
 use auth::TokenBook;
@@ -53,8 +54,6 @@ pub struct TopsideConfig {
 pub enum TopsideError {
     #[error("topside: cannot listen on http://{addr}: {what}")]
     Bind { addr: SocketAddr, what: std::io::Error },
-    #[error("topside: HTTP server failed: {0}")]
-    Serve(std::io::Error),
     #[error("topside: {0}")]
     Node(#[from] NodeError),
     #[error("topside: server task failed: {0}")]
@@ -90,6 +89,7 @@ pub struct Topside {
     recordings: Option<axum::Router>,
     views: Vec<axum::Router>,
     ack_keys: AckKeys,
+    limits: serve::Limits,
 }
 
 /// What the log thread is given.
@@ -105,7 +105,21 @@ impl Topside {
     /// A server on `node`'s session, keeping acknowledgements in memory until
     /// [`Topside::alert_log`] names a store.
     pub fn new(cfg: TopsideConfig, node: Arc<Node>) -> Self {
-        Topside { cfg, node, log: Arc::new(MemoryLog::default()), recordings: None, views: Vec::new(), ack_keys: AckKeys::default() }
+        Topside {
+            cfg,
+            node,
+            log: Arc::new(MemoryLog::default()),
+            recordings: None,
+            views: Vec::new(),
+            ack_keys: AckKeys::default(),
+            limits: serve::Limits::default(),
+        }
+    }
+
+    /// Bounds on the server's connections (default [`serve::Limits::default`]).
+    pub fn limits(mut self, limits: serve::Limits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// The robots' acknowledgement keys ([`diverwatch_node::ack_auth`], a key file): each
@@ -156,7 +170,7 @@ impl Topside {
         let listener = tokio::net::TcpListener::bind(self.cfg.http).await.map_err(|what| TopsideError::Bind { addr: self.cfg.http, what })?;
         let addr = listener.local_addr().map_err(|what| TopsideError::Bind { addr: self.cfg.http, what })?;
         let app = http::app(state.clone(), self.recordings, self.views);
-        Ok(Bound { addr, listener, app, state, sub })
+        Ok(Bound { addr, listener, app, state, sub, limits: self.limits })
     }
 
     /// Binds and serves in a task of its own; stop it with [`Running::stop`].
@@ -179,23 +193,22 @@ pub struct Bound {
     app: axum::Router,
     state: Arc<AppState>,
     sub: diverwatch_node::Subscription,
+    limits: serve::Limits,
 }
 
 impl Bound {
     /// Serves until `shutdown` resolves, then closes every connection (event streams too).
     pub async fn run(self, shutdown: impl Future<Output = ()> + Send + 'static) -> Result<(), TopsideError> {
-        let Bound { listener, app, state, sub, .. } = self;
+        let Bound { listener, app, state, sub, limits, .. } = self;
         let pump = tokio::spawn(pump(state.clone(), sub));
         let closing = state.clone();
-        let r = axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                shutdown.await;
-                closing.closing.send_replace(true);
-            })
-            .await
-            .map_err(TopsideError::Serve);
+        serve::serve(listener, app, state.clone(), limits, async move {
+            shutdown.await;
+            closing.closing.send_replace(true);
+        })
+        .await;
         pump.abort();
-        r
+        Ok(())
     }
 }
 

@@ -166,10 +166,18 @@ fn seconds(ns: u64) -> f64 {
 /// What the listing says about one file.
 pub fn info(path: &Path) -> Result<RecordingInfo> {
     let size_bytes = std::fs::metadata(path).map_err(|source| LogsError::Io { path: path.into(), source })?.len();
-    let r = RecordingReader::open_recovering(path)?;
-    let stats = r.stats()?;
-    let channels: Vec<ChannelInfo> = r.channels()?.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
-    let meta = r.metadata(diverwatch_proto::RECORDING_METADATA)?.unwrap_or_default();
+    // A complete file from its summary alone (not read whole: listings of big files in
+    // parallel must not hold them all in memory); one without a summary (torn, or still being
+    // written) is read and recovered.
+    let (stats, channels, meta, complete) = match diverwatch_recording::RecordingOutline::open(path)? {
+        Some(mut o) => (o.stats(), o.channels(), o.metadata(diverwatch_proto::RECORDING_METADATA)?, true),
+        None => {
+            let r = RecordingReader::open_recovering(path)?;
+            (r.stats()?, r.channels()?, r.metadata(diverwatch_proto::RECORDING_METADATA)?, r.recovered().is_none())
+        }
+    };
+    let channels: Vec<ChannelInfo> = channels.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
+    let meta = meta.unwrap_or_default();
     let robot = meta.get("robot").cloned().or_else(|| {
         let mut by_robot: BTreeMap<String, u64> = BTreeMap::new();
         for c in &channels {
@@ -190,7 +198,7 @@ pub fn info(path: &Path) -> Result<RecordingInfo> {
         start_s: seconds(stats.start_ns),
         end_s: seconds(stats.end_ns),
         duration_s: seconds(stats.end_ns.saturating_sub(stats.start_ns)),
-        complete: r.recovered().is_none(),
+        complete,
         synthetic,
         channels,
     })

@@ -107,3 +107,23 @@ fn zenoh_queries_parse_into_list_and_slices() {
     let listed: Vec<RecordingInfo> = serde_json::from_slice(&answer(d.path(), &ZenohRequest::List).unwrap()).unwrap();
     assert_eq!(listed[0].name, "r.mcap");
 }
+
+#[test]
+fn a_complete_file_is_outlined_from_its_end_as_a_whole_read_sees_it_and_a_torn_one_is_not() {
+    let d = tempfile::tempdir().unwrap();
+    let p = recording(d.path(), "r1.mcap");
+    let mut o = diverwatch_recording::RecordingOutline::open(&p).unwrap().expect("a complete file has a summary");
+    let whole = RecordingReader::open(&p).unwrap();
+    assert_eq!(o.stats(), whole.stats().unwrap());
+    assert_eq!(o.channels(), whole.channels().unwrap());
+    assert_eq!(o.metadata(RECORDING_METADATA).unwrap(), whole.metadata(RECORDING_METADATA).unwrap());
+    assert_eq!(o.metadata("no such record").unwrap(), None);
+    // Torn (no footer): no outline, the listing reads it whole and recovers it instead.
+    let bytes = std::fs::read(&p).unwrap();
+    let torn = d.path().join("torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() - 200]).unwrap();
+    assert!(diverwatch_recording::RecordingOutline::open(&torn).unwrap().is_none());
+    let foreign = d.path().join("foreign.mcap");
+    std::fs::write(&foreign, "not mcap at all").unwrap();
+    assert!(diverwatch_recording::RecordingOutline::open(&foreign).is_err());
+}

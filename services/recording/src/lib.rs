@@ -268,6 +268,114 @@ pub struct Stats {
     pub end_ns: u64,
 }
 
+/// What a listing needs of a complete recording (its summary, channels and recording record),
+/// read from the file's end: the footer, the summary section and each metadata record asked
+/// for, never its data section (issue 14: listings of big files in parallel read them whole).
+pub struct RecordingOutline {
+    path: PathBuf,
+    file: File,
+    size: u64,
+    summary: mcap::Summary,
+}
+
+impl RecordingOutline {
+    /// The outline of `path`; `Ok(None)` when it has no readable summary (torn, or still being
+    /// written): read it whole with [`RecordingReader::open_recovering`] then.
+    pub fn open(path: &Path) -> Result<Option<Self>> {
+        use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+        use std::io::Read;
+        let io = |source| RecordingError::Io { path: path.into(), source };
+        let mut file = File::open(path).map_err(io)?;
+        let size = file.metadata().map_err(io)?.len();
+        let mut magic = [0u8; 8];
+        if file.read_exact(&mut magic).is_err() || magic[..] != MAGIC[..] {
+            return Err(RecordingError::Foreign { path: path.into() });
+        }
+        let limit = record_length_limit(usize::try_from(size).unwrap_or(usize::MAX));
+        let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size).with_record_length_limit(limit));
+        let read = guarded(|| {
+            while let Some(event) = reader.next_event() {
+                match event? {
+                    SummaryReadEvent::ReadRequest(n) => {
+                        let got = file.read(reader.insert(n))?;
+                        reader.notify_read(got);
+                    }
+                    SummaryReadEvent::SeekRequest(to) => {
+                        let at = file.seek(to)?;
+                        reader.notify_seeked(at);
+                    }
+                }
+            }
+            Ok(())
+        });
+        // No footer, a summary that does not parse: not a complete file.
+        if read.is_err() {
+            return Ok(None);
+        }
+        Ok(reader.finish().map(|summary| RecordingOutline { path: path.into(), file, size, summary }))
+    }
+
+    /// Message count and time range.
+    pub fn stats(&self) -> Stats {
+        stats_of(&self.summary)
+    }
+
+    /// Channels with their schema and message counts, sorted by topic.
+    pub fn channels(&self) -> Vec<ChannelSummary> {
+        channels_of(&self.summary)
+    }
+
+    /// The metadata record called `name`, if any (of several, the last), read at its index.
+    pub fn metadata(&mut self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
+        use std::io::Read;
+        let Some(index) = self.summary.metadata_indexes.iter().rev().find(|i| i.name == name).cloned() else { return Ok(None) };
+        let bad = |what: String| RecordingError::Invalid { path: self.path.clone(), what };
+        // opcode (1) + length (8) + the record; inside the file and of a sane size.
+        let fits = index.length >= 9 && index.offset.checked_add(index.length).is_some_and(|end| end <= self.size) && index.length <= 1 << 20;
+        if !fits {
+            return Err(bad(format!(
+                "corrupt MCAP summary: metadata `{name}` at offset {} with length {} in a {}-byte file",
+                index.offset, index.length, self.size
+            )));
+        }
+        let io = |source| RecordingError::Io { path: self.path.clone(), source };
+        let mut record = vec![0u8; index.length as usize];
+        self.file.seek(std::io::SeekFrom::Start(index.offset)).map_err(io)?;
+        self.file.read_exact(&mut record).map_err(io)?;
+        let body_len = u64::from_le_bytes(record[1..9].try_into().unwrap_or_default());
+        let body = record.get(9..).filter(|b| b.len() as u64 == body_len);
+        let (Some(body), 0x0c) = (body, record[0]) else {
+            return Err(bad(format!("corrupt MCAP: no metadata record where the summary puts `{name}`")));
+        };
+        match guarded(|| mcap::parse_record(0x0c, body)) {
+            Ok(mcap::records::Record::Metadata(m)) => Ok(Some(m.metadata)),
+            Ok(_) => Err(bad(format!("corrupt MCAP: no metadata record where the summary puts `{name}`"))),
+            Err(source) => Err(RecordingError::Mcap { path: self.path.clone(), source }),
+        }
+    }
+}
+
+fn stats_of(summary: &mcap::Summary) -> Stats {
+    let s = summary.stats.clone().unwrap_or_default();
+    Stats { messages: s.message_count, start_ns: s.message_start_time, end_ns: s.message_end_time }
+}
+
+fn channels_of(summary: &mcap::Summary) -> Vec<ChannelSummary> {
+    let counts = summary.stats.as_ref().map(|s| s.channel_message_counts.clone()).unwrap_or_default();
+    let mut out: Vec<ChannelSummary> = summary
+        .channels
+        .values()
+        .map(|c| ChannelSummary {
+            topic: c.topic.clone(),
+            schema_name: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+            messages: counts.get(&c.id).copied().unwrap_or(0),
+            metadata: c.metadata.clone(),
+        })
+        .collect();
+    out.sort_by(|a, b| a.topic.cmp(&b.topic));
+    out
+}
+
 /// An MCAP file held in memory.
 pub struct RecordingReader {
     path: PathBuf,
@@ -323,8 +431,7 @@ impl RecordingReader {
 
     /// Message count and time range, from the summary.
     pub fn stats(&self) -> Result<Stats> {
-        let s = self.summary()?.stats.unwrap_or_default();
-        Ok(Stats { messages: s.message_count, start_ns: s.message_start_time, end_ns: s.message_end_time })
+        Ok(stats_of(&self.summary()?))
     }
 
     /// Every metadata record, by name (of a name written twice, the last record, as
@@ -367,20 +474,7 @@ impl RecordingReader {
 
     /// Channels with their schema and message counts, sorted by topic.
     pub fn channels(&self) -> Result<Vec<ChannelSummary>> {
-        let summary = self.summary()?;
-        let counts = summary.stats.as_ref().map(|s| s.channel_message_counts.clone()).unwrap_or_default();
-        let mut out: Vec<ChannelSummary> = summary
-            .channels
-            .values()
-            .map(|c| ChannelSummary {
-                topic: c.topic.clone(),
-                schema_name: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
-                messages: counts.get(&c.id).copied().unwrap_or(0),
-                metadata: c.metadata.clone(),
-            })
-            .collect();
-        out.sort_by(|a, b| a.topic.cmp(&b.topic));
-        Ok(out)
+        Ok(channels_of(&self.summary()?))
     }
 
     /// The metadata record called `name`, if any (of several, the last).

@@ -44,12 +44,12 @@ pub fn target(name: &str, dir: &Path) -> Result<Box<dyn Target>> {
         "stages" => Box::new(Stages::new(messages(dir)?)?),
         "topside" => Box::new(Topside { seeds: messages(dir)?, hub: Hub::new(), n: 0 }),
         "acks" => Box::new(Acks::new()?),
-        "mcap-read" => Box::new(Mcap { name: "mcap-read", seeds: vec![small_recording(dir)?], recover: false }),
+        "mcap-read" => Box::new(Mcap { name: "mcap-read", seeds: vec![small_recording(dir)?], recover: false, file: Some(dir.join("fuzz-input.mcap")) }),
         "mcap-recover" => {
             let whole = small_recording(dir)?;
             // Torn files are what recovery is for: seeds cut at a quarter, a half, three quarters.
             let torn = (1..4).map(|q| whole[..whole.len() * q / 4].to_vec()).collect();
-            Box::new(Mcap { name: "mcap-recover", seeds: torn, recover: true })
+            Box::new(Mcap { name: "mcap-recover", seeds: torn, recover: true, file: None })
         }
         "calibration" => Box::new(Text::new("calibration", calibration_seeds(), |t| {
             for cam in [calib::kalibr_camchain(t, None, "fuzz"), calib::kalibr_camchain(t, Some("cam1"), "fuzz"), calib::ros_camera_info(t, "fuzz")]
@@ -397,11 +397,13 @@ fn small_recording(dir: &Path) -> Result<Vec<u8>> {
 }
 
 /// An MCAP file: every reading a command does of one (summary, channels, metadata, every
-/// message decoded), after recovery where the file is torn.
+/// message decoded), after recovery where the file is torn; with `file`, also the listing's
+/// outline read from the file's end ([`diverwatch_recording::RecordingOutline`]).
 struct Mcap {
     name: &'static str,
     seeds: Vec<Vec<u8>>,
     recover: bool,
+    file: Option<std::path::PathBuf>,
 }
 
 impl Target for Mcap {
@@ -422,6 +424,13 @@ impl Target for Mcap {
         } else {
             input.to_vec()
         };
+        if let Some(f) = &self.file
+            && std::fs::write(f, &bytes).is_ok()
+            && let Ok(Some(mut o)) = diverwatch_recording::RecordingOutline::open(f)
+        {
+            let _ = (o.stats(), o.channels());
+            let _ = o.metadata(diverwatch_proto::RECORDING_METADATA);
+        }
         let Ok(r) = RecordingReader::from_bytes(Path::new("fuzz.mcap"), bytes) else { return };
         let _ = r.stats();
         let _ = r.channels();

@@ -208,20 +208,35 @@ fn track_entry<'a>(tracks: &'a mut BTreeMap<u32, Track>, id: u32, new: &dyn Fn()
     }
 }
 
-/// The label of a window: majority of its steps' labels (the latest label at or before each
-/// step, within half a step); `None` when no label covers the window.
+/// The label of a window: majority of its steps' labels (see [`swimming_steps`]); `None` when
+/// no label covers the window.
 fn label_window(labels: &[(i64, u8, String)], w: &Window, cfg: WindowConfig) -> Option<(u8, f32, String)> {
-    let half = cfg.timebase.dt_ns / 2;
-    let at = |t: i64| {
-        let i = labels.partition_point(|l| l.0 <= t + half);
-        i.checked_sub(1).map(|i| &labels[i])
-    };
-    let mut swimming = 0usize;
-    for k in 0..cfg.n {
-        let l = at(w.start_ns + k as i64 * cfg.timebase.dt_ns)?;
-        swimming += usize::from(l.1 != 0);
-    }
+    let dt = cfg.timebase.dt_ns;
+    let swimming = swimming_steps(labels, |l| l.0, |l| l.1 != 0, w.start_ns, cfg.n, dt)?;
     let fraction = swimming as f32 / cfg.n as f32;
-    let activity = at(w.end_ns)?.2.clone();
-    Some((u8::from(2 * swimming > cfg.n), fraction, activity))
+    let activity = latest(labels, |l| l.0, w.end_ns, dt / 2)?.2.clone();
+    Some((u8::from(is_swimming_window(swimming, cfg.n)), fraction, activity))
+}
+
+/// The latest of `labels` (sorted by `time`) at or before `t`, within `half` a step after it.
+fn latest<T>(labels: &[T], time: impl Fn(&T) -> i64, t: i64, half: i64) -> Option<&T> {
+    let i = labels.partition_point(|l| time(l) <= t.saturating_add(half));
+    i.checked_sub(1).map(|i| &labels[i])
+}
+
+/// Of the `n` steps of `dt_ns` from `start_ns`, how many are labelled swimming, each step taking
+/// the latest label at or before it (within half a step); `None` when a step has no label.
+/// The one definition of a window's label: the training set's windows and `eval`'s scoring.
+pub(crate) fn swimming_steps<T>(labels: &[T], time: impl Fn(&T) -> i64, swimming: impl Fn(&T) -> bool, start_ns: i64, n: usize, dt_ns: i64) -> Option<usize> {
+    let mut count = 0usize;
+    for k in 0..n {
+        let t = start_ns.checked_add(dt_ns.checked_mul(i64::try_from(k).ok()?)?)?;
+        count += usize::from(swimming(latest(labels, &time, t, dt_ns / 2)?));
+    }
+    Some(count)
+}
+
+/// A window is swimming when more than half of its steps are (a tie is not swimming).
+pub(crate) fn is_swimming_window(swimming_steps: usize, n: usize) -> bool {
+    2 * swimming_steps > n
 }

@@ -328,31 +328,47 @@ impl RecordingOutline {
     /// The metadata record called `name`, if any (of several, the last), read at its index.
     pub fn metadata(&mut self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
         use std::io::Read;
-        let Some(index) = self.summary.metadata_indexes.iter().rev().find(|i| i.name == name).cloned() else { return Ok(None) };
-        let bad = |what: String| RecordingError::Invalid { path: self.path.clone(), what };
-        // opcode (1) + length (8) + the record; inside the file and of a sane size.
-        let fits = index.length >= 9 && index.offset.checked_add(index.length).is_some_and(|end| end <= self.size) && index.length <= 1 << 20;
-        if !fits {
-            return Err(bad(format!(
-                "corrupt MCAP summary: metadata `{name}` at offset {} with length {} in a {}-byte file",
-                index.offset, index.length, self.size
-            )));
+        let Some(index) = last_metadata_index(&self.summary, name).cloned() else { return Ok(None) };
+        metadata_inside(&self.path, &index, self.size)?;
+        if index.length > MAX_METADATA_RECORD {
+            return Err(RecordingError::Invalid {
+                path: self.path.clone(),
+                what: format!("metadata `{name}` is {} bytes long, more than the {MAX_METADATA_RECORD} a recording record may be", index.length),
+            });
         }
         let io = |source| RecordingError::Io { path: self.path.clone(), source };
         let mut record = vec![0u8; index.length as usize];
         self.file.seek(std::io::SeekFrom::Start(index.offset)).map_err(io)?;
         self.file.read_exact(&mut record).map_err(io)?;
-        let body_len = u64::from_le_bytes(record[1..9].try_into().unwrap_or_default());
-        let body = record.get(9..).filter(|b| b.len() as u64 == body_len);
-        let (Some(body), 0x0c) = (body, record[0]) else {
-            return Err(bad(format!("corrupt MCAP: no metadata record where the summary puts `{name}`")));
-        };
-        match guarded(|| mcap::parse_record(0x0c, body)) {
-            Ok(mcap::records::Record::Metadata(m)) => Ok(Some(m.metadata)),
-            Ok(_) => Err(bad(format!("corrupt MCAP: no metadata record where the summary puts `{name}`"))),
-            Err(source) => Err(RecordingError::Mcap { path: self.path.clone(), source }),
-        }
+        let here = mcap::records::MetadataIndex { offset: 0, ..index };
+        let m = guarded(|| mcap::read::metadata(&record, &here)).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })?;
+        Ok(Some(m.metadata))
     }
+}
+
+/// The longest metadata record [`RecordingOutline::metadata`] reads, bytes (ours are a few
+/// hundred).
+const MAX_METADATA_RECORD: u64 = 1 << 20;
+
+/// The last metadata index called `name`: a recorder that learns its data is synthetic writes
+/// its recording record again (`RollingWriter::mark_synthetic`), and the last one holds.
+fn last_metadata_index<'a>(summary: &'a mcap::Summary, name: &str) -> Option<&'a mcap::records::MetadataIndex> {
+    summary.metadata_indexes.iter().rev().find(|i| i.name == name)
+}
+
+/// Refuses a metadata index whose record lies outside a `file_len`-byte file
+/// (`mcap::read::metadata` adds offset and length unchecked).
+fn metadata_inside(path: &Path, index: &mcap::records::MetadataIndex, file_len: u64) -> Result<()> {
+    if index.offset.checked_add(index.length).is_some_and(|end| end <= file_len) {
+        return Ok(());
+    }
+    Err(RecordingError::Invalid {
+        path: path.into(),
+        what: format!(
+            "corrupt MCAP summary: metadata `{}` at offset {} with length {} lies outside the {file_len}-byte file",
+            index.name, index.offset, index.length
+        ),
+    })
 }
 
 fn stats_of(summary: &mcap::Summary) -> Stats {
@@ -480,28 +496,14 @@ impl RecordingReader {
     /// The metadata record called `name`, if any (of several, the last).
     pub fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>> {
         let summary = self.summary()?;
-        // The last record of a name wins: a recorder that learns its data is synthetic writes
-        // its recording record again (`RollingWriter::mark_synthetic`).
-        let Some(index) = summary.metadata_indexes.iter().rev().find(|i| i.name == name) else { return Ok(None) };
+        let Some(index) = last_metadata_index(&summary, name) else { return Ok(None) };
         Ok(Some(self.read_metadata(index)?.metadata))
     }
 
     /// One metadata record by its index, the index's offset and length checked against the
     /// file first (`mcap::read::metadata` adds them unchecked).
     fn read_metadata(&self, index: &mcap::records::MetadataIndex) -> Result<mcap::records::Metadata> {
-        let inside = index.offset.checked_add(index.length).is_some_and(|end| end <= self.bytes.len() as u64);
-        if !inside {
-            return Err(RecordingError::Invalid {
-                path: self.path.clone(),
-                what: format!(
-                    "corrupt MCAP summary: metadata `{}` at offset {} with length {} lies outside the {}-byte file",
-                    index.name,
-                    index.offset,
-                    index.length,
-                    self.bytes.len()
-                ),
-            });
-        }
+        metadata_inside(&self.path, index, self.bytes.len() as u64)?;
         guarded(|| mcap::read::metadata(&self.bytes, index)).map_err(|source| RecordingError::Mcap { path: self.path.clone(), source })
     }
 }

@@ -142,19 +142,12 @@ pub(super) fn truth(reader: &RecordingReader) -> Result<Truth> {
 }
 
 /// Whether the window of `steps` steps of `dt_ns` ending at `end_ns` is labelled swimming, as
-/// the training set labels windows (`recorded_windows::label_window`): more than half of its
-/// steps swimming (the latest frame at or before each step, within half a step); `None` when the
-/// truth does not cover the window.
+/// the training set labels windows ([`crate::recorded_windows::swimming_steps`]); `None` when
+/// the truth does not cover the window.
 fn majority_swimming(frames: &[(i64, bool, bool, String)], end_ns: i64, steps: usize, dt_ns: i64) -> Option<bool> {
-    let half = dt_ns / 2;
-    let start = end_ns.checked_sub(dt_ns.checked_mul(steps.checked_sub(1)? as i64)?)?;
-    let mut swimming = 0usize;
-    for k in 0..steps {
-        let t = start + k as i64 * dt_ns;
-        let i = frames.partition_point(|f| f.0 <= t + half).checked_sub(1)?;
-        swimming += usize::from(frames[i].1);
-    }
-    Some(2 * swimming > steps)
+    let start = end_ns.checked_sub(dt_ns.checked_mul(i64::try_from(steps.checked_sub(1)?).ok()?)?)?;
+    let swimming = crate::recorded_windows::swimming_steps(frames, |f| f.0, |f| f.1, start, steps, dt_ns)?;
+    Some(crate::recorded_windows::is_swimming_window(swimming, steps))
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.

@@ -2,7 +2,8 @@
 # Release and debug builds behave the same on bad inputs (issue 14). Both builds run
 #  1. the bad-input tests (every crate's own tests, poisoned times among them, and the integration
 #     tests of forged and hostile Zenoh messages, hostile files and MCAP, limits and floods,
-#     configuration, metrics, the short fuzzing pass), the same assertions in each build;
+#     configuration, metrics, the short fuzzing pass, the topside's connection bounds, recordings
+#     served and sliced in bounded memory), the same assertions in each build;
 #  2. every fuzzing target on the same inputs: no panic in either, and the same depth reached
 #     (messages each stage produced, by kind), which differs if any input is decoded or acted on
 #     differently.
@@ -18,7 +19,7 @@ CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CACHE/target}"
 export DIVERWATCH_PYTHON="${DIVERWATCH_PYTHON:-$CACHE/venv/bin/python}"
 inputs="${1:-20000}"
-tests=(--workspace --lib --test hardening_files --test hardening_limits --test hardening_zenoh --test config --test metrics --test fuzz)
+tests=(--workspace --lib --test hardening_files --test hardening_limits --test hardening_zenoh --test config --test metrics --test fuzz --test topside --test logs)
 out="$(mktemp -d)"
 trap 'rm -rf "$out"' EXIT
 

@@ -237,3 +237,105 @@ async fn over_zenoh_the_recorder_lists_and_slices_its_own_recordings() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("no recording `nope.mcap`"), "{out:?}");
     test.close().await;
 }
+
+/// Peak resident memory of a process so far, kB (Linux `VmHWM`).
+fn peak_rss_kb(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok()).unwrap_or(0)
+}
+
+/// A recording of `mib` MiB that does not compress (pseudo-random text), 10 messages a
+/// second on two topics; SYNTHETIC test data, nothing simulated.
+fn big_recording(path: &Path, mib: usize) {
+    let mut w = diverwatch_recording::RecordingWriter::create(path, true).expect("cannot create the big recording");
+    let spec = diverwatch_proto::ChannelSpec { schema_name: "test.Blob", schema_json: r#"{"type":"object"}"#.into() };
+    let alphabet = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let per_message = 96 * 1024;
+    for i in 0..(mib * 1024 * 1024 * 4 / 3 / per_message) {
+        let mut text = Vec::with_capacity(per_message + 16);
+        text.extend_from_slice(br#"{"blob":""#);
+        for _ in 0..per_message {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            text.push(alphabet[(state >> 58) as usize]);
+        }
+        text.extend_from_slice(br#""}"#);
+        let topic = if i % 2 == 0 { "diverwatch/auv7/test/a" } else { "diverwatch/auv7/test/b" };
+        w.write_bytes(topic, &spec, 1_000_000_000 + i as i64 * 100_000_000, &text).expect("cannot write the big recording");
+    }
+    w.finish().expect("cannot finish the big recording");
+}
+
+/// Issue 14 ("listings and slices streamed, not read whole"): a recording of 96 MiB, larger
+/// than a Zenoh message and than what a serving process should hold, asked for whole and as a
+/// time slice over Zenoh from `logs serve`, and as a slice over HTTP from the topside. The
+/// whole file comes back byte for byte, each slice with exactly the messages of its range, and
+/// neither server's peak resident memory grows by as much as half the file (both read the whole
+/// file into memory before, and built the whole slice there too).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_recording_larger_than_memory_should_hold_is_served_whole_and_sliced_in_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("recordings");
+    std::fs::create_dir_all(&rec).unwrap();
+    let big = rec.join("big.mcap");
+    big_recording(&big, 96);
+    let size = std::fs::metadata(&big).unwrap().len();
+    assert!(size > 90 << 20, "the test file should not compress: {size} bytes");
+    let (a, b) = (20.0, 60.0);
+    let expected =
+        RecordingReader::open(&big).unwrap().messages().unwrap().filter(|m| m.as_ref().is_ok_and(|m| (a * 1e9..=b * 1e9).contains(&(m.log_ns as f64)))).count()
+            as u64;
+    assert!(expected > 300, "{expected}");
+
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let node = ["--mode", "client", "--connect", ep.as_str()];
+    let with = |args: &[&str]| -> Vec<String> { args.iter().chain(node.iter()).map(|s| s.to_string()).collect() };
+    let serve = with(&["logs", "serve", "--dir", path_str(&rec), "--robot", "auv7"]);
+    let serve_pid = children.spawn("logs", &serve.iter().map(String::as_str).collect::<Vec<_>>());
+    let tokens = dir.path().join("tokens.toml");
+    std::fs::write(&tokens, "[[tokens]]\nname = \"vera\"\nrole = \"viewer\"\ntoken = \"big-recording-viewer-token\"\n").unwrap();
+    let http = format!("127.0.0.1:{}", free_port());
+    let topside = with(&["topside", "--http", &http, "--tokens-file", path_str(&tokens), "--recordings", path_str(&rec)]);
+    let topside_pid = children.spawn("topside", &topside.iter().map(String::as_str).collect::<Vec<_>>());
+    let test = client(&ep, "test").await;
+    let health = test.subscribe("diverwatch/auv7/health/logs").await.unwrap();
+    wait_for_stages(&health, &["logs"], Duration::from_secs(60)).await;
+    let t0 = std::time::Instant::now();
+    while !reqwest::get(format!("http://{http}/healthz")).await.is_ok_and(|r| r.status().is_success()) {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the topside did not answer");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let (serve_before, topside_before) = (peak_rss_kb(serve_pid), peak_rss_kb(topside_pid));
+
+    let run = |args: Vec<String>| tokio::task::spawn_blocking(move || logs_ok(&args.iter().map(String::as_str).collect::<Vec<_>>()));
+    let whole = dir.path().join("whole.mcap");
+    run(with(&["get", "big.mcap", "--from", "auv7", "--timeout-s", "300", "--out", path_str(&whole)])).await.unwrap();
+    assert!(std::fs::read(&whole).unwrap() == std::fs::read(&big).unwrap(), "the whole file came back changed");
+    let (sa, sb) = (a.to_string(), b.to_string());
+    let over_zenoh = dir.path().join("zenoh-slice.mcap");
+    run(with(&["get", "big.mcap", "--from", "auv7", "--timeout-s", "300", "--start-s", &sa, "--end-s", &sb, "--out", path_str(&over_zenoh)])).await.unwrap();
+    let over_http = dir.path().join("http-slice.mcap");
+    let base = format!("http://{http}");
+    let args = ["get", "big.mcap", "--http", &base, "--start-s", &sa, "--end-s", &sb, "--out", path_str(&over_http)].map(String::from);
+    tokio::task::spawn_blocking(move || {
+        let out =
+            Command::new(env!("CARGO_BIN_EXE_diverwatch")).arg("logs").args(&args).env("DIVERWATCH_TOKEN", "big-recording-viewer-token").output().unwrap();
+        assert!(out.status.success(), "logs get --http: {}", String::from_utf8_lossy(&out.stderr));
+    })
+    .await
+    .unwrap();
+    for slice in [&over_zenoh, &over_http] {
+        let r = RecordingReader::open(slice).unwrap();
+        assert_eq!(r.stats().unwrap().messages, expected, "{}", slice.display());
+        assert!(r.messages().unwrap().all(|m| m.is_ok_and(|m| (a * 1e9..=b * 1e9).contains(&(m.log_ns as f64)))), "{}", slice.display());
+    }
+    let (serve_peak, topside_peak) = (peak_rss_kb(serve_pid), peak_rss_kb(topside_pid));
+    eprintln!("file {} kB; peak resident kB: logs serve {serve_before} -> {serve_peak}, topside {topside_before} -> {topside_peak}", size / 1024);
+    assert!(serve_before > 0 && topside_before > 0, "no /proc/<pid>/status");
+    assert!(serve_peak - serve_before < size / 1024 / 2, "logs serve held the file: {serve_before} -> {serve_peak} kB for {} kB", size / 1024);
+    assert!(topside_peak - topside_before < size / 1024 / 2, "the topside held the slice: {topside_before} -> {topside_peak} kB for {} kB", size / 1024);
+    test.close().await;
+}

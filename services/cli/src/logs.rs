@@ -134,19 +134,32 @@ fn http_get(url: &str, token: &str, out: Option<&std::path::Path>) -> Result<Vec
     }
 }
 
-/// One query over Zenoh; the first answer, or the queryable's error.
-fn zenoh_get(r: &Remote, selector: String) -> Result<Vec<u8>> {
+/// One query over Zenoh, its answer written to `out` as its chunks arrive
+/// ([`diverwatch_logs::Reassembly`]); the queryable's error if it answers with one.
+fn zenoh_get<W: Write>(r: &Remote, selector: String, out: W) -> Result<W> {
     let node = r.node.clone();
     let timeout = Duration::from_secs_f64(r.timeout_s.max(0.1));
-    let mut out: Option<Result<Vec<u8>>> = None;
+    let mut result: Option<Result<W>> = None;
     block_on(async {
         let (n, hb) = start(&node, "logs").await?;
+        let mut back = Some(diverwatch_logs::Reassembly::new(out));
         // The route to the queryable is declared asynchronously: ask again until it answers.
         let t0 = std::time::Instant::now();
-        let res = loop {
-            let replies = n.get(&selector, timeout).await?;
-            if let Some(first) = replies.into_iter().next() {
-                break first.map(|s| s.payload).map_err(|e| anyhow!("{selector}: {e}"));
+        let res = 'ask: loop {
+            let replies = n.get_replies(&selector, timeout).await?;
+            let Some(b) = back.as_mut() else { break Err(anyhow!("no answer")) };
+            let mut answered = false;
+            while let Some(reply) = replies.recv().await {
+                answered = true;
+                let accepted = reply.map_err(|e| anyhow!("{selector}: {e}")).and_then(|s| b.accept(&s.payload).map_err(|e| anyhow!("{selector}: {e}")));
+                if let Err(e) = accepted {
+                    break 'ask Err(e);
+                }
+            }
+            if answered {
+                let got = b.received();
+                let Some(b) = back.take() else { break Err(anyhow!("no answer")) };
+                break b.finish().map_err(|e| anyhow!("{selector}: {e} (received {got} bytes within --timeout-s {})", r.timeout_s));
             }
             if t0.elapsed() >= timeout {
                 break Err(anyhow!("{selector}: no answer within {timeout:?} (is the robot's recorder or `logs serve` up?)"));
@@ -154,10 +167,10 @@ fn zenoh_get(r: &Remote, selector: String) -> Result<Vec<u8>> {
             tokio::time::sleep(Duration::from_millis(200)).await;
         };
         stop(n, hb).await;
-        out = Some(res);
+        result = Some(res);
         Ok(())
     })?;
-    out.unwrap_or_else(|| Err(anyhow!("no answer")))
+    result.unwrap_or_else(|| Err(anyhow!("no answer")))
 }
 
 fn print_table(list: &[RecordingInfo]) {
@@ -177,19 +190,46 @@ fn print_table(list: &[RecordingInfo]) {
     }
 }
 
-/// Answers one query on `<prefix>**` from the recordings in `dir`, off the async workers.
+/// Answers one query on `<prefix>**` from the recordings in `dir`: the answer made off the
+/// async workers, then sent in chunks read one at a time (a few in flight), never held whole.
 pub(crate) fn answer_query(dir: PathBuf, prefix: String, q: Query) {
     tokio::spawn(async move {
         let suffix = q.key().strip_prefix(&prefix).unwrap_or("").to_string();
         let params = q.parameters().to_string();
-        let r = tokio::task::spawn_blocking(move || diverwatch_logs::zenoh_request(&suffix, &params).and_then(|req| diverwatch_logs::answer(&dir, &req))).await;
-        let sent = match r {
-            Ok(Ok(bytes)) => q.reply(bytes).await,
-            Ok(Err(e)) => q.reply_err(e.to_string()).await,
-            Err(e) => q.reply_err(format!("recordings: {e}")).await,
-        };
-        if let Err(e) = sent {
-            eprintln!("recordings: cannot answer the query on {}: {e}", q.key());
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, String>>(2);
+        let reader = tokio::task::spawn_blocking(move || {
+            let answer = diverwatch_logs::zenoh_request(&suffix, &params).and_then(|req| diverwatch_logs::answer(&dir, &req));
+            let (src, len): (Box<dyn std::io::Read>, u64) = match answer {
+                Ok(diverwatch_logs::Answer::List(bytes)) => {
+                    let len = bytes.len() as u64;
+                    (Box::new(std::io::Cursor::new(bytes)), len)
+                }
+                Ok(diverwatch_logs::Answer::File { file, len }) => (Box::new(file), len),
+                Err(e) => {
+                    let _ = tx.blocking_send(Err(e.to_string()));
+                    return;
+                }
+            };
+            for chunk in diverwatch_logs::chunks(src, len, diverwatch_logs::CHUNK_BYTES) {
+                // A closed channel: the reply could not be sent, the asker is gone.
+                if tx.blocking_send(chunk.map_err(|e| format!("recordings: {e}"))).is_err() {
+                    return;
+                }
+            }
+        });
+        while let Some(part) = rx.recv().await {
+            let sent = match part {
+                Ok(bytes) => q.reply(bytes).await,
+                Err(e) => q.reply_err(e).await,
+            };
+            if let Err(e) = sent {
+                eprintln!("recordings: cannot answer the query on {}: {e}", q.key());
+                break;
+            }
+        }
+        drop(rx);
+        if let Err(e) = reader.await {
+            eprintln!("recordings: answering the query failed: {e}");
         }
     });
 }
@@ -199,7 +239,7 @@ pub fn run(a: LogsArgs) -> Result<()> {
         LogsCommand::List { remote, json } => {
             let bytes = match &remote.http {
                 Some(base) => http_get(&format!("{}/api/recordings", base.trim_end_matches('/')), &token(&remote)?, None)?,
-                None => zenoh_get(&remote, format!("diverwatch/{}/recordings/list", remote.from_robot))?,
+                None => zenoh_get(&remote, format!("diverwatch/{}/recordings/list", remote.from_robot), Vec::new())?,
             };
             let list: Vec<RecordingInfo> = serde_json::from_slice(&bytes).context("the recordings list does not decode")?;
             if json {
@@ -226,8 +266,20 @@ pub fn run(a: LogsArgs) -> Result<()> {
                 None => {
                     let q = query_string(start_s, end_s, &channels, ';');
                     let sel = format!("diverwatch/{}/recordings/{name}{}", remote.from_robot, if q.is_empty() { String::new() } else { format!("?{q}") });
-                    let bytes = zenoh_get(&remote, sel)?;
-                    std::fs::write(&out, bytes).with_context(|| format!("--out {}", out.display()))?;
+                    // Written beside --out and moved there whole: a failed transfer leaves
+                    // neither a torn file nor an earlier --out damaged.
+                    let part = out.with_file_name(format!(".{}.part", out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()));
+                    let file = std::fs::File::create(&part).with_context(|| format!("--out {}: cannot write {}", out.display(), part.display()))?;
+                    let got = zenoh_get(&remote, sel, std::io::BufWriter::new(file))
+                        .and_then(|w| w.into_inner().map_err(|e| anyhow!("writing {}: {}", part.display(), e.error())));
+                    let moved = got.and_then(|f| {
+                        f.sync_all().with_context(|| format!("writing {}", part.display()))?;
+                        std::fs::rename(&part, &out).with_context(|| format!("--out {}", out.display()))
+                    });
+                    if let Err(e) = moved {
+                        let _ = std::fs::remove_file(&part);
+                        return Err(e);
+                    }
                 }
             }
             let size = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);

@@ -7,9 +7,13 @@
 //! - [`router`]: the HTTP API, `GET /api/recordings`, `GET /api/recordings/{name}` and
 //!   `GET /api/recordings/{name}/slice?start_s=&end_s=&channels=a,b`; [`routes`] is the same
 //!   relative to its mount point, for nesting at `/api/recordings`.
-//! - [`zenoh_request`] / [`answer`]: the same list and slices over a Zenoh queryable on
-//!   `diverwatch/<robot>/recordings/**` (the shell that declares it is `diverwatch logs serve`
-//!   and the recorder).
+//! - [`zenoh_request`] / [`answer`] / [`chunks`]: the same list, files and slices over a Zenoh
+//!   queryable on `diverwatch/<robot>/recordings/**`, answered in numbered chunks that the
+//!   asker puts back together ([`Reassembly`]) (the shell that declares it is `diverwatch logs
+//!   serve` and the recorder).
+//!
+//! Nothing here holds a recording in memory: listings read each file's summary, slices are cut
+//! in one pass into a scratch file, and files and slices are sent as they are read.
 //!
 //! **No authentication here.** [`router`] and [`routes`] serve whatever they are given to
 //! whoever asks: they are meant to be nested by the topside server (`diverwatch topside`) behind
@@ -29,12 +33,17 @@ use axum::extract::{Path as UrlPath, Query, Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
-use diverwatch_recording::{RecordingError, RecordingReader, copy_messages};
+use diverwatch_recording::{MessageFilter, RecordingError, open_for_rewrite, rewrite};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use thiserror::Error;
+
+mod chunks;
+pub use chunks::{CHUNK_BYTES, CHUNK_HEADER, Reassembly, chunks};
 
 /// Name of the metadata record a slice carries: where it was cut from.
 pub const SLICE_METADATA: &str = "diverwatch.slice";
@@ -51,6 +60,9 @@ pub enum LogsError {
     Io { path: PathBuf, source: std::io::Error },
     #[error(transparent)]
     Recording(#[from] RecordingError),
+    /// An answer over Zenoh that did not arrive whole ([`Reassembly`]).
+    #[error("{0}")]
+    Transfer(String),
     /// An error as answered to a remote client ([`LogsError::for_client`]).
     #[error("{message}")]
     Answer { status: StatusCode, message: String },
@@ -67,6 +79,7 @@ impl LogsError {
             LogsError::Recording(RecordingError::Io { .. }) => StatusCode::INTERNAL_SERVER_ERROR,
             LogsError::Recording(_) => StatusCode::UNPROCESSABLE_ENTITY,
             LogsError::Io { .. } => StatusCode::INTERNAL_SERVER_ERROR,
+            LogsError::Transfer(_) => StatusCode::BAD_GATEWAY,
             LogsError::Answer { status, .. } => *status,
         }
     }
@@ -172,8 +185,8 @@ pub fn info(path: &Path) -> Result<RecordingInfo> {
     let (stats, channels, meta, complete) = match diverwatch_recording::RecordingOutline::open(path)? {
         Some(mut o) => (o.stats(), o.channels(), o.metadata(diverwatch_proto::RECORDING_METADATA)?, true),
         None => {
-            let r = RecordingReader::open_recovering(path)?;
-            (r.stats()?, r.channels()?, r.metadata(diverwatch_proto::RECORDING_METADATA)?, r.recovered().is_none())
+            let mut o = recovered_outline(path)?;
+            (o.stats(), o.channels(), o.metadata(diverwatch_proto::RECORDING_METADATA)?, false)
         }
     };
     let channels: Vec<ChannelInfo> = channels.into_iter().map(|c| ChannelInfo { topic: c.topic, schema: c.schema_name, messages: c.messages }).collect();
@@ -202,6 +215,22 @@ pub fn info(path: &Path) -> Result<RecordingInfo> {
         synthetic,
         channels,
     })
+}
+
+/// The outline of a recording without a readable summary (torn by a crash, or still being
+/// written): its complete records recovered in one pass into a [`scratch_file`] beside it, and
+/// that file outlined. One that ends as a complete file does is refused: its summary is damaged.
+fn recovered_outline(path: &Path) -> Result<diverwatch_recording::RecordingOutline> {
+    let (src, len, ends_with_magic) = open_for_rewrite(path)?;
+    if ends_with_magic {
+        return Err(LogsError::Recording(RecordingError::Invalid { path: path.into(), what: "damaged MCAP file: its summary does not read".into() }));
+    }
+    let scratch = scratch_file(path.parent().unwrap_or(Path::new(".")))?;
+    let mcap_err = |source| LogsError::Recording(RecordingError::Mcap { path: path.into(), source });
+    let (_, out) = rewrite(src, len, false, BufWriter::new(scratch), &MessageFilter::all(), &[]).map_err(mcap_err)?;
+    let file = out.into_inner().map_err(|e| LogsError::Io { path: path.into(), source: e.into_error() })?;
+    diverwatch_recording::RecordingOutline::from_file(file, path)?
+        .ok_or_else(|| LogsError::Recording(RecordingError::Invalid { path: path.into(), what: "its recovered copy has no summary".into() }))
 }
 
 /// Every `.mcap` recording directly in `dir`, sorted by name. Files that cannot be read are
@@ -273,34 +302,54 @@ pub struct SliceReport {
 }
 
 /// Cuts the messages of recording `path` with log time in [start_s, end_s] on the requested
-/// channels into a new MCAP file (schemas, channel metadata and metadata records kept, plus a
-/// `diverwatch.slice` record saying where it came from). Unknown channels are refused with the
-/// list of the recording's own.
-pub fn slice(path: &Path, req: &SliceRequest) -> Result<(Vec<u8>, SliceReport)> {
+/// channels into a new MCAP file written to `out` (schemas, channel metadata and metadata
+/// records kept, plus a `diverwatch.slice` record saying where it came from), in one pass over
+/// the file that holds one chunk at a time (issue 14: a slice read the whole recording and
+/// built the whole answer in memory). A file still being written (or torn by a crash) is cut
+/// up to its last complete record; a complete file that does not read to its end is refused as
+/// damaged. Unknown channels are refused with the list of the recording's own.
+pub fn slice<W: Write + Seek>(path: &Path, req: &SliceRequest, out: W) -> Result<(SliceReport, W)> {
     let (start, end) = req.range_ns()?;
-    let r = RecordingReader::open_recovering(path)?;
     let wanted = req.channel_set();
-    if let Some(w) = &wanted {
-        let known: BTreeSet<String> = r.channels()?.into_iter().map(|c| c.topic).collect();
-        let unknown: Vec<&String> = w.iter().filter(|c| !known.contains(*c)).collect();
-        if !unknown.is_empty() {
-            return Err(LogsError::BadRequest(format!(
-                "no channel {unknown:?} in {}; it has: {}",
-                path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-                known.into_iter().collect::<Vec<_>>().join(", ")
-            )));
-        }
-    }
+    let file_name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut meta = BTreeMap::new();
-    meta.insert("source".to_string(), path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+    meta.insert("source".to_string(), file_name.clone());
     meta.insert("start_s".to_string(), req.start_s.map(|s| s.to_string()).unwrap_or_default());
     meta.insert("end_s".to_string(), req.end_s.map(|s| s.to_string()).unwrap_or_default());
     meta.insert("channels".to_string(), req.channels.clone().unwrap_or_default());
-    let keep = |topic: &str, t: u64| t >= start && t <= end && wanted.as_ref().is_none_or(|w| w.contains(topic));
-    let (report, out) = copy_messages(&r, std::io::Cursor::new(Vec::new()), keep, &[(SLICE_METADATA.to_string(), meta)])?;
-    let bytes = out.into_inner();
-    let rep = SliceReport { messages: report.messages, channels: report.channels, bytes: bytes.len() as u64 };
-    Ok((bytes, rep))
+    let filter = MessageFilter { topics: wanted.clone(), log_ns: start..=end };
+    let (src, len, ends_with_magic) = open_for_rewrite(path)?;
+    let mcap_err = |source| LogsError::Recording(RecordingError::Mcap { path: path.into(), source });
+    let (report, mut out) = rewrite(src, len, ends_with_magic, out, &filter, &[(SLICE_METADATA.to_string(), meta)]).map_err(mcap_err)?;
+    if ends_with_magic && !report.complete {
+        return Err(LogsError::Recording(RecordingError::Invalid {
+            path: path.into(),
+            what: format!("damaged MCAP file: {}", report.stopped_by.unwrap_or_default()),
+        }));
+    }
+    if let Some(w) = &wanted {
+        let unknown: Vec<&String> = w.iter().filter(|c| report.topics.binary_search(c).is_err()).collect();
+        if !unknown.is_empty() {
+            return Err(LogsError::BadRequest(format!("no channel {unknown:?} in {file_name}; it has: {}", report.topics.join(", "))));
+        }
+    }
+    let bytes = out.seek(SeekFrom::End(0)).map_err(|source| LogsError::Io { path: path.into(), source })?;
+    Ok((SliceReport { messages: report.messages, channels: report.topics_with_messages, bytes }, out))
+}
+
+/// A scratch file for a slice being made: unnamed (never listed, gone when closed), in the
+/// recordings directory, which is where the disk space for recordings is (a robot's `/tmp` may
+/// be memory), else in the system's temporary directory.
+pub fn scratch_file(dir: &Path) -> Result<File> {
+    tempfile::tempfile_in(dir).or_else(|_| tempfile::tempfile()).map_err(|source| LogsError::Io { path: dir.into(), source })
+}
+
+/// A slice made into a [`scratch_file`], rewound for reading: the file and its length.
+pub fn slice_to_scratch(dir: &Path, path: &Path, req: &SliceRequest) -> Result<(File, SliceReport)> {
+    let (rep, out) = slice(path, req, BufWriter::new(scratch_file(dir)?))?;
+    let mut file = out.into_inner().map_err(|e| LogsError::Io { path: path.into(), source: e.into_error() })?;
+    file.seek(SeekFrom::Start(0)).map_err(|source| LogsError::Io { path: path.into(), source })?;
+    Ok((file, rep))
 }
 
 /// A request over Zenoh, from the part of the key after `diverwatch/<robot>/recordings/` and
@@ -331,21 +380,36 @@ pub fn zenoh_request(suffix: &str, params: &str) -> Result<ZenohRequest> {
     Ok(ZenohRequest::Get { name: suffix.to_string(), slice })
 }
 
-/// The reply to a Zenoh request: the JSON list, or the file (whole or sliced) as MCAP bytes;
-/// an error as told to the client ([`LogsError::for_client`]).
-pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
+/// The answer to a Zenoh request, to be sent in [`chunks`]: the JSON list, or an open file
+/// (the recording itself, or a slice of it made into a [`scratch_file`]) and its length, read
+/// as it is sent.
+pub enum Answer {
+    List(Vec<u8>),
+    File { file: File, len: u64 },
+}
+
+/// The answer to a Zenoh request; an error as told to the client ([`LogsError::for_client`]).
+pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Answer> {
     answer_inner(dir, req).map_err(|e| e.for_client(dir))
 }
 
-fn answer_inner(dir: &Path, req: &ZenohRequest) -> Result<Vec<u8>> {
+fn answer_inner(dir: &Path, req: &ZenohRequest) -> Result<Answer> {
     match req {
         ZenohRequest::List => {
             let l = list(dir)?;
-            serde_json::to_vec(&l).map_err(|e| LogsError::BadRequest(e.to_string()))
+            serde_json::to_vec(&l).map(Answer::List).map_err(|e| LogsError::BadRequest(e.to_string()))
         }
         ZenohRequest::Get { name, slice: s } => {
             let path = resolve(dir, name)?;
-            if s.is_whole() { std::fs::read(&path).map_err(|source| LogsError::Io { path, source }) } else { Ok(slice(&path, s)?.0) }
+            if s.is_whole() {
+                let io = |source| LogsError::Io { path: path.clone(), source };
+                let file = File::open(&path).map_err(io)?;
+                let len = file.metadata().map_err(io)?.len();
+                Ok(Answer::File { file, len })
+            } else {
+                let (file, rep) = slice_to_scratch(dir, &path, s)?;
+                Ok(Answer::File { file, len: rep.bytes })
+            }
         }
     }
 }
@@ -402,15 +466,19 @@ async fn download_handler(State(dir): State<Arc<PathBuf>>, UrlPath(name): UrlPat
 
 async fn slice_handler(State(dir): State<Arc<PathBuf>>, UrlPath(name): UrlPath<String>, Query(q): Query<SliceRequest>) -> Result<Response> {
     let path = resolve(&dir, &name)?;
-    let (bytes, rep) = blocking(move || slice(&path, &q)).await.map_err(|e| e.for_client(&dir))?;
+    let d = dir.clone();
+    let (file, rep) = blocking(move || slice_to_scratch(&d, &path, &q)).await.map_err(|e| e.for_client(&dir))?;
     let out_name = format!("{}_slice.mcap", name.trim_end_matches(".mcap"));
+    // Sent as it is read from the scratch file, which is gone once the answer is.
+    let body = Body::from_stream(tokio_util::io::ReaderStream::new(tokio::fs::File::from_std(file)));
     Ok((
         [
             (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+            (header::CONTENT_LENGTH, rep.bytes.to_string()),
             (header::CONTENT_DISPOSITION, disposition(&out_name)),
             (header::HeaderName::from_static("x-diverwatch-messages"), rep.messages.to_string()),
         ],
-        bytes,
+        body,
     )
         .into_response())
 }

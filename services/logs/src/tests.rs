@@ -1,7 +1,7 @@
 #![allow(clippy::unwrap_used)] // tests
 use super::*;
 use diverwatch_proto::{KeyExpr, RECORDING_METADATA, Topic};
-use diverwatch_recording::RecordingWriter;
+use diverwatch_recording::{RecordingReader, RecordingWriter};
 
 fn heartbeat(t: i64) -> serde_json::Value {
     serde_json::json!({"header": {"robot": "auv1", "seq": 0, "capture_ns": t}, "stage": "x", "uptime_s": 0.0,
@@ -66,10 +66,11 @@ fn a_slice_holds_only_the_requested_channels_and_times() {
     let d = tempfile::tempdir().unwrap();
     let p = recording(d.path(), "r.mcap");
     let req = SliceRequest { start_s: Some(2.0), end_s: Some(3.0), channels: Some("diverwatch/auv1/health/b".into()) };
-    let (bytes, rep) = slice(&p, &req).unwrap();
-    assert_eq!(rep.messages, 11, "2.0 to 3.0 s inclusive at 10 Hz");
     let out = d.path().join("s.mcap");
-    std::fs::write(&out, &bytes).unwrap();
+    let (rep, _) = slice(&p, &req, std::fs::File::create(&out).unwrap()).unwrap();
+    assert_eq!(rep.messages, 11, "2.0 to 3.0 s inclusive at 10 Hz");
+    assert_eq!(rep.bytes, std::fs::metadata(&out).unwrap().len());
+    assert_eq!(rep.channels, vec!["diverwatch/auv1/health/b".to_string()]);
     let r = RecordingReader::open(&out).unwrap();
     let ch = r.channels().unwrap();
     assert_eq!(ch.len(), 1);
@@ -82,12 +83,46 @@ fn a_slice_holds_only_the_requested_channels_and_times() {
     assert_eq!(r.metadata(SLICE_METADATA).unwrap().unwrap()["source"], "r.mcap");
     assert!(r.metadata(RECORDING_METADATA).unwrap().is_some());
 
-    let e = slice(&p, &SliceRequest { channels: Some("nope".into()), ..Default::default() }).unwrap_err();
+    let scratch = || std::io::Cursor::new(Vec::new());
+    let e = slice(&p, &SliceRequest { channels: Some("nope".into()), ..Default::default() }, scratch()).unwrap_err();
     assert!(matches!(e, LogsError::BadRequest(_)) && e.to_string().contains("diverwatch/auv1/health/a"), "{e}");
-    let e = slice(&p, &SliceRequest { start_s: Some(5.0), end_s: Some(1.0), ..Default::default() }).unwrap_err();
+    let e = slice(&p, &SliceRequest { start_s: Some(5.0), end_s: Some(1.0), ..Default::default() }, scratch()).unwrap_err();
     assert!(e.to_string().contains("after"), "{e}");
-    let e = slice(&p, &SliceRequest { start_s: Some(f64::NAN), ..Default::default() }).unwrap_err();
+    let e = slice(&p, &SliceRequest { start_s: Some(f64::NAN), ..Default::default() }, scratch()).unwrap_err();
     assert!(e.to_string().contains("start_s"), "{e}");
+}
+
+#[test]
+fn a_torn_file_is_sliced_to_its_last_record_and_a_damaged_complete_one_is_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let p = recording(d.path(), "r.mcap");
+    let bytes = std::fs::read(&p).unwrap();
+    // Torn: the footer gone, as a crash leaves a file; then cut in the middle of its data.
+    let torn = d.path().join("torn.mcap");
+    let all = SliceRequest { start_s: Some(0.0), ..Default::default() };
+    std::fs::write(&torn, &bytes[..bytes.len() - 200]).unwrap();
+    let (rep, out) = slice(&torn, &all, std::io::Cursor::new(Vec::new())).unwrap();
+    assert_eq!(rep.messages, 200, "every message of the torn file");
+    let back = d.path().join("back.mcap");
+    std::fs::write(&back, out.into_inner()).unwrap();
+    assert_eq!(RecordingReader::open(&back).unwrap().stats().unwrap().messages, 200);
+    std::fs::write(&torn, &bytes[..64]).unwrap();
+    let (rep, _) = slice(&torn, &all, std::io::Cursor::new(Vec::new())).unwrap();
+    // Cut inside the header: a valid, empty slice.
+    assert_eq!(rep.messages, 0);
+    // Complete but damaged inside: bytes of the one chunk flipped (its CRC no longer matches).
+    let mut flipped = bytes.clone();
+    for b in &mut flipped[300..364] {
+        *b ^= 0xA5;
+    }
+    let bad = d.path().join("bad.mcap");
+    std::fs::write(&bad, &flipped).unwrap();
+    let e = slice(&bad, &all, std::io::Cursor::new(Vec::new())).map(|(rep, _)| rep).unwrap_err();
+    assert!(e.to_string().contains("damaged MCAP file") && e.status() == axum::http::StatusCode::UNPROCESSABLE_ENTITY, "{e}");
+    // Not MCAP at all.
+    std::fs::write(d.path().join("foreign.mcap"), "hello").unwrap();
+    let e = slice(&d.path().join("foreign.mcap"), &all, std::io::Cursor::new(Vec::new())).unwrap_err();
+    assert!(e.to_string().contains("not an MCAP file"), "{e}");
 }
 
 #[test]
@@ -102,10 +137,25 @@ fn zenoh_queries_parse_into_list_and_slices() {
     assert!(zenoh_request("r.mcap", "speed=2").unwrap_err().to_string().contains("unknown parameter"));
     let d = tempfile::tempdir().unwrap();
     let p = recording(d.path(), "r.mcap");
-    let whole = answer(d.path(), &zenoh_request("r.mcap", "").unwrap()).unwrap();
-    assert_eq!(whole, std::fs::read(&p).unwrap());
-    let listed: Vec<RecordingInfo> = serde_json::from_slice(&answer(d.path(), &ZenohRequest::List).unwrap()).unwrap();
+    // Every answer goes out in chunks and comes back whole.
+    let over_zenoh = |req: &ZenohRequest| -> Vec<u8> {
+        let (src, len): (Box<dyn std::io::Read>, u64) = match answer(d.path(), req).unwrap() {
+            Answer::List(bytes) => (Box::new(std::io::Cursor::new(bytes.clone())), bytes.len() as u64),
+            Answer::File { file, len } => (Box::new(file), len),
+        };
+        let mut back = Reassembly::new(Vec::new());
+        for reply in chunks(src, len, 1000) {
+            back.accept(&reply.unwrap()).unwrap();
+        }
+        back.finish().unwrap()
+    };
+    assert_eq!(over_zenoh(&zenoh_request("r.mcap", "").unwrap()), std::fs::read(&p).unwrap());
+    let listed: Vec<RecordingInfo> = serde_json::from_slice(&over_zenoh(&ZenohRequest::List)).unwrap();
     assert_eq!(listed[0].name, "r.mcap");
+    let cut = over_zenoh(&zenoh_request("r.mcap", "start_s=2;end_s=3").unwrap());
+    let cut_path = d.path().join("cut.mcap.part");
+    std::fs::write(&cut_path, cut).unwrap();
+    assert_eq!(RecordingReader::open(&cut_path).unwrap().stats().unwrap().messages, 22);
 }
 
 #[test]

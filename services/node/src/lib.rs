@@ -27,7 +27,7 @@ use thiserror::Error;
 pub use metrics::Metrics;
 pub use period::{LatencySummary, LatencyWindow};
 /// A queryable and the queries it receives (the recordings over Zenoh).
-pub use zenoh_io::{Query, Queryable};
+pub use zenoh_io::{Query, Queryable, Replies};
 pub use zenoh_io::{zenoh_config, zenoh_config_from, zenoh_file_mode};
 
 /// How a node joins the Zenoh network.
@@ -391,6 +391,12 @@ impl Node {
     /// Queries `selector` (`key?params`), collecting the replies that arrive within `timeout`.
     pub async fn get(&self, selector: &str, timeout: Duration) -> Result<Vec<Result<RawSample, String>>, NodeError> {
         self.session.get(selector, timeout).await.map_err(|what| NodeError::Query { stage: self.stage.clone(), key: selector.to_string(), what })
+    }
+
+    /// Queries `selector` and hands over its replies one by one as they arrive, every one
+    /// (for answers sent in parts); see [`Replies`].
+    pub async fn get_replies(&self, selector: &str, timeout: Duration) -> Result<Replies, NodeError> {
+        self.session.get_replies(selector, timeout).await.map_err(|what| NodeError::Query { stage: self.stage.clone(), key: selector.to_string(), what })
     }
 
     /// Subscribes to a key expression (wildcards allowed, e.g. [`KeyExpr::any_diver`]).

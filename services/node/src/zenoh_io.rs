@@ -152,12 +152,45 @@ impl Session {
         let replies = self.0.get(selector.to_string()).timeout(timeout).await.map_err(|e| e.to_string())?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
-            out.push(match reply.result() {
-                Ok(s) => Ok(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() }),
-                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
-            });
+            out.push(sample_of(&reply));
         }
         Ok(out)
+    }
+
+    /// Sends a query whose replies are taken one by one as they arrive, every one of them:
+    /// no consolidation (Zenoh's default keeps only the latest reply per key, and a queryable
+    /// that answers in several parts replies on one key), at most [`REPLY_QUEUE`] waiting.
+    pub async fn get_replies(&self, selector: &str, timeout: std::time::Duration) -> Result<Replies, String> {
+        let replies = self
+            .0
+            .get(selector.to_string())
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .with(FifoChannel::new(REPLY_QUEUE))
+            .timeout(timeout)
+            .await
+            .map_err(|e| e.to_string())?;
+        Ok(Replies(replies))
+    }
+}
+
+/// Replies a streamed query ([`Session::get_replies`]) buffers before the asker takes them.
+pub const REPLY_QUEUE: usize = 64;
+
+fn sample_of(reply: &zenoh::query::Reply) -> Result<RawSample, String> {
+    match reply.result() {
+        Ok(s) => Ok(RawSample { key: s.key_expr().as_str().to_string(), payload: s.payload().to_bytes().into_owned() }),
+        Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+    }
+}
+
+/// The replies of a streamed query, in the order they arrive.
+pub struct Replies(FifoChannelHandler<zenoh::query::Reply>);
+
+impl Replies {
+    /// The next reply (a sample, or the error a queryable replied with); `None` once every
+    /// queryable has finished answering or the query's timeout has passed.
+    pub async fn recv(&self) -> Option<Result<RawSample, String>> {
+        self.0.recv_async().await.ok().map(|r| sample_of(&r))
     }
 }
 

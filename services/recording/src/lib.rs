@@ -7,13 +7,14 @@
 //! - [`rolling`]: the recorder's files, flushed on a period and rotated by size and time.
 //! - [`recover`]: rebuilds a file that a crash left without its summary.
 //! - [`foxglove`]: display channels (foxglove.SceneUpdate, ImageAnnotations, CompressedImage).
-//! - [`copy_messages`]: a time range and channel subset of a recording into a new file.
+//! - [`rewrite`]: a time range and channel subset of a recording into a new file, in one
+//!   streaming pass (the recovery of a torn file is the same pass, keeping everything).
 
 pub mod foxglove;
 pub mod recover;
 pub mod rolling;
 
-pub use recover::{RecoveryReport, recover_bytes, recover_file};
+pub use recover::{MessageFilter, RecoveryReport, open_for_rewrite, recover_bytes, recover_file, rewrite};
 
 use diverwatch_proto::{
     ChannelSpec, DATASET_METADATA, DATASET_TOPIC, DatasetInfo, DatasetWindow, KeyExpr, MESSAGE_ENCODING, SCHEMA_ENCODING, dataset_window_spec,
@@ -23,7 +24,7 @@ use serde::de::DeserializeOwned;
 use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufWriter, Seek, Write};
+use std::io::{BufWriter, Seek};
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
@@ -282,10 +283,17 @@ impl RecordingOutline {
     /// The outline of `path`; `Ok(None)` when it has no readable summary (torn, or still being
     /// written): read it whole with [`RecordingReader::open_recovering`] then.
     pub fn open(path: &Path) -> Result<Option<Self>> {
+        let file = File::open(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
+        RecordingOutline::from_file(file, path)
+    }
+
+    /// The outline of an open file (an unnamed scratch file, say), read from its start; `path`
+    /// names it in errors.
+    pub fn from_file(mut file: File, path: &Path) -> Result<Option<Self>> {
         use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
         use std::io::Read;
         let io = |source| RecordingError::Io { path: path.into(), source };
-        let mut file = File::open(path).map_err(io)?;
+        file.seek(std::io::SeekFrom::Start(0)).map_err(io)?;
         let size = file.metadata().map_err(io)?.len();
         let mut magic = [0u8; 8];
         if file.read_exact(&mut magic).is_err() || magic[..] != MAGIC[..] {
@@ -595,43 +603,6 @@ fn read_mcap(path: &Path) -> Result<Vec<u8>> {
         return Err(RecordingError::Foreign { path: path.into() });
     }
     Ok(bytes)
-}
-
-/// What [`copy_messages`] wrote.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct CopyReport {
-    pub messages: u64,
-    pub channels: Vec<String>,
-}
-
-/// Copies the messages of `src` that `keep(topic, log_ns)` accepts into a new MCAP file
-/// written to `out` (same schemas, channel metadata and metadata records, plus the `extra`
-/// metadata records), finished with its summary. Returns the report and `out`.
-pub fn copy_messages<W: Write + Seek>(
-    src: &RecordingReader,
-    out: W,
-    keep: impl Fn(&str, u64) -> bool,
-    extra: &[(String, BTreeMap<String, String>)],
-) -> Result<(CopyReport, W)> {
-    let err = |source| RecordingError::Mcap { path: src.path.clone(), source };
-    let mut w = write_options().create(out).map_err(err)?;
-    let mut report = CopyReport::default();
-    let mut seen = std::collections::BTreeSet::new();
-    for m in bounded_messages(&src.bytes) {
-        let m = m.map_err(err)?;
-        if !keep(&m.channel.topic, m.log_time) {
-            continue;
-        }
-        w.write(&m).map_err(err)?;
-        report.messages += 1;
-        seen.insert(m.channel.topic.clone());
-    }
-    for (name, metadata) in src.all_metadata()?.into_iter().chain(extra.iter().cloned()) {
-        w.write_metadata(&mcap::records::Metadata { name, metadata }).map_err(err)?;
-    }
-    w.finish().map_err(err)?;
-    report.channels = seen.into_iter().collect();
-    Ok((report, w.into_inner()))
 }
 
 /// Writes a dataset file: the windows on [`DATASET_TOPIC`] and `info` as metadata.

@@ -11,7 +11,8 @@ Usage: python uea_basicmotions.py DIR [PROBLEM]
 
 PROBLEM (default BasicMotions) may name any equal-length classification problem shipped in
 aeon/datasets/data (ArrowHead, GunPoint, ItalyPowerDemand, OSULeaf, ...), for a harder check
-than BasicMotions, on which every method scores 100 %.
+than BasicMotions, on which every method scores 100 %, or one whose PROBLEM_TRAIN.ts and
+PROBLEM_TEST.ts are already in DIR (scripts/sim_compare.sh: simulated divers).
 """
 
 import json
@@ -34,9 +35,12 @@ def main() -> int:
     from aeon.classification.interval_based import TimeSeriesForestClassifier
     from aeon.datasets import load_from_ts_file
 
+    # A problem already in DIR (the simulated split `diverwatch bench --export-ts` writes) is
+    # used as it is; the others are copied out of the aeon package.
     source = Path(aeon.__file__).parent / "datasets" / "data" / problem
     for part in ("TRAIN", "TEST"):
-        shutil.copyfile(source / f"{problem}_{part}.ts", out / f"{problem}_{part}.ts")
+        if not (out / f"{problem}_{part}.ts").exists():
+            shutil.copyfile(source / f"{problem}_{part}.ts", out / f"{problem}_{part}.ts")
     x_train, y_train = load_from_ts_file(str(out / f"{problem}_TRAIN.ts"))
     x_test, y_test = load_from_ts_file(str(out / f"{problem}_TEST.ts"))
 

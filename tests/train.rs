@@ -93,6 +93,35 @@ fn quick_bench_prints_the_table_and_json() {
     assert_eq!(rows[0]["paper_accuracy"], 90.13);
 }
 
+/// Issue 16, item 4: the split exported for aeon is the bench's own (the same test windows),
+/// reads back as a `.ts` problem, and our side of the comparison runs on it.
+#[test]
+fn the_exported_split_is_the_benchs_and_the_comparison_runs_on_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let ts = dir.path().join("ts");
+    let out = diverwatch_ok(&["bench", "--data", path_str(&data), "--layouts", "trans", "--export-ts", path_str(&ts)]);
+    assert!(out.contains("DiverSimTrans_TRAIN.ts") && out.contains("SYNTHETIC"), "{out}");
+    let train = diverwatch_models::uea::read_ts(&ts.join("DiverSimTrans_TRAIN.ts")).unwrap();
+    let test = diverwatch_models::uea::read_ts(&ts.join("DiverSimTrans_TEST.ts")).unwrap();
+    assert_eq!((train.n, train.channels, test.n, test.channels), (50, 33, 50, 33));
+    assert_eq!(train.class_names, ["not_swimming", "swimming"]);
+    for set in [&train, &test] {
+        assert!(set.labels.contains(&0) && set.labels.contains(&1), "both classes in each part");
+    }
+    let bench = diverwatch_ok(&["bench", "--data", path_str(&data), "--models", "tsf", "--layouts", "trans", "--quick"]);
+    let counts = bench.lines().find(|l| l.contains("trans layout:")).unwrap_or_else(|| panic!("{bench}"));
+    assert!(counts.contains(&format!("/ {} test windows", test.len())), "the bench's split: {counts}; exported test: {}", test.len());
+    let json = diverwatch_ok(&["bench", "--uea", path_str(&ts), "--problem", "DiverSimTrans"]);
+    let v: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    for model in ["tsf", "minirocket"] {
+        let acc = v[model]["accuracy"].as_f64().unwrap();
+        assert!(acc > 0.5 && acc <= 1.0, "{model}: {v}");
+    }
+    let err = diverwatch_err(&["bench", "--uea", path_str(&ts), "--problem", "Nope"]);
+    assert!(err.contains("Nope_TRAIN.ts"), "{err}");
+}
+
 #[test]
 fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() {
     let dir = tempfile::tempdir().unwrap();

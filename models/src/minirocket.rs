@@ -16,9 +16,10 @@
 //! that stays inside (0, 1). It is monotone in `d`, so `p > 0.5` is ridge's own decision; it
 //! is not calibrated.
 //!
-//! Cost: the transform is cheap; the ridge eigendecomposition is O(n^2 p + min(n, p)^3) in
-//! plain Rust (nalgebra, no LAPACK). On 2 cores, 1500 windows of 50 x 36 train in about 5 s,
-//! and the paper's 6114 in about 9 minutes (measured on noise windows; the TSF takes about 3).
+//! Cost: the transform is cheap; the ridge eigendecomposition is O(n^2 p + min(n, p)^3), done
+//! by faer (blocked, on every core). The 6495 training windows of the Table 1 split train in
+//! 105 s on 2 cores (debug build, dependencies optimised); with nalgebra's unblocked
+//! eigensolver they took 667 s in a release build.
 
 use crate::model_file::{read_model_file, write_model_file};
 use crate::multiset::{MultiSet, check_class_weights, check_window};

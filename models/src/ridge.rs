@@ -8,8 +8,10 @@
 //! `H = s s' / W + U diag(l / (l + alpha)) U'` (`s` = square roots of the weights, `W` their
 //! sum), the leave-one-out residual of case i is `r_i / (1 - H_ii)`, and the coefficients are
 //! `Xw' U diag(1 / (l + alpha)) U' Yw`.
+//!
+//! The tests check it against nalgebra's normal equations and refits by hand.
 
-use nalgebra::{DMatrix, SymmetricEigen};
+use faer::{Mat, MatRef, Side};
 
 /// The alphas of aeon's MiniRocket classifier: `logspace(-3, 3, 10)`.
 pub fn default_alphas() -> Vec<f64> {
@@ -32,6 +34,10 @@ pub struct RidgeFit {
 /// Fits ridge regressions of the `k` targets `y` (n x k, row-major) on `x` (n x p,
 /// row-major) with case weights `w`, choosing one alpha for all targets by leave-one-out
 /// squared error. Errors are messages for the caller to wrap.
+///
+/// The dense algebra (the Gram or covariance product, its symmetric eigendecomposition) is
+/// faer's, blocked and on every core: with nalgebra's unblocked eigensolver the 6495 x 6495
+/// Gram matrix of the Table 1 training windows took most of MiniRocket's 11 minutes (issue 16).
 pub fn fit_cv(x: &[f64], n: usize, p: usize, y: &[f64], k: usize, w: &[f64], alphas: &[f64]) -> Result<RidgeFit, String> {
     if n < 2 || p == 0 || k == 0 || x.len() != n * p || y.len() != n * k || w.len() != n || alphas.is_empty() {
         return Err(format!("ridge: inconsistent sizes (n {n}, p {p}, k {k}, x {}, y {}, w {})", x.len(), y.len(), w.len()));
@@ -52,36 +58,37 @@ pub fn fit_cv(x: &[f64], n: usize, p: usize, y: &[f64], k: usize, w: &[f64], alp
     }
     x_mean.iter_mut().chain(y_mean.iter_mut()).for_each(|m| *m /= total);
     let s: Vec<f64> = w.iter().map(|v| v.sqrt()).collect();
-    let xw = DMatrix::from_fn(n, p, |i, j| s[i] * (x[i * p + j] - x_mean[j]));
-    let yw = DMatrix::from_fn(n, k, |i, t| s[i] * (y[i * k + t] - y_mean[t]));
+    let xw = Mat::<f64>::from_fn(n, p, |i, j| s[i] * (x[i * p + j] - x_mean[j]));
+    let yw = Mat::<f64>::from_fn(n, k, |i, t| s[i] * (y[i * k + t] - y_mean[t]));
+    let eig_err = |e| format!("ridge: the eigendecomposition did not converge ({e:?})");
 
     // U (n x r) and l (r) of Xw Xw' from the smaller side.
     let (u, l) = if n <= p {
-        let gram = &xw * xw.transpose();
-        let eig = SymmetricEigen::new(gram);
-        keep_positive(eig.eigenvectors, eig.eigenvalues.as_slice(), None)
+        let gram = xw.as_ref() * xw.as_ref().transpose();
+        let eig = gram.self_adjoint_eigen(Side::Lower).map_err(eig_err)?;
+        keep_positive(eig.U(), &eigenvalues(&eig), None)
     } else {
-        let cov = xw.transpose() * &xw;
-        let eig = SymmetricEigen::new(cov);
+        let cov = xw.as_ref().transpose() * xw.as_ref();
+        let eig = cov.self_adjoint_eigen(Side::Lower).map_err(eig_err)?;
         // U = Xw V diag(1 / sqrt(l)).
-        keep_positive(eig.eigenvectors, eig.eigenvalues.as_slice(), Some(&xw))
+        keep_positive(eig.U(), &eigenvalues(&eig), Some(xw.as_ref()))
     };
-    let uty = u.transpose() * &yw; // r x k
-    let u2 = u.map(|v| v * v);
+    let r = l.len();
+    let uty = u.as_ref().transpose() * yw.as_ref(); // r x k
     let mut loo_errors = Vec::with_capacity(alphas.len());
     for &alpha in alphas {
         let shrink: Vec<f64> = l.iter().map(|&li| li / (li + alpha)).collect();
-        let scaled = DMatrix::from_fn(uty.nrows(), k, |j, t| uty[(j, t)] * shrink[j]);
-        let fitted = &u * scaled; // n x k: P_alpha Yw
-        let hat = &u2 * nalgebra::DVector::from_vec(shrink); // n
+        let scaled = Mat::<f64>::from_fn(r, k, |j, t| uty[(j, t)] * shrink[j]);
+        let fitted = u.as_ref() * scaled.as_ref(); // n x k: P_alpha Yw
         let mut err = 0.0;
         for i in 0..n {
-            let denom = 1.0 - w[i] / total - hat[i];
+            let hat: f64 = (0..r).map(|j| u[(i, j)] * u[(i, j)] * shrink[j]).sum();
+            let denom = 1.0 - w[i] / total - hat;
             // A case that alone fixes its own fit (H_ii = 1) has no leave-one-out residual.
             let denom = if denom.abs() < 1e-12 { 1e-12 } else { denom };
             for t in 0..k {
-                let r = (yw[(i, t)] - fitted[(i, t)]) / denom;
-                err += r * r;
+                let res = (yw[(i, t)] - fitted[(i, t)]) / denom;
+                err += res * res;
             }
         }
         loo_errors.push(err);
@@ -93,8 +100,8 @@ pub fn fit_cv(x: &[f64], n: usize, p: usize, y: &[f64], k: usize, w: &[f64], alp
         }
     }
     let alpha = alphas[best];
-    let inv = DMatrix::from_fn(uty.nrows(), k, |j, t| uty[(j, t)] / (l[j] + alpha));
-    let coef_m = xw.transpose() * (&u * inv); // p x k
+    let inv = Mat::<f64>::from_fn(r, k, |j, t| uty[(j, t)] / (l[j] + alpha));
+    let coef_m = xw.as_ref().transpose() * (u.as_ref() * inv.as_ref()); // p x k
     let mut coef = vec![0.0; k * p];
     let mut intercept = vec![0.0; k];
     for t in 0..k {
@@ -111,22 +118,23 @@ pub fn fit_cv(x: &[f64], n: usize, p: usize, y: &[f64], k: usize, w: &[f64], alp
     Ok(RidgeFit { alpha, loo_errors, coef, intercept })
 }
 
+fn eigenvalues(eig: &faer::linalg::solvers::SelfAdjointEigen<f64>) -> Vec<f64> {
+    let d = eig.S().column_vector();
+    (0..d.nrows()).map(|i| d[i]).collect()
+}
+
 /// Keeps the eigenpairs of clearly positive eigenvalue (the others carry no signal and only
 /// rounding), as columns of U; with `xw`, maps covariance eigenvectors V to U = Xw V / sqrt(l).
-fn keep_positive(vectors: DMatrix<f64>, values: &[f64], xw: Option<&DMatrix<f64>>) -> (DMatrix<f64>, Vec<f64>) {
+fn keep_positive(vectors: MatRef<'_, f64>, values: &[f64], xw: Option<MatRef<'_, f64>>) -> (Mat<f64>, Vec<f64>) {
     let max = values.iter().fold(0.0f64, |m, &v| m.max(v));
     let keep: Vec<usize> = (0..values.len()).filter(|&j| values[j] > max * 1e-12 && values[j] > 0.0).collect();
     let l: Vec<f64> = keep.iter().map(|&j| values[j]).collect();
-    let v = vectors.select_columns(keep.iter());
+    let v = Mat::<f64>::from_fn(vectors.nrows(), keep.len(), |i, c| vectors[(i, keep[c])]);
     let u = match xw {
         None => v,
         Some(xw) => {
-            let mut u = xw * v;
-            for (c, &lj) in l.iter().enumerate() {
-                let scale = 1.0 / lj.sqrt();
-                u.column_mut(c).iter_mut().for_each(|x| *x *= scale);
-            }
-            u
+            let u = xw * v.as_ref();
+            Mat::<f64>::from_fn(u.nrows(), u.ncols(), |i, c| u[(i, c)] / l[c].sqrt())
         }
     };
     (u, l)
@@ -136,6 +144,7 @@ fn keep_positive(vectors: DMatrix<f64>, values: &[f64], xw: Option<&DMatrix<f64>
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use nalgebra::DMatrix;
 
     /// Ridge by the normal equations with an unpenalised intercept, for one alpha.
     fn direct(x: &[f64], n: usize, p: usize, y: &[f64], alpha: f64) -> (Vec<f64>, f64) {

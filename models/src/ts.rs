@@ -158,10 +158,50 @@ pub fn parse_ts(text: &str, path: &Path) -> Result<MultiSet, UeaError> {
     Ok(set)
 }
 
+/// The `.ts` text of `set` as problem `problem` (equal length, no time stamps, no missing
+/// values, class labels in `set.class_names` order), which [`parse_ts`] and aeon's
+/// `load_from_ts_file` read back to the same windows. Values are written in full `f32`
+/// precision (Rust's shortest representation that reads back to the same bits).
+pub fn format_ts(problem: &str, set: &MultiSet) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(out, "@problemName {problem}");
+    let _ = writeln!(out, "@timeStamps false\n@missing false\n@univariate {}", set.channels == 1);
+    let _ = writeln!(out, "@dimensions {}\n@equalLength true\n@seriesLength {}", set.channels, set.n);
+    let _ = writeln!(out, "@classLabel true {}\n@data", set.class_names.join(" "));
+    for i in 0..set.len() {
+        let w = set.window(i);
+        for c in 0..set.channels {
+            for t in 0..set.n {
+                let sep = if t == 0 { "" } else { "," };
+                let _ = write!(out, "{sep}{}", w[t * set.channels + c]);
+            }
+            out.push(':');
+        }
+        let _ = writeln!(out, "{}", set.class_names.get(set.labels[i]).map_or("?", String::as_str));
+    }
+    out
+}
+
+/// Writes [`format_ts`] of `set` to `path`.
+pub fn write_ts(path: &Path, problem: &str, set: &MultiSet) -> Result<(), UeaError> {
+    std::fs::write(path, format_ts(problem, set)).map_err(|source| UeaError::Io { path: path.to_path_buf(), source })
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_written_file_reads_back_to_the_same_windows() {
+        let set = parse_ts(TINY, Path::new("tiny.ts")).unwrap();
+        let text = format_ts("Tiny", &set);
+        assert!(text.starts_with("@problemName Tiny\n"), "{text}");
+        assert_eq!(parse_ts(&text, Path::new("again.ts")).unwrap(), set);
+        let odd = MultiSet { n: 2, channels: 1, data: vec![0.1, -3.4028235e38], labels: vec![1], class_names: vec!["a".into(), "b".into()] };
+        assert_eq!(parse_ts(&format_ts("Odd", &odd), Path::new("odd.ts")).unwrap(), odd);
+    }
 
     const TINY: &str = "# a comment\n@problemName Tiny\n@timeStamps false\n@missing false\n@univariate false\n@dimensions 2\n@equalLength true\n@seriesLength 3\n@classLabel true up down\n@data\n1,2,3:10,20,30:up\n3,2,1:30,20,10:down\n\n0.5,1e1,-2:0,0,0:up\n";
 

@@ -5,7 +5,7 @@
 
 use crate::ModelError;
 pub use crate::multiset::{MultiSet, binary_set};
-pub use crate::ts::{UeaError, parse_ts, read_ts};
+pub use crate::ts::{UeaError, format_ts, parse_ts, read_ts, write_ts};
 use std::path::Path;
 use std::time::Instant;
 

@@ -45,6 +45,22 @@ pub struct BenchArgs {
     /// (scripts/uea_compare.sh fetches them and runs aeon beside us).
     #[arg(long)]
     pub uea: Option<PathBuf>,
+    /// With --uea: the problem whose `<PROBLEM>_TRAIN.ts` and `<PROBLEM>_TEST.ts` to compare on.
+    #[arg(long, default_value = "BasicMotions", requires = "uea")]
+    pub problem: String,
+    /// Write each layout's training and test windows of the split (normalised, as the models
+    /// see them) as `.ts` files here, `DiverSim<Layout>_TRAIN.ts` and `_TEST.ts`, and train
+    /// nothing: the same windows for aeon (scripts/sim_compare.sh) and for `--uea`.
+    #[arg(long, conflicts_with = "uea")]
+    pub export_ts: Option<PathBuf>,
+}
+
+/// The `.ts` problem name of a layout's exported split.
+pub fn export_problem(layout: FeatureLayout) -> String {
+    let name = layout.name();
+    let mut chars = name.chars();
+    let cap: String = chars.next().map(|c| c.to_ascii_uppercase()).into_iter().chain(chars).collect();
+    format!("DiverSim{cap}")
 }
 
 /// One row of the table.
@@ -85,7 +101,7 @@ fn paper(model: &str, layout: FeatureLayout) -> Option<f64> {
 
 pub fn run(args: BenchArgs) -> Result<()> {
     if let Some(dir) = &args.uea {
-        let json = diverwatch_models::uea::compare_basicmotions(dir)?;
+        let json = diverwatch_models::uea::compare_problem(dir, &args.problem)?;
         println!("{json}");
         return Ok(());
     }
@@ -101,6 +117,19 @@ pub fn run(args: BenchArgs) -> Result<()> {
     } else {
         args.layouts.iter().map(|l| l.parse().map_err(|e: String| anyhow::anyhow!("--layouts: {e}"))).collect::<Result<_>>()?
     };
+    if let Some(dir) = &args.export_ts {
+        std::fs::create_dir_all(dir).with_context(|| format!("--export-ts {}", dir.display()))?;
+        for &layout in &layouts {
+            let prepared = prepare(&args.data, layout, 0.15, 0.15, args.seed)?;
+            let problem = export_problem(layout);
+            for (part, set) in [("TRAIN", &prepared.train), ("TEST", &prepared.test)] {
+                let path = dir.join(format!("{problem}_{part}.ts"));
+                diverwatch_models::uea::write_ts(&path, &problem, &diverwatch_models::uea::MultiSet::from_window_set(set))?;
+                println!("{}: {} windows of {} x {} (SYNTHETIC)", path.display(), set.len(), set.n, set.channels);
+            }
+        }
+        return Ok(());
+    }
     let machine = format!("{} cores, {}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1), std::env::consts::ARCH);
     let mut rows = Vec::new();
     println!(

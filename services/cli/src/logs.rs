@@ -142,30 +142,29 @@ fn zenoh_get<W: Write>(r: &Remote, selector: String, out: W) -> Result<W> {
     let mut result: Option<Result<W>> = None;
     block_on(async {
         let (n, hb) = start(&node, "logs").await?;
-        let mut back = Some(diverwatch_logs::Reassembly::new(out));
-        // The route to the queryable is declared asynchronously: ask again until it answers.
-        let t0 = std::time::Instant::now();
-        let res = 'ask: loop {
-            let replies = n.get_replies(&selector, timeout).await?;
-            let Some(b) = back.as_mut() else { break Err(anyhow!("no answer")) };
-            let mut answered = false;
-            while let Some(reply) = replies.recv().await {
-                answered = true;
-                let accepted = reply.map_err(|e| anyhow!("{selector}: {e}")).and_then(|s| b.accept(&s.payload).map_err(|e| anyhow!("{selector}: {e}")));
-                if let Err(e) = accepted {
-                    break 'ask Err(e);
+        let res: Result<W> = async {
+            let mut back = diverwatch_logs::Reassembly::new(out);
+            // The route to the queryable is declared asynchronously: ask again until it answers.
+            let t0 = std::time::Instant::now();
+            loop {
+                let replies = n.get_replies(&selector, timeout).await?;
+                let mut answered = false;
+                while let Some(reply) = replies.recv().await {
+                    answered = true;
+                    let sample = reply.map_err(|e| anyhow!("{selector}: {e}"))?;
+                    back.accept(&sample.payload).map_err(|e| anyhow!("{selector}: {e}"))?;
                 }
+                if answered {
+                    let got = back.received();
+                    return back.finish().map_err(|e| anyhow!("{selector}: {e} (received {got} bytes within --timeout-s {})", r.timeout_s));
+                }
+                if t0.elapsed() >= timeout {
+                    bail!("{selector}: no answer within {timeout:?} (is the robot's recorder or `logs serve` up?)");
+                }
+                tokio::time::sleep(Duration::from_millis(200)).await;
             }
-            if answered {
-                let got = b.received();
-                let Some(b) = back.take() else { break Err(anyhow!("no answer")) };
-                break b.finish().map_err(|e| anyhow!("{selector}: {e} (received {got} bytes within --timeout-s {})", r.timeout_s));
-            }
-            if t0.elapsed() >= timeout {
-                break Err(anyhow!("{selector}: no answer within {timeout:?} (is the robot's recorder or `logs serve` up?)"));
-            }
-            tokio::time::sleep(Duration::from_millis(200)).await;
-        };
+        }
+        .await;
         stop(n, hb).await;
         result = Some(res);
         Ok(())
@@ -199,12 +198,8 @@ pub(crate) fn answer_query(dir: PathBuf, prefix: String, q: Query) {
         let (tx, mut rx) = tokio::sync::mpsc::channel::<Result<Vec<u8>, String>>(2);
         let reader = tokio::task::spawn_blocking(move || {
             let answer = diverwatch_logs::zenoh_request(&suffix, &params).and_then(|req| diverwatch_logs::answer(&dir, &req));
-            let (src, len): (Box<dyn std::io::Read>, u64) = match answer {
-                Ok(diverwatch_logs::Answer::List(bytes)) => {
-                    let len = bytes.len() as u64;
-                    (Box::new(std::io::Cursor::new(bytes)), len)
-                }
-                Ok(diverwatch_logs::Answer::File { file, len }) => (Box::new(file), len),
+            let (src, len) = match answer {
+                Ok(a) => a.into_reader(),
                 Err(e) => {
                     let _ = tx.blocking_send(Err(e.to_string()));
                     return;

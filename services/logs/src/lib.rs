@@ -388,6 +388,19 @@ pub enum Answer {
     File { file: File, len: u64 },
 }
 
+impl Answer {
+    /// The answer as bytes to read and their number, for [`chunks`].
+    pub fn into_reader(self) -> (Box<dyn std::io::Read + Send>, u64) {
+        match self {
+            Answer::List(bytes) => {
+                let len = bytes.len() as u64;
+                (Box::new(std::io::Cursor::new(bytes)), len)
+            }
+            Answer::File { file, len } => (Box::new(file), len),
+        }
+    }
+}
+
 /// The answer to a Zenoh request; an error as told to the client ([`LogsError::for_client`]).
 pub fn answer(dir: &Path, req: &ZenohRequest) -> Result<Answer> {
     answer_inner(dir, req).map_err(|e| e.for_client(dir))

@@ -139,10 +139,7 @@ fn zenoh_queries_parse_into_list_and_slices() {
     let p = recording(d.path(), "r.mcap");
     // Every answer goes out in chunks and comes back whole.
     let over_zenoh = |req: &ZenohRequest| -> Vec<u8> {
-        let (src, len): (Box<dyn std::io::Read>, u64) = match answer(d.path(), req).unwrap() {
-            Answer::List(bytes) => (Box::new(std::io::Cursor::new(bytes.clone())), bytes.len() as u64),
-            Answer::File { file, len } => (Box::new(file), len),
-        };
+        let (src, len) = answer(d.path(), req).unwrap().into_reader();
         let mut back = Reassembly::new(Vec::new());
         for reply in chunks(src, len, 1000) {
             back.accept(&reply.unwrap()).unwrap();

@@ -185,8 +185,9 @@ fn bounded_records<R: Read>(mut src: R, len: u64) -> impl Iterator<Item = Result
         let next = crate::guarded(|| {
             while let Some(event) = reader.next_event() {
                 match event? {
+                    // A short read is fine: the reader asks again; 0 is the end.
                     LinearReadEvent::ReadRequest(need) => {
-                        let got = read_full(&mut src, reader.insert(need))?;
+                        let got = src.read(reader.insert(need))?;
                         reader.notify_read(got);
                     }
                     LinearReadEvent::Record { opcode, data } => return mcap::parse_record(opcode, data).map(|r| Some(r.into_owned())),
@@ -202,20 +203,6 @@ fn bounded_records<R: Read>(mut src: R, len: u64) -> impl Iterator<Item = Result
     })
 }
 
-/// Fills `buf` from `src` as far as it goes (fewer bytes only at the end of the input).
-fn read_full<R: Read>(src: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
-    let mut got = 0;
-    while got < buf.len() {
-        match src.read(&mut buf[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(got)
-}
-
 /// An MCAP file opened for one streaming pass: refused unless it starts with the magic; its
 /// length and whether it ends with the magic read from its two ends.
 pub fn open_for_rewrite(path: &Path) -> Result<(std::io::BufReader<File>, u64, bool), crate::RecordingError> {
@@ -224,13 +211,14 @@ pub fn open_for_rewrite(path: &Path) -> Result<(std::io::BufReader<File>, u64, b
     let mut file = File::open(path).map_err(io)?;
     let len = file.metadata().map_err(io)?.len();
     let mut head = [0u8; 8];
-    if read_full(&mut file, &mut head).map_err(io)? < MAGIC.len() || head[..] != MAGIC[..] {
+    if file.read_exact(&mut head).is_err() || head[..] != MAGIC[..] {
         return Err(RecordingError::Foreign { path: path.into() });
     }
     let mut tail = [0u8; 8];
     let ends_with_magic = len >= 2 * MAGIC.len() as u64 && {
         file.seek(SeekFrom::End(-(MAGIC.len() as i64))).map_err(io)?;
-        read_full(&mut file, &mut tail).map_err(io)? == MAGIC.len() && tail[..] == MAGIC[..]
+        file.read_exact(&mut tail).map_err(io)?;
+        tail[..] == MAGIC[..]
     };
     file.seek(SeekFrom::Start(0)).map_err(io)?;
     Ok((std::io::BufReader::with_capacity(1 << 16, file), len, ends_with_magic))

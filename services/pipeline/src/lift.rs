@@ -12,13 +12,15 @@ use diverwatch_lifter::{JOINTS, OnnxLifter};
 use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
 use std::collections::{BTreeMap, HashMap};
 
-/// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`).
-/// Training keeps the stricter default (cleaner clips). A real detector on small or distant
-/// people scores wrists and ankles low and misses whole frames: on MoveNet over vtest.avi the
-/// default kept 451 of 3807 tracked poses, this keeps 3099 (the rest are the first 26 frames of
-/// each track). 0.6 s is the longest hole a track can have (the tracker ends one after 5 missed
-/// frames), so every living track is bridged.
-pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 600_000_000, min_confidence: 0.1 };
+/// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`,
+/// `eval --lifter`). Training keeps the stricter default (cleaner clips). A real detector on small
+/// or distant people scores wrists and ankles low and misses whole frames: on MoveNet over
+/// vtest.avi the default kept 451 of 3807 tracked poses, this keeps 3099 (the rest are the first
+/// 26 frames of each track). A living track's holes are at most 0.6 s (the tracker ends one after
+/// 5 missed frames); the 1 s bridge also carries a joint scored low for up to 1 s, which on the
+/// simulated report range alerted the 3 stops (of 160) that 0.6 s missed (README, issue 13) and
+/// left vtest.avi's lifted poses and predictions unchanged.
+pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 1_000_000_000, min_confidence: 0.1 };
 
 /// The canonical 12 keypoints of a tracked 2D pose, through its layout.
 pub fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; JOINTS], String> {

@@ -61,9 +61,11 @@ fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
     // (path, extra flags, bound on false alarms per diver-hour). Today's result on these dives
     // (`eval --dives 4 --seed 900000 [--lifter models/default/lifter-causal] --json`, paper's
     // rule, the shipped defaults: cnn_cw-limbs on the observation path, cnn_cw-limbs-lifted on
-    // the camera path; 2026-12-18):
+    // the camera path; 2026-12-18; the observation path again on 2026-12-22 with the features
+    // stage's 1 s bridge):
     //   observation path: 0 false alarms in 0.495 swimming diver-hours, 0 of 4 stops missed
-    //     (median 4.9 s, p95 10.5 s) -> bound 4.1 per diver-hour (2 false alarms);
+    //     (median 2.7 s, p95 9.8 s; 4.9 s and 10.5 s with the 0.3 s bridge) -> bound 4.1 per
+    //     diver-hour (2 false alarms);
     //   camera path: 9 false alarms in 0.495 h = 18.2 per diver-hour, 0 of 4 missed (median
     //     3.5 s, p95 12.2 s) -> bound 40.
     // (cnn_cw-cues / cnn_cw-cues-lifted before the lean layout: 0 and 20.2; cnn_cw-trans, before

@@ -5,7 +5,7 @@ use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::layout::JOINTS;
 use diverwatch_core::limits::{TrackLimits, TrackSet};
 use diverwatch_core::stream_clock::StreamClock;
-use diverwatch_core::timebase::Observation;
+use diverwatch_core::timebase::{Observation, TimebaseConfig};
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
 use diverwatch_proto::{FeatureLayout, ImuWindow, KeyExpr, Pose3d, Topic};
 use std::collections::BTreeMap;
@@ -18,6 +18,15 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
     }
     Some(Observation { t_ns: p.header.capture_ns, points: std::array::from_fn(|j| p.joints[j]), confidence: std::array::from_fn(|j| p.confidence[j]) })
 }
+
+/// The time base the features stage puts served 3D poses through (the `imu` service, `replay`,
+/// `eval`, `demo`, `analyse`): as training's ([`TimebaseConfig::default`]: 10 Hz, joints under
+/// confidence 0.3 missing) but bridging a joint's or a whole pose's gap of up to 1 s, as the lift
+/// stage does for 2D tracks ([`crate::lift::SERVING_TIMEBASE`]). A limp diver drifting at the
+/// edge of the image loses a joint now and then; at training's 0.3 s each such loss restarted the
+/// diver's 5 s window, so no window, and no alert, came while it lasted (issue 13, README "Safety
+/// figures"). Training keeps 0.3 s for cleaner windows.
+pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 1_000_000_000, min_confidence: 0.3 };
 
 /// A diver with no pose for this long, on its robot's clock, is forgotten: its window builder
 /// goes and its place under the limits is free (issue 14: a tracker that hands out new
@@ -51,7 +60,7 @@ pub struct FeaturesStage {
 
 impl FeaturesStage {
     pub fn new(layout: FeatureLayout, n: usize) -> Result<Self, StageError> {
-        let cfg = WindowConfig { layout, n, stride: 1, ..WindowConfig::default() };
+        let cfg = WindowConfig { layout, n, stride: 1, timebase: SERVING_TIMEBASE };
         cfg.validate().map_err(|e| StageError::Config(format!("window length: {e}")))?;
         Ok(FeaturesStage { cfg, builders: BTreeMap::new(), robots: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default() })
     }
@@ -191,6 +200,34 @@ mod tests {
             s.on_input(&KeyExpr::new("r", Topic::Pose3d { track: 3 }), &pose("r", 3, k * 100_000_000), &mut out).unwrap();
         }
         assert!(out.iter().any(|o| matches!(o.key().topic, Topic::Imu { track: 3 })), "{out:?}");
+    }
+
+    #[test]
+    fn a_joint_lost_for_under_a_second_is_bridged_and_a_longer_loss_restarts_the_window() {
+        // Poses every 0.1 s; from 3 s one joint scores under the floor for `lost_s`. Windows of
+        // 5 steps: with the gap bridged they go on right after it, else only after N + 2 poses.
+        let windows_after = |lost_s: f64| {
+            let mut s = FeaturesStage::new(FeatureLayout::Trans, 5).unwrap();
+            let mut out = Vec::new();
+            let end_ns = 3_000_000_000 + (lost_s * 1e9) as i64;
+            let mut after = 0;
+            for k in 0..100i64 {
+                let t = k * 100_000_000;
+                let mut p = pose("r", 0, t);
+                p.joints[4][0] = (k as f64 * 0.7).sin();
+                if (3_000_000_000..end_ns).contains(&t) {
+                    p.confidence[4] = SERVING_TIMEBASE.min_confidence / 2.0;
+                }
+                out.clear();
+                s.on_input(&KeyExpr::new("r", Topic::Pose3d { track: 0 }), &p, &mut out).unwrap();
+                if (end_ns..end_ns + 300_000_000).contains(&t) {
+                    after += out.len();
+                }
+            }
+            after
+        };
+        assert!(windows_after(0.8) >= 2, "a 0.8 s loss is bridged: {}", windows_after(0.8));
+        assert_eq!(windows_after(1.5), 0, "a 1.5 s loss restarts the window");
     }
 
     #[test]

@@ -3,7 +3,7 @@
 # shipped recipe (cnn_cw, limbs layout, 8 epochs, seed 0, poses lifted by lifter-causal from the
 # simulated detector's 2D tracks) on 1, 2, 4 and 8 chunks of 15 continuous dives plus 15 trial
 # recordings, each scored on the same 40 held-out dives (seeds 6000000-6000039, never trained
-# on). SYNTHETIC data throughout. About 2 hours on a 2-core machine (release build).
+# on). SYNTHETIC data throughout. About 2.5 hours on a 2-core machine (release build).
 #   scripts/learning_curve.sh [OUT_DIR] [CHUNKS ...]     (default: $CACHE/learning-curve, 1 2 4 8)
 set -euo pipefail
 cd "$(dirname "$0")/.."

@@ -28,11 +28,77 @@ fn train_saves_a_card_that_score_and_the_serving_path_use() {
     let score = diverwatch_ok(&["score", "--model", path_str(&model), "--data", path_str(&data)]);
     assert!(score.contains("balanced accuracy"), "{score}");
 
-    // A network: ONNX through ONNX Runtime.
+    // A network: ONNX through ONNX Runtime; its card says which backend trained it.
     let cnn = dir.path().join("cnn");
-    diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--layout", "rot", "--data", path_str(&data), "--out", path_str(&cnn)]);
+    diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--layout", "rot", "--backend", "flex", "--data", path_str(&data), "--out", path_str(&cnn)]);
     assert!(cnn.join("model.onnx").exists());
+    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(cnn.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["hyperparameters"]["backend"], "flex");
     diverwatch_ok(&["score", "--model", path_str(&cnn), "--data", path_str(&data)]);
+}
+
+#[test]
+fn backends_that_do_not_exist_or_are_not_built_in_are_refused_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m");
+    // The dataset need not exist: the backend is checked first.
+    let data = dir.path().join("none.mcap");
+    let e = diverwatch_err(&["train", "--model", "cnn", "--backend", "tch", "--data", path_str(&data), "--out", path_str(&out)]);
+    assert!(e.contains("--backend") && e.contains("unknown backend 'tch'"), "{e}");
+    let e = diverwatch_err(&["bench-train", "--backends", "cuda:x"]);
+    assert!(e.contains("cuda:x") && e.contains("number"), "{e}");
+    if !cfg!(feature = "cuda") {
+        let e = diverwatch_err(&["lift", "train", "--backend", "cuda", "--data", path_str(&data), "--out", path_str(&out)]);
+        assert!(e.contains("backend cuda") && e.contains("--features cuda"), "{e}");
+    }
+    let e = diverwatch_err(&["bench-train", "--models", "resnet"]);
+    assert!(e.contains("unknown network 'resnet'") && e.contains("lifterC"), "{e}");
+    assert!(!out.exists(), "nothing is written for a refused run");
+}
+
+#[test]
+fn bench_train_times_every_networks_epochs_on_synthetic_data() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("epochs.json");
+    let out = diverwatch_ok(&[
+        "bench-train",
+        "--models",
+        "cnn_cw,transformer,lifter16",
+        "--backends",
+        "flex",
+        "--windows",
+        "96",
+        "--n",
+        "20",
+        "--channels",
+        "6",
+        "--clips",
+        "96",
+        "--epochs",
+        "2",
+        "--json",
+        path_str(&json),
+    ]);
+    assert!(out.contains("SYNTHETIC"), "{out}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["synthetic"], true);
+    let rows = report["rows"].as_array().unwrap();
+    let phases: Vec<(String, String)> = rows.iter().map(|r| (r["model"].as_str().unwrap().into(), r["phase"].as_str().unwrap().into())).collect();
+    let want = [("cnn_cw", "train"), ("transformer", "pretrain"), ("transformer", "train"), ("lifter16", "train")];
+    assert_eq!(phases, want.map(|(m, p)| (m.to_string(), p.to_string())));
+    for r in rows {
+        assert_eq!(r["backend"], "flex");
+        assert_eq!(r["items"], 96);
+        let epochs = r["epoch_seconds"].as_array().unwrap();
+        assert_eq!(epochs.len(), 2, "{r}");
+        assert!(epochs.iter().all(|s| s.as_f64().unwrap() > 0.0), "{r}");
+        assert!(r["parameters"].as_u64().unwrap() > 100, "{r}");
+    }
+    // The wider lifter has more parameters than a narrower one.
+    let narrow = rows[3]["parameters"].as_u64().unwrap();
+    diverwatch_ok(&["bench-train", "--models", "lifter32", "--backends", "flex", "--clips", "8", "--epochs", "1", "--json", path_str(&json)]);
+    let wide: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(wide["rows"][0]["parameters"].as_u64().unwrap() > narrow);
 }
 
 #[test]

@@ -6,6 +6,7 @@
 //! statistics (the caller does it with `diverwatch_core::norm`), and serves through
 //! [`Classifier`]. [`LoadedModel`] wraps one with its card and normalises raw windows itself.
 
+pub mod backend;
 pub mod calibration;
 pub mod card;
 pub mod loaded;
@@ -19,6 +20,7 @@ pub mod ts;
 pub mod tsf;
 pub mod uea;
 
+pub use backend::TrainBackend;
 pub use card::{ModelCard, ModelError};
 pub use loaded::LoadedModel;
 pub use metrics::Metrics;
@@ -88,6 +90,9 @@ pub struct EpochReport {
     pub validation_balanced_accuracy: f64,
     /// Pre-training (masked-value) epoch of the transformer rather than classification.
     pub pretraining: bool,
+    /// Seconds of the epoch's training batches (forward, backward, optimiser step), without the
+    /// validation pass: what `bench-train` compares across backends.
+    pub train_seconds: f64,
 }
 
 /// Settings shared by every trainer; each model documents which it uses.
@@ -108,6 +113,8 @@ pub struct TrainOptions {
     pub trees: usize,
     /// MiniRocket features (Dempster et al.: about 10 000).
     pub minirocket_features: usize,
+    /// The burn backend the networks train on.
+    pub backend: TrainBackend,
 }
 
 impl Default for TrainOptions {
@@ -123,6 +130,7 @@ impl Default for TrainOptions {
             class_weights: [1.0, 1.0],
             trees: 500,
             minirocket_features: 10_000,
+            backend: TrainBackend::Flex,
         }
     }
 }

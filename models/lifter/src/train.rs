@@ -14,7 +14,8 @@ use crate::{JOINTS, ROOT, Variant};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
-use diverwatch_nn::train::SplitMix64;
+use diverwatch_nn::TrainBackend;
+use diverwatch_nn::train::{SplitMix64, model_device};
 use serde::{Deserialize, Serialize};
 
 /// Clips per forward pass at evaluation; only bounds memory.
@@ -35,11 +36,23 @@ pub struct LiftTrainOptions {
     /// 0 trains on MPJPE alone. Above 0 the clips must come in consecutive triples.
     #[serde(default)]
     pub motion_weight: f64,
+    /// The burn backend it trains on (cards from before this field trained on flex).
+    #[serde(default)]
+    pub backend: TrainBackend,
 }
 
 impl Default for LiftTrainOptions {
     fn default() -> Self {
-        LiftTrainOptions { seed: 0, epochs: 10, batch_size: 256, learning_rate: 1e-3, lr_decay: 0.95, channels: 128, motion_weight: 0.0 }
+        LiftTrainOptions {
+            seed: 0,
+            epochs: 10,
+            batch_size: 256,
+            learning_rate: 1e-3,
+            lr_decay: 0.95,
+            channels: 128,
+            motion_weight: 0.0,
+            backend: TrainBackend::Flex,
+        }
     }
 }
 
@@ -55,6 +68,10 @@ pub struct LiftEpoch {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_accel_error_ms2: Option<f64>,
     pub seconds: f64,
+    /// Seconds of the training batches alone (forward, backward, optimiser step), without the
+    /// validation pass: what `bench-train` compares across backends.
+    #[serde(default)]
+    pub train_seconds: f64,
 }
 
 /// Clips `idx` of `set` as `[batch, frames, 12, 2]` and targets `[batch, 12, 3]`.
@@ -102,7 +119,7 @@ fn scalar(t: Tensor<1>) -> f64 {
 
 /// Root-relative poses of every clip of `set` by the eval-mode network (`valid()` copy).
 pub fn predict(model: &Tcn, set: &ClipSet) -> Vec<[[f32; 3]; JOINTS]> {
-    let device = Device::default();
+    let device = model_device(model).without_autodiff();
     let all: Vec<usize> = (0..set.len()).collect();
     let mut out = Vec::with_capacity(set.len());
     for chunk in all.chunks(EVAL_BATCH) {
@@ -173,7 +190,7 @@ pub fn train(
     if let Some(i) = train.inputs.iter().chain(&train.targets).chain(&validation.inputs).chain(&validation.targets).position(|v| !v.is_finite()) {
         return Err(format!("non-finite value at index {i} of the clips"));
     }
-    let device = Device::default().autodiff();
+    let device = diverwatch_nn::device(opts.backend).map_err(|e| e.to_string())?.autodiff();
     device.seed(opts.seed);
     let mut model = Tcn::new(variant, opts.channels, &device);
     let mut optim: ModuleOptimizer = AdamConfig::new().init();
@@ -199,6 +216,7 @@ pub fn train(
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(lr, model, grads);
         }
+        let train_seconds = t0.elapsed().as_secs_f64();
         lr *= opts.lr_decay;
         let eval = model.valid();
         let (validation_mpjpe, validation_accel, objective) = if validation.is_empty() {
@@ -217,6 +235,7 @@ pub fn train(
             validation_mpjpe,
             validation_accel_error_ms2: validation_accel,
             seconds: t0.elapsed().as_secs_f64(),
+            train_seconds,
         };
         on_epoch(&report);
         history.push(report);

@@ -128,10 +128,12 @@ fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
 #[test]
 fn burn_and_onnx_runtime_agree_for_both_variants() {
     ensure_runtime();
-    for variant in [Variant::Centred, Variant::Causal] {
+    // Every backend this build holds trains (flex alone by default; `--features tch` adds libtorch).
+    let backends = diverwatch_nn::backend::usable();
+    for (variant, backend) in [Variant::Centred, Variant::Causal].into_iter().flat_map(|v| backends.iter().map(move |&b| (v, b))) {
         let set = sim_clips(41, 20.0, variant, 3);
         let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
-        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &opts(1, 48), 0.1, &mut |_| {}).unwrap();
+        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &LiftTrainOptions { backend, ..opts(1, 48) }, 0.1, &mut |_| {}).unwrap();
         let lifter = TrainedLifter { variant, net };
         let dir = tempfile::tempdir().unwrap();
         lifter.export(dir.path()).unwrap();
@@ -148,8 +150,8 @@ fn burn_and_onnx_runtime_agree_for_both_variants() {
                 }
             }
         }
-        eprintln!("{variant:?}: parity max |diff| = {worst:e} m");
-        assert!(worst <= 1e-4, "{variant:?}: {worst}");
+        eprintln!("{variant:?} on {backend}: parity max |diff| = {worst:e} m");
+        assert!(worst <= 1e-4, "{variant:?} on {backend}: {worst}");
         // The outputs are not constant.
         assert!((ours[0][0][0] - ours[10][0][0]).abs() + (ours[0][4][1] - ours[10][4][1]).abs() > 1e-4);
         // A variant that contradicts the file's metadata is refused.

@@ -10,15 +10,16 @@
 //! Runtime is loaded at run time from `ORT_DYLIB_PATH` or the cache that
 //! `scripts/fetch_onnxruntime.sh` fills ([`runtime::library_path`]).
 
+pub mod backend;
 pub mod nets;
 pub mod onnx;
 pub mod runtime;
 pub mod serve;
 pub mod train;
 
+pub use backend::{TrainBackend, device};
 pub use serve::{ONNX_FILE, OnnxClassifier};
 
-use burn::tensor::Device;
 use diverwatch_models::{Classifier, EpochReport, ModelError, TrainOptions, WindowSet};
 use diverwatch_proto::FeatureLayout;
 use nets::{Cnn, CnnCw, CnnLstmDn, CnnLstmLw, Network, Tst};
@@ -110,7 +111,7 @@ pub fn train(
     if let Some(index) = train.data.iter().chain(&validation.data).position(|v| !v.is_finite()) {
         return Err(ModelError::NonFinite { model: arch.into(), index });
     }
-    let device = Device::default().autodiff();
+    let device = backend::device(opts.backend)?.autodiff();
     // Weight initialisation and dropout draw from burn's generator.
     device.seed(opts.seed);
     let mut history = Vec::new();
@@ -120,24 +121,24 @@ pub fn train(
     };
     let (model, best_epoch) = match architecture {
         "cnn" => {
-            let (m, e) = train::fit(Cnn::new(channels, &device), train, validation, opts, &mut record);
+            let (m, e) = train::fit(Cnn::new(channels, &device), &device, train, validation, opts, &mut record);
             (Model::Cnn(m), e)
         }
         "cnn_cw" => {
-            let (m, e) = train::fit(CnnCw::new(n, channels, &device), train, validation, opts, &mut record);
+            let (m, e) = train::fit(CnnCw::new(n, channels, &device), &device, train, validation, opts, &mut record);
             (Model::CnnCw(m), e)
         }
         "cnn_lstm_dn" => {
-            let (m, e) = train::fit(CnnLstmDn::new(channels, &device), train, validation, opts, &mut record);
+            let (m, e) = train::fit(CnnLstmDn::new(channels, &device), &device, train, validation, opts, &mut record);
             (Model::CnnLstmDn(m), e)
         }
         "cnn_lstm_lw" => {
-            let (m, e) = train::fit(CnnLstmLw::new(channels, &device), train, validation, opts, &mut record);
+            let (m, e) = train::fit(CnnLstmLw::new(channels, &device), &device, train, validation, opts, &mut record);
             (Model::CnnLstmLw(m), e)
         }
         _ => {
-            let tst = train::pretrain(Tst::new(n, channels, &device), train, opts, &mut record);
-            let (m, e) = train::fit(tst, train, validation, opts, &mut record);
+            let tst = train::pretrain(Tst::new(n, channels, &device), &device, train, opts, &mut record);
+            let (m, e) = train::fit(tst, &device, train, validation, opts, &mut record);
             (Model::Transformer(m), e)
         }
     };
@@ -176,6 +177,12 @@ impl TrainedNetwork {
     /// Every epoch's report, pre-training first.
     pub fn history(&self) -> &[EpochReport] {
         &self.history
+    }
+
+    /// Trainable parameters.
+    pub fn parameters(&self) -> usize {
+        use burn::module::Module;
+        with_net!(&self.model, m => m.num_params())
     }
 
     /// Architecture settings, for the model card's hyperparameters.

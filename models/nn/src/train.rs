@@ -55,7 +55,7 @@ pub fn batch_tensor(set: &WindowSet, idx: &[usize], device: &Device) -> Tensor<3
 
 /// Eval-mode logits of every window of `set` (the module must be a `valid()` copy).
 pub fn logits<M: Network>(model: &M, set: &WindowSet) -> Vec<[f32; 2]> {
-    let device = Device::default();
+    let device = model_device(model).without_autodiff();
     let all: Vec<usize> = (0..set.len()).collect();
     let mut out = Vec::with_capacity(set.len());
     for chunk in all.chunks(EVAL_BATCH) {
@@ -64,6 +64,11 @@ pub fn logits<M: Network>(model: &M, set: &WindowSet) -> Vec<[f32; 2]> {
         out.extend(v.chunks_exact(2).map(|p| [p[0], p[1]]));
     }
     out
+}
+
+/// The device that holds `model`'s parameters: inputs must go there too.
+pub fn model_device<M: burn::module::Module>(model: &M) -> Device {
+    model.devices().into_iter().next().unwrap_or_default()
 }
 
 /// Balanced accuracy of the eval-mode model on `set`.
@@ -94,10 +99,17 @@ fn scalar(t: Tensor<1>) -> f64 {
     t.into_data().iter::<f32>().next().map_or(f64::NAN, f64::from)
 }
 
-/// Trains `model` (on an autodiff device) for classification; returns the eval-mode copy of the
-/// best epoch (by validation balanced accuracy, the training set's when `validation` is empty).
-pub fn fit<M: Network>(mut model: M, train: &WindowSet, validation: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> (M, usize) {
-    let device = Device::default().autodiff();
+/// Trains `model` (initialised on the autodiff `device`) for classification; returns the
+/// eval-mode copy of the best epoch (by validation balanced accuracy, the training set's when
+/// `validation` is empty).
+pub fn fit<M: Network>(
+    mut model: M,
+    device: &Device,
+    train: &WindowSet,
+    validation: &WindowSet,
+    opts: &TrainOptions,
+    on_epoch: &mut dyn FnMut(EpochReport),
+) -> (M, usize) {
     let mut optim = adam(opts);
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
     let mut order: Vec<usize> = (0..train.len()).collect();
@@ -107,6 +119,7 @@ pub fn fit<M: Network>(mut model: M, train: &WindowSet, validation: &WindowSet, 
     let mut since_best = 0;
     for epoch in 0..opts.epochs {
         rng.shuffle(&mut order);
+        let started = std::time::Instant::now();
         let (mut loss_sum, mut seen) = (0.0, 0usize);
         for idx in order.chunks(batch) {
             // A batch of one has no batch statistics to normalise with.
@@ -114,13 +127,14 @@ pub fn fit<M: Network>(mut model: M, train: &WindowSet, validation: &WindowSet, 
                 continue;
             }
             let labels: Vec<u8> = idx.iter().map(|&i| train.labels[i]).collect();
-            let y = model.forward(batch_tensor(train, idx, &device));
-            let loss = cross_entropy(y, &labels, opts.class_weights, &device);
+            let y = model.forward(batch_tensor(train, idx, device));
+            let loss = cross_entropy(y, &labels, opts.class_weights, device);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(opts.learning_rate, model, grads);
         }
+        let train_seconds = started.elapsed().as_secs_f64();
         let eval = model.valid();
         let score = balanced_accuracy(&eval, judge);
         on_epoch(EpochReport {
@@ -129,6 +143,7 @@ pub fn fit<M: Network>(mut model: M, train: &WindowSet, validation: &WindowSet, 
             train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
             validation_balanced_accuracy: score,
             pretraining: false,
+            train_seconds,
         });
         let improved = match &best {
             None => true,
@@ -174,10 +189,9 @@ pub fn geometric_mask(n: usize, channels: usize, ratio: f64, mean_run: f64, rng:
 
 /// Masked-value pre-training of the transformer: MSE of the reconstruction on masked values only.
 /// Returns the module in training mode, ready for fine-tuning.
-pub fn pretrain(mut model: Tst, train: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Tst {
+pub fn pretrain(mut model: Tst, device: &Device, train: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Tst {
     const RATIO: f64 = 0.15;
     const MEAN_RUN: f64 = 3.0;
-    let device = Device::default().autodiff();
     let mut optim = adam(opts);
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(2));
     let mut order: Vec<usize> = (0..train.len()).collect();
@@ -185,6 +199,7 @@ pub fn pretrain(mut model: Tst, train: &WindowSet, opts: &TrainOptions, on_epoch
     let (n, c) = (train.n, train.channels);
     for epoch in 0..opts.pretrain_epochs {
         rng.shuffle(&mut order);
+        let started = std::time::Instant::now();
         let (mut loss_sum, mut seen) = (0.0, 0usize);
         for idx in order.chunks(batch) {
             if idx.len() < 2 {
@@ -198,8 +213,8 @@ pub fn pretrain(mut model: Tst, train: &WindowSet, opts: &TrainOptions, on_epoch
             if masked_count == 0.0 {
                 continue;
             }
-            let x = batch_tensor(train, idx, &device); // [batch, n, channels]
-            let m = Tensor::<3>::from_data(TensorData::new(mask, [idx.len(), n, c]), &device);
+            let x = batch_tensor(train, idx, device); // [batch, n, channels]
+            let m = Tensor::<3>::from_data(TensorData::new(mask, [idx.len(), n, c]), device);
             let input = x.clone() * (m.clone().neg().add_scalar(1.0)); // masked values set to 0
             let err = (model.reconstruct(input) - x) * m;
             let loss = err.powi_scalar(2).sum().div_scalar(masked_count);
@@ -214,6 +229,7 @@ pub fn pretrain(mut model: Tst, train: &WindowSet, opts: &TrainOptions, on_epoch
             train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
             validation_balanced_accuracy: f64::NAN,
             pretraining: true,
+            train_seconds: started.elapsed().as_secs_f64(),
         });
     }
     model

@@ -3,7 +3,7 @@
 
 use diverwatch_models::{Classifier, ModelError, TrainOptions, WindowSet};
 use diverwatch_nn::train::SplitMix64;
-use diverwatch_nn::{ARCHITECTURES, OnnxClassifier, TrainedNetwork, runtime};
+use diverwatch_nn::{ARCHITECTURES, OnnxClassifier, TrainBackend, TrainedNetwork, runtime};
 use std::path::Path;
 use std::sync::Once;
 
@@ -56,20 +56,32 @@ fn options(epochs: usize) -> TrainOptions {
 }
 
 fn trained(arch: &str, channels: usize, epochs: usize, train_count: usize) -> TrainedNetwork {
+    trained_on(TrainBackend::Flex, arch, channels, epochs, train_count)
+}
+
+fn trained_on(backend: TrainBackend, arch: &str, channels: usize, epochs: usize, train_count: usize) -> TrainedNetwork {
     let train = synthetic(train_count, channels, 1);
     let validation = synthetic(32, channels, 2);
     let mut epochs_seen = 0;
-    let net = diverwatch_nn::train(arch, &train, &validation, &options(epochs), &mut |_| epochs_seen += 1).unwrap_or_else(|e| panic!("{arch}: {e}"));
+    let opts = TrainOptions { backend, ..options(epochs) };
+    let net = diverwatch_nn::train(arch, &train, &validation, &opts, &mut |_| epochs_seen += 1).unwrap_or_else(|e| panic!("{arch} on {backend}: {e}"));
     let pre = if arch == "transformer" { 1 } else { 0 };
     assert_eq!(epochs_seen, epochs + pre, "{arch}: one report per epoch");
     net
 }
 
-/// Trains briefly, exports, and compares the trainer's eval forward with ONNX Runtime.
+/// Trains briefly on every backend this build holds (flex alone by default; `--features tch`
+/// and the others add theirs), exports, and compares the trainer's eval forward with ONNX Runtime.
 fn parity(arch: &str) {
+    for backend in diverwatch_nn::backend::usable() {
+        parity_on(backend, arch);
+    }
+}
+
+fn parity_on(backend: TrainBackend, arch: &str) {
     ensure_runtime();
     let channels = 33;
-    let net = trained(arch, channels, 2, 64);
+    let net = trained_on(backend, arch, channels, 2, 64);
     let dir = tempfile::tempdir().expect("tempdir");
     net.save(dir.path()).expect("save");
     let mut served = OnnxClassifier::load(dir.path(), N, channels).expect("load");
@@ -84,11 +96,11 @@ fn parity(arch: &str) {
             worst = worst.max((mine[k] - theirs[k]).abs());
         }
     }
-    assert!(worst <= 1e-4, "{arch}: max |logit difference| {worst}");
+    assert!(worst <= 1e-4, "{arch} on {backend}: max |logit difference| {worst}");
     // The weights are not trivial: the logits differ between windows.
     let spread = ours.iter().map(|l| l[1] - l[0]).fold((f32::MAX, f32::MIN), |(lo, hi), d| (lo.min(d), hi.max(d)));
-    assert!(spread.1 - spread.0 > 1e-3, "{arch}: constant logits {spread:?}");
-    eprintln!("{arch}: parity max |diff| = {worst:e}");
+    assert!(spread.1 - spread.0 > 1e-3, "{arch} on {backend}: constant logits {spread:?}");
+    eprintln!("{arch} on {backend}: parity max |diff| = {worst:e}");
 }
 
 #[test]

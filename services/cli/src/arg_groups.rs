@@ -276,3 +276,23 @@ impl RuleArgs {
         }
     }
 }
+
+/// Which burn backend trains the networks (`train`, `bench`, `bench-train`, `lift train`).
+#[derive(Debug, Clone, Args)]
+pub struct BackendArgs {
+    /// Training backend: `flex` (default), `ndarray` (built with `--features ndarray`),
+    /// `libtorch` (`--features tch`) or `cuda` / `cuda:INDEX` (`--features cuda`, needs an
+    /// NVIDIA GPU). Trained networks are exported to ONNX and served by ONNX Runtime whichever
+    /// trained them.
+    #[arg(long, default_value = "flex")]
+    pub backend: String,
+}
+
+impl BackendArgs {
+    /// The backend, checked: parsed, compiled into this binary, its device answering.
+    pub fn backend(&self) -> Result<diverwatch_nn::TrainBackend> {
+        let backend: diverwatch_nn::TrainBackend = self.backend.parse().map_err(|e: String| anyhow!("--backend: {e}"))?;
+        diverwatch_nn::device(backend).map_err(|e| anyhow!("--backend: {e}"))?;
+        Ok(backend)
+    }
+}

@@ -2,6 +2,7 @@
 //! diver, with balanced accuracy, not-swimming recall, training time and inference time per
 //! window through each model's serving path. `--uea` runs the real-data comparison instead.
 
+use crate::arg_groups::BackendArgs;
 use crate::train::{predict_all, prepare};
 use crate::zoo;
 use anyhow::{Context, Result, bail};
@@ -53,6 +54,8 @@ pub struct BenchArgs {
     /// nothing: the same windows for aeon (scripts/sim_compare.sh) and for `--uea`.
     #[arg(long, conflicts_with = "uea")]
     pub export_ts: Option<PathBuf>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 /// The `.ts` problem name of a layout's exported split.
@@ -112,6 +115,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for m in &models {
         zoo::check_name(m)?;
     }
+    let backend = args.backend.backend()?;
     let layouts: Vec<FeatureLayout> = if args.layouts.is_empty() {
         vec![FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both]
     } else {
@@ -151,7 +155,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             bail!("no test divers: the datasets need at least three divers");
         }
         for name in &models {
-            let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), ..TrainOptions::default() };
+            let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), backend, ..TrainOptions::default() };
             if args.quick {
                 opts.epochs = 5;
                 opts.pretrain_epochs = 3;

@@ -35,6 +35,7 @@ pub mod stage_service;
 pub mod topside;
 pub mod topside_bench;
 pub mod train;
+pub mod train_bench;
 pub mod zoo;
 
 use clap::{Parser, Subcommand};
@@ -71,6 +72,9 @@ pub enum Command {
     /// Benchmark every classifier on every layout (the paper's Table 1 protocol), or compare
     /// with aeon on the real UEA BasicMotions data (--uea).
     Bench(bench::BenchArgs),
+    /// Benchmark training: seconds per epoch of each network (the classifiers, the 128- and
+    /// 1024-channel lifter) on each training backend, on synthetic windows of training's shapes.
+    BenchTrain(train_bench::BenchTrainArgs),
     /// Draw one diver's joint accelerations and ground-truth label over time as a PNG.
     Plot(plot::PlotArgs),
     /// List the channels, schemas, message counts and metadata of an MCAP file.
@@ -153,6 +157,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Score(a) => score::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::BenchTrain(a) => train_bench::run(a),
         Command::Plot(a) => plot::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Demo(a) => demo::run(a),

@@ -1,6 +1,7 @@
 //! `diverwatch train`: one classifier on one layout, split by diver, normalised with the
 //! training set's statistics, saved with its model card.
 
+use crate::arg_groups::BackendArgs;
 use crate::zoo;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -44,6 +45,8 @@ pub struct TrainArgs {
     /// Trees of the time series forest.
     #[arg(long)]
     pub trees: Option<usize>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 /// A dataset split by diver and normalised.
@@ -196,6 +199,9 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
         }
         _ => {}
     }
+    if diverwatch_nn::ARCHITECTURES.contains(&name) {
+        hyper.insert("backend".into(), serde_json::json!(opts.backend.to_string()));
+    }
     ModelCard {
         format_version: FORMAT_VERSION,
         model: name.to_string(),
@@ -232,9 +238,10 @@ pub fn metrics_map(prefix: &str, m: &Metrics) -> BTreeMap<String, f64> {
 
 pub fn run(args: TrainArgs) -> Result<()> {
     zoo::check_name(&args.model)?;
+    let backend = args.backend.backend()?;
     let layout: FeatureLayout = args.layout.parse().map_err(|e: String| anyhow::anyhow!("--layout: {e}"))?;
     let prepared = prepare(&args.data, layout, args.validation, 0.0, args.seed)?;
-    let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), ..TrainOptions::default() };
+    let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), backend, ..TrainOptions::default() };
     if let Some(e) = args.epochs {
         opts.epochs = e;
     }

@@ -2,6 +2,7 @@
 //! calibration), exports `model.onnx` and `card.json`.
 
 use super::recordings::{Clips, clips_of};
+use crate::arg_groups::BackendArgs;
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::timebase::TimebaseConfig;
@@ -47,10 +48,13 @@ pub struct TrainArgs {
     /// Output model directory.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 pub(super) fn train(a: TrainArgs) -> Result<()> {
     let variant: Variant = a.variant.parse().map_err(|e| anyhow!("--variant: {e}"))?;
+    let backend = a.backend.backend()?;
     let frames = net::FRAMES;
     if !(a.motion_weight.is_finite() && a.motion_weight >= 0.0) {
         bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
@@ -74,6 +78,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         learning_rate: a.learning_rate,
         channels: a.channels,
         motion_weight: a.motion_weight,
+        backend,
         ..LiftTrainOptions::default()
     };
     let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;

@@ -181,6 +181,7 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
     assert_eq!(card["variant"], "causal");
     assert_eq!(card["synthetic"], true);
+    assert_eq!(card["options"]["backend"], "flex", "the card says which backend trained it");
     let lifted = dir.path().join("lifted.mcap");
     let out = diverwatch_ok(&["lift", "run", "--model", path_str(&model), "--in", path_str(&data), "--out", path_str(&lifted)]);
     assert!(out.contains("lifted poses"), "{out}");

@@ -182,6 +182,7 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     assert_eq!(card["variant"], "causal");
     assert_eq!(card["synthetic"], true);
     assert_eq!(card["options"]["backend"], "flex", "the card says which backend trained it");
+    assert_eq!((card["frames"].as_u64(), card["options"]["frames"].as_u64()), (Some(27), Some(27)), "the default receptive field");
     let lifted = dir.path().join("lifted.mcap");
     let out = diverwatch_ok(&["lift", "run", "--model", path_str(&model), "--in", path_str(&data), "--out", path_str(&lifted)]);
     assert!(out.contains("lifted poses"), "{out}");
@@ -202,11 +203,38 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     }
     // Every simulated observation was replaced; the truth was copied.
     assert!(poses > 100 && truth > 250, "{poses} lifted, {truth} truth");
+    // A longer receptive field trains too, and `lift eval` scores both on the same grid times.
+    let wide = dir.path().join("tiny81");
+    diverwatch_ok(&[
+        "lift",
+        "train",
+        "--data",
+        path_str(&data),
+        "--variant",
+        "causal",
+        "--channels",
+        "16",
+        "--frames",
+        "81",
+        "--epochs",
+        "1",
+        "--out",
+        path_str(&wide),
+    ]);
+    let rows = eval_rows(&[&model, &wide], &data, &[]);
+    let field = |r: &serde_json::Value, k: &str| r[k].as_u64().expect("a count");
+    assert_eq!((field(&rows[0], "frames"), field(&rows[1], "frames")), (27, 81));
+    assert_eq!(field(&rows[0], "clips"), field(&rows[1], "clips"), "both scored on the grid times an 81-frame clip exists for");
+    assert_eq!(field(&rows[0], "accel_triples"), field(&rows[1], "accel_triples"));
+    assert!(field(&rows[0], "clips") < eval(&[&model], &data, &[])[0].1, "alone, the 27-frame lifter is scored on more grid times");
     // Bad settings are clear errors.
     let err = diverwatch_err(&["lift", "train", "--data", path_str(&data), "--variant", "sideways", "--out", path_str(&model)]);
     assert!(err.contains("sideways"), "{err}");
     let err = diverwatch_err(&["lift", "train", "--data", path_str(&lifted.with_extension("missing")), "--out", path_str(&model)]);
     assert!(err.contains("missing"), "{err}");
+    let err = diverwatch_err(&["lift", "train", "--data", path_str(&data), "--frames", "50", "--out", path_str(&dir.path().join("f50"))]);
+    assert!(err.contains("--frames") && err.contains("50 frames") && err.contains("[9, 27, 81, 243]"), "{err}");
+    assert!(!dir.path().join("f50").exists(), "nothing written for a refused receptive field");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

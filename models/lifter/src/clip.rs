@@ -117,6 +117,21 @@ impl ClipSet {
         self.targets.extend_from_slice(&other.targets);
     }
 
+    /// The clips cut to `frames` frames around each clip's predicted frame (`frames` odd and not
+    /// above [`ClipSet::frames`]): a longer receptive field's clips become exactly the clips a
+    /// `frames`-frame lifter of `variant` is fed at the same grid times, since the predicted frame
+    /// normalises the clip and the time base is the same. `lift eval` scores lifters of different
+    /// receptive fields on the same grid times this way.
+    pub fn cropped(&self, variant: Variant, frames: usize) -> ClipSet {
+        let frames = frames.min(self.frames);
+        let start = (variant.target(self.frames) - variant.target(frames)) * JOINTS * 2;
+        let mut out = ClipSet { frames, inputs: Vec::with_capacity(self.len() * frames * JOINTS * 2), targets: self.targets.clone() };
+        for i in 0..self.len() {
+            out.inputs.extend_from_slice(&self.input(i)[start..start + frames * JOINTS * 2]);
+        }
+        out
+    }
+
     /// The set plus its mirror image (the paper's horizontal-flip augmentation, applied to 2D and
     /// 3D together): x negated, left and right joints swapped. Twice as many clips.
     pub fn with_flips(&self) -> ClipSet {

@@ -1,5 +1,5 @@
 //! The 2D-to-3D lifter of diverwatch (SPEC section 4): a VideoPose3D-style temporal convolution
-//! network (receptive field 27 frames, filter widths 3, 3, 3, 12 canonical joints) trained in
+//! network (receptive field 27 frames by default, filter widths 3, 3, 3, 12 canonical joints) trained in
 //! Rust with burn on the simulator's noisy 2D observations and 3D ground truth, exported to ONNX
 //! through the project's own writer, and served on the robot by ONNX Runtime.
 //!
@@ -167,12 +167,12 @@ impl TrainedLifter {
         let (g, last) = self.net.export();
         let metadata = [
             (meta::VARIANT, self.variant.name().to_string()),
-            (meta::FRAMES, net::FRAMES.to_string()),
+            (meta::FRAMES, self.net.frames().to_string()),
             (meta::CHANNELS, self.net.channels().to_string()),
             (meta::INPUT, INPUT_CONTRACT.to_string()),
             (meta::OUTPUT, OUTPUT_CONTRACT.to_string()),
         ];
-        let input = [None, Some(net::FRAMES), Some(JOINTS), Some(2)];
+        let input = [None, Some(self.net.frames()), Some(JOINTS), Some(2)];
         let output = [None, Some(1), Some(JOINTS), Some(3)];
         g.finish_io((net::INPUT, &input), &last, (net::OUTPUT, &output), &metadata).encode_to_vec()
     }

@@ -1,10 +1,11 @@
 //! The temporal convolution network (Pavllo et al. 2019, VideoPose3D) as a burn module, and the
 //! same function written as an ONNX graph.
 //!
-//! Filter widths 3, 3, 3 give a receptive field of 27 frames. For one output frame the dilated
-//! network (dilations 1, 3, 9) computes exactly what VideoPose3D's "optimised" training network
-//! computes with strides 3, 3, 3 instead, at a ninth of the cost: that is the form used here,
-//! in training and in the ONNX graph alike.
+//! Filter widths 3, 3, 3 give a receptive field of 27 frames (the default; 3, 3, 3, 3 give 81 and
+//! five widths 243, VideoPose3D's other fields: one residual block per extra width). For one
+//! output frame the dilated network (dilations 1, 3, 9) computes exactly what VideoPose3D's
+//! "optimised" training network computes with strides 3, 3, 3 instead, at a ninth of the cost:
+//! that is the form used here, in training and in the ONNX graph alike.
 //!
 //! ```text
 //! [b, 27, 12, 2] -> [b, 24, 27] -> Conv k3 s3 (no bias) -> BN -> ReLU -> dropout      [b, C, 9]
@@ -27,14 +28,25 @@ use diverwatch_nn::onnx::{GraphBuilder, attr_f, attr_i, attr_ints};
 
 /// Filter width of every layer.
 pub const WIDTH: usize = 3;
-/// Residual blocks after the first convolution (filter widths 3, 3, 3 in all).
+/// Residual blocks after the first convolution of the default network (widths 3, 3, 3 in all).
 pub const BLOCKS: usize = 2;
-/// Receptive field in frames: `WIDTH^(BLOCKS + 1)` = 27.
+/// Receptive field in frames of the default network: `WIDTH^(BLOCKS + 1)` = 27.
 pub const FRAMES: usize = 27;
+/// Receptive fields a network can be built with: `WIDTH^k` for 2 to 5 widths (VideoPose3D's
+/// 27, 81 and 243 among them).
+pub const RECEPTIVE_FIELDS: [usize; 4] = [9, 27, 81, 243];
+
+/// Residual blocks of a network whose receptive field is `frames` (one of [`RECEPTIVE_FIELDS`]).
+pub fn blocks_for(frames: usize) -> Result<usize, String> {
+    match RECEPTIVE_FIELDS.iter().position(|&f| f == frames) {
+        Some(i) => Ok(i + 1),
+        None => Err(format!("a receptive field of {frames} frames cannot be built: the network's widths are 3, so it takes one of {RECEPTIVE_FIELDS:?}")),
+    }
+}
 /// Dropout after every ReLU (VideoPose3D: 0.25).
 pub const DROPOUT: f64 = 0.25;
 
-/// Name of the ONNX graph input, `[batch, 27, 12, 2]`.
+/// Name of the ONNX graph input, `[batch, frames, 12, 2]`.
 pub const INPUT: &str = "keypoints";
 /// Name of the ONNX graph output, `[batch, 1, 12, 3]`.
 pub const OUTPUT: &str = "pose3d";
@@ -70,13 +82,20 @@ pub struct Tcn {
 }
 
 impl Tcn {
-    /// A freshly initialised network with `channels` channels in every hidden layer.
+    /// A freshly initialised network of the default 27-frame receptive field with `channels`
+    /// channels in every hidden layer.
     pub fn new(variant: Variant, channels: usize, device: &Device) -> Self {
+        Self::with_blocks(variant, channels, BLOCKS, device)
+    }
+
+    /// A freshly initialised network of `blocks` residual blocks: receptive field
+    /// `WIDTH^(blocks + 1)` frames ([`blocks_for`] maps a receptive field to its blocks).
+    pub fn with_blocks(variant: Variant, channels: usize, blocks: usize, device: &Device) -> Self {
         let c = channels;
         Tcn {
             expand: conv(JOINTS * 2, c, WIDTH, false, device),
             bn_expand: batch_norm(c, device),
-            blocks: (0..BLOCKS)
+            blocks: (0..blocks)
                 .map(|_| Block {
                     conv: conv(c, c, WIDTH, false, device),
                     bn: batch_norm(c, device),
@@ -95,7 +114,12 @@ impl Tcn {
         self.expand.weight.dims()[0]
     }
 
-    /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, 27, 12, 2]`.
+    /// Receptive field in frames: the clip length it takes.
+    pub fn frames(&self) -> usize {
+        WIDTH.pow(self.blocks.len() as u32 + 1)
+    }
+
+    /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, frames, 12, 2]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<3> {
         self.forward_grouped(x, 1)
     }
@@ -106,8 +130,8 @@ impl Tcn {
     /// could only reduce by ignoring its input). `batch` must be a multiple of `group`.
     pub fn forward_grouped(&self, x: Tensor<4>, group: usize) -> Tensor<3> {
         let [b, t, j, d] = x.dims();
-        let x = x.reshape([b, t, j * d]).swap_dims(1, 2); // [b, 24, 27]
-        let mut x = self.drop(relu(self.bn_expand.forward(self.expand.forward(x))), group); // [b, C, 9]
+        let x = x.reshape([b, t, j * d]).swap_dims(1, 2); // [b, 24, frames]
+        let mut x = self.drop(relu(self.bn_expand.forward(self.expand.forward(x))), group); // [b, C, frames / 3]
         for block in &self.blocks {
             let [b, c, len] = x.dims();
             let res = x.clone().reshape([b, c, len / WIDTH, WIDTH]).narrow(3, self.offset, 1).reshape([b, c, len / WIDTH]);
@@ -132,11 +156,11 @@ impl Tcn {
         x * mask.mul_scalar(1.0 / keep)
     }
 
-    /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, 27, 12, 2]` and
+    /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, frames, 12, 2]` and
     /// writing [`OUTPUT`] `[batch, 1, 12, 3]`; returns the graph builder and the output value.
     pub fn export(&self) -> (GraphBuilder, String) {
         let mut g = GraphBuilder::new();
-        let shape = g.constant_i64("shape", &[0, FRAMES as i64, (JOINTS * 2) as i64]);
+        let shape = g.constant_i64("shape", &[0, self.frames() as i64, (JOINTS * 2) as i64]);
         let x = g.node("Reshape", &[INPUT, &shape], vec![]);
         let x = g.node("Transpose", &[&x], vec![attr_ints("perm", &[0, 2, 1])]);
         let x = export_conv(&mut g, &x, &self.expand);

@@ -39,6 +39,14 @@ pub struct LiftTrainOptions {
     /// The burn backend it trains on (cards from before this field trained on flex).
     #[serde(default)]
     pub backend: TrainBackend,
+    /// Receptive field in frames (one of [`crate::net::RECEPTIVE_FIELDS`]; cards from before
+    /// this field are 27-frame networks).
+    #[serde(default = "default_frames")]
+    pub frames: usize,
+}
+
+fn default_frames() -> usize {
+    crate::net::FRAMES
 }
 
 impl Default for LiftTrainOptions {
@@ -52,6 +60,7 @@ impl Default for LiftTrainOptions {
             channels: 128,
             motion_weight: 0.0,
             backend: TrainBackend::Flex,
+            frames: crate::net::FRAMES,
         }
     }
 }
@@ -145,9 +154,9 @@ pub fn evaluate_motion(model: &Tcn, set: &ClipSet, dt_s: f64) -> (Mpjpe, MotionE
     (Mpjpe::of(&pred, targets.iter().copied()), MotionError::of(&pred, &targets, dt_s))
 }
 
-/// Trains a fresh network of `opts.channels` channels for `variant` on `train`; returns the
-/// eval-mode network of the best validation epoch (the last epoch's when `validation` is empty)
-/// and every epoch's figures. `on_epoch` hears each epoch as it ends.
+/// Trains a fresh network of `opts.channels` channels and `opts.frames` frames of receptive field
+/// for `variant` on `train`; returns the eval-mode network of the best validation epoch (the last
+/// epoch's when `validation` is empty) and every epoch's figures. `on_epoch` hears each epoch as it ends.
 ///
 /// burn's CPU backend has one random generator per process, seeded here: two trainings at once
 /// in one process are not reproducible.
@@ -164,8 +173,9 @@ pub fn train(
     dt_s: f64,
     on_epoch: &mut dyn FnMut(&LiftEpoch),
 ) -> Result<(Tcn, Vec<LiftEpoch>), String> {
-    if train.frames != crate::net::FRAMES || (!validation.is_empty() && validation.frames != train.frames) {
-        return Err(format!("clips must have {} frames, got {} (train) and {} (validation)", crate::net::FRAMES, train.frames, validation.frames));
+    let blocks = crate::net::blocks_for(opts.frames)?;
+    if train.frames != opts.frames || (!validation.is_empty() && validation.frames != train.frames) {
+        return Err(format!("clips must have {} frames, got {} (train) and {} (validation)", opts.frames, train.frames, validation.frames));
     }
     if train.len() < 2 {
         return Err(format!("{} training clips; at least 2 are needed", train.len()));
@@ -192,7 +202,7 @@ pub fn train(
     }
     let device = diverwatch_nn::device(opts.backend).map_err(|e| e.to_string())?.autodiff();
     device.seed(opts.seed);
-    let mut model = Tcn::new(variant, opts.channels, &device);
+    let mut model = Tcn::with_blocks(variant, opts.channels, blocks, &device);
     let mut optim: ModuleOptimizer = AdamConfig::new().init();
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
     let mut order: Vec<usize> = (0..train.len() / group).collect();

@@ -163,6 +163,57 @@ fn burn_and_onnx_runtime_agree_for_both_variants() {
     }
 }
 
+#[test]
+fn an_81_frame_network_trains_exports_and_serves_with_its_own_clip_length() {
+    ensure_runtime();
+    let frames = 81;
+    let track = sim_track(42, 30.0);
+    let set = clip::track_clips(&track, Variant::Causal, frames, 3, TimebaseConfig::default());
+    // Cut to 27 frames, a longer field's clips are the 27-frame lifter's clips at the same grid
+    // times (`lift eval` scores both kinds on the same grid times this way), for both variants.
+    for variant in [Variant::Causal, Variant::Centred] {
+        let long = clip::track_clips(&track, variant, frames, 1, TimebaseConfig::default());
+        let short = clip::track_clips(&track, variant, net::FRAMES, 1, TimebaseConfig::default());
+        let bits = |s: &ClipSet, i: usize| s.input(i).iter().chain(s.target(i)).map(|v| v.to_bits()).collect::<Vec<u32>>();
+        let known: std::collections::HashSet<Vec<u32>> = (0..short.len()).map(|i| bits(&short, i)).collect();
+        let cut = long.cropped(variant, net::FRAMES);
+        assert_eq!((cut.frames, cut.len()), (net::FRAMES, long.len()));
+        assert!(long.len() > 100 && long.len() < short.len(), "{variant:?}: {} long, {} short clips", long.len(), short.len());
+        assert!((0..cut.len()).all(|i| known.contains(&bits(&cut, i))), "{variant:?}: a cut clip that the 27-frame lifter is never fed");
+    }
+    assert!(set.len() > 20, "{} clips", set.len());
+    let o = LiftTrainOptions { frames, ..opts(1, 24) };
+    // Clips of another length than the network's are refused, naming both.
+    let short = sim_clips(42, 30.0, Variant::Causal, 3);
+    let err = train(Variant::Causal, &short, &ClipSet::new(net::FRAMES), &o, 0.1, &mut |_| {}).unwrap_err();
+    assert!(err.contains("81 frames, got 27"), "{err}");
+    // A receptive field the widths cannot build is refused before any training.
+    let err = train(Variant::Causal, &set, &ClipSet::new(frames), &LiftTrainOptions { frames: 50, ..o }, 0.1, &mut |_| {}).unwrap_err();
+    assert!(err.contains("50 frames") && err.contains("[9, 27, 81, 243]"), "{err}");
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
+    let (net, _) = train(Variant::Causal, &set, &ClipSet::new(frames), &o, 0.1, &mut |_| {}).unwrap();
+    assert_eq!(net.frames(), 81);
+    let lifter = TrainedLifter { variant: Variant::Causal, net };
+    let dir = tempfile::tempdir().unwrap();
+    lifter.export(dir.path()).unwrap();
+    let mut served = OnnxLifter::load(dir.path(), None).unwrap();
+    assert_eq!((served.frames(), served.variant()), (81, Variant::Causal));
+    let ours = lifter.predict(&set);
+    let worst = ours
+        .iter()
+        .enumerate()
+        .take(16)
+        .flat_map(|(i, mine)| {
+            let theirs = served.lift(set.input(i)).unwrap();
+            (0..JOINTS).flat_map(move |j| (0..3).map(move |d| (mine[j][d] - theirs[j][d]).abs()))
+        })
+        .fold(0.0f32, f32::max);
+    eprintln!("81 frames: parity max |diff| = {worst:e} m");
+    assert!(worst <= 1e-4, "{worst}");
+    // A 27-frame clip is not an 81-frame one.
+    assert!(served.lift(short.input(0)).unwrap_err().to_string().contains("81 x 12 x 2"));
+}
+
 /// A graph `Identity` from `input` dims to `output` dims (shapes as declared; never run).
 fn graph(input: &[Option<usize>], output: &[Option<usize>], variant: Option<&str>) -> diverwatch_nn::onnx::proto::ModelProto {
     let mut g = GraphBuilder::new();

@@ -59,7 +59,14 @@ fn trained(arch: &str, channels: usize, epochs: usize, train_count: usize) -> Tr
     trained_on(TrainBackend::Flex, arch, channels, epochs, train_count)
 }
 
+/// burn's CPU backend has one random generator per process: trainings take turns, so that each
+/// one's seed fixes its initial weights and dropout masks whatever the other tests do (two at
+/// once drew from one generator in an order set by the scheduler, and `learns_cnn_lstm_dn` once
+/// ended at chance on a loaded machine).
+static TRAINING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn trained_on(backend: TrainBackend, arch: &str, channels: usize, epochs: usize, train_count: usize) -> TrainedNetwork {
+    let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     let train = synthetic(train_count, channels, 1);
     let validation = synthetic(32, channels, 2);
     let mut epochs_seen = 0;

@@ -34,31 +34,45 @@ fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3];
 
 pub(super) fn eval(a: EvalArgs) -> Result<()> {
     let mut rows = Vec::new();
-    // Per (variant, frames): every clip, and the clips in triples for the acceleration figures.
-    let mut cache: HashMap<(Variant, usize), (ClipSet, ClipSet)> = HashMap::new();
-    let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
-    println!("| model | variant | channels | clips | MPJPE mm | scale-aligned MPJPE mm | acceleration error m/s^2 | lifted / true acceleration m/s^2 |");
-    println!("|---|---|---|---|---|---|---|---|");
-    for model in &a.model {
-        let mut lifter = super::load(model, &a.variant)?;
-        let key = (lifter.variant(), lifter.frames());
-        if let std::collections::hash_map::Entry::Vacant(e) = cache.entry(key) {
-            let (set, _, _) = clips_of(&a.data, key.0, key.1, Clips::Single { stride: 1 })?;
-            let (triples, _, _) = clips_of(&a.data, key.0, key.1, Clips::Triples { stride: 1 })?;
-            e.insert((set, triples));
-        }
-        let (set, triples) = &cache[&key];
+    let lifters = a.model.iter().map(|m| super::load(m, &a.variant)).collect::<Result<Vec<_>>>()?;
+    // Per variant, the clips of the longest receptive field among the models, and the same clips
+    // in triples for the acceleration figures: every model of a variant is scored on the same
+    // grid times (a longer field has fewer, since a run must be longer before its first clip).
+    let mut longest: HashMap<Variant, usize> = HashMap::new();
+    for l in &lifters {
+        let f = longest.entry(l.variant()).or_insert(0);
+        *f = (*f).max(l.frames());
+    }
+    let mut cache: HashMap<Variant, (ClipSet, ClipSet)> = HashMap::new();
+    for (&variant, &frames) in &longest {
+        let (set, _, _) = clips_of(&a.data, variant, frames, Clips::Single { stride: 1 })?;
+        let (triples, _, _) = clips_of(&a.data, variant, frames, Clips::Triples { stride: 1 })?;
         if set.is_empty() || triples.is_empty() {
-            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", key.1 + 2);
+            bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", frames + 2);
         }
-        let m = Mpjpe::of(&served_poses(&mut lifter, set)?, (0..set.len()).map(|i| set.target(i)));
+        if lifters.iter().any(|l| l.variant() == variant && l.frames() != frames) {
+            eprintln!("{} lifters scored on the {} grid times a {frames}-frame clip exists for", variant.name(), set.len());
+        }
+        cache.insert(variant, (set, triples));
+    }
+    let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
+    println!(
+        "| model | variant | frames | channels | clips | MPJPE mm | scale-aligned MPJPE mm | acceleration error m/s^2 | lifted / true acceleration m/s^2 |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (model, mut lifter) in a.model.iter().zip(lifters) {
+        let key = (lifter.variant(), lifter.frames());
+        let (all, all_triples) = &cache[&key.0];
+        let (set, triples) = (all.cropped(key.0, key.1), all_triples.cropped(key.0, key.1));
+        let m = Mpjpe::of(&served_poses(&mut lifter, &set)?, (0..set.len()).map(|i| set.target(i)));
         let targets: Vec<&[f32]> = (0..triples.len()).map(|i| triples.target(i)).collect();
-        let motion = MotionError::of(&served_poses(&mut lifter, triples)?, &targets, dt_s);
+        let motion = MotionError::of(&served_poses(&mut lifter, &triples)?, &targets, dt_s);
         let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
         println!(
-            "| {} | {} | {channels} | {} | {:.1} | {:.1} | {:.2} | {:.2} / {:.2} |",
+            "| {} | {} | {} | {channels} | {} | {:.1} | {:.1} | {:.2} | {:.2} / {:.2} |",
             model.display(),
             key.0.name(),
+            key.1,
             m.poses,
             m.raw_m * 1e3,
             m.aligned_m * 1e3,
@@ -69,6 +83,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         rows.push(serde_json::json!({
             "model": model.display().to_string(),
             "variant": key.0.name(),
+            "frames": key.1,
             "channels": channels,
             "clips": m.poses,
             "mpjpe_mm": m.raw_m * 1e3,

@@ -26,6 +26,10 @@ pub struct TrainArgs {
     /// Hidden channels.
     #[arg(long, default_value_t = 128)]
     pub channels: usize,
+    /// Receptive field in frames at 10 Hz: 27 (2.7 s, the shipped lifters), 81 or 243
+    /// (VideoPose3D's longer fields; a centred network's latency is half of it), or 9.
+    #[arg(long, default_value_t = net::FRAMES)]
+    pub frames: usize,
     #[arg(long, default_value_t = 10)]
     pub epochs: usize,
     #[arg(long, default_value_t = 256)]
@@ -55,7 +59,8 @@ pub struct TrainArgs {
 pub(super) fn train(a: TrainArgs) -> Result<()> {
     let variant: Variant = a.variant.parse().map_err(|e| anyhow!("--variant: {e}"))?;
     let backend = a.backend.backend()?;
-    let frames = net::FRAMES;
+    let frames = a.frames;
+    net::blocks_for(frames).map_err(|e| anyhow!("--frames: {e}"))?;
     if !(a.motion_weight.is_finite() && a.motion_weight >= 0.0) {
         bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
     }
@@ -79,13 +84,15 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         channels: a.channels,
         motion_weight: a.motion_weight,
         backend,
+        frames,
         ..LiftTrainOptions::default()
     };
     let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
     eprintln!(
-        "training a {} lifter ({} channels) on {} clips{}, validating on {} clips, {} epochs",
+        "training a {} lifter ({} channels, {} frames) on {} clips{}, validating on {} clips, {} epochs",
         variant.name(),
         a.channels,
+        frames,
         train_set.len(),
         if a.no_flip { "" } else { " (flips included)" },
         val_set.len(),
@@ -109,7 +116,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
     lifter.export(&a.out)?;
     let card = LifterCard {
         format_version: diverwatch_lifter::CARD_VERSION,
-        model: format!("tcn{}-{}", a.channels, variant.name()),
+        model: if frames == net::FRAMES { format!("tcn{}-{}", a.channels, variant.name()) } else { format!("tcn{}x{}-{}", a.channels, frames, variant.name()) },
         variant,
         frames,
         channels: a.channels,

@@ -3,7 +3,8 @@
 # how much the training data, the receptive field and the 2D detector's noise matter, each
 # row's training budget stated (clips x epochs). SYNTHETIC data throughout (the simulator).
 #
-#   bash scripts/lifter_compare.sh                 # every row (about an hour on 2 cores)
+#   bash scripts/lifter_compare.sh                 # every row (about 2.5 hours on 2 cores: 15-25 min
+#                                                  # a row measured, trials120-f27-e20 about 75 min)
 #   ROWS="trials120-f27-e5 trials30-f81-e20 trials30-f27-e20-w4" bash scripts/lifter_compare.sh
 #
 # A row is {trials|clean}DIVES-fFRAMES-eEPOCHS[-wWEIGHT]: DIVES training trials (with the

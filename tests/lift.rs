@@ -55,9 +55,9 @@ fn eval(models: &[&Path], data: &Path, extra: &[&str]) -> Vec<(String, u64, f64,
 
 /// The motion figures of `lift eval --json`: (variant, acceleration error, lifted and true mean
 /// acceleration, m/s^2) per model.
-fn accel(models: &[&Path], data: &Path) -> Vec<(String, f64, f64, f64)> {
+fn accel(models: &[&Path], data: &Path, swap_guard: &str) -> Vec<(String, f64, f64, f64)> {
     let f = |m: &serde_json::Value, k: &str| m[k].as_f64().expect("a motion figure");
-    eval_rows(models, data, &[])
+    eval_rows(models, data, &["--swap-guard", swap_guard])
         .iter()
         .map(|m| (m["variant"].as_str().expect("a variant").to_string(), f(m, "accel_error_ms2"), f(m, "lifted_accel_ms2"), f(m, "true_accel_ms2")))
         .collect()
@@ -77,25 +77,30 @@ fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
     let data = held_out(dir.path(), 6100, "60");
     let centred = repo("models/default/lifter-centred");
     let causal = repo("models/default/lifter-causal");
-    let rows = eval(&[&centred, &causal], &data, &[]);
-    eprintln!("{rows:?}");
-    assert_eq!(rows.len(), 2);
-    // Measured on this dive when the models were trained (README): centred 140.06 mm,
-    // causal 144.10 mm scale-aligned. The tolerance covers ONNX Runtime builds, nothing else.
-    for ((variant, clips, raw, aligned), (want_variant, want_aligned)) in rows.iter().zip([("centred", CENTRED_MM), ("causal", CAUSAL_MM)]) {
-        assert_eq!(variant, want_variant);
-        assert!(*clips > 300, "{variant}: {clips} clips");
-        assert!((aligned - want_aligned).abs() <= 0.5, "{variant}: scale-aligned MPJPE {aligned:.2} mm, measured {want_aligned} mm");
-        assert!(raw >= aligned, "{variant}: raw {raw} < aligned {aligned}");
-    }
-    // The lifted motion, what the pseudo-IMU reads: trained with the acceleration loss, the
-    // lifters' second differences err by 1.45 (centred) and 1.68 m/s^2 (causal) on this dive,
-    // where the truth's own acceleration is 0.72 m/s^2 (the MPJPE-only lifters they replace:
-    // 5.7 m/s^2 on the evaluation dives, README).
-    let motion = accel(&[&centred, &causal], &data);
-    for ((variant, err, lifted, truth), want) in motion.iter().zip([1.4513, 1.6801]) {
-        assert!((err - want).abs() <= 0.01, "{variant}: acceleration error {err:.4} m/s^2, measured {want}");
-        assert!(lifted < &(2.5 * truth), "{variant}: lifted acceleration {lifted} m/s^2 against the truth's {truth}");
+    // Measured on this dive when the models were trained (README), without the swap guard they
+    // were trained without: centred 140.06 mm, causal 144.10 mm scale-aligned; the lifted motion,
+    // what the pseudo-IMU reads: trained with the acceleration loss, the lifters' second
+    // differences err by 1.45 (centred) and 1.68 m/s^2 (causal) on this dive, where the truth's
+    // own acceleration is 0.72 m/s^2 (the MPJPE-only lifters they replace: 5.7 m/s^2 on the
+    // evaluation dives, README). With the guard (the default since): 140.36 / 143.92 mm,
+    // 1.445 / 1.650 m/s^2. The tolerances cover ONNX Runtime builds, nothing else.
+    let mut rows = Vec::new();
+    for (guard, want) in [("off", [(CENTRED_MM, 1.4513), (CAUSAL_MM, 1.6801)]), ("on", [(140.36, 1.4454), (143.92, 1.6503)])] {
+        let got = eval(&[&centred, &causal], &data, &["--swap-guard", guard]);
+        let motion = accel(&[&centred, &causal], &data, guard);
+        eprintln!("--swap-guard {guard}: {got:?} {motion:?}");
+        assert_eq!(got.len(), 2);
+        for (((variant, clips, raw, aligned), (_, err, lifted, truth)), (want_variant, (want_aligned, want_err))) in
+            got.iter().zip(&motion).zip(["centred", "causal"].into_iter().zip(want))
+        {
+            assert_eq!(variant, want_variant);
+            assert!(*clips > 300, "{variant}: {clips} clips");
+            assert!((aligned - want_aligned).abs() <= 0.5, "{variant}, guard {guard}: scale-aligned MPJPE {aligned:.2} mm, measured {want_aligned} mm");
+            assert!(raw >= aligned, "{variant}: raw {raw} < aligned {aligned}");
+            assert!((err - want_err).abs() <= 0.01, "{variant}, guard {guard}: acceleration error {err:.4} m/s^2, measured {want_err}");
+            assert!(lifted < &(2.5 * truth), "{variant}: lifted acceleration {lifted} m/s^2 against the truth's {truth}");
+        }
+        rows = got;
     }
     // Far better than a "lifter" that learned nothing: the 2D clip's mean pose with z = 0.
     let naive = dir.path().join("naive.onnx");
@@ -106,7 +111,8 @@ fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
     assert!(rows.iter().all(|r| r.3 < 0.7 * baseline[0].3), "{rows:?} vs {baseline:?}");
 }
 
-/// Scale-aligned MPJPE (mm) of the shipped lifters on the dive of seed 6100 (measured).
+/// Scale-aligned MPJPE (mm) of the shipped lifters on the dive of seed 6100 (measured, without
+/// the swap guard).
 const CENTRED_MM: f64 = 140.06;
 const CAUSAL_MM: f64 = 144.10;
 

@@ -2,6 +2,7 @@
 //! and serving: undistortion, the clip normalisation, root-relative targets, the training clips
 //! of one diver track, and the streaming buffer that turns a diver's 2D keypoints into clips.
 
+use crate::swap::{SwapGuard, SwapGuardConfig, SwapStats};
 use crate::{JOINTS, ROOT, Variant};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::layout::MIRROR;
@@ -185,12 +186,12 @@ fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JO
 /// where no truth brackets the predicted frame.
 type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS])>;
 
-/// The clips of one track in continuous runs: the 2D observations go through the same time base
-/// and the same [`LiftBuffer`] as in serving; a run ends where the time base resets or a grid
+/// The clips of one track in continuous runs: the 2D observations go through the same swap guard
+/// (`None`: none), the same time base and the same [`LiftBuffer`] as in serving; a run ends where the time base resets or a grid
 /// time gives no clip (a degenerate pose), so neighbours in a run are one grid step apart.
-fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: TimebaseConfig) -> Vec<Vec<RunClip>> {
+fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: TimebaseConfig, guard: Option<SwapGuardConfig>) -> Vec<Vec<RunClip>> {
     let mut runs: Vec<Vec<RunClip>> = vec![Vec::new()];
-    let mut buffer = LiftBuffer::new(variant, frames, timebase);
+    let mut buffer = LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard);
     let mut last_t: Option<i64> = None;
     for obs in &track.observations {
         for req in buffer.push(obs) {
@@ -215,9 +216,9 @@ fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: Time
 /// Every training clip of one track ([`track_runs`]); each clip's target is the ground truth at
 /// the predicted frame's grid time, root-relative. `stride` keeps every stride-th clip of each
 /// continuous run.
-pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
+pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig, guard: Option<SwapGuardConfig>) -> ClipSet {
     let mut set = ClipSet::new(frames);
-    for run in track_runs(track, variant, frames, timebase) {
+    for run in track_runs(track, variant, frames, timebase, guard) {
         for (input, target) in run.iter().step_by(stride.max(1)).flatten() {
             set.push(input, target);
         }
@@ -230,9 +231,16 @@ pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: u
 /// clips `3i`, `3i + 1`, `3i + 2` of the set), when all three have ground truth. The pseudo-IMU
 /// reads the second difference of the lifted poses, so training compares the second difference of
 /// three predictions with the truth's (see [`crate::train`]).
-pub fn track_motion_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig) -> ClipSet {
+pub fn track_motion_clips(
+    track: &TrackData,
+    variant: Variant,
+    frames: usize,
+    stride: usize,
+    timebase: TimebaseConfig,
+    guard: Option<SwapGuardConfig>,
+) -> ClipSet {
     let mut set = ClipSet::new(frames);
-    for run in track_runs(track, variant, frames, timebase) {
+    for run in track_runs(track, variant, frames, timebase, guard) {
         for k in (1..run.len().saturating_sub(1)).step_by(stride.max(1)) {
             if let (Some(a), Some(b), Some(c)) = (&run[k - 1], &run[k], &run[k + 1]) {
                 for (input, target) in [a, b, c] {
@@ -293,6 +301,8 @@ pub struct LiftBuffer {
     samples: VecDeque<(i64, [[f64; 2]; JOINTS])>,
     /// Raw observations' times and confidences, for the clips' confidences.
     recent: VecDeque<(i64, [f32; JOINTS])>,
+    /// Undoes the detector's left/right swaps before the time base sees a pose (none: off).
+    swap_guard: Option<SwapGuard>,
 }
 
 impl LiftBuffer {
@@ -307,7 +317,19 @@ impl LiftBuffer {
             timebase: Timebase::new(timebase),
             samples: VecDeque::new(),
             recent: VecDeque::new(),
+            swap_guard: None,
         }
+    }
+
+    /// The buffer with (or without) a [`SwapGuard`] in front of its time base.
+    pub fn with_swap_guard(mut self, guard: Option<SwapGuardConfig>) -> Self {
+        self.swap_guard = guard.map(SwapGuard::new);
+        self
+    }
+
+    /// What the swap guard has relabelled (zeros without one).
+    pub fn swap_stats(&self) -> SwapStats {
+        self.swap_guard.as_ref().map(SwapGuard::stats).unwrap_or_default()
     }
 
     /// Counts of what the time base skipped.
@@ -341,6 +363,9 @@ impl LiftBuffer {
                     if self.timebase.restart_for_jump(from_ns, to_ns) {
                         self.samples.clear();
                         self.recent.clear();
+                        if let Some(g) = &mut self.swap_guard {
+                            g.clear();
+                        }
                         out.push(BufferEvent::Reset);
                     }
                 }
@@ -352,6 +377,14 @@ impl LiftBuffer {
     }
 
     fn feed(&mut self, obs: &Observation<2>, out: &mut Vec<BufferEvent>) {
+        let corrected;
+        let obs = match &mut self.swap_guard {
+            Some(g) => {
+                corrected = g.correct(obs);
+                &corrected
+            }
+            None => obs,
+        };
         self.recent.push_back((obs.t_ns, obs.confidence));
         // The predicted frame is at most `frames` grid steps old; keep a little more.
         while self.recent.len() > 2 * self.frames + 4 {
@@ -494,10 +527,10 @@ mod tests {
         let observations: Vec<_> = (0..40i64).map(|k| Observation { t_ns: k * dt, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] }).collect();
         let truth: Vec<_> = (0..40i64).map(|k| (k * dt, std::array::from_fn(|j| [k as f64 * j as f64, 0.0, 0.0]))).collect();
         let track = TrackData { observations, truth };
-        let set = track_motion_clips(&track, Variant::Causal, 5, 2, cfg);
+        let set = track_motion_clips(&track, Variant::Causal, 5, 2, cfg, None);
         // Clips for grid times 4..=39 (36 of them); centres 5, 7, ..., 37: 17 triples.
         assert_eq!(set.len(), 3 * 17);
-        let plain = track_clips(&track, Variant::Causal, 5, 1, cfg);
+        let plain = track_clips(&track, Variant::Causal, 5, 1, cfg, None);
         for i in 0..set.len() / 3 {
             // Triple i is centred on grid time 5 + 2i: the plain clips 2i, 2i + 1, 2i + 2.
             for d in 0..3 {
@@ -508,7 +541,7 @@ mod tests {
         // A gap longer than the time base's breaks a run: no triple spans it.
         let mut gappy = track.clone();
         gappy.observations.retain(|o| !(20 * dt..25 * dt).contains(&o.t_ns));
-        let set = track_motion_clips(&gappy, Variant::Causal, 5, 1, cfg);
+        let set = track_motion_clips(&gappy, Variant::Causal, 5, 1, cfg, None);
         let before_gap = 20 - 4 - 2; // clips 4..=19, triples centred 5..=18
         let after_gap = 40 - 29 - 2; // clips 29..=39, triples centred 30..=38
         assert_eq!(set.len(), 3 * (before_gap + after_gap));

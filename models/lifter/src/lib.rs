@@ -15,6 +15,7 @@ pub mod clip;
 pub mod metrics;
 pub mod net;
 pub mod serve;
+pub mod swap;
 pub mod train;
 
 pub use clip::{ClipSet, LiftBuffer, TrackData};

@@ -43,6 +43,10 @@ pub struct LiftTrainOptions {
     /// this field are 27-frame networks).
     #[serde(default = "default_frames")]
     pub frames: usize,
+    /// Whether the training clips' 2D poses went through the [`crate::swap::SwapGuard`] (cards
+    /// from before this field: no).
+    #[serde(default)]
+    pub swap_guard: bool,
 }
 
 fn default_frames() -> usize {
@@ -61,6 +65,7 @@ impl Default for LiftTrainOptions {
             motion_weight: 0.0,
             backend: TrainBackend::Flex,
             frames: crate::net::FRAMES,
+            swap_guard: false,
         }
     }
 }

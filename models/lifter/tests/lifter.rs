@@ -2,9 +2,10 @@
 //! training that lowers the loss, burn / ONNX Runtime parity for both variants, and the
 //! contract check refusing graphs of the wrong shape with clear errors.
 
-use diverwatch_core::timebase::TimebaseConfig;
+use diverwatch_core::timebase::{Observation, TimebaseConfig};
 use diverwatch_lifter::clip::{self, ClipSet, TrackData};
 use diverwatch_lifter::serve::check_contract;
+use diverwatch_lifter::swap::{GROUPS, SWAP_GUARD, SwapGuard};
 use diverwatch_lifter::train::{LiftTrainOptions, train};
 use diverwatch_lifter::{JOINTS, OnnxLifter, TrainedLifter, Variant, net};
 use diverwatch_nn::onnx::GraphBuilder;
@@ -46,7 +47,7 @@ fn sim_track(seed: u64, duration_s: f64) -> TrackData {
 
 /// Clips of the one diver of a simulated dive (synthetic).
 fn sim_clips(seed: u64, duration_s: f64, variant: Variant, stride: usize) -> ClipSet {
-    clip::track_clips(&sim_track(seed, duration_s), variant, net::FRAMES, stride, TimebaseConfig::default())
+    clip::track_clips(&sim_track(seed, duration_s), variant, net::FRAMES, stride, TimebaseConfig::default(), None)
 }
 
 fn opts(epochs: usize, channels: usize) -> LiftTrainOptions {
@@ -97,7 +98,7 @@ fn a_short_training_lowers_the_loss() {
 fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
     let motion =
-        |seed, duration, stride| clip::track_motion_clips(&sim_track(seed, duration), Variant::Centred, net::FRAMES, stride, TimebaseConfig::default());
+        |seed, duration, stride| clip::track_motion_clips(&sim_track(seed, duration), Variant::Centred, net::FRAMES, stride, TimebaseConfig::default(), None);
     let (train_set, val) = (motion(31, 120.0, 1), motion(32, 30.0, 3));
     assert!(train_set.len() % 3 == 0 && val.len() % 3 == 0 && val.len() > 150, "{} {}", train_set.len(), val.len());
     let with_weight = |w: f64| {
@@ -168,12 +169,12 @@ fn an_81_frame_network_trains_exports_and_serves_with_its_own_clip_length() {
     ensure_runtime();
     let frames = 81;
     let track = sim_track(42, 30.0);
-    let set = clip::track_clips(&track, Variant::Causal, frames, 3, TimebaseConfig::default());
+    let set = clip::track_clips(&track, Variant::Causal, frames, 3, TimebaseConfig::default(), None);
     // Cut to 27 frames, a longer field's clips are the 27-frame lifter's clips at the same grid
     // times (`lift eval` scores both kinds on the same grid times this way), for both variants.
     for variant in [Variant::Causal, Variant::Centred] {
-        let long = clip::track_clips(&track, variant, frames, 1, TimebaseConfig::default());
-        let short = clip::track_clips(&track, variant, net::FRAMES, 1, TimebaseConfig::default());
+        let long = clip::track_clips(&track, variant, frames, 1, TimebaseConfig::default(), None);
+        let short = clip::track_clips(&track, variant, net::FRAMES, 1, TimebaseConfig::default(), None);
         let bits = |s: &ClipSet, i: usize| s.input(i).iter().chain(s.target(i)).map(|v| v.to_bits()).collect::<Vec<u32>>();
         let known: std::collections::HashSet<Vec<u32>> = (0..short.len()).map(|i| bits(&short, i)).collect();
         let cut = long.cropped(variant, net::FRAMES);
@@ -262,4 +263,112 @@ fn graphs_of_the_wrong_shape_are_refused_with_clear_errors() {
     assert!(err.contains("wrong.onnx") && err.contains("17"), "{err}");
     let missing = OnnxLifter::load(&dir.path().join("absent"), None).unwrap_err().to_string();
     assert!(missing.contains("absent"), "{missing}");
+}
+
+/// The 2D track of the one diver of a simulated dive (synthetic) whose detector never swaps
+/// left and right, with swaps injected at known frames: (observations as the detector would
+/// have given them, and for each frame which groups were swapped).
+fn track_with_injected_swaps(seed: u64, duration_s: f64, scenario: Scenario, rate: f64) -> (Vec<Observation<2>>, Vec<[bool; 2]>) {
+    let noise = diverwatch_sim::NoiseConfig { swap_prob: 0.0, ..Default::default() };
+    let cfg = SimConfig { seed, divers: 1, duration_s, scenario, noise, ..SimConfig::default() };
+    let sim = Simulator::new(cfg).expect("the simulator refuses the configuration");
+    let camera = sim.camera().clone();
+    // A fixed xorshift stream: swaps start with probability 0.02 a frame (7x the simulator's
+    // default, for enough of them), last 1-4 frames, and take the whole body half the time,
+    // the legs 30 % and the arms 20 % (the simulator's mix).
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut unit = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut observations, mut swapped) = (Vec::new(), Vec::new());
+    let (mut left, mut groups) = (0u32, [false; 2]);
+    for frame in sim {
+        let Some(kp) = &frame.divers[0].observed_2d else { continue };
+        let kp: [_; JOINTS] = kp.as_slice().try_into().expect("an observation without every joint");
+        let mut obs = clip::undistorted(&camera, frame.capture_ns, &kp);
+        let (u, len, kind) = (unit(), unit(), unit());
+        if left == 0 && u < rate {
+            left = 1 + (4.0 * len) as u32;
+            groups = if kind < 0.5 {
+                [true, true]
+            } else if kind < 0.8 {
+                [false, true]
+            } else {
+                [true, false]
+            };
+        }
+        let now = if left > 0 { groups } else { [false; 2] };
+        left = left.saturating_sub(1);
+        for (g, group) in GROUPS.iter().enumerate() {
+            if now[g] {
+                for &(l, r) in group {
+                    obs.points.swap(l, r);
+                    obs.confidence.swap(l, r);
+                }
+            }
+        }
+        observations.push(obs);
+        swapped.push(now);
+    }
+    (observations, swapped)
+}
+
+/// Squared displacement (normalised image units) of `group`'s joints in `pose` from `truth`.
+fn group_error(pose: &Observation<2>, truth: &Observation<2>, group: &[(usize, usize); 3]) -> f64 {
+    let d2 = |j: usize| (pose.points[j][0] - truth.points[j][0]).powi(2) + (pose.points[j][1] - truth.points[j][1]).powi(2);
+    group.iter().flat_map(|&(l, r)| [l, r]).map(d2).filter(|d| d.is_finite()).sum()
+}
+
+#[test]
+fn the_swap_guard_undoes_injected_swaps_on_simulated_dives_and_rarely_relabels_the_rest() {
+    // Continuous dives (every swimming style, hard negatives, a stop) and trials, with the
+    // detector's other noise (jitter, outliers, dropped joints, missed frames) as `eval` has it,
+    // swaps injected at 7x the simulated detector's rate and at its rate.
+    for rate in [0.02, 0.003] {
+        let (mut undone, mut injected, mut relabelled, mut clean) = (0usize, 0usize, 0usize, 0usize);
+        let (mut swap_error, mut error_left) = (0.0, 0.0);
+        for (seed, scenario) in [(6110, Scenario::Dive), (6111, Scenario::Dive), (6112, Scenario::Trials), (6113, Scenario::Dive)] {
+            let (observations, swapped) = track_with_injected_swaps(seed, 300.0, scenario, rate);
+            assert!(!observations.is_empty(), "seed {seed}: no observations");
+            let mut guard = SwapGuard::new(SWAP_GUARD);
+            for (obs, truth_swapped) in observations.iter().zip(&swapped) {
+                let out = guard.correct(obs);
+                let mut truth = obs.clone();
+                for (g, group) in GROUPS.iter().enumerate() {
+                    if truth_swapped[g] {
+                        for &(l, r) in group {
+                            truth.points.swap(l, r);
+                        }
+                    }
+                }
+                for (g, group) in GROUPS.iter().enumerate() {
+                    let changed = out.points != obs.points && group.iter().any(|&(l, _)| out.points[l] != obs.points[l]);
+                    if truth_swapped[g] {
+                        injected += 1;
+                        undone += usize::from(changed);
+                    } else {
+                        clean += 1;
+                        relabelled += usize::from(changed);
+                    }
+                    swap_error += group_error(obs, &truth, group);
+                    error_left += group_error(&out, &truth, group);
+                }
+            }
+            assert_eq!(guard.stats().poses, observations.len() as u64);
+        }
+        let (recall, false_rate, left) = (undone as f64 / injected as f64, relabelled as f64 / clean as f64, error_left / swap_error);
+        eprintln!(
+            "swap guard, swaps starting at {rate} a frame: {undone} of {injected} swapped group-frames undone ({:.1} %), {relabelled} of {clean} others relabelled ({:.2} %), {:.1} % of the swaps' displacement left (wrong relabellings included)",
+            100.0 * recall,
+            100.0 * false_rate,
+            100.0 * left
+        );
+        assert!(injected > 80, "{injected} swapped group-frames");
+        assert!(recall >= 0.9, "undone {:.1} %", 100.0 * recall);
+        assert!(false_rate <= 0.005, "relabelled {:.2} %", 100.0 * false_rate);
+        assert!(left <= 0.1, "{:.1} % of the displacement left", 100.0 * left);
+    }
 }

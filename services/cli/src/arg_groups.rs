@@ -9,6 +9,7 @@ use clap::Args;
 use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{DecisionRule, MonitorConfig};
 use diverwatch_core::timebase::TimebaseConfig;
+use diverwatch_lifter::swap::{SWAP_GUARD, SwapGuardConfig};
 use diverwatch_lifter::{OnnxLifter, Variant};
 use diverwatch_pipeline::lift::SERVING_TIMEBASE;
 use diverwatch_vision::decode::{MoveNetConfig, YoloConfig};
@@ -188,6 +189,30 @@ pub struct VariantArg {
     pub variant: Option<String>,
 }
 
+/// Whether the detector's left/right swaps are undone before lifting ([`SwapGuard`]).
+///
+/// [`SwapGuard`]: diverwatch_lifter::swap::SwapGuard
+#[derive(Debug, Clone, Args)]
+pub struct SwapGuardArg {
+    /// `on`: a relabelling of the arms or the legs that explains a 2D pose far better than the
+    /// detector's labels is undone before the lifter sees it (at most 5 frames in a row);
+    /// `off`: the detector's labels as they come.
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    pub swap_guard: OnOff,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OnOff {
+    On,
+    Off,
+}
+
+impl SwapGuardArg {
+    pub fn config(&self) -> Option<SwapGuardConfig> {
+        (self.swap_guard == OnOff::On).then_some(SWAP_GUARD)
+    }
+}
+
 /// How 2D tracks are put on the lifter's 10 Hz grid (SPEC section 3's time base): joints and
 /// frames the detector missed are interpolated across short gaps instead of restarting the
 /// 27-frame buffer.
@@ -200,6 +225,8 @@ pub struct TimebaseArgs {
     /// restarts the track's buffer.
     #[arg(long, default_value_t = SERVING_TIMEBASE.max_gap_ns as f64 / 1e9)]
     pub max_gap_s: f64,
+    #[command(flatten)]
+    pub swap: SwapGuardArg,
 }
 
 impl TimebaseArgs {

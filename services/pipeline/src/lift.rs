@@ -8,6 +8,7 @@ use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::layout::KeypointLayout;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, BufferEvent, Clip, LiftBuffer};
+use diverwatch_lifter::swap::{SwapGuardConfig, SwapStats};
 use diverwatch_lifter::{JOINTS, OnnxLifter};
 use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
 use std::collections::{BTreeMap, HashMap};
@@ -67,12 +68,25 @@ pub struct LiftStage {
     timebase: TimebaseConfig,
     cameras: HashMap<(String, String), PinholeCamera>,
     buffers: BTreeMap<(String, u32), LiftBuffer>,
+    swap_guard: Option<SwapGuardConfig>,
     stamp: Stamper,
 }
 
 impl LiftStage {
     pub fn new(lifter: OnnxLifter, timebase: TimebaseConfig) -> Self {
-        LiftStage { lifter, timebase, cameras: HashMap::new(), buffers: BTreeMap::new(), stamp: Stamper::default() }
+        LiftStage { lifter, timebase, cameras: HashMap::new(), buffers: BTreeMap::new(), swap_guard: None, stamp: Stamper::default() }
+    }
+
+    /// The stage with (or without) a [`SwapGuard`](diverwatch_lifter::swap::SwapGuard) in front
+    /// of every track's time base: the detector's left/right swaps undone before lifting.
+    pub fn with_swap_guard(mut self, guard: Option<SwapGuardConfig>) -> Self {
+        self.swap_guard = guard;
+        self
+    }
+
+    /// What the swap guards of every track have relabelled.
+    pub fn swap_stats(&self) -> SwapStats {
+        self.buffers.values().fold(SwapStats::default(), |acc, b| acc + b.swap_stats())
     }
 
     pub fn lifter(&self) -> &OnnxLifter {
@@ -102,8 +116,8 @@ impl LiftStage {
             .ok_or_else(|| StageError::Uncalibrated { robot: robot.to_string(), camera: pose.camera.clone() })?;
         let kp = canonical(pose).map_err(|reason| StageError::MalformedPose2d { track, reason })?;
         let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
-        let (variant, frames, timebase) = (self.lifter.variant(), self.lifter.frames(), self.timebase);
-        let buffer = self.buffers.entry((robot.to_string(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase));
+        let (variant, frames, timebase, guard) = (self.lifter.variant(), self.lifter.frames(), self.timebase, self.swap_guard);
+        let buffer = self.buffers.entry((robot.to_string(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard));
         let mut out = Vec::new();
         for ev in buffer.push(&obs) {
             let BufferEvent::Clip(clip) = ev else { continue };

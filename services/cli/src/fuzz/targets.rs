@@ -11,6 +11,7 @@ use anyhow::{Context, Result};
 use diverwatch_alerts::config::WebhookConfig;
 use diverwatch_core::monitor::MonitorConfig;
 use diverwatch_lifter::OnnxLifter;
+use diverwatch_lifter::swap::SWAP_GUARD;
 use diverwatch_node::ack_auth::{AckBounds, AckKey, AckKeys, AckVerifier, sign_with_nonce};
 use diverwatch_pipeline::lift::SERVING_TIMEBASE;
 use diverwatch_pipeline::{Chain, FeaturesStage, Input, LiftStage, MonitorInput, MonitorStage, Output, Stage};
@@ -216,7 +217,7 @@ impl Stages {
         let model = load_model(Path::new(DEFAULT_MODEL))?;
         let (layout, n) = (model.card.layout, model.card.n);
         let lifter = OnnxLifter::load(Path::new(DEFAULT_LIFTER), None).map_err(|e| anyhow::anyhow!("{DEFAULT_LIFTER}: {e}"))?;
-        let chain = Chain::new(model, MonitorConfig::default())?.with_lift(LiftStage::new(lifter, SERVING_TIMEBASE));
+        let chain = Chain::new(model, MonitorConfig::default())?.with_lift(LiftStage::new(lifter, SERVING_TIMEBASE).with_swap_guard(Some(SWAP_GUARD)));
         Ok(Stages { seeds, chain, layout, n, out: Vec::new(), reached: Default::default() })
     }
 

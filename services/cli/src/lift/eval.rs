@@ -3,7 +3,7 @@
 //! serving path (ONNX Runtime).
 
 use super::recordings::{Clips, clips_of};
-use crate::arg_groups::VariantArg;
+use crate::arg_groups::{SwapGuardArg, VariantArg};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use diverwatch_core::timebase::TimebaseConfig;
@@ -22,6 +22,8 @@ pub struct EvalArgs {
     pub data: Vec<PathBuf>,
     #[command(flatten)]
     pub variant: VariantArg,
+    #[command(flatten)]
+    pub swap_guard: SwapGuardArg,
     /// Also write the figures as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -43,10 +45,11 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         let f = longest.entry(l.variant()).or_insert(0);
         *f = (*f).max(l.frames());
     }
+    let guard = a.swap_guard.config();
     let mut cache: HashMap<Variant, (ClipSet, ClipSet)> = HashMap::new();
     for (&variant, &frames) in &longest {
-        let (set, _, _) = clips_of(&a.data, variant, frames, Clips::Single { stride: 1 })?;
-        let (triples, _, _) = clips_of(&a.data, variant, frames, Clips::Triples { stride: 1 })?;
+        let (set, _, _) = clips_of(&a.data, variant, frames, Clips::Single { stride: 1 }, guard)?;
+        let (triples, _, _) = clips_of(&a.data, variant, frames, Clips::Triples { stride: 1 }, guard)?;
         if set.is_empty() || triples.is_empty() {
             bail!("no clips in the evaluation recordings (too short, or divers never in view for {} frames)", frames + 2);
         }
@@ -96,7 +99,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
     }
     if let Some(path) = &a.json {
         let data: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();
-        let v = serde_json::json!({ "data": data, "models": rows });
+        let v = serde_json::json!({ "data": data, "swap_guard": guard.is_some(), "models": rows });
         std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n").with_context(|| format!("--json {}", path.display()))?;
     }
     Ok(())

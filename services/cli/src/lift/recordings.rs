@@ -5,6 +5,7 @@ use anyhow::{Context, Result, bail};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, ClipSet, TrackData};
+use diverwatch_lifter::swap::SwapGuardConfig;
 use diverwatch_lifter::{JOINTS, Variant};
 use diverwatch_pipeline::lift::{camera_of, canonical};
 use diverwatch_proto::{CameraInfo, KeyExpr, Pose3d, PoseFrame, RECORDING_METADATA, Topic, TrackedPose2d};
@@ -84,8 +85,15 @@ pub(super) enum Clips {
     Triples { stride: usize },
 }
 
-/// The clips of every track of every recording, with a line per recording.
-pub(super) fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, which: Clips) -> Result<(ClipSet, Vec<String>, bool)> {
+/// The clips of every track of every recording (2D poses through `guard`, if any), with a line
+/// per recording.
+pub(super) fn clips_of(
+    paths: &[PathBuf],
+    variant: Variant,
+    frames: usize,
+    which: Clips,
+    guard: Option<SwapGuardConfig>,
+) -> Result<(ClipSet, Vec<String>, bool)> {
     let mut all = ClipSet::new(frames);
     let mut names = Vec::new();
     let mut synthetic = false;
@@ -95,8 +103,8 @@ pub(super) fn clips_of(paths: &[PathBuf], variant: Variant, frames: usize, which
         let before = all.len();
         for t in tracks.values() {
             all.extend(&match which {
-                Clips::Single { stride } => clip::track_clips(t, variant, frames, stride, TimebaseConfig::default()),
-                Clips::Triples { stride } => clip::track_motion_clips(t, variant, frames, stride, TimebaseConfig::default()),
+                Clips::Single { stride } => clip::track_clips(t, variant, frames, stride, TimebaseConfig::default(), guard),
+                Clips::Triples { stride } => clip::track_motion_clips(t, variant, frames, stride, TimebaseConfig::default(), guard),
             });
         }
         if stats.poses_2d == 0 || stats.truth == 0 {

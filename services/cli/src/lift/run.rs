@@ -27,7 +27,7 @@ pub struct RunArgs {
 
 pub(super) fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
-    let mut stage = LiftStage::new(super::load(&a.model, &a.variant)?, timebase);
+    let mut stage = LiftStage::new(super::load(&a.model, &a.variant)?, timebase).with_swap_guard(a.timebase.swap.config());
     let (lifted, skipped) = lift_recording(&mut stage, &a.model.display().to_string(), &a.input, &a.out)?;
     println!(
         "wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)",

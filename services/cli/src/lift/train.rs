@@ -2,7 +2,7 @@
 //! calibration), exports `model.onnx` and `card.json`.
 
 use super::recordings::{Clips, clips_of};
-use crate::arg_groups::BackendArgs;
+use crate::arg_groups::{BackendArgs, SwapGuardArg};
 use anyhow::{Result, anyhow, bail};
 use clap::Args;
 use diverwatch_core::timebase::TimebaseConfig;
@@ -54,6 +54,8 @@ pub struct TrainArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub backend: BackendArgs,
+    #[command(flatten)]
+    pub swap_guard: SwapGuardArg,
 }
 
 pub(super) fn train(a: TrainArgs) -> Result<()> {
@@ -65,17 +67,18 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
     }
     let motion = a.motion_weight > 0.0;
+    let guard = a.swap_guard.config();
     let (train_which, val_which) = if motion {
         // Validation triples at stride 3 tile each run: every clip counted once.
         (Clips::Triples { stride: a.stride }, Clips::Triples { stride: 3 })
     } else {
         (Clips::Single { stride: a.stride }, Clips::Single { stride: 1 })
     };
-    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, train_which)?;
+    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, train_which, guard)?;
     // Flipped clips are appended in the same order: triples stay triples.
     let train_set = if a.no_flip { train_set } else { train_set.with_flips() };
     let (val_set, val_names, _) =
-        if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, val_which)? };
+        if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, val_which, guard)? };
     let opts = LiftTrainOptions {
         seed: a.seed,
         epochs: a.epochs,
@@ -85,6 +88,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         motion_weight: a.motion_weight,
         backend,
         frames,
+        swap_guard: guard.is_some(),
         ..LiftTrainOptions::default()
     };
     let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;

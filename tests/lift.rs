@@ -192,6 +192,13 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     let lifted = dir.path().join("lifted.mcap");
     let out = diverwatch_ok(&["lift", "run", "--model", path_str(&model), "--in", path_str(&data), "--out", path_str(&lifted)]);
     assert!(out.contains("lifted poses"), "{out}");
+    // The simulated detector swaps left and right now and then; the guard says what it undid
+    // (measured on this dive: the legs of 1 of 284 poses).
+    let relabelled = out.split("the swap guard relabelled the arms of ").nth(1).expect(&out);
+    let counts: Vec<u64> = relabelled.split(|c: char| !c.is_ascii_digit()).filter_map(|w| w.parse().ok()).take(3).collect();
+    assert!(counts.len() == 3 && counts[0] + counts[1] > 0 && counts[2] > 250, "{out}");
+    let off = diverwatch_ok(&["lift", "run", "--model", path_str(&model), "--in", path_str(&data), "--out", path_str(&lifted), "--swap-guard", "off"]);
+    assert!(off.contains("swap guard off"), "{off}");
     let r = RecordingReader::open(&lifted).unwrap();
     let (mut poses, mut truth) = (0, 0);
     for m in r.messages().unwrap() {

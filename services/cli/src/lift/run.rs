@@ -29,8 +29,13 @@ pub(super) fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
     let mut stage = LiftStage::new(super::load(&a.model, &a.variant)?, timebase).with_swap_guard(a.timebase.swap.config());
     let (lifted, skipped) = lift_recording(&mut stage, &a.model.display().to_string(), &a.input, &a.out)?;
+    let swaps = stage.swap_stats();
+    let guard = match a.timebase.swap.config() {
+        Some(_) => format!("the swap guard relabelled the arms of {} and the legs of {} of {} 2D poses", swaps.arms, swaps.legs, swaps.poses),
+        None => "swap guard off".to_string(),
+    };
     println!(
-        "wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed)",
+        "wrote {}: {lifted} lifted poses ({} variant), {skipped} 2D poses skipped (no calibration yet, or malformed); {guard}",
         a.out.display(),
         stage.lifter().variant().name()
     );

@@ -1,6 +1,8 @@
 //! `diverwatch dataset`, `train`, `score` and `bench` end to end, on a small synthetic dataset.
 
 mod support;
+use sha2::Digest;
+use std::path::Path;
 use support::*;
 
 fn dataset(dir: &std::path::Path) -> std::path::PathBuf {
@@ -216,6 +218,10 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
     ]);
     let info = diverwatch_ok(&["inspect", path_str(&data)]);
     assert!(info.contains(r#""layout":"cues""#) && info.contains(r#""source":"lifted""#), "{info}");
+    // The dataset names its lifter by the SHA-256 of its ONNX file, and the swap guard it ran.
+    let onnx = std::fs::read(Path::new(lifter).join("model.onnx")).unwrap();
+    let sha = hex::encode(sha2::Sha256::digest(&onnx));
+    assert!(info.contains(&format!(r#""sha256":"{sha}","swap_guard":true"#)), "{info}");
     // The paper's trans channels are a block of cues: a trans model trains from it.
     for layout in ["trans", "cues"] {
         let model = dir.path().join(layout);
@@ -223,8 +229,23 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
         let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
         assert_eq!(card["layout"], layout);
         assert_eq!(card["training"]["pose_sources"], serde_json::json!(["lifted"]), "{}", card["training"]);
+        assert_eq!(card["training"]["lifters"], serde_json::json!([{ "model": lifter, "sha256": sha, "swap_guard": true }]), "{}", card["training"]);
         diverwatch_ok(&["score", "--model", path_str(&model), "--data", path_str(&data)]);
     }
+    // Fed by another lifter, the camera path says so (and not by the one it was trained on).
+    let trans = dir.path().join("trans");
+    let eval = |with: &str| {
+        let out = diverwatch(&["eval", "--dives", "1", "--divers", "1", "--duration", "30", "--model", path_str(&trans), "--lifter", with]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let centred = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-centred");
+    let err = eval(centred);
+    assert!(
+        err.contains(&format!("trained on poses lifted by {lifter} (sha256 {})", &sha[..12])) && err.contains(&format!("fed poses lifted by {centred}")),
+        "{err}"
+    );
+    assert!(!eval(lifter).contains("lifted by"), "the lifter it was trained on");
     // A cues model is not in a both dataset.
     let both = dataset(dir.path());
     let err =

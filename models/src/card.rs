@@ -1,7 +1,7 @@
 //! The model card: everything needed to feed a model correctly travels with it.
 
 use diverwatch_core::norm::NormStats;
-use diverwatch_proto::{FeatureLayout, PoseSource};
+use diverwatch_proto::{FeatureLayout, LifterIdentity, PoseSource};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -47,6 +47,11 @@ pub struct TrainingData {
     /// (cards from before the field).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub pose_sources: Vec<PoseSource>,
+    /// The lifters that made the lifted training windows (`dataset --lifter`): the camera path
+    /// is warned about when it lifts with another one. Empty: none recorded (observed poses,
+    /// or cards from before the field).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lifters: Vec<LifterIdentity>,
 }
 
 /// Describes one trained model.
@@ -106,6 +111,23 @@ impl ModelCard {
             self.model,
             trained.join(" + "),
             pose_source_name(fed)
+        ))
+    }
+
+    /// A warning when this model's lifted training windows came from other lifters than `fed`
+    /// (compared by the ONNX file's SHA-256; the swap guard is not compared, since it changes a
+    /// few frames in a thousand). None when the card names no lifter, or names `fed`'s.
+    pub fn lifter_warning(&self, fed: &LifterIdentity) -> Option<String> {
+        if self.training.lifters.is_empty() || self.training.lifters.iter().any(|l| l.sha256 == fed.sha256) {
+            return None;
+        }
+        let short = |l: &LifterIdentity| format!("{} (sha256 {})", l.model, l.sha256.get(..12).unwrap_or(&l.sha256));
+        let trained: Vec<String> = self.training.lifters.iter().map(short).collect();
+        Some(format!(
+            "model `{}` was trained on poses lifted by {} but is fed poses lifted by {}: expect other figures than its card's (train it on this lifter's poses: `dataset --lifter`)",
+            self.model,
+            trained.join(" + "),
+            short(fed)
         ))
     }
 
@@ -169,5 +191,28 @@ mod tests {
         assert!(text.contains(r#""pose_sources":["simulated_observation","lifted"]"#), "{text}");
         card.training.pose_sources.clear();
         assert!(!serde_json::to_string(&card).unwrap().contains("pose_sources"));
+    }
+
+    #[test]
+    fn a_card_warns_only_when_fed_by_another_lifter_than_it_names() {
+        let mut card = shipped_card();
+        let lifter = |model: &str, sha: &str, swap_guard| LifterIdentity { model: model.into(), sha256: sha.into(), swap_guard };
+        let shipped = lifter("models/default/lifter-causal", "ab12cd34ef56ab12cd34ef56", false);
+        card.training.lifters.clear();
+        assert_eq!(card.lifter_warning(&shipped), None, "a card that names no lifter warns about none");
+        card.training.lifters = vec![shipped.clone()];
+        assert_eq!(card.lifter_warning(&shipped), None);
+        // The swap guard alone is not a different lifter.
+        assert_eq!(card.lifter_warning(&lifter("elsewhere/lifter-causal", &shipped.sha256, true)), None);
+        let w = card.lifter_warning(&lifter("out/w2", "9999aaaa9999aaaa", true)).expect("a warning");
+        assert!(
+            w.contains("lifted by models/default/lifter-causal (sha256 ab12cd34ef56)") && w.contains("fed poses lifted by out/w2 (sha256 9999aaaa9999)"),
+            "{w}"
+        );
+        // The field round-trips and is left out when empty.
+        let back: ModelCard = serde_json::from_str(&serde_json::to_string(&card).unwrap()).unwrap();
+        assert_eq!(back.training.lifters, vec![shipped]);
+        card.training.lifters.clear();
+        assert!(!serde_json::to_string(&card).unwrap().contains("lifters"));
     }
 }

@@ -484,4 +484,20 @@ pub struct DatasetInfo {
     pub synthetic: bool,
     pub recordings: Vec<String>,
     pub windows: u64,
+    /// The lifter that made the windows' poses, when they are lifted by `dataset --lifter`
+    /// (absent: observed poses, or lifted by a lifter not recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lifter: Option<LifterIdentity>,
+}
+
+/// Which lifter made a set of lifted poses: a classifier trained on them expects that lifter's
+/// motion (a smoother or noisier lifter moves a diver's limbs differently: README, lifter section).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct LifterIdentity {
+    /// The model as it was given (a directory or an ONNX file), for people.
+    pub model: String,
+    /// SHA-256 of its ONNX file, hex: what the chain compares.
+    pub sha256: String,
+    /// Whether its 2D poses went through the swap guard.
+    pub swap_guard: bool,
 }

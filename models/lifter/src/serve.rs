@@ -17,6 +17,7 @@ use diverwatch_nn::runtime;
 use ort::session::Session;
 use ort::value::TensorRef;
 use prost::Message;
+use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 /// File name of the network inside a model directory.
@@ -115,6 +116,8 @@ pub struct OnnxLifter {
     contract: Contract,
     metadata: Vec<(String, String)>,
     path: PathBuf,
+    /// SHA-256 of the ONNX file, hex: the lifter's identity on classifier cards.
+    sha256: String,
 }
 
 impl std::fmt::Debug for OnnxLifter {
@@ -148,7 +151,13 @@ impl OnnxLifter {
             .commit_from_memory(&bytes)
             .map_err(|e| ort_err(e.to_string()))?;
         let metadata = model.metadata_props.iter().map(|p| (p.key.clone(), p.value.clone())).collect();
-        Ok(OnnxLifter { session, contract, metadata, path })
+        let sha256 = format!("{:x}", Sha256::digest(&bytes));
+        Ok(OnnxLifter { session, contract, metadata, path, sha256 })
+    }
+
+    /// SHA-256 of the ONNX file the lifter was loaded from, hex.
+    pub fn sha256(&self) -> &str {
+        &self.sha256
     }
 
     /// What the contract check found.

@@ -81,6 +81,6 @@ pub fn run(args: DatasetArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     let source = if args.lifter.is_some() { PoseSource::Lifted } else { PoseSource::SimulatedObservation };
-    save_dataset(&args.out, cfg, source, true, names, &windows)?;
+    save_dataset(&args.out, cfg, source, true, names, &windows, lift.as_ref().map(RecordingLifter::identity))?;
     Ok(())
 }

@@ -68,7 +68,8 @@ pub fn run(args: FeaturesArgs) -> Result<()> {
         (PoseChoice::Observed, true) => PoseSource::SimulatedObservation,
         (PoseChoice::Observed, false) => PoseSource::Lifted,
     };
-    let info = save_dataset(&args.out, cfg, source, synthetic, recordings, &all)?;
+    // A recording's lifted poses do not say which lifter made them: none is recorded.
+    let info = save_dataset(&args.out, cfg, source, synthetic, recordings, &all, None)?;
     if let Some(csv) = &args.csv {
         write_csv(csv, &info, &all)?;
         println!("wrote {}", csv.display());

@@ -24,6 +24,11 @@ impl RecordingLifter {
         Ok(RecordingLifter { stage, name: lifter.display().to_string() })
     }
 
+    /// Which lifter this is, for datasets and classifier cards.
+    pub fn identity(&self) -> diverwatch_proto::LifterIdentity {
+        self.stage.identity(&self.name)
+    }
+
     /// Writes `input` with lifted poses to `output` (see [`lift_recording`]) and returns `output`.
     pub fn lift(&mut self, input: &Path, output: PathBuf) -> Result<PathBuf> {
         lift_recording(&mut self.stage, &self.name, input, &output)?;

@@ -9,7 +9,7 @@ use clap::ValueEnum;
 use diverwatch_core::imu::channel_names;
 use diverwatch_core::window::{Window, WindowBuilder, WindowConfig, WindowEvent};
 use diverwatch_pipeline::features::observation;
-use diverwatch_proto::{DatasetInfo, DatasetWindow, GroundTruthLabel, KeyExpr, Pose3d, PoseSource, RECORDING_METADATA, Topic};
+use diverwatch_proto::{DatasetInfo, DatasetWindow, GroundTruthLabel, KeyExpr, LifterIdentity, Pose3d, PoseSource, RECORDING_METADATA, Topic};
 use diverwatch_recording::{RecordingReader, write_dataset};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::BTreeMap;
@@ -58,6 +58,7 @@ pub fn save_dataset(
     synthetic: bool,
     recordings: Vec<String>,
     windows: &[DatasetWindow],
+    lifter: Option<LifterIdentity>,
 ) -> Result<DatasetInfo> {
     let info = DatasetInfo {
         layout: cfg.layout,
@@ -69,6 +70,7 @@ pub fn save_dataset(
         synthetic,
         recordings,
         windows: windows.len() as u64,
+        lifter,
     };
     write_dataset(out, &info, windows)?;
     let swimming = windows.iter().filter(|w| w.label == 1).count();

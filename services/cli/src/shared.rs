@@ -105,11 +105,13 @@ pub fn secs(ns: i64) -> f64 {
     ns as f64 * 1e-9
 }
 
-/// Warns on stderr when a classifier is fed other poses than it was trained on: `lifted` for
-/// the camera path (a lifter in the chain), the simulator's observation model otherwise.
-pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifted: bool) {
-    let fed = if lifted { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
-    if let Some(w) = card.pose_source_warning(fed) {
+/// Warns on stderr when a classifier is fed other poses than it was trained on: poses lifted by
+/// `lifter` on the camera path (and then when the card names other lifters), the simulator's
+/// observation model otherwise.
+pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifter: Option<&diverwatch_proto::LifterIdentity>) {
+    let fed = if lifter.is_some() { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
+    let warnings = [card.pose_source_warning(fed), lifter.and_then(|l| card.lifter_warning(l))];
+    for w in warnings.into_iter().flatten() {
         eprintln!("warning: {w}");
     }
 }

@@ -60,6 +60,8 @@ pub struct Prepared {
     pub datasets: Vec<String>,
     /// The datasets' pose sources, each once, in the order first met.
     pub pose_sources: Vec<diverwatch_proto::PoseSource>,
+    /// The lifters of the lifted datasets, each once, in the order first met.
+    pub lifters: Vec<diverwatch_proto::LifterIdentity>,
     pub divers: BTreeMap<Part, usize>,
 }
 
@@ -82,6 +84,7 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
     let mut info: Option<DatasetInfo> = None;
     let mut windows: Vec<DatasetWindow> = Vec::new();
     let mut pose_sources = Vec::new();
+    let mut lifters = Vec::new();
     for p in paths {
         let (i, w) = read_dataset(p)?;
         if let Some(first) = &info
@@ -100,6 +103,11 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
         }
         if !pose_sources.contains(&i.source) {
             pose_sources.push(i.source);
+        }
+        if let Some(l) = &i.lifter
+            && !lifters.contains(l)
+        {
+            lifters.push(l.clone());
         }
         info.get_or_insert(i);
         windows.extend(w);
@@ -146,6 +154,7 @@ pub fn prepare(paths: &[PathBuf], layout: FeatureLayout, validation: f64, test: 
         test: tst,
         datasets: paths.iter().map(|p| p.display().to_string()).collect(),
         pose_sources,
+        lifters,
         divers: counts,
     })
 }
@@ -219,6 +228,7 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
             validation_windows: prepared.validation.len(),
             seed: opts.seed,
             pose_sources: prepared.pose_sources.clone(),
+            lifters: prepared.lifters.clone(),
         },
         metrics,
         hyperparameters: hyper,

@@ -10,7 +10,7 @@ use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, BufferEvent, Clip, LiftBuffer};
 use diverwatch_lifter::swap::{SwapGuardConfig, SwapStats};
 use diverwatch_lifter::{JOINTS, OnnxLifter};
-use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
+use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, LifterIdentity, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
 use std::collections::{BTreeMap, HashMap};
 
 /// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`,
@@ -82,6 +82,11 @@ impl LiftStage {
     pub fn with_swap_guard(mut self, guard: Option<SwapGuardConfig>) -> Self {
         self.swap_guard = guard;
         self
+    }
+
+    /// Which lifter (and whether the swap guard) this stage lifts with; `model` as the user gave it.
+    pub fn identity(&self, model: &str) -> LifterIdentity {
+        LifterIdentity { model: model.to_string(), sha256: self.lifter.sha256().to_string(), swap_guard: self.swap_guard.is_some() }
     }
 
     /// What the swap guards of every track have relabelled.

@@ -668,6 +668,7 @@ mod tests {
             synthetic: true,
             recordings: vec!["a".into()],
             windows: 1,
+            lifter: None,
         }
     }
 

@@ -168,11 +168,12 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let (dives, scenario) = dive_set(&a)?;
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
+    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     let model_path = a.model_for(a.lifter.is_some());
     let probe = load_model(&model_path).with_context(|| format!("--model {}", model_path.display()))?;
     let model_name = format!("{} ({})", probe.card.model, model_path.display());
     let (window_steps, window_dt_s) = (probe.card.n, probe.card.dt);
-    crate::shared::warn_pose_source(&probe.card, a.lifter.is_some());
+    crate::shared::warn_pose_source(&probe.card, lift.as_ref().map(RecordingLifter::identity).as_ref());
     drop(probe);
     let (_tmp, dir) = a.work_dir()?;
     let mut r = EvalReport {
@@ -189,7 +190,6 @@ pub fn run(a: EvalArgs) -> Result<()> {
     };
     let monitor = a.rule.apply(monitor_config(a.vote_interval_s)?)?;
     r.rule = crate::arg_groups::RuleArgs::describe(&monitor);
-    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
     let lost_after_s = secs(monitor.lost_after_ns);

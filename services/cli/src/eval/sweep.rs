@@ -369,11 +369,13 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
     // The observation path always runs; the camera path only with --lifter. Each has its own
     // classifier unless --model names one for both.
+    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
+    let lifter_id = lift.as_ref().map(RecordingLifter::identity);
     let mut model_names = Vec::new();
     for camera in [false, true].into_iter().take(1 + usize::from(a.lifter.is_some())) {
         let path = a.model_for(camera);
         let probe = load_model(&path).with_context(|| format!("--model {}", path.display()))?;
-        crate::shared::warn_pose_source(&probe.card, camera);
+        crate::shared::warn_pose_source(&probe.card, lifter_id.as_ref().filter(|_| camera));
         let name = format!("{} ({})", probe.card.model, path.display());
         if !model_names.contains(&name) {
             model_names.push(name);
@@ -386,7 +388,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let (_tmp, dir) = a.work_dir()?;
     let paper = monitor_config(None)?;
     let lost_after_s = secs(paper.lost_after_ns);
-    let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     let mut paths = vec![PathRun { name: "observation", lifter: None, base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] }];
     if let Some(l) = &a.lifter {
         paths.push(PathRun { name: "camera", lifter: Some(l.clone()), base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] });

@@ -257,7 +257,7 @@ async fn the_lift_service_feeds_lifted_poses_to_the_imu_stage() {
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
     let model = repo("models/default/lifter-causal");
-    children.spawn("lift", &["lift", "--model", path_str(&model), "--mode", "client", "--connect", &ep]);
+    children.spawn("lift", &["lift", "--model", path_str(&model), "--mode", "client", "--connect", &ep, "--metrics", "127.0.0.1:0"]);
     children.spawn("features", &["imu", "--layout", "trans", "--n", "50", "--mode", "client", "--connect", &ep]);
     let test = client(&ep, "test").await;
     let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
@@ -300,6 +300,16 @@ async fn the_lift_service_feeds_lifted_poses_to_the_imu_stage() {
     // 20 s at 10 Hz: about 200 grid frames, 26 of them fill the buffer, 52 more the window.
     assert!(lifted >= 150, "{lifted} lifted poses");
     assert!(imu >= 50, "{imu} pseudo-IMU windows from lifted poses");
+    // The swap guard's work is on the service's metrics: every 2D pose it saw, and how many it
+    // relabelled (a few, at the simulated detector's rate).
+    let addr = metrics_addr(&dir.path().join("lift.log"), Duration::from_secs(10));
+    let (_, _, body) = http_get(&addr, "/metrics");
+    let series = |what: &str| sample(&body, &format!(r#"diverwatch_stage_events_total{{robot="sim-auv",stage="lift",what="{what}"}}"#));
+    let seen = series("swap_guard_poses");
+    assert!(seen >= 150.0 && seen < f64::from(sent), "{seen} poses seen of {sent} messages:\n{body}");
+    let relabelled = series("swap_guard_arms_relabelled") + series("swap_guard_legs_relabelled");
+    assert!(relabelled < 0.05 * seen, "{relabelled} of {seen} relabelled");
+    assert!(body.contains(r#"what="swap_guard_legs_relabelled""#), "{body}");
     let status = children.terminate("lift", Duration::from_secs(10));
     assert!(status.success(), "lift exited with {status:?}");
     test.close().await;

@@ -1,10 +1,12 @@
 //! Child processes of the real binary for the end-to-end tests: spawn, SIGTERM, kill on drop,
-//! a router on a free port, and waiting for stages' heartbeats.
+//! a router on a free port, waiting for stages' heartbeats, and scraping a stage's metrics.
 
 use diverwatch_node::{Mode, Node, NodeConfig};
 use diverwatch_proto::Heartbeat;
 use std::collections::BTreeMap;
 use std::fs::File;
+use std::io::{Read, Write};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -115,5 +117,35 @@ pub async fn client(ep: &str, stage: &str) -> Node {
             }
             Err(e) => panic!("test client cannot join the router at {ep}: {e}"),
         }
+    }
+}
+
+/// `GET path` over HTTP/1.1 on `addr`; returns the status line, the headers and the body.
+pub fn http_get(addr: &str, path: &str) -> (String, String, String) {
+    let mut s = TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
+    s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").expect("cannot send the request");
+    let mut raw = String::new();
+    s.read_to_string(&mut raw).expect("cannot read the response");
+    let (head, body) = raw.split_once("\r\n\r\n").unwrap_or((&raw, ""));
+    let (status, headers) = head.split_once("\r\n").unwrap_or((head, ""));
+    (status.to_string(), headers.to_lowercase(), body.to_string())
+}
+
+/// The value of the sample `name{labels}` in Prometheus text, 0 if absent.
+pub fn sample(text: &str, series: &str) -> f64 {
+    text.lines().find_map(|l| l.strip_prefix(series).and_then(|v| v.trim().parse::<f64>().ok())).unwrap_or(0.0)
+}
+
+/// The address a stage printed for its metrics ("<stage>: metrics on http://ADDR/metrics").
+pub fn metrics_addr(log: &Path, within: Duration) -> String {
+    let t0 = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(rest) = text.lines().find_map(|l| l.split_once("metrics on http://").map(|(_, r)| r.to_string())) {
+            return rest.trim_end_matches("/metrics").to_string();
+        }
+        assert!(t0.elapsed() < within, "no metrics address in {}:\n{text}", log.display());
+        std::thread::sleep(Duration::from_millis(50));
     }
 }

@@ -85,6 +85,13 @@ pub trait Shell<S: Stage> {
         Ok(())
     }
 
+    /// Totals the stage's own logic keeps (the lift stage's swap guard), published as the
+    /// `stage_events` counters of the metrics after every input the stage took. Default: none.
+    fn counts(&self, stage: &S) -> Vec<(&'static str, u64)> {
+        let _ = stage;
+        Vec::new()
+    }
+
     /// The stage refused an input with `e` (it is counted as dropped if it was the input's
     /// fault, [`StageError::is_input_fault`]): what the service says about it. Default:
     /// nothing. An error stops the service (an input no later one can be better than: a
@@ -217,7 +224,12 @@ async fn run_loop<S: Stage, H: Shell<S>>(
                     Route::Stage(input) => {
                         let r = if may_block { tokio::task::block_in_place(|| stage.on_input(&key, &input, &mut out)) } else { stage.on_input(&key, &input, &mut out) };
                         match r {
-                            Ok(()) => shell.handled(stage, &input, &out)?,
+                            Ok(()) => {
+                                shell.handled(stage, &input, &out)?;
+                                for (what, total) in shell.counts(stage) {
+                                    node.metrics().stage_count(what, total);
+                                }
+                            }
                             Err(e) => {
                                 // A clip the lifter failed on is not a dropped input: it stays buffered.
                                 if e.is_input_fault() {

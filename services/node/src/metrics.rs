@@ -24,6 +24,8 @@ use std::time::Instant;
 type Kind = [(&'static str, &'static str); 1];
 /// The label set of refusals: `kind="ack",reason="replayed"`.
 type KindReason = [(&'static str, &'static str); 2];
+/// The label set of a stage's own counts: `what="swap_guard_legs"`.
+type What = [(&'static str, &'static str); 1];
 
 /// The kind of stream a key carries, for metric labels: the leaf of the key scheme
 /// (`pose3d`, `imu`, `state`, `health`, ...), or `foreign` for a key outside it.
@@ -57,6 +59,7 @@ pub struct Metrics {
     unsent: Family<Kind, Counter>,
     refused: Family<KindReason, Counter>,
     hop_latency: Family<Kind, Histogram>,
+    stage_events: Family<What, Counter>,
     uptime: Gauge<f64, AtomicU64>,
     started: Instant,
 }
@@ -77,6 +80,7 @@ impl Metrics {
         let unsent = Family::<Kind, Counter>::default();
         let refused = Family::<KindReason, Counter>::default();
         let hop_latency = Family::<Kind, Histogram>::new_with_constructor(latency_histogram as fn() -> Histogram);
+        let stage_events = Family::<What, Counter>::default();
         let uptime = Gauge::<f64, AtomicU64>::default();
         registry.register("messages_in", "Messages received, by key kind", messages_in.clone());
         registry.register("messages_out", "Messages published, by key kind (heartbeats not counted)", messages_out.clone());
@@ -95,8 +99,13 @@ impl Metrics {
             Unit::Seconds,
             hop_latency.clone(),
         );
+        registry.register(
+            "stage_events",
+            "What a stage's own logic counted, by what (the lift stage's swap guard: 2D poses seen, poses whose arms or legs it relabelled)",
+            stage_events.clone(),
+        );
         registry.register_with_unit("uptime", "Time since the stage opened its Zenoh session", Unit::Seconds, uptime.clone());
-        Metrics { registry, messages_in, messages_out, dropped, unsent, refused, hop_latency, uptime, started: Instant::now() }
+        Metrics { registry, messages_in, messages_out, dropped, unsent, refused, hop_latency, stage_events, uptime, started: Instant::now() }
     }
 
     pub fn received(&self, kind: &'static str) {
@@ -118,6 +127,15 @@ impl Metrics {
     pub fn refused_n(&self, kind: &'static str, reason: &'static str, n: u64) {
         self.dropped.get_or_create(&[("kind", kind)]).inc_by(n);
         self.refused.get_or_create(&[("kind", kind), ("reason", reason)]).inc_by(n);
+    }
+    /// Raises the stage's own count `what` to `total` (the stage keeps the totals; a total
+    /// below the counter's, after the stage forgot a track, leaves the counter as it is).
+    pub fn stage_count(&self, what: &'static str, total: u64) {
+        let c = self.stage_events.get_or_create(&[("what", what)]);
+        let now = c.get();
+        if total > now {
+            c.inc_by(total - now);
+        }
     }
     pub fn hop_latency(&self, kind: &'static str, seconds: f64) {
         self.hop_latency.get_or_create(&[("kind", kind)]).observe(seconds);

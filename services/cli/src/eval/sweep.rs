@@ -367,10 +367,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let n_dives = dives.len();
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
-    // The observation path always runs; the camera path only with --lifter. Each has its own
-    // classifier unless --model names one for both.
     let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     let lifter_id = lift.as_ref().map(RecordingLifter::identity);
+    // The observation path always runs; the camera path only with --lifter. Each has its own
+    // classifier unless --model names one for both.
     let mut model_names = Vec::new();
     for camera in [false, true].into_iter().take(1 + usize::from(a.lifter.is_some())) {
         let path = a.model_for(camera);

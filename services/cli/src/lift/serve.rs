@@ -71,6 +71,11 @@ impl Shell<LiftStage> for LiftShell {
         Route::Stage(input)
     }
 
+    fn counts(&self, stage: &LiftStage) -> Vec<(&'static str, u64)> {
+        let s = stage.swap_stats();
+        vec![("swap_guard_poses", s.poses), ("swap_guard_arms_relabelled", s.arms), ("swap_guard_legs_relabelled", s.legs)]
+    }
+
     fn refused(&mut self, _: &LiftStage, key: &KeyExpr, e: &StageError) -> anyhow::Result<()> {
         match e {
             StageError::WrongKey(_) => {}

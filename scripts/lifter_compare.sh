@@ -21,13 +21,8 @@
 # trained again (row trials30-f27-e20) on the trials the simulator makes today.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CACHE/target}"
-# DIVERWATCH_BIN: a binary to use instead of building one (a copy keeps a long run apart from
-# rebuilds of the checkout).
-if [ -z "${DIVERWATCH_BIN:-}" ]; then cargo build --quiet; fi
-BIN="${DIVERWATCH_BIN:-$CARGO_TARGET_DIR/debug/diverwatch}"
-DATA="$CACHE/data/lifter"
+# shellcheck source=scripts/lifter_env.sh
+. scripts/lifter_env.sh
 OUT="${LIFTER_OUT:-out/lifter-compare}"
 DOCS="${LIFTER_DOCS:-docs/lifter-compare}"
 mkdir -p "$DATA" "$OUT" "$DOCS"

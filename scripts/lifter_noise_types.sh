@@ -13,11 +13,8 @@
 # alone, and the default detector (all of them at their default rates).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-CACHE="${DIVERWATCH_CACHE:-$HOME/.cache/diverwatch}"
-export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$CACHE/target}"
-if [ -z "${DIVERWATCH_BIN:-}" ]; then cargo build --quiet; fi
-BIN="${DIVERWATCH_BIN:-$CARGO_TARGET_DIR/debug/diverwatch}"
-DATA="$CACHE/data/lifter"
+# shellcheck source=scripts/lifter_env.sh
+. scripts/lifter_env.sh
 DOCS="${LIFTER_DOCS:-docs/lifter-noise}"
 # shellcheck disable=SC2206 # one model per word
 MODELS=(${LIFTER_MODELS:-models/default/lifter-causal models/default/lifter-centred})

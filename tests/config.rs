@@ -8,18 +8,14 @@ use support::procs::*;
 use support::*;
 
 use diverwatch_proto::Heartbeat;
-use std::io::{Read, Write};
 use std::path::PathBuf;
 use std::time::Duration;
 
+/// The body of `GET /metrics` on `addr`, which must answer 200.
 fn http_get_ok(addr: &str) -> String {
-    let mut s = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
-    s.set_read_timeout(Some(Duration::from_secs(10))).expect("cannot set the read timeout");
-    write!(s, "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").expect("cannot send the request");
-    let mut raw = String::new();
-    s.read_to_string(&mut raw).expect("cannot read the response");
-    assert!(raw.starts_with("HTTP/1.1 200"), "{raw}");
-    raw
+    let (status, _, body) = http_get(addr, "/metrics");
+    assert!(status.starts_with("HTTP/1.1 200"), "{status}");
+    body
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

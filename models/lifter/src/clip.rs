@@ -187,8 +187,9 @@ fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JO
 type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS])>;
 
 /// The clips of one track in continuous runs: the 2D observations go through the same swap guard
-/// (`None`: none), the same time base and the same [`LiftBuffer`] as in serving; a run ends where the time base resets or a grid
-/// time gives no clip (a degenerate pose), so neighbours in a run are one grid step apart.
+/// (`None`: none), time base and [`LiftBuffer`] as in serving; a run ends where the time base
+/// resets or a grid time gives no clip (a degenerate pose), so neighbours in a run are one grid
+/// step apart.
 fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: TimebaseConfig, guard: Option<SwapGuardConfig>) -> Vec<Vec<RunClip>> {
     let mut runs: Vec<Vec<RunClip>> = vec![Vec::new()];
     let mut buffer = LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard);

@@ -14,14 +14,13 @@
 
 use crate::JOINTS;
 use diverwatch_core::timebase::Observation;
-use serde::{Deserialize, Serialize};
 
 /// The groups the guard relabels, each as its (left, right) joint pairs in canonical order:
 /// the arms (shoulders, elbows, wrists) and the legs (hips, knees, ankles).
 pub const GROUPS: [[(usize, usize); 3]; 2] = [[(0, 1), (2, 3), (4, 5)], [(6, 7), (8, 9), (10, 11)]];
 
 /// How the guard decides.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SwapGuardConfig {
     /// Longest time (ns) across which a joint's last position still predicts it.
     pub max_gap_ns: i64,
@@ -45,7 +44,7 @@ pub struct SwapGuardConfig {
 pub const SWAP_GUARD: SwapGuardConfig = SwapGuardConfig { max_gap_ns: 350_000_000, min_confidence: 0.1, ratio: 0.6, max_run_ns: 350_000_000 };
 
 /// What the guard did.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SwapStats {
     /// Poses seen.
     pub poses: u64,

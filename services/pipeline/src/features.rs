@@ -1,15 +1,12 @@
 //! The features stage: 3D poses -> one window builder per (robot, track) -> `ImuWindow`s.
 
-use crate::monitor::ROBOT_CLOCK;
+use crate::held::HeldTracks;
 use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::layout::JOINTS;
-use diverwatch_core::limits::{TrackLimits, TrackSet};
-use diverwatch_core::stream_clock::StreamClock;
+use diverwatch_core::limits::TrackLimits;
 use diverwatch_core::timebase::{Observation, TimebaseConfig};
 use diverwatch_core::window::{WindowBuilder, WindowConfig, WindowEvent};
 use diverwatch_proto::{FeatureLayout, ImuWindow, KeyExpr, Pose3d, Topic};
-use std::collections::BTreeMap;
-use std::collections::btree_map::Entry;
 
 /// Converts a pose message to a time-base observation; `None` for a malformed one.
 pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
@@ -28,33 +25,11 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
 /// figures"). Training keeps 0.3 s for cleaner windows.
 pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 1_000_000_000, min_confidence: 0.3 };
 
-/// A diver with no pose for this long, on its robot's clock, is forgotten: its window builder
-/// goes and its place under the limits is free (issue 14: a tracker that hands out new
-/// identities over a long dive filled the 256 places a robot has, and the next real diver was
-/// refused). A window needs 5 s of poses without a gap longer than the time base bridges, so a
-/// diver seen again a minute later starts a new one whatever the stage kept.
-pub const FORGET_AFTER_NS: i64 = 60_000_000_000;
-
-/// One diver's window builder, and its robot's time when it last had a pose.
-struct Held {
-    builder: WindowBuilder,
-    seen_ns: i64,
-}
-
-/// A robot's clock: its poses' capture times, judged against its history so that one stamp
-/// far ahead cannot make every diver look idle.
-struct RobotTime {
-    clock: StreamClock<()>,
-    swept_ns: i64,
-}
-
 pub struct FeaturesStage {
     cfg: WindowConfig,
-    builders: BTreeMap<(String, u32), Held>,
-    robots: BTreeMap<String, RobotTime>,
-    /// Which divers may have a builder (issue 14: every new track key cost a builder, 135 MB
-    /// for 20 000 of them).
-    tracks: TrackSet,
+    /// One window builder per diver, bounded (issue 14: every new track key cost a builder,
+    /// 135 MB for 20 000 of them).
+    builders: HeldTracks<WindowBuilder>,
     stamp: Stamper,
 }
 
@@ -62,12 +37,12 @@ impl FeaturesStage {
     pub fn new(layout: FeatureLayout, n: usize) -> Result<Self, StageError> {
         let cfg = WindowConfig { layout, n, stride: 1, timebase: SERVING_TIMEBASE };
         cfg.validate().map_err(|e| StageError::Config(format!("window length: {e}")))?;
-        Ok(FeaturesStage { cfg, builders: BTreeMap::new(), robots: BTreeMap::new(), tracks: TrackSet::new(TrackLimits::default()), stamp: Stamper::default() })
+        Ok(FeaturesStage { cfg, builders: HeldTracks::new(TrackLimits::default()), stamp: Stamper::default() })
     }
 
     /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
     pub fn with_limits(mut self, limits: TrackLimits) -> Self {
-        self.tracks = TrackSet::new(limits);
+        self.builders = HeldTracks::new(limits);
         self
     }
 
@@ -78,40 +53,11 @@ impl FeaturesStage {
 
     /// Poses refused because their robot or diver was beyond the limits.
     pub fn refused(&self) -> u64 {
-        self.tracks.refused()
+        self.builders.refused()
     }
 
     pub fn config(&self) -> &WindowConfig {
         &self.cfg
-    }
-
-    /// `robot`'s clock after a pose stamped `t_ns`; `None` while it has accepted none.
-    fn robot_time(&mut self, robot: &str, t_ns: i64) -> Option<i64> {
-        let r =
-            self.robots.entry(robot.to_string()).or_insert_with(|| RobotTime { clock: StreamClock::new(ROBOT_CLOCK).unwrap_or_default(), swept_ns: i64::MIN });
-        // What the clock drops or holds is the window builders' to judge again; here only its
-        // time matters.
-        let _ = r.clock.push(t_ns, ());
-        r.clock.newest_ns()
-    }
-
-    /// Forgets `robot`'s divers idle for [`FORGET_AFTER_NS`], at most once a second of its time.
-    fn forget_idle(&mut self, robot: &str, now_ns: i64) {
-        let Some(r) = self.robots.get_mut(robot) else { return };
-        if now_ns.saturating_sub(r.swept_ns) < 1_000_000_000 {
-            return;
-        }
-        r.swept_ns = now_ns;
-        let idle: Vec<(String, u32)> = self
-            .builders
-            .range((robot.to_string(), 0)..=(robot.to_string(), u32::MAX))
-            .filter(|(_, h)| now_ns.saturating_sub(h.seen_ns) >= FORGET_AFTER_NS)
-            .map(|(k, _)| k.clone())
-            .collect();
-        for key in idle {
-            self.builders.remove(&key);
-            self.tracks.release(&key.0, key.1);
-        }
     }
 }
 
@@ -126,24 +72,11 @@ impl Stage for FeaturesStage {
     fn on_input(&mut self, key: &KeyExpr, pose: &Pose3d, out: &mut Vec<Output>) -> Result<(), StageError> {
         let Topic::Pose3d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
         let obs = observation(pose).ok_or_else(|| StageError::MalformedPose(key.to_string()))?;
-        // Idle divers go first: their places may be the one this diver needs.
-        let now = self.robot_time(&key.robot, obs.t_ns);
-        if let Some(now) = now {
-            self.forget_idle(&key.robot, now);
-        }
-        self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit(self.name(), key, why, &self.tracks))?;
-        let held = match self.builders.entry((key.robot.clone(), track)) {
-            Entry::Occupied(e) => e.into_mut(),
-            // The configuration was validated in `new`, so this cannot fail; refuse rather than panic.
-            Entry::Vacant(e) => e.insert(Held {
-                builder: WindowBuilder::new(self.cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() })?,
-                seen_ns: i64::MIN,
-            }),
-        };
-        if let Some(now) = now {
-            held.seen_ns = now;
-        }
-        for ev in held.builder.push(&obs) {
+        let cfg = self.cfg;
+        // The configuration was validated in `new`, so `make` cannot fail; refuse rather than panic.
+        let make = || WindowBuilder::new(cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() });
+        let builder = self.builders.get_or_insert("features", key, track, obs.t_ns, make, drop)?;
+        for ev in builder.push(&obs) {
             let WindowEvent::Window(w) = ev else { continue };
             let msg = ImuWindow {
                 header: self.stamp.header(&key.robot, w.newest_ns),

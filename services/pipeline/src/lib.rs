@@ -10,6 +10,7 @@
 //! - [`pose`]: camera frames -> the 2D pose network and the tracker -> 2D tracks;
 //! - [`lift`]: 2D tracks -> 3D poses (optional: recordings may carry 3D poses already);
 //! - [`features`]: 3D poses -> pseudo-IMU windows;
+//! - [`held`]: the per-diver state of the lift and features stages, bounded and forgotten when idle;
 //! - [`classify`]: windows -> the classifier -> predictions;
 //! - [`monitor`]: predictions and sightings -> diver state, alerts, the robot's LED;
 //! - [`chain`]: the stages joined in one process, [`driver`]: the one loop that feeds it.
@@ -20,6 +21,7 @@ pub mod chain;
 pub mod classify;
 pub mod driver;
 pub mod features;
+pub mod held;
 pub mod lift;
 pub mod monitor;
 pub mod pose;

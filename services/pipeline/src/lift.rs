@@ -3,15 +3,17 @@
 //! the features stage reads unchanged. The service, `lift run`, `eval --lifter` and `analyse`
 //! all run it.
 
+use crate::held::HeldTracks;
 use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::camera::PinholeCamera;
 use diverwatch_core::layout::KeypointLayout;
+use diverwatch_core::limits::TrackLimits;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, BufferEvent, Clip, LiftBuffer};
 use diverwatch_lifter::swap::{SwapGuardConfig, SwapStats};
 use diverwatch_lifter::{JOINTS, OnnxLifter};
 use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, LifterIdentity, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 
 /// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`,
 /// `eval --lifter`). Training keeps the stricter default (cleaner clips). A real detector on small
@@ -67,14 +69,42 @@ pub struct LiftStage {
     lifter: OnnxLifter,
     timebase: TimebaseConfig,
     cameras: HashMap<(String, String), PinholeCamera>,
-    buffers: BTreeMap<(String, u32), LiftBuffer>,
+    /// One lift buffer per diver, bounded and forgotten when idle as the features stage's
+    /// window builders are (a tracker's new identities over a long dive grew it without end).
+    buffers: HeldTracks<LiftBuffer>,
+    /// What the swap guards of forgotten divers relabelled, so the counts never go back.
+    forgotten_swaps: SwapStats,
     swap_guard: Option<SwapGuardConfig>,
     stamp: Stamper,
 }
 
 impl LiftStage {
     pub fn new(lifter: OnnxLifter, timebase: TimebaseConfig) -> Self {
-        LiftStage { lifter, timebase, cameras: HashMap::new(), buffers: BTreeMap::new(), swap_guard: None, stamp: Stamper::default() }
+        LiftStage {
+            lifter,
+            timebase,
+            cameras: HashMap::new(),
+            buffers: HeldTracks::new(TrackLimits::default()),
+            forgotten_swaps: SwapStats::default(),
+            swap_guard: None,
+            stamp: Stamper::default(),
+        }
+    }
+
+    /// The stage with other bounds on robots and divers than [`TrackLimits::default`].
+    pub fn with_limits(mut self, limits: TrackLimits) -> Self {
+        self.buffers = HeldTracks::new(limits);
+        self
+    }
+
+    /// Divers the stage holds a lift buffer for, over every robot.
+    pub fn tracks_held(&self) -> usize {
+        self.buffers.len()
+    }
+
+    /// Poses refused because their robot or diver was beyond the limits.
+    pub fn refused(&self) -> u64 {
+        self.buffers.refused()
     }
 
     /// The stage with (or without) a [`SwapGuard`](diverwatch_lifter::swap::SwapGuard) in front
@@ -89,9 +119,9 @@ impl LiftStage {
         LifterIdentity { model: model.to_string(), sha256: self.lifter.sha256().to_string(), swap_guard: self.swap_guard.is_some() }
     }
 
-    /// What the swap guards of every track have relabelled.
+    /// What the swap guards of every track have relabelled, the forgotten ones' included.
     pub fn swap_stats(&self) -> SwapStats {
-        self.buffers.values().fold(SwapStats::default(), |acc, b| acc + b.swap_stats())
+        self.buffers.values().fold(self.forgotten_swaps, |acc, b| acc + b.swap_stats())
     }
 
     pub fn lifter(&self) -> &OnnxLifter {
@@ -102,6 +132,7 @@ impl LiftStage {
     pub fn clear(&mut self) {
         self.cameras.clear();
         self.buffers.clear();
+        self.forgotten_swaps = SwapStats::default();
     }
 
     /// A camera's calibration; false (and ignored) when it is not usable.
@@ -122,7 +153,10 @@ impl LiftStage {
         let kp = canonical(pose).map_err(|reason| StageError::MalformedPose2d { track, reason })?;
         let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
         let (variant, frames, timebase, guard) = (self.lifter.variant(), self.lifter.frames(), self.timebase, self.swap_guard);
-        let buffer = self.buffers.entry((robot.to_string(), track)).or_insert_with(|| LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard));
+        let make = || Ok(LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard));
+        let forgotten = &mut self.forgotten_swaps;
+        let key = KeyExpr::new(robot, Topic::Pose2d { track });
+        let buffer = self.buffers.get_or_insert("lift", &key, track, obs.t_ns, make, |b| *forgotten = *forgotten + b.swap_stats())?;
         let mut out = Vec::new();
         for ev in buffer.push(&obs) {
             let BufferEvent::Clip(clip) = ev else { continue };
@@ -165,5 +199,97 @@ impl Stage for LiftStage {
             LiftInput::CameraInfo(info) => self.on_calibration(key, info),
             LiftInput::Pose2d(pose) => self.on_tracked_pose(key, pose, out),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::held::FORGET_AFTER_NS;
+    use std::path::Path;
+
+    const ROBOT: &str = "auv";
+
+    /// The shipped causal lifter, through ONNX Runtime.
+    fn stage(limits: TrackLimits) -> LiftStage {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/lifter-causal");
+        let lifter = OnnxLifter::load(&dir, None).expect("the shipped lifter loads");
+        let mut s = LiftStage::new(lifter, SERVING_TIMEBASE).with_swap_guard(Some(diverwatch_lifter::swap::SWAP_GUARD)).with_limits(limits);
+        let info = CameraInfo {
+            header: Header { robot: ROBOT.into(), seq: 0, capture_ns: 0 },
+            camera: "cam0".into(),
+            width: 640,
+            height: 480,
+            fx: 500.0,
+            fy: 500.0,
+            cx: 320.0,
+            cy: 240.0,
+            distortion: diverwatch_proto::Distortion::None,
+        };
+        assert!(s.on_camera_info(ROBOT, "cam0", &info));
+        s
+    }
+
+    /// A standing figure of 12 canonical joints, swaying; with `swapped` the arms' left and right
+    /// labels exchanged (a detector's swap).
+    fn pose(track: u32, t_ns: i64, swapped: bool) -> TrackedPose2d {
+        let sway = 5.0 * (t_ns as f32 * 1e-9).sin();
+        // shoulders, elbows, wrists, hips, knees, ankles; left then right (x smaller on the left).
+        let rows = [100.0f32, 150.0, 200.0, 220.0, 300.0, 380.0];
+        let keypoints = (0..JOINTS)
+            .map(|j| {
+                let (row, right) = (rows[j / 2], j % 2 == 1);
+                let right = right != (swapped && j < 6);
+                Keypoint2d { x: 320.0 + sway + if right { 30.0 } else { -30.0 }, y: row, confidence: 0.9 }
+            })
+            .collect();
+        TrackedPose2d {
+            header: Header { robot: ROBOT.into(), seq: 0, capture_ns: t_ns },
+            camera: "cam0".into(),
+            track_id: track,
+            layout: "canonical12".into(),
+            bbox: [250.0, 80.0, 390.0, 400.0],
+            score: 0.9,
+            keypoints,
+        }
+    }
+
+    #[test]
+    fn divers_beyond_the_limits_get_no_buffer_and_the_lifted_ones_go_on() {
+        let mut s = stage(TrackLimits { robots: 1, tracks_per_robot: 4, tracks: 4 });
+        for track in 0..20_000 {
+            let r = s.on_pose2d(ROBOT, track, &pose(track, 0, false));
+            assert_eq!(r.is_ok(), track < 4, "diver {track}: {:?}", r.err());
+        }
+        let e = s.on_pose2d("another-robot", 0, &pose(0, 0, false)).err().expect("refused");
+        assert!(e.to_string().contains("calibration"), "an uncalibrated camera is refused before the limits: {e}");
+        assert_eq!((s.tracks_held(), s.refused()), (4, 20_000 - 4));
+        let lifted: usize = (1..40).map(|k| s.on_pose2d(ROBOT, 2, &pose(2, k * 100_000_000, false)).unwrap().len()).sum();
+        assert!(lifted > 0, "a held diver is lifted once its clip fills");
+    }
+
+    #[test]
+    fn idle_divers_are_forgotten_and_their_swap_counts_kept() {
+        let mut s = stage(TrackLimits { robots: 1, tracks_per_robot: 2, tracks: 2 });
+        // Diver 0 swims on for 70 s; diver 1 is seen for 3 s, its arms swapped in one frame, then
+        // never again (the tracker gave it up).
+        s.on_pose2d(ROBOT, 0, &pose(0, 0, false)).unwrap();
+        for k in 0..30i64 {
+            s.on_pose2d(ROBOT, 1, &pose(1, k * 100_000_000, k == 20)).unwrap();
+        }
+        let before = s.swap_stats();
+        assert_eq!(before.arms, 1, "the swapped frame relabelled: {before:?}");
+        assert!(s.on_pose2d(ROBOT, 2, &pose(2, 3_000_000_000, false)).is_err(), "two places, both held");
+        let step = 100_000_000;
+        let mut k = 1i64;
+        while k * step <= 3_000_000_000 + FORGET_AFTER_NS + 1_000_000_000 {
+            s.on_pose2d(ROBOT, 0, &pose(0, k * step, false)).unwrap();
+            k += 1;
+        }
+        assert_eq!(s.tracks_held(), 1, "diver 1 forgotten after a minute without a pose");
+        let after = s.swap_stats();
+        assert_eq!((after.arms, after.legs), (before.arms, before.legs), "what its guard did still counts");
+        assert!(after.poses > before.poses);
+        s.on_pose2d(ROBOT, 2, &pose(2, k * step, false)).expect("its place is free for a new diver");
     }
 }

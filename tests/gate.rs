@@ -82,6 +82,19 @@ fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
         assert!(v["model"].as_str().is_some_and(|m| m.ends_with(model)), "{name}: {}", v["model"]);
         assert_eq!(v["stops"], 4, "{name}: {v}");
         assert_eq!(v["missed"], 0, "{name} path: a stop was missed: {}", v["stop_results"]);
+        // Where the alarms come from: every band table covers the swimming time and the alarms.
+        let hours = v["swimming_diver_hours"].as_f64().unwrap();
+        for table in ["range", "end_on", "activity"] {
+            let bands = v["false_alarms_by"][table].as_array().unwrap_or_else(|| panic!("{name}: no false_alarms_by.{table}: {v}"));
+            let h: f64 = bands.iter().map(|b| b["swimming_diver_hours"].as_f64().unwrap()).sum();
+            let n: u64 = bands.iter().map(|b| b["false_alarms"].as_u64().unwrap()).sum();
+            assert!((h - hours).abs() < 1e-6 * hours.max(1.0), "{name}: {table} bands hold {h} of {hours} swimming diver-hours");
+            assert_eq!(serde_json::json!(n), v["false_alarms"], "{name}: {table} bands");
+        }
+        for f in v["false_alarm_list"].as_array().unwrap() {
+            let (range, angle) = (f["range_m"].as_f64().unwrap(), f["end_on_deg"].as_f64().unwrap());
+            assert!((0.5..30.0).contains(&range) && (0.0..=90.0).contains(&angle) && f["activity_for_s"].as_f64().unwrap() >= 0.0, "{name}: {f}");
+        }
         let fa = v["false_alarms_per_diver_hour"].as_f64().unwrap();
         assert!(
             fa <= bound,

@@ -302,6 +302,18 @@ fn print_report(r: &EvalReport) {
     if !by_activity.is_empty() {
         println!("false alarms by what the diver was doing: {by_activity:?}");
     }
+    // Against how much swimming each band holds (ground truth): where the alarms come from.
+    for (what, bands) in [("range", &r.false_alarms_by.range), ("view angle from end-on", &r.false_alarms_by.end_on), ("activity", &r.false_alarms_by.activity)]
+    {
+        if bands.is_empty() {
+            continue;
+        }
+        let cells: Vec<String> = bands
+            .iter()
+            .map(|b| format!("{} {} in {:.2} h ({:.2} / h)", b.band, b.false_alarms, b.swimming_diver_hours, b.false_alarms_per_diver_hour))
+            .collect();
+        println!("false alarms per swimming diver-hour by {what}: {}", cells.join(", "));
+    }
     if let Some(name) = &r.scenario {
         // One scenario per run: its line of the by-scenario table.
         println!(

@@ -4,8 +4,9 @@
 use crate::replay::ReplayOutcome;
 use crate::shared::{percentile, secs};
 use anyhow::Result;
+use diverwatch_core::layout::JOINTS;
 use diverwatch_core::monitor::{AlertKind, MonitorEvent};
-use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Topic};
+use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Pose3d, PoseFrame, Topic};
 use diverwatch_recording::RecordingReader;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -57,6 +58,83 @@ pub struct FalseAlarm {
     pub at_s: f64,
     /// What the diver was doing then (ground truth).
     pub activity: String,
+    /// For how long the diver had been doing it (ground truth): a glide's false alarm after 5 s
+    /// of gliding is another thing than one 1 s into a kick.
+    pub activity_for_s: f64,
+    /// The diver's body pose class then (`prone_down`, `upright`, ...; ground truth).
+    pub posture: String,
+    /// How the camera saw the diver then (ground truth); `None` without a truth pose.
+    #[serde(flatten)]
+    pub view: Option<ViewGeometry>,
+}
+
+/// Where a diver was relative to the camera (from the simulator's true 3D pose, camera frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ViewGeometry {
+    /// Distance from the camera to the middle of the hips, metres.
+    pub range_m: f64,
+    /// Angle between the body's long axis (hips to shoulders) and the line of sight, degrees:
+    /// 0 = seen end-on (head or fins toward the camera, limb motion mostly in depth), 90 = side-on.
+    pub end_on_deg: f64,
+}
+
+impl ViewGeometry {
+    /// From a true pose in the camera frame (canonical joints: shoulders 0, 1, hips 6, 7);
+    /// `None` for a degenerate one.
+    pub fn of(joints: &[[f64; 3]]) -> Option<ViewGeometry> {
+        if joints.len() != JOINTS {
+            return None;
+        }
+        let mid = |a: usize, b: usize| -> [f64; 3] { std::array::from_fn(|k| 0.5 * (joints[a][k] + joints[b][k])) };
+        let (hips, shoulders) = (mid(6, 7), mid(0, 1));
+        let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let axis: [f64; 3] = std::array::from_fn(|k| shoulders[k] - hips[k]);
+        let (range, length) = (norm(hips), norm(axis));
+        if !(range > 1e-6 && length > 1e-6 && range.is_finite() && length.is_finite()) {
+            return None;
+        }
+        let cos = (axis[0] * hips[0] + axis[1] * hips[1] + axis[2] * hips[2]).abs() / (range * length);
+        Some(ViewGeometry { range_m: range, end_on_deg: cos.clamp(0.0, 1.0).acos().to_degrees() })
+    }
+}
+
+/// False alarms per swimming diver-hour in bands of one quantity (range, view angle,
+/// activity): where the alarms come from, against how much swimming was seen there.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Band {
+    pub band: String,
+    pub swimming_diver_hours: f64,
+    pub false_alarms: usize,
+    pub false_alarms_per_diver_hour: f64,
+}
+
+/// The bands of [`EvalReport::false_alarms_by`].
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct BandTables {
+    pub range: Vec<Band>,
+    pub end_on: Vec<Band>,
+    pub activity: Vec<Band>,
+}
+
+/// Range bands, metres (the simulator's divers are 1.5-12 m from the camera).
+const RANGE_BANDS_M: [f64; 4] = [3.0, 5.0, 7.0, 9.0];
+/// View-angle bands, degrees from end-on.
+const END_ON_BANDS_DEG: [f64; 2] = [30.0, 60.0];
+
+fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
+    match edges.iter().position(|&e| v < e) {
+        Some(0) => format!("< {}{unit}", edges[0]),
+        Some(i) => format!("{}-{}{unit}", edges[i - 1], edges[i]),
+        None => format!(">= {}{unit}", edges[edges.len() - 1]),
+    }
+}
+
+/// Every band of `edges`, in order, so that empty ones show too.
+fn band_names(edges: &[f64], unit: &str) -> Vec<String> {
+    let mut v: Vec<f64> = vec![edges[0] - 1.0];
+    v.extend(edges.windows(2).map(|w| 0.5 * (w[0] + w[1])));
+    v.push(edges[edges.len() - 1] + 1.0);
+    v.into_iter().map(|x| band_name(edges, unit, x)).collect()
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -123,20 +201,63 @@ pub struct EvalReport {
     pub(super) window_counts_majority: [[u64; 2]; 2],
     #[serde(skip)]
     pub(super) lost_delays: Vec<f64>,
+    /// False alarms per swimming diver-hour by the diver's range from the camera, by the angle
+    /// of the body to the line of sight, and by activity (ground truth): where they come from.
+    pub false_alarms_by: BandTables,
+    /// Swimming diver-hours and false alarms gathered per band (range, angle, activity).
+    #[serde(skip)]
+    pub(super) band_counts: [BTreeMap<String, (f64, usize)>; 3],
     pub stop_results: Vec<StopResult>,
     pub false_alarm_list: Vec<FalseAlarm>,
 }
 
-/// Per-diver ground truth: (capture ns, swimming, in view, activity) per frame.
-pub(super) type Truth = BTreeMap<u32, Vec<(i64, bool, bool, String)>>;
+/// One frame of a diver's ground truth.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct TruthFrame {
+    pub t_ns: i64,
+    pub swimming: bool,
+    pub in_view: bool,
+    pub activity: String,
+    pub posture: String,
+    pub view: Option<ViewGeometry>,
+}
+
+/// Per-diver ground truth, frame by frame.
+pub(super) type Truth = BTreeMap<u32, Vec<TruthFrame>>;
 
 pub(super) fn truth(reader: &RecordingReader) -> Result<Truth> {
     let mut out = Truth::new();
+    let mut views: BTreeMap<(u32, i64), ViewGeometry> = BTreeMap::new();
     for m in reader.messages()? {
         let m = m?;
-        let Some(KeyExpr { topic: Topic::Label { track }, .. }) = KeyExpr::parse(&m.topic) else { continue };
-        let l: GroundTruthLabel = reader.decode(&m)?;
-        out.entry(track).or_default().push((l.header.capture_ns, l.swimming == 1, l.in_view, l.activity));
+        match KeyExpr::parse(&m.topic) {
+            Some(KeyExpr { topic: Topic::Label { track }, .. }) => {
+                let l: GroundTruthLabel = reader.decode(&m)?;
+                let frame = TruthFrame {
+                    t_ns: l.header.capture_ns,
+                    swimming: l.swimming == 1,
+                    in_view: l.in_view,
+                    activity: l.activity,
+                    posture: l.posture,
+                    view: None,
+                };
+                out.entry(track).or_default().push(frame);
+            }
+            Some(KeyExpr { topic: Topic::TruthPose3d { track }, .. }) => {
+                let p: Pose3d = reader.decode(&m)?;
+                if p.frame == PoseFrame::Camera
+                    && let Some(v) = ViewGeometry::of(&p.joints)
+                {
+                    views.insert((track, p.header.capture_ns), v);
+                }
+            }
+            _ => {}
+        }
+    }
+    for (track, frames) in out.iter_mut() {
+        for f in frames {
+            f.view = views.get(&(*track, f.t_ns)).copied();
+        }
     }
     Ok(out)
 }
@@ -144,10 +265,21 @@ pub(super) fn truth(reader: &RecordingReader) -> Result<Truth> {
 /// Whether the window of `steps` steps of `dt_ns` ending at `end_ns` is labelled swimming, as
 /// the training set labels windows ([`crate::recorded_windows::swimming_steps`]); `None` when
 /// the truth does not cover the window.
-fn majority_swimming(frames: &[(i64, bool, bool, String)], end_ns: i64, steps: usize, dt_ns: i64) -> Option<bool> {
+fn majority_swimming(frames: &[TruthFrame], end_ns: i64, steps: usize, dt_ns: i64) -> Option<bool> {
     let start = end_ns.checked_sub(dt_ns.checked_mul(i64::try_from(steps.checked_sub(1)?).ok()?)?)?;
-    let swimming = crate::recorded_windows::swimming_steps(frames, |f| f.0, |f| f.1, start, steps, dt_ns)?;
+    let swimming = crate::recorded_windows::swimming_steps(frames, |f| f.t_ns, |f| f.swimming, start, steps, dt_ns)?;
     Some(crate::recorded_windows::is_swimming_window(swimming, steps))
+}
+
+/// The bands frame `f` falls in: range, view angle, activity (`None` where it has no view).
+fn bands_of(f: &TruthFrame) -> [Option<String>; 3] {
+    [f.view.map(|v| band_name(&RANGE_BANDS_M, " m", v.range_m)), f.view.map(|v| band_name(&END_ON_BANDS_DEG, " deg", v.end_on_deg)), Some(f.activity.clone())]
+}
+
+/// Seconds the diver of `frames` had been doing what frame `i` says when it was taken.
+fn activity_for_s(frames: &[TruthFrame], i: usize) -> f64 {
+    let start = frames[..=i].iter().rev().take_while(|f| f.activity == frames[i].activity).last().map_or(frames[i].t_ns, |f| f.t_ns);
+    secs(frames[i].t_ns - start)
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.
@@ -157,8 +289,14 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
         let stop = stops.iter().find(|(t, _)| *t == track).map(|&(_, s)| s);
         // Swimming time: frames labelled swimming, each worth the time to the next frame.
         for w in frames.windows(2) {
-            if w[0].1 {
-                r.swimming_diver_hours += secs(w[1].0 - w[0].0) / 3600.0;
+            if w[0].swimming {
+                let hours = secs(w[1].t_ns - w[0].t_ns) / 3600.0;
+                r.swimming_diver_hours += hours;
+                for (counts, band) in r.band_counts.iter_mut().zip(bands_of(&w[0])) {
+                    if let Some(b) = band {
+                        counts.entry(b).or_default().0 += hours;
+                    }
+                }
             }
         }
         let alerts: Vec<i64> = outcome
@@ -178,9 +316,34 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
             }
         }
         for &at in alerts.iter().filter(|&&at| stop.is_none_or(|s| at < s)) {
-            let activity = frames.iter().rev().find(|f| f.0 <= at).map(|f| f.3.clone()).unwrap_or_default();
             r.false_alarms += 1;
-            r.false_alarm_list.push(FalseAlarm { seed, track, at_s: secs(at), activity });
+            let Some(i) = frames.iter().rposition(|f| f.t_ns <= at) else {
+                r.false_alarm_list.push(FalseAlarm {
+                    seed,
+                    track,
+                    at_s: secs(at),
+                    activity: String::new(),
+                    activity_for_s: 0.0,
+                    posture: String::new(),
+                    view: None,
+                });
+                continue;
+            };
+            let f = &frames[i];
+            for (counts, band) in r.band_counts.iter_mut().zip(bands_of(f)) {
+                if let Some(b) = band {
+                    counts.entry(b).or_default().1 += 1;
+                }
+            }
+            r.false_alarm_list.push(FalseAlarm {
+                seed,
+                track,
+                at_s: secs(at),
+                activity: f.activity.clone(),
+                activity_for_s: activity_for_s(frames, i),
+                posture: f.posture.clone(),
+                view: f.view,
+            });
         }
         if let Some(s) = stop {
             let first = alerts.iter().copied().filter(|&at| at >= s).min();
@@ -193,7 +356,7 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
                     _ => None,
                 })
                 .min();
-            let after: Vec<bool> = frames.iter().filter(|f| f.0 >= s && secs(f.0 - s) <= AFTER_STOP_S).map(|f| f.2).collect();
+            let after: Vec<bool> = frames.iter().filter(|f| f.t_ns >= s && secs(f.t_ns - s) <= AFTER_STOP_S).map(|f| f.in_view).collect();
             let in_view_after_stop = if after.is_empty() { 0.0 } else { after.iter().filter(|&&v| v).count() as f64 / after.len() as f64 };
             r.stops += 1;
             r.stop_results.push(StopResult {
@@ -208,16 +371,16 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
         // Leaving view: a run of out-of-view frames longer than the LOST time + 1 s.
         let mut i = 0;
         while i < frames.len() {
-            if frames[i].2 {
+            if frames[i].in_view {
                 i += 1;
                 continue;
             }
-            let left = frames[i].0;
+            let left = frames[i].t_ns;
             let mut j = i;
-            while j < frames.len() && !frames[j].2 {
+            while j < frames.len() && !frames[j].in_view {
                 j += 1;
             }
-            let back = frames.get(j).map_or(outcome.end_ns, |f| f.0);
+            let back = frames.get(j).map_or(outcome.end_ns, |f| f.t_ns);
             if secs(back - left) > lost_after_s + 1.0 {
                 r.left_view += 1;
                 let lost = outcome.decisions.iter().find_map(|d| match &d.event {
@@ -236,8 +399,8 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
     let dt_ns = (r.window_dt_s * 1e9).round() as i64;
     for (_, track, end_ns, label) in &outcome.predictions {
         let Some(frames) = truth.get(track) else { continue };
-        let Some(f) = frames.iter().rev().find(|f| f.0 <= *end_ns) else { continue };
-        r.window_counts[usize::from(f.1)][usize::from(*label != 0)] += 1;
+        let Some(f) = frames.iter().rev().find(|f| f.t_ns <= *end_ns) else { continue };
+        r.window_counts[usize::from(f.swimming)][usize::from(*label != 0)] += 1;
         if r.window_steps > 0
             && let Some(swimming) = majority_swimming(frames, *end_ns, r.window_steps, dt_ns)
         {
@@ -273,6 +436,28 @@ impl EvalReport {
             r.window_accuracy_majority = Some((m[0][0] + m[1][1]) as f64 / total);
             r.window_recall_not_swimming_majority = Some(m[0][0] as f64 / (m[0][0] + m[0][1]).max(1) as f64);
         }
+        let table = |counts: &BTreeMap<String, (f64, usize)>, order: Vec<String>| -> Vec<Band> {
+            // The bands in `order` first (empty ones too), then any other in name order.
+            let mut names = order;
+            names.extend(counts.keys().filter(|k| !names.contains(k)).cloned().collect::<Vec<_>>());
+            names
+                .into_iter()
+                .map(|band| {
+                    let (hours, alarms) = counts.get(&band).copied().unwrap_or_default();
+                    Band {
+                        band,
+                        swimming_diver_hours: hours,
+                        false_alarms: alarms,
+                        false_alarms_per_diver_hour: if hours > 0.0 { alarms as f64 / hours } else { f64::NAN },
+                    }
+                })
+                .collect()
+        };
+        r.false_alarms_by = BandTables {
+            range: table(&r.band_counts[0], band_names(&RANGE_BANDS_M, " m")),
+            end_on: table(&r.band_counts[1], band_names(&END_ON_BANDS_DEG, " deg")),
+            activity: table(&r.band_counts[2], Vec::new()),
+        };
         let mut lost = std::mem::take(&mut r.lost_delays);
         lost.sort_by(f64::total_cmp);
         r.lost_delay_median_s = percentile(&lost, 0.5);
@@ -287,7 +472,9 @@ mod tests {
     #[test]
     fn a_window_is_labelled_by_the_majority_of_its_steps_as_training_labels_it() {
         // 10 Hz truth: swimming until 10.0 s, still after.
-        let frames: Vec<(i64, bool, bool, String)> = (0..200).map(|i| (i * 100_000_000, i < 100, true, String::new())).collect();
+        let frames: Vec<TruthFrame> = (0..200)
+            .map(|i| TruthFrame { t_ns: i * 100_000_000, swimming: i < 100, in_view: true, activity: String::new(), posture: String::new(), view: None })
+            .collect();
         let dt = 100_000_000;
         // A 50-step window ending 2.0 s after the stop: 29 of its steps swimming.
         assert_eq!(majority_swimming(&frames, 12_000_000_000, 50, dt), Some(true));
@@ -297,5 +484,51 @@ mod tests {
         // Not covered by the truth: no label.
         assert_eq!(majority_swimming(&frames, 4_000_000_000, 50, dt), None);
         assert_eq!(majority_swimming(&frames, i64::MIN, 50, dt), None);
+    }
+
+    /// A pose of canonical joints: shoulders at `shoulders`, hips at `hips`, the rest at the hips.
+    fn body(shoulders: [f64; 3], hips: [f64; 3]) -> Vec<[f64; 3]> {
+        (0..JOINTS).map(|j| if j < 2 { shoulders } else { hips }).collect()
+    }
+
+    #[test]
+    fn the_view_is_measured_from_the_true_pose_in_the_camera_frame() {
+        // Swimming straight at the camera, 4 m out: end-on.
+        let v = ViewGeometry::of(&body([0.0, 0.0, 3.4], [0.0, 0.0, 4.0])).unwrap();
+        assert!((v.range_m - 4.0).abs() < 1e-9 && v.end_on_deg.abs() < 1e-6, "{v:?}");
+        // Crossing the image, 6 m out: side-on.
+        let v = ViewGeometry::of(&body([0.6, 0.0, 6.0], [0.0, 0.0, 6.0])).unwrap();
+        assert!((v.range_m - 6.0).abs() < 1e-9 && (v.end_on_deg - 90.0).abs() < 1e-6, "{v:?}");
+        // Head away from the camera at 45 degrees.
+        let v = ViewGeometry::of(&body([0.0, 0.5, 5.5], [0.0, 0.0, 5.0])).unwrap();
+        assert!((v.end_on_deg - 45.0).abs() < 1e-6, "{v:?}");
+        assert_eq!(ViewGeometry::of(&body([0.0; 3], [0.0; 3])), None, "degenerate");
+        assert_eq!(ViewGeometry::of(&[[0.0, 0.0, 1.0]; 3]), None, "not 12 joints");
+        assert_eq!(ViewGeometry::of(&body([f64::NAN; 3], [0.0, 0.0, 2.0])), None);
+    }
+
+    #[test]
+    fn bands_are_named_by_their_edges_and_all_listed() {
+        assert_eq!(band_name(&RANGE_BANDS_M, " m", 2.0), "< 3 m");
+        assert_eq!(band_name(&RANGE_BANDS_M, " m", 3.0), "3-5 m");
+        assert_eq!(band_name(&RANGE_BANDS_M, " m", 12.0), ">= 9 m");
+        assert_eq!(band_names(&END_ON_BANDS_DEG, " deg"), ["< 30 deg", "30-60 deg", ">= 60 deg"]);
+        assert_eq!(band_names(&RANGE_BANDS_M, " m").len(), 5);
+    }
+
+    #[test]
+    fn an_activity_is_timed_from_its_first_frame() {
+        let frame = |t: i64, activity: &str| TruthFrame {
+            t_ns: t * 100_000_000,
+            swimming: true,
+            in_view: true,
+            activity: activity.into(),
+            posture: String::new(),
+            view: None,
+        };
+        let frames: Vec<TruthFrame> = (0..10).map(|t| frame(t, "flutter_kick")).chain((10..40).map(|t| frame(t, "glide"))).collect();
+        assert!((activity_for_s(&frames, 35) - 2.5).abs() < 1e-9);
+        assert!((activity_for_s(&frames, 9) - 0.9).abs() < 1e-9);
+        assert_eq!(activity_for_s(&frames, 0), 0.0);
     }
 }

@@ -116,7 +116,9 @@ pub struct BandTables {
     pub activity: Vec<Band>,
 }
 
-/// Range bands, metres (the simulator's divers are 1.5-12 m from the camera).
+/// Range bands, metres (the simulated robot keeps 3-5 m from its group of divers, up to 7 m to
+/// keep them all in view: `rig.distance_range_m`, `rig.max_distance_m`; a diver may be nearer or
+/// farther than the group's centre).
 const RANGE_BANDS_M: [f64; 4] = [3.0, 5.0, 7.0, 9.0];
 /// View-angle bands, degrees from end-on.
 const END_ON_BANDS_DEG: [f64; 2] = [30.0, 60.0];

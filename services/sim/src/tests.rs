@@ -430,4 +430,16 @@ fn hard_case_scenarios_contain_their_hard_case() {
     };
     let vz = (last.1 - first.1) / ((last.0 - first.0) as f64 * 1e-9);
     assert!((-0.08..-0.01).contains(&vz), "sinks at {vz:.3} m/s");
+
+    // The close station: the divers in view are nearer the camera than in the default dive.
+    let f = ScenarioFile::load(&scenarios_dir().join("close-station.toml")).expect("loads");
+    let median_range = |cfg: SimConfig| {
+        let (frames, _) = run(cfg);
+        let mut r: Vec<f64> = frames.iter().flat_map(|f| f.divers.iter()).filter(|d| d.in_view).map(|d| mid(d.truth_camera[joint::L_HIP], d.truth_camera[joint::R_HIP]).norm()).collect();
+        r.sort_by(f64::total_cmp);
+        r[r.len() / 2]
+    };
+    let close = median_range(f.sim.clone());
+    let default = median_range(SimConfig { seed: f.sim.seed, divers: f.sim.divers, duration_s: f.sim.duration_s, ..SimConfig::default() });
+    assert!(close < 0.8 * default, "close-station.toml: median range {close:.2} m, default dive {default:.2} m");
 }

@@ -111,6 +111,35 @@ fn the_shipped_lifters_reach_their_mpjpe_on_a_held_out_dive() {
     assert!(rows.iter().all(|r| r.3 < 0.7 * baseline[0].3), "{rows:?} vs {baseline:?}");
 }
 
+#[test]
+fn lift_eval_splits_the_lifted_motion_by_range_into_bands_that_add_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = held_out(dir.path(), 6101, "60");
+    let causal = repo("models/default/lifter-causal");
+    let rows = eval_rows(&[&causal], &data, &[]);
+    let m = &rows[0];
+    let bands = m["motion_by_range"].as_array().expect("motion_by_range");
+    let f = |b: &serde_json::Value, k: &str| b[k].as_f64().unwrap_or(f64::NAN);
+    let n = |b: &serde_json::Value| b["triples"].as_u64().expect("a triple count");
+    // Every triple of this simulated dive has a true range: the bands partition them, so their
+    // triple-weighted means are the overall figures.
+    let total: u64 = bands.iter().map(n).sum();
+    assert_eq!(serde_json::json!(total), m["accel_triples"], "{bands:?}");
+    assert!(bands.iter().filter(|b| n(b) > 0).count() >= 2, "{bands:?}");
+    for key in ["lifted_accel_ms2", "true_accel_ms2", "accel_error_ms2"] {
+        let weighted: f64 = bands.iter().filter(|b| n(b) > 0).map(|b| n(b) as f64 * f(b, key)).sum::<f64>() / total as f64;
+        let overall = m[key].as_f64().expect("an overall figure");
+        assert!((weighted - overall).abs() < 1e-6 * overall.max(1.0), "{key}: bands {weighted}, overall {overall}");
+    }
+    // The moving half moves more, in truth, than the still half, in every band that has both.
+    for b in bands.iter().filter(|b| n(b) > 0) {
+        let (moving, still) = (f(b, "moving_true_accel_ms2"), f(b, "still_true_accel_ms2"));
+        if moving.is_finite() && still.is_finite() {
+            assert!(moving > still, "{b}");
+        }
+    }
+}
+
 /// Scale-aligned MPJPE (mm) of the shipped lifters on the dive of seed 6100 (measured, without
 /// the swap guard).
 const CENTRED_MM: f64 = 140.06;

@@ -70,12 +70,15 @@ pub struct ClipSet {
     pub inputs: Vec<f32>,
     /// `len x 12 x 3`, metres, root-relative.
     pub targets: Vec<f32>,
+    /// `len`: the distance from the camera to each target's root (left hip) before it was made
+    /// root-relative, metres; NaN where not known. `lift eval` scores the lifter by range with it.
+    pub ranges_m: Vec<f32>,
 }
 
 impl ClipSet {
     /// An empty set of clips of `frames` frames.
     pub fn new(frames: usize) -> Self {
-        ClipSet { frames, inputs: Vec::new(), targets: Vec::new() }
+        ClipSet { frames, inputs: Vec::new(), targets: Vec::new(), ranges_m: Vec::new() }
     }
 
     /// Number of clips.
@@ -104,11 +107,17 @@ impl ClipSet {
         &self.targets[i * JOINTS * 3..(i + 1) * JOINTS * 3]
     }
 
-    /// Appends one clip.
+    /// Appends one clip whose root's range is not known.
     pub fn push(&mut self, input: &[f32], target: &[[f32; 3]; JOINTS]) {
+        self.push_at(input, target, f32::NAN);
+    }
+
+    /// Appends one clip whose target's root was `range_m` from the camera.
+    pub fn push_at(&mut self, input: &[f32], target: &[[f32; 3]; JOINTS], range_m: f32) {
         debug_assert_eq!(input.len(), self.input_size());
         self.inputs.extend_from_slice(input);
         self.targets.extend(target.iter().flatten());
+        self.ranges_m.push(range_m);
     }
 
     /// Appends every clip of `other` (same frames).
@@ -116,6 +125,7 @@ impl ClipSet {
         debug_assert_eq!(self.frames, other.frames);
         self.inputs.extend_from_slice(&other.inputs);
         self.targets.extend_from_slice(&other.targets);
+        self.ranges_m.extend_from_slice(&other.ranges_m);
     }
 
     /// The clips cut to `frames` frames around each clip's predicted frame (`frames` odd and not
@@ -126,7 +136,8 @@ impl ClipSet {
     pub fn cropped(&self, variant: Variant, frames: usize) -> ClipSet {
         let frames = frames.min(self.frames);
         let start = (variant.target(self.frames) - variant.target(frames)) * JOINTS * 2;
-        let mut out = ClipSet { frames, inputs: Vec::with_capacity(self.len() * frames * JOINTS * 2), targets: self.targets.clone() };
+        let mut out =
+            ClipSet { frames, inputs: Vec::with_capacity(self.len() * frames * JOINTS * 2), targets: self.targets.clone(), ranges_m: self.ranges_m.clone() };
         for i in 0..self.len() {
             out.inputs.extend_from_slice(&self.input(i)[start..start + frames * JOINTS * 2]);
         }
@@ -153,7 +164,7 @@ impl ClipSet {
                 let k = MIRROR[j] * 3;
                 [-t[k], t[k + 1], t[k + 2]]
             });
-            out.push(&flipped, &target);
+            out.push_at(&flipped, &target, self.ranges_m[i]);
         }
         out
     }
@@ -182,9 +193,9 @@ fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JO
     Some(std::array::from_fn(|j| std::array::from_fn(|d| a[j][d] + (b[j][d] - a[j][d]) * w)))
 }
 
-/// One grid time of a continuous run: the clip's input and its root-relative truth, `None`
-/// where no truth brackets the predicted frame.
-type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS])>;
+/// One grid time of a continuous run: the clip's input, its root-relative truth and the root's
+/// range from the camera, `None` where no truth brackets the predicted frame.
+type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS], f32)>;
 
 /// The clips of one track in continuous runs: the 2D observations go through the same swap guard
 /// (`None`: none), time base and [`LiftBuffer`] as in serving; a run ends where the time base
@@ -206,8 +217,11 @@ fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: Time
             }
             last_t = next;
             if let (Some(clip), Some(run)) = (clip, runs.last_mut()) {
-                let target = truth_at(&track.truth, clip.t_ns).map(|truth| root_relative(&truth).map(|p| p.map(|v| v as f32)));
-                run.push(target.map(|t| (clip.input, t)));
+                let target = truth_at(&track.truth, clip.t_ns).map(|truth| {
+                    let r = truth[ROOT];
+                    (root_relative(&truth).map(|p| p.map(|v| v as f32)), (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt() as f32)
+                });
+                run.push(target.map(|(t, range)| (clip.input, t, range)));
             }
         }
     }
@@ -220,8 +234,8 @@ fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: Time
 pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig, guard: Option<SwapGuardConfig>) -> ClipSet {
     let mut set = ClipSet::new(frames);
     for run in track_runs(track, variant, frames, timebase, guard) {
-        for (input, target) in run.iter().step_by(stride.max(1)).flatten() {
-            set.push(input, target);
+        for (input, target, range) in run.iter().step_by(stride.max(1)).flatten() {
+            set.push_at(input, target, *range);
         }
     }
     set
@@ -244,8 +258,8 @@ pub fn track_motion_clips(
     for run in track_runs(track, variant, frames, timebase, guard) {
         for k in (1..run.len().saturating_sub(1)).step_by(stride.max(1)) {
             if let (Some(a), Some(b), Some(c)) = (&run[k - 1], &run[k], &run[k + 1]) {
-                for (input, target) in [a, b, c] {
-                    set.push(input, target);
+                for (input, target, range) in [a, b, c] {
+                    set.push_at(input, target, *range);
                 }
             }
         }

@@ -435,7 +435,12 @@ fn hard_case_scenarios_contain_their_hard_case() {
     let f = ScenarioFile::load(&scenarios_dir().join("close-station.toml")).expect("loads");
     let median_range = |cfg: SimConfig| {
         let (frames, _) = run(cfg);
-        let mut r: Vec<f64> = frames.iter().flat_map(|f| f.divers.iter()).filter(|d| d.in_view).map(|d| mid(d.truth_camera[joint::L_HIP], d.truth_camera[joint::R_HIP]).norm()).collect();
+        let mut r: Vec<f64> = frames
+            .iter()
+            .flat_map(|f| f.divers.iter())
+            .filter(|d| d.in_view)
+            .map(|d| mid(d.truth_camera[joint::L_HIP], d.truth_camera[joint::R_HIP]).norm())
+            .collect();
         r.sort_by(f64::total_cmp);
         r[r.len() / 2]
     };

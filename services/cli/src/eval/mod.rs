@@ -11,7 +11,7 @@
 //! `eval --sweep DIR` instead runs each decision rule over a range of thresholds on the same
 //! dives: the operating curve ([`sweep`]).
 
-mod score;
+pub(crate) mod score;
 pub mod sweep;
 
 use crate::arg_groups::TimebaseArgs;

@@ -119,11 +119,11 @@ pub struct BandTables {
 /// Range bands, metres (the simulated robot keeps 3-5 m from its group of divers, up to 7 m to
 /// keep them all in view: `rig.distance_range_m`, `rig.max_distance_m`; a diver may be nearer or
 /// farther than the group's centre).
-const RANGE_BANDS_M: [f64; 4] = [3.0, 5.0, 7.0, 9.0];
+pub(crate) const RANGE_BANDS_M: [f64; 4] = [3.0, 5.0, 7.0, 9.0];
 /// View-angle bands, degrees from end-on.
 const END_ON_BANDS_DEG: [f64; 2] = [30.0, 60.0];
 
-fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
+pub(crate) fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
     match edges.iter().position(|&e| v < e) {
         Some(0) => format!("< {}{unit}", edges[0]),
         Some(i) => format!("{}-{}{unit}", edges[i - 1], edges[i]),
@@ -132,7 +132,7 @@ fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
 }
 
 /// Every band of `edges`, in order, so that empty ones show too.
-fn band_names(edges: &[f64], unit: &str) -> Vec<String> {
+pub(crate) fn band_names(edges: &[f64], unit: &str) -> Vec<String> {
     let mut v: Vec<f64> = vec![edges[0] - 1.0];
     v.extend(edges.windows(2).map(|w| 0.5 * (w[0] + w[1])));
     v.push(edges[edges.len() - 1] + 1.0);

@@ -29,6 +29,51 @@ pub struct EvalArgs {
     pub json: Option<PathBuf>,
 }
 
+/// The lifted motion of the triples whose middle clip's root lies in one range band.
+struct RangeBand {
+    band: String,
+    triples: usize,
+    all: MotionError,
+    /// Over the band's triples whose true acceleration is above the median of all triples (a
+    /// kick's limbs): lifted under true is motion damped away.
+    moving: MotionError,
+    /// Over the rest (glides, hovering, limp divers): lifted over true is jitter.
+    still: MotionError,
+}
+
+/// [`MotionError`] by the range of each triple's middle clip (the bands of `eval`'s false alarms
+/// by range), and in each band split at the median true acceleration of all triples.
+fn motion_by_range(pred: &[[[f32; 3]; JOINTS]], targets: &[&[f32]], ranges_m: &[f32], dt_s: f64) -> Vec<RangeBand> {
+    use crate::eval::score::{RANGE_BANDS_M, band_name, band_names};
+    let triples = pred.len().min(targets.len()).min(ranges_m.len()) / 3;
+    let true_accel: Vec<f64> = (0..triples).map(|i| MotionError::of(&pred[3 * i..3 * i + 3], &targets[3 * i..3 * i + 3], dt_s).true_accel_ms2).collect();
+    let mut sorted = true_accel.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+    let of = |keep: &dyn Fn(usize) -> bool| {
+        let (mut p, mut t) = (Vec::new(), Vec::new());
+        for i in (0..triples).filter(|&i| keep(i)) {
+            p.extend_from_slice(&pred[3 * i..3 * i + 3]);
+            t.extend_from_slice(&targets[3 * i..3 * i + 3]);
+        }
+        MotionError::of(&p, &t, dt_s)
+    };
+    band_names(&RANGE_BANDS_M, " m")
+        .into_iter()
+        .map(|band| {
+            let here = |i: usize| ranges_m[3 * i + 1].is_finite() && band_name(&RANGE_BANDS_M, " m", f64::from(ranges_m[3 * i + 1])) == band;
+            let all = of(&here);
+            RangeBand {
+                triples: all.triples,
+                moving: of(&|i| here(i) && true_accel[i] > median),
+                still: of(&|i| here(i) && true_accel[i] <= median),
+                all,
+                band,
+            }
+        })
+        .collect()
+}
+
 /// A served lifter's poses of every clip of `set`.
 fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; JOINTS]>> {
     (0..set.len()).map(|i| Ok(lifter.lift(set.input(i))?)).collect()
@@ -36,6 +81,7 @@ fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3];
 
 pub(super) fn eval(a: EvalArgs) -> Result<()> {
     let mut rows = Vec::new();
+    let mut ranges = Vec::new();
     let lifters = a.model.iter().map(|m| super::load(m, &a.variant)).collect::<Result<Vec<_>>>()?;
     // Per variant, the clips of the longest receptive field among the models, and the same clips
     // in triples for the acceleration figures: every model of a variant is scored on the same
@@ -69,7 +115,8 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         let (set, triples) = (all.cropped(key.0, key.1), all_triples.cropped(key.0, key.1));
         let m = Mpjpe::of(&served_poses(&mut lifter, &set)?, (0..set.len()).map(|i| set.target(i)));
         let targets: Vec<&[f32]> = (0..triples.len()).map(|i| triples.target(i)).collect();
-        let motion = MotionError::of(&served_poses(&mut lifter, &triples)?, &targets, dt_s);
+        let lifted_triples = served_poses(&mut lifter, &triples)?;
+        let motion = MotionError::of(&lifted_triples, &targets, dt_s);
         let channels = lifter.metadata(diverwatch_lifter::meta::CHANNELS).unwrap_or("?").to_string();
         println!(
             "| {} | {} | {} | {channels} | {} | {:.1} | {:.1} | {:.2} | {:.2} / {:.2} |",
@@ -83,6 +130,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
             motion.predicted_accel_ms2,
             motion.true_accel_ms2
         );
+        let by_range = motion_by_range(&lifted_triples, &targets, &triples.ranges_m, dt_s);
         rows.push(serde_json::json!({
             "model": model.display().to_string(),
             "variant": key.0.name(),
@@ -95,7 +143,39 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
             "lifted_accel_ms2": motion.predicted_accel_ms2,
             "true_accel_ms2": motion.true_accel_ms2,
             "accel_triples": motion.triples,
+            "motion_by_range": by_range.iter().map(|b| serde_json::json!({
+                "band": b.band,
+                "triples": b.triples,
+                "accel_error_ms2": b.all.accel_error_ms2,
+                "lifted_accel_ms2": b.all.predicted_accel_ms2,
+                "true_accel_ms2": b.all.true_accel_ms2,
+                "moving_lifted_accel_ms2": b.moving.predicted_accel_ms2,
+                "moving_true_accel_ms2": b.moving.true_accel_ms2,
+                "still_lifted_accel_ms2": b.still.predicted_accel_ms2,
+                "still_true_accel_ms2": b.still.true_accel_ms2,
+            })).collect::<Vec<_>>(),
         }));
+        ranges.push((model.display().to_string(), by_range));
+    }
+    // By the diver's range from the camera (ground truth): the triples' true acceleration split
+    // at its median over all triples, so that damped kicks and jitter on still limbs show apart.
+    println!("\n| model | range | triples | acceleration error m/s^2 | lifted / true | moving half: lifted / true | still half: lifted / true |");
+    println!("|---|---|---|---|---|---|---|");
+    for (model, bands) in &ranges {
+        for b in bands.iter().filter(|b| b.triples > 0) {
+            println!(
+                "| {model} | {} | {} | {:.2} | {:.2} / {:.2} | {:.2} / {:.2} | {:.2} / {:.2} |",
+                b.band,
+                b.triples,
+                b.all.accel_error_ms2,
+                b.all.predicted_accel_ms2,
+                b.all.true_accel_ms2,
+                b.moving.predicted_accel_ms2,
+                b.moving.true_accel_ms2,
+                b.still.predicted_accel_ms2,
+                b.still.true_accel_ms2
+            );
+        }
     }
     if let Some(path) = &a.json {
         let data: Vec<String> = a.data.iter().map(|p| p.display().to_string()).collect();

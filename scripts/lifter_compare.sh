@@ -7,9 +7,10 @@
 #                                                  # a row measured, trials120-f27-e20 about 75 min)
 #   ROWS="trials120-f27-e5 trials30-f81-e20 trials30-f27-e20-w4" bash scripts/lifter_compare.sh
 #
-# A row is {trials|clean}DIVES-fFRAMES-eEPOCHS[-wWEIGHT]: DIVES training trials (with the
-# detector's noise, or without it), receptive field FRAMES, EPOCHS epochs, acceleration loss
-# weight WEIGHT (default 1, the shipped one).
+# A row is {trials|clean}DIVES-fFRAMES-eEPOCHS[-wWEIGHT][-mMAGNITUDE]: DIVES training trials
+# (with the detector's noise, or without it), receptive field FRAMES, EPOCHS epochs, acceleration
+# loss weight WEIGHT (default 1, the shipped one), acceleration-magnitude loss weight MAGNITUDE
+# (`lift train --magnitude-weight`, default 0, the shipped one).
 #
 # Seeds: training trials 5000-5119 (the shipped lifters use 5000-5029), noise-free training
 # trials 5200-5229, validation 5900-5901, held-out trials 6000-6004 (the README's lifter
@@ -26,7 +27,7 @@ cd "$(dirname "$0")/.."
 OUT="${LIFTER_OUT:-out/lifter-compare}"
 DOCS="${LIFTER_DOCS:-docs/lifter-compare}"
 mkdir -p "$DATA" "$OUT" "$DOCS"
-ROWS="${ROWS:-trials30-f27-e20 trials120-f27-e5 trials30-f27-e20-w4 trials30-f27-e20-w2 trials30-f81-e20 clean30-f27-e20 trials120-f27-e20}"
+ROWS="${ROWS:-trials30-f27-e20 trials120-f27-e5 trials30-f27-e20-w4 trials30-f27-e20-w2 trials30-f27-e20-m1 trials30-f81-e20 clean30-f27-e20 trials120-f27-e20}"
 
 # sim NAME SEED [simulate flags]: one recording, made once.
 sim() {
@@ -51,12 +52,12 @@ train_files() { # first last [prefix]
 MODELS=(models/default/lifter-causal)
 CLEAN_MODELS=(models/default/lifter-causal)
 for row in $ROWS; do
-  # ROW = {trials|clean}{DIVES}-f{FRAMES}-e{EPOCHS}[-w{ACCELERATION LOSS WEIGHT}]
-  if ! [[ "$row" =~ ^(trials|clean)([0-9]+)-f([0-9]+)-e([0-9]+)(-w([0-9.]+))?$ ]]; then
-    echo "lifter_compare: row $row is not {trials|clean}DIVES-fFRAMES-eEPOCHS[-wWEIGHT]" >&2
+  # ROW = {trials|clean}{DIVES}-f{FRAMES}-e{EPOCHS}[-w{ACCELERATION LOSS WEIGHT}][-m{MAGNITUDE LOSS WEIGHT}]
+  if ! [[ "$row" =~ ^(trials|clean)([0-9]+)-f([0-9]+)-e([0-9]+)(-w([0-9.]+))?(-m([0-9.]+))?$ ]]; then
+    echo "lifter_compare: row $row is not {trials|clean}DIVES-fFRAMES-eEPOCHS[-wWEIGHT][-mMAGNITUDE]" >&2
     exit 2
   fi
-  kind="${BASH_REMATCH[1]}" dives="${BASH_REMATCH[2]}" frames="${BASH_REMATCH[3]}" epochs="${BASH_REMATCH[4]}" weight="${BASH_REMATCH[6]:-1}"
+  kind="${BASH_REMATCH[1]}" dives="${BASH_REMATCH[2]}" frames="${BASH_REMATCH[3]}" epochs="${BASH_REMATCH[4]}" weight="${BASH_REMATCH[6]:-1}" magnitude="${BASH_REMATCH[8]:-0}"
   if [ "$kind" = trials ]; then first=5000 prefix=train val=("$DATA"/val-590?.mcap); else first=5200 prefix=clean-train val=("$DATA"/clean-val-590?.mcap); fi
   if [ "$dives" -lt 1 ] || [ "$dives" -gt "$( [ "$kind" = trials ] && echo 120 || echo 30)" ]; then
     echo "lifter_compare: row $row: $dives dives, more than this script simulates" >&2
@@ -66,7 +67,7 @@ for row in $ROWS; do
   if [ ! -f "$OUT/$row/card.json" ]; then
     # shellcheck disable=SC2086 # one path per word
     "$BIN" lift train --data $files --validation "${val[@]}" --variant causal --channels 128 --frames "$frames" \
-      --epochs "$epochs" --stride 3 --seed 0 --motion-weight "$weight" --out "$OUT/$row" | tee "$OUT/train-$row.txt"
+      --epochs "$epochs" --stride 3 --seed 0 --motion-weight "$weight" --magnitude-weight "$magnitude" --out "$OUT/$row" | tee "$OUT/train-$row.txt"
   fi
   if [ "$kind" = clean ]; then CLEAN_MODELS+=("$OUT/$row"); else MODELS+=("$OUT/$row"); fi
 done

@@ -36,6 +36,13 @@ pub struct LiftTrainOptions {
     /// 0 trains on MPJPE alone. Above 0 the clips must come in consecutive triples.
     #[serde(default)]
     pub motion_weight: f64,
+    /// Weight of the error of each joint's acceleration magnitude alone (the norm of its second
+    /// difference against the truth's, phase and direction left out), metres per frame squared.
+    /// The second-difference error above is least where a kick of uncertain phase is predicted
+    /// as no kick at all; this term is least where the kick keeps its size. 0: off (cards from
+    /// before this field).
+    #[serde(default)]
+    pub magnitude_weight: f64,
     /// The burn backend it trains on (cards from before this field trained on flex).
     #[serde(default)]
     pub backend: TrainBackend,
@@ -63,6 +70,7 @@ impl Default for LiftTrainOptions {
             lr_decay: 0.95,
             channels: 128,
             motion_weight: 0.0,
+            magnitude_weight: 0.0,
             backend: TrainBackend::Flex,
             frames: crate::net::FRAMES,
             swap_guard: false,
@@ -119,12 +127,27 @@ fn second_difference(poses: Tensor<3>) -> Tensor<3> {
     (a - b.mul_scalar(2.0) + c).reshape([n / 3, j, d])
 }
 
+/// Per-joint Euclidean norms of `[.., 3]` vectors, `[.., 1]`.
+fn norms(v: Tensor<3>) -> Tensor<3> {
+    v.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt()
+}
+
 /// The training loss: MPJPE, plus `motion_weight` times the mean per-joint second-difference
-/// error (metres per frame squared) when the clips come in triples.
-fn training_loss(pred: Tensor<3>, target: Tensor<3>, motion_weight: f64) -> Tensor<1> {
+/// error and `magnitude_weight` times the mean per-joint error of the second difference's norm
+/// (both metres per frame squared) when the clips come in triples.
+fn training_loss(pred: Tensor<3>, target: Tensor<3>, motion_weight: f64, magnitude_weight: f64) -> Tensor<1> {
     let pred = rooted(pred);
-    let position = mean_distance(pred.clone() - target.clone());
-    if motion_weight > 0.0 { position + mean_distance(second_difference(pred) - second_difference(target)).mul_scalar(motion_weight) } else { position }
+    let mut loss = mean_distance(pred.clone() - target.clone());
+    if motion_weight > 0.0 || magnitude_weight > 0.0 {
+        let (ap, at) = (second_difference(pred), second_difference(target));
+        if motion_weight > 0.0 {
+            loss = loss + mean_distance(ap.clone() - at.clone()).mul_scalar(motion_weight);
+        }
+        if magnitude_weight > 0.0 {
+            loss = loss + (norms(ap) - norms(at)).abs().mean().mul_scalar(magnitude_weight);
+        }
+    }
+    loss
 }
 
 fn scalar(t: Tensor<1>) -> f64 {
@@ -192,6 +215,11 @@ pub fn train(
     if !(opts.motion_weight.is_finite() && opts.motion_weight >= 0.0) {
         return Err(format!("motion weight {} must be 0 or more", opts.motion_weight));
     }
+    // The magnitude term needs the triples of the motion loss; the kept epoch is still chosen by
+    // MPJPE plus the second-difference error.
+    if !(opts.magnitude_weight.is_finite() && opts.magnitude_weight >= 0.0) || (opts.magnitude_weight > 0.0 && !motion) {
+        return Err(format!("magnitude weight {} must be 0 or more, and above 0 only with a motion weight above 0", opts.magnitude_weight));
+    }
     if motion && !(train.len().is_multiple_of(3) && validation.len().is_multiple_of(3) && opts.batch_size >= 6 && dt_s.is_finite() && dt_s > 0.0) {
         return Err(format!(
             "motion training needs clips in triples (got {} training and {} validation clips), a batch of at least 6 clips (got {}) and a positive frame interval (got {dt_s} s)",
@@ -225,7 +253,7 @@ pub fn train(
                 continue;
             }
             let (x, y) = batch(train, &idx, &device);
-            let loss = training_loss(model.forward_grouped(x, group), y, opts.motion_weight);
+            let loss = training_loss(model.forward_grouped(x, group), y, opts.motion_weight, opts.magnitude_weight);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -269,4 +297,35 @@ pub fn train(
 /// A network's parameter count.
 pub fn parameters(model: &Tcn) -> usize {
     model.num_params()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three poses `[3, 12, 3]`: every joint but the root at `x(k)` in x, k = 0, 1, 2.
+    fn triple(x: impl Fn(usize) -> f32) -> Tensor<3> {
+        let data: Vec<f32> = (0..3).flat_map(|k| (0..JOINTS).flat_map(|j| [if j == ROOT { 0.0 } else { x(k) }, 0.0, 0.0]).collect::<Vec<_>>()).collect();
+        Tensor::from_data(TensorData::new(data, [3, JOINTS, 3]), &Device::flex())
+    }
+
+    fn loss(pred: &Tensor<3>, target: &Tensor<3>, motion: f64, magnitude: f64) -> f64 {
+        scalar(training_loss(pred.clone(), target.clone(), motion, magnitude))
+    }
+
+    #[test]
+    fn the_magnitude_term_prefers_a_kick_of_the_right_size_to_no_kick() {
+        // The truth kicks one way (second difference +0.2 m), a prediction kicks the other way
+        // (same size, opposite phase), another does not kick at all.
+        let truth = triple(|k| if k == 1 { 0.0 } else { 0.1 });
+        let opposite = triple(|k| if k == 1 { 0.2 } else { 0.1 });
+        let still = triple(|_| 0.1);
+        // The second-difference error alone prefers no kick (0.2 against 0.4 m)...
+        assert!(loss(&still, &truth, 1.0, 0.0) < loss(&opposite, &truth, 1.0, 0.0));
+        // ... the magnitude term is 0 for the kick of the right size and 0.2 m for none.
+        let kick = loss(&opposite, &truth, 0.0, 1.0) - loss(&opposite, &truth, 0.0, 0.0);
+        let none = loss(&still, &truth, 0.0, 1.0) - loss(&still, &truth, 0.0, 0.0);
+        assert!(kick.abs() < 1e-5 && (none - 0.2 * 11.0 / 12.0).abs() < 1e-4, "kick {kick}, none {none}");
+        assert!(loss(&opposite, &truth, 1.0, 2.0) < loss(&still, &truth, 1.0, 2.0), "weighted enough, the kick wins");
+    }
 }

@@ -47,6 +47,11 @@ pub struct TrainArgs {
     /// Above 0 every stride-th clip comes with its two grid neighbours.
     #[arg(long, default_value_t = 0.0)]
     pub motion_weight: f64,
+    /// Weight of the error of each joint's acceleration magnitude alone (phase and direction
+    /// left out), added with the acceleration loss (needs --motion-weight above 0): a kick whose
+    /// phase the network cannot tell is then lifted at its size instead of smoothed away. 0: off.
+    #[arg(long, default_value_t = 0.0)]
+    pub magnitude_weight: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output model directory.
@@ -65,6 +70,9 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
     net::blocks_for(frames).map_err(|e| anyhow!("--frames: {e}"))?;
     if !(a.motion_weight.is_finite() && a.motion_weight >= 0.0) {
         bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
+    }
+    if !(a.magnitude_weight.is_finite() && a.magnitude_weight >= 0.0) || (a.magnitude_weight > 0.0 && a.motion_weight <= 0.0) {
+        bail!("--magnitude-weight {}: must be 0 or more, and above 0 only with --motion-weight above 0", a.magnitude_weight);
     }
     let motion = a.motion_weight > 0.0;
     let guard = a.swap_guard.config();
@@ -86,6 +94,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         learning_rate: a.learning_rate,
         channels: a.channels,
         motion_weight: a.motion_weight,
+        magnitude_weight: a.magnitude_weight,
         backend,
         frames,
         swap_guard: guard.is_some(),

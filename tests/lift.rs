@@ -278,7 +278,7 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
     assert!(err.contains("--frames") && err.contains("50 frames") && err.contains("[9, 27, 81, 243]"), "{err}");
     assert!(!dir.path().join("f50").exists(), "nothing written for a refused receptive field");
     // The magnitude term rides on the acceleration loss's triples.
-    for extra in [&["--magnitude-weight", "1"][..], &["--magnitude-weight", "-1", "--motion-weight", "1"]] {
+    for extra in [&["--magnitude-weight", "1"][..], &["--magnitude-weight=-1", "--motion-weight", "1"]] {
         let out = dir.path().join("magnitude");
         let err = diverwatch_err(&[&["lift", "train", "--data", path_str(&data), "--out", path_str(&out)][..], extra].concat());
         assert!(err.contains("--magnitude-weight") && err.contains("--motion-weight"), "{extra:?}: {err}");

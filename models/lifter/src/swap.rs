@@ -61,6 +61,14 @@ impl std::ops::Add for SwapStats {
     }
 }
 
+impl std::ops::Sub for SwapStats {
+    type Output = SwapStats;
+    /// What a guard counted between two of its readings (its counts only grow).
+    fn sub(self, o: SwapStats) -> SwapStats {
+        SwapStats { poses: self.poses.saturating_sub(o.poses), arms: self.arms.saturating_sub(o.arms), legs: self.legs.saturating_sub(o.legs) }
+    }
+}
+
 /// One diver's guard (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct SwapGuard {

@@ -115,8 +115,7 @@ fn rooted(pose: Tensor<3>) -> Tensor<3> {
 
 /// Mean per-joint Euclidean norm of `[.., 3]` differences.
 fn mean_distance(d: Tensor<3>) -> Tensor<1> {
-    // The epsilon keeps the gradient of the root joint's zero distance finite.
-    d.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt().mean()
+    norms(d).mean()
 }
 
 /// Second differences `p[3i] - 2 p[3i + 1] + p[3i + 2]` of poses `[3 b, 12, 3]` in triples.
@@ -129,6 +128,7 @@ fn second_difference(poses: Tensor<3>) -> Tensor<3> {
 
 /// Per-joint Euclidean norms of `[.., 3]` vectors, `[.., 1]`.
 fn norms(v: Tensor<3>) -> Tensor<3> {
+    // The epsilon keeps the gradient of the root joint's zero norm finite.
     v.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt()
 }
 

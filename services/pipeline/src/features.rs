@@ -75,7 +75,7 @@ impl Stage for FeaturesStage {
         let cfg = self.cfg;
         // The configuration was validated in `new`, so `make` cannot fail; refuse rather than panic.
         let make = || WindowBuilder::new(cfg).map_err(|err| StageError::Window { key: key.to_string(), reason: err.to_string() });
-        let builder = self.builders.get_or_insert("features", key, track, obs.t_ns, make, drop)?;
+        let builder = self.builders.get_or_insert("features", key, track, obs.t_ns, make)?;
         for ev in builder.push(&obs) {
             let WindowEvent::Window(w) = ev else { continue };
             let msg = ImuWindow {

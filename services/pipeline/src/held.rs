@@ -71,7 +71,7 @@ impl<T> HeldTracks<T> {
 
     /// The state of diver `track` on `key`'s robot, for an input captured at `t_ns`, made by
     /// `make` when the diver is new. The robot's divers idle for [`FORGET_AFTER_NS`] go first
-    /// (their places may be the one this diver needs), each handed to `forgotten`. A robot or
+    /// (their places may be the one this diver needs). A robot or
     /// diver beyond the limits is refused (`stage` names the refusal) before anything of it is
     /// kept.
     pub fn get_or_insert(
@@ -81,13 +81,12 @@ impl<T> HeldTracks<T> {
         track: u32,
         t_ns: i64,
         make: impl FnOnce() -> Result<T, StageError>,
-        forgotten: impl FnMut(T),
     ) -> Result<&mut T, StageError> {
         let robot = key.robot.as_str();
         self.tracks.admit_robot(robot).map_err(|why| StageError::limit(stage, key, why, &self.tracks))?;
         let now = self.robot_time(robot, t_ns);
         if let Some(now) = now {
-            self.forget_idle(robot, now, forgotten);
+            self.forget_idle(robot, now);
         }
         self.tracks.admit(robot, track).map_err(|why| StageError::limit(stage, key, why, &self.tracks))?;
         let held = match self.held.entry((robot.to_string(), track)) {
@@ -116,7 +115,7 @@ impl<T> HeldTracks<T> {
     }
 
     /// Forgets `robot`'s divers idle for [`FORGET_AFTER_NS`], at most once a second of its time.
-    fn forget_idle(&mut self, robot: &str, now_ns: i64, mut forgotten: impl FnMut(T)) {
+    fn forget_idle(&mut self, robot: &str, now_ns: i64) {
         let Some(r) = self.robots.get_mut(robot) else { return };
         if now_ns.saturating_sub(r.swept_ns) < 1_000_000_000 {
             return;
@@ -129,9 +128,7 @@ impl<T> HeldTracks<T> {
             .map(|(k, _)| k.clone())
             .collect();
         for key in idle {
-            if let Some(h) = self.held.remove(&key) {
-                forgotten(h.state);
-            }
+            self.held.remove(&key);
             self.tracks.release(&key.0, key.1);
         }
     }
@@ -147,8 +144,8 @@ mod tests {
     }
 
     /// Diver `track`'s input at `t_ns`: its state counts the inputs it has had.
-    fn feed(h: &mut HeldTracks<u32>, robot: &str, track: u32, t_ns: i64, gone: &mut Vec<u32>) -> Result<u32, StageError> {
-        let n = h.get_or_insert("test", &key(robot, track), track, t_ns, || Ok(0), |s| gone.push(s))?;
+    fn feed(h: &mut HeldTracks<u32>, robot: &str, track: u32, t_ns: i64) -> Result<u32, StageError> {
+        let n = h.get_or_insert("test", &key(robot, track), track, t_ns, || Ok(0))?;
         *n += 1;
         Ok(*n)
     }
@@ -156,44 +153,40 @@ mod tests {
     #[test]
     fn robots_and_divers_beyond_the_limits_keep_nothing_and_are_counted() {
         let mut h = HeldTracks::new(TrackLimits { robots: 2, tracks_per_robot: 3, tracks: 5 });
-        let mut gone = Vec::new();
         for track in 0..10_000 {
-            let r = feed(&mut h, "a", track, 0, &mut gone);
+            let r = feed(&mut h, "a", track, 0);
             assert_eq!(r.is_ok(), track < 3, "diver {track}: {r:?}");
         }
-        feed(&mut h, "b", 0, 0, &mut gone).unwrap();
+        feed(&mut h, "b", 0, 0).unwrap();
         for robot in 0..1000 {
-            let e = feed(&mut h, &format!("flood-{robot}"), 0, 0, &mut gone).unwrap_err();
+            let e = feed(&mut h, &format!("flood-{robot}"), 0, 0).unwrap_err();
             assert!(e.to_string().contains("robots are already held"), "{e}");
         }
         // Refused robots got no clock either.
         assert_eq!((h.len(), h.robots.len(), h.refused()), (4, 2, 10_000 - 3 + 1000));
-        assert_eq!(feed(&mut h, "a", 1, 100, &mut gone).unwrap(), 2, "a held diver keeps its state");
-        assert!(gone.is_empty());
+        assert_eq!(feed(&mut h, "a", 1, 100).unwrap(), 2, "a held diver keeps its state");
     }
 
     #[test]
-    fn idle_divers_are_forgotten_after_a_minute_of_their_robots_time_and_handed_back() {
+    fn idle_divers_are_forgotten_after_a_minute_of_their_robots_time() {
         let mut h = HeldTracks::new(TrackLimits { robots: 2, tracks_per_robot: 2, tracks: 4 });
-        let mut gone = Vec::new();
-        feed(&mut h, "a", 0, 0, &mut gone).unwrap();
-        feed(&mut h, "a", 1, 0, &mut gone).unwrap();
-        feed(&mut h, "a", 1, 0, &mut gone).unwrap();
-        feed(&mut h, "b", 7, 0, &mut gone).unwrap();
-        assert!(feed(&mut h, "a", 2, 0, &mut gone).is_err(), "two places, two divers");
+        feed(&mut h, "a", 0, 0).unwrap();
+        feed(&mut h, "a", 1, 0).unwrap();
+        feed(&mut h, "a", 1, 0).unwrap();
+        feed(&mut h, "b", 7, 0).unwrap();
+        assert!(feed(&mut h, "a", 2, 0).is_err(), "two places, two divers");
         // One stamp far ahead (forged or broken) does not make the others look idle early.
-        feed(&mut h, "a", 0, 3_600_000_000_000, &mut gone).unwrap();
+        feed(&mut h, "a", 0, 3_600_000_000_000).unwrap();
         for k in 1..=590i64 {
-            feed(&mut h, "a", 0, k * 100_000_000, &mut gone).unwrap();
+            feed(&mut h, "a", 0, k * 100_000_000).unwrap();
         }
-        assert_eq!((h.len(), gone.len()), (3, 0), "59 s idle: kept");
+        assert_eq!(h.len(), 3, "59 s idle: kept");
         for k in 591..=610i64 {
-            feed(&mut h, "a", 0, k * 100_000_000, &mut gone).unwrap();
+            feed(&mut h, "a", 0, k * 100_000_000).unwrap();
         }
-        assert_eq!(gone, vec![2], "diver 1, with its two inputs, forgotten after 60 s");
-        assert_eq!(h.len(), 2, "robot b's diver is judged by b's clock, not a's");
-        assert_eq!(feed(&mut h, "a", 2, 61_100_000_000, &mut gone).unwrap(), 1, "its place is free");
-        assert_eq!(feed(&mut h, "a", 1, 61_200_000_000, &mut gone).ok(), None, "and taken again");
+        assert_eq!(h.len(), 2, "diver 1 forgotten after 60 s; robot b's diver is judged by b's clock, not a's");
+        assert_eq!(feed(&mut h, "a", 1, 61_100_000_000).unwrap(), 1, "diver 1 back: a fresh state in its old place");
+        assert_eq!(feed(&mut h, "a", 2, 61_200_000_000).ok(), None, "and no place for another");
         h.clear();
         assert_eq!((h.len(), h.refused()), (0, 0));
     }
@@ -201,9 +194,8 @@ mod tests {
     #[test]
     fn a_state_that_cannot_be_made_takes_no_place() {
         let mut h: HeldTracks<u32> = HeldTracks::new(TrackLimits { robots: 1, tracks_per_robot: 1, tracks: 1 });
-        let refused = h.get_or_insert("test", &key("a", 0), 0, 0, || Err(StageError::Config("no".into())), |_| {});
+        let refused = h.get_or_insert("test", &key("a", 0), 0, 0, || Err(StageError::Config("no".into())));
         assert!(refused.is_err());
-        let mut gone = Vec::new();
-        assert_eq!(feed(&mut h, "a", 1, 0, &mut gone).unwrap(), 1);
+        assert_eq!(feed(&mut h, "a", 1, 0).unwrap(), 1);
     }
 }

@@ -72,8 +72,9 @@ pub struct LiftStage {
     /// One lift buffer per diver, bounded and forgotten when idle as the features stage's
     /// window builders are (a tracker's new identities over a long dive grew it without end).
     buffers: HeldTracks<LiftBuffer>,
-    /// What the swap guards of forgotten divers relabelled, so the counts never go back.
-    forgotten_swaps: SwapStats,
+    /// What the swap guards of every diver relabelled, forgotten divers' included (so the
+    /// counts never go back), kept as each pose goes through.
+    swaps: SwapStats,
     swap_guard: Option<SwapGuardConfig>,
     stamp: Stamper,
 }
@@ -85,7 +86,7 @@ impl LiftStage {
             timebase,
             cameras: HashMap::new(),
             buffers: HeldTracks::new(TrackLimits::default()),
-            forgotten_swaps: SwapStats::default(),
+            swaps: SwapStats::default(),
             swap_guard: None,
             stamp: Stamper::default(),
         }
@@ -121,7 +122,7 @@ impl LiftStage {
 
     /// What the swap guards of every track have relabelled, the forgotten ones' included.
     pub fn swap_stats(&self) -> SwapStats {
-        self.buffers.values().fold(self.forgotten_swaps, |acc, b| acc + b.swap_stats())
+        self.swaps
     }
 
     pub fn lifter(&self) -> &OnnxLifter {
@@ -132,7 +133,7 @@ impl LiftStage {
     pub fn clear(&mut self) {
         self.cameras.clear();
         self.buffers.clear();
-        self.forgotten_swaps = SwapStats::default();
+        self.swaps = SwapStats::default();
     }
 
     /// A camera's calibration; false (and ignored) when it is not usable.
@@ -154,11 +155,13 @@ impl LiftStage {
         let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
         let (variant, frames, timebase, guard) = (self.lifter.variant(), self.lifter.frames(), self.timebase, self.swap_guard);
         let make = || Ok(LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard));
-        let forgotten = &mut self.forgotten_swaps;
         let key = KeyExpr::new(robot, Topic::Pose2d { track });
-        let buffer = self.buffers.get_or_insert("lift", &key, track, obs.t_ns, make, |b| *forgotten = *forgotten + b.swap_stats())?;
+        let buffer = self.buffers.get_or_insert("lift", &key, track, obs.t_ns, make)?;
+        let before = buffer.swap_stats();
+        let events = buffer.push(&obs);
+        self.swaps = self.swaps + (buffer.swap_stats() - before);
         let mut out = Vec::new();
-        for ev in buffer.push(&obs) {
+        for ev in events {
             let BufferEvent::Clip(clip) = ev else { continue };
             let pose = self.lifter.lift(&clip.input).map_err(|e| StageError::Lift { track, reason: e.to_string() })?;
             out.push(Lifted { clip, pose });

@@ -123,20 +123,23 @@ pub(crate) const RANGE_BANDS_M: [f64; 4] = [3.0, 5.0, 7.0, 9.0];
 /// View-angle bands, degrees from end-on.
 const END_ON_BANDS_DEG: [f64; 2] = [30.0, 60.0];
 
-pub(crate) fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
-    match edges.iter().position(|&e| v < e) {
-        Some(0) => format!("< {}{unit}", edges[0]),
-        Some(i) => format!("{}-{}{unit}", edges[i - 1], edges[i]),
-        None => format!(">= {}{unit}", edges[edges.len() - 1]),
+/// The name of band `i` of `edges` (0 = below the first edge, `edges.len()` = from the last).
+fn band(edges: &[f64], unit: &str, i: usize) -> String {
+    match i {
+        0 => format!("< {}{unit}", edges[0]),
+        i if i < edges.len() => format!("{}-{}{unit}", edges[i - 1], edges[i]),
+        _ => format!(">= {}{unit}", edges[edges.len() - 1]),
     }
+}
+
+/// The band of `edges` that `v` falls in.
+pub(crate) fn band_name(edges: &[f64], unit: &str, v: f64) -> String {
+    band(edges, unit, edges.iter().position(|&e| v < e).unwrap_or(edges.len()))
 }
 
 /// Every band of `edges`, in order, so that empty ones show too.
 pub(crate) fn band_names(edges: &[f64], unit: &str) -> Vec<String> {
-    let mut v: Vec<f64> = vec![edges[0] - 1.0];
-    v.extend(edges.windows(2).map(|w| 0.5 * (w[0] + w[1])));
-    v.push(edges[edges.len() - 1] + 1.0);
-    v.into_iter().map(|x| band_name(edges, unit, x)).collect()
+    (0..=edges.len()).map(|i| band(edges, unit, i)).collect()
 }
 
 #[derive(Debug, Clone, Default, Serialize)]

@@ -58,10 +58,13 @@ fn motion_by_range(pred: &[[[f32; 3]; JOINTS]], targets: &[&[f32]], ranges_m: &[
         }
         MotionError::of(&p, &t, dt_s)
     };
+    // Each triple's band, by its middle clip's range (none where the range is not known).
+    let bands: Vec<Option<String>> =
+        (0..triples).map(|i| ranges_m[3 * i + 1].is_finite().then(|| band_name(&RANGE_BANDS_M, " m", f64::from(ranges_m[3 * i + 1])))).collect();
     band_names(&RANGE_BANDS_M, " m")
         .into_iter()
         .map(|band| {
-            let here = |i: usize| ranges_m[3 * i + 1].is_finite() && band_name(&RANGE_BANDS_M, " m", f64::from(ranges_m[3 * i + 1])) == band;
+            let here = |i: usize| bands[i].as_deref() == Some(band.as_str());
             let all = of(&here);
             RangeBand {
                 triples: all.triples,

@@ -16,7 +16,7 @@ use diverwatch_core::monitor::{MonitorConfig, MonitorEvent};
 use diverwatch_models::LoadedModel;
 use diverwatch_node::Node;
 use diverwatch_pipeline::{Chain, Decision, Driver, Input, Output, Pacing, Step};
-use diverwatch_proto::{DiverStateKind, FrameMeta, KeyExpr, Pose3d, Topic};
+use diverwatch_proto::{DiverStateKind, FrameMeta, KeyExpr, Pose3d, Topic, TrackedPose2d};
 use diverwatch_recording::{RecordingReader, RecordingWriter};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -63,8 +63,9 @@ pub struct ReplayOutcome {
     pub predictions: Vec<(String, u32, i64, u8)>,
 }
 
-/// What `replay` reads of a recording, in recorded order: observed 3D poses, and camera frames
-/// (they keep the monitor's clock going when nobody is seen). A message that does not decode
+/// What `replay` reads of a recording, in recorded order: 3D poses, the 2D tracks (sightings,
+/// see `MonitorStage::on_tracked`), and camera frames (they keep the monitor's clock going when
+/// nobody is seen). A message that does not decode
 /// is counted in `undecodable` and skipped.
 pub fn recorded_inputs<'a>(reader: &'a RecordingReader, undecodable: &'a mut u64) -> Result<impl Iterator<Item = Result<Input>> + 'a> {
     Ok(reader.messages()?.filter_map(move |m| {
@@ -76,6 +77,7 @@ pub fn recorded_inputs<'a>(reader: &'a RecordingReader, undecodable: &'a mut u64
         let input = match &key.topic {
             Topic::Pose3d { .. } => reader.decode::<Pose3d>(&m).ok().map(|p| Input::Pose3d(key, p)),
             Topic::Frame { .. } => reader.decode::<FrameMeta>(&m).ok().map(|f| Input::Frame(key, f)),
+            Topic::Pose2d { .. } => reader.decode::<TrackedPose2d>(&m).ok().map(|p| Input::Pose2d(key, p)),
             _ => return None,
         };
         if input.is_none() {

@@ -18,7 +18,7 @@ use diverwatch_node::ack_auth::{AckBounds, AckKeys, AckRefused, AckVerifier};
 use diverwatch_node::pipeline::PipelineWatch;
 use diverwatch_node::{Delivery, Mode, Node, NodeError, delivery_of, shutdown_signal};
 use diverwatch_pipeline::{ClassifyStage, FeaturesStage, MonitorInput, MonitorStage, Output, Pacing, Stage};
-use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, KeyExpr, Pose3d, Prediction, Topic};
+use diverwatch_proto::{AlertAck, FeatureLayout, Heartbeat, KeyExpr, Pose3d, Prediction, Topic, TrackedPose2d};
 use diverwatch_recording::RecordingReader;
 use std::future::Future;
 use std::path::PathBuf;
@@ -343,6 +343,7 @@ impl Shell<MonitorStage> for MonitorShell {
         vec![
             Feed::json(KeyExpr::any_diver("prediction"), |p: Prediction| MonitorFeed::Input(MonitorInput::Prediction(p))),
             Feed::json(KeyExpr::any_diver("pose3d"), |p: Pose3d| MonitorFeed::Input(MonitorInput::Seen(p))),
+            Feed::json(KeyExpr::any_diver("pose2d"), |p: TrackedPose2d| MonitorFeed::Input(MonitorInput::Tracked(p))),
             Feed::json(format!("{root}/*/ack"), |a: AlertAck| MonitorFeed::Input(MonitorInput::Ack(a))),
             Feed::json(format!("{root}/*/health/*"), MonitorFeed::Health),
         ]

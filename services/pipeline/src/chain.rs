@@ -178,9 +178,17 @@ impl Chain {
         Ok(())
     }
 
-    /// A 2D pose through the lifter, then each pose it lifts (published first) through the rest.
+    /// A 2D pose: a sighting for the monitor, then through the lifter (when the chain has one),
+    /// each pose it lifts (published first) through the rest.
     fn on_pose2d(&mut self, key: &KeyExpr, pose: &TrackedPose2d, out: &mut Vec<Output>) -> Result<(), StageError> {
-        let Some(lift) = &mut self.lift else { return Ok(()) };
+        let t = self.clock.now();
+        let seen = self.monitor.on_tracked(key, pose, out);
+        self.spent.monitor += self.clock.now().saturating_sub(t);
+        // With a lift stage, a pose the monitor cannot read is refused (and counted) there.
+        let Some(lift) = &mut self.lift else {
+            self.refused += u64::from(seen.is_err());
+            return Ok(());
+        };
         let t = self.clock.now();
         let mut lifted = Vec::new();
         let r = lift.on_tracked_pose(key, pose, &mut lifted);

@@ -4,15 +4,14 @@
 //! all run it.
 
 use crate::held::HeldTracks;
-use crate::stage::{Output, Stage, StageError, Stamper};
+use crate::stage::{Output, Stage, StageError, Stamper, canonical};
 use diverwatch_core::camera::PinholeCamera;
-use diverwatch_core::layout::KeypointLayout;
 use diverwatch_core::limits::TrackLimits;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::{self, BufferEvent, Clip, LiftBuffer};
 use diverwatch_lifter::swap::{SwapGuardConfig, SwapStats};
 use diverwatch_lifter::{JOINTS, OnnxLifter};
-use diverwatch_proto::{CameraInfo, Header, KeyExpr, Keypoint2d, LifterIdentity, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
+use diverwatch_proto::{CameraInfo, Header, KeyExpr, LifterIdentity, Pose3d, PoseFrame, PoseSource, Topic, TrackedPose2d};
 use std::collections::HashMap;
 
 /// The time base the lift stage puts live 2D tracks through (`lift`, `lift run`, `analyse`,
@@ -24,12 +23,6 @@ use std::collections::HashMap;
 /// simulated report range alerted the 3 stops (of 160) that 0.6 s missed (README, issue 13) and
 /// left vtest.avi's lifted poses and predictions unchanged.
 pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 1_000_000_000, min_confidence: 0.1 };
-
-/// The canonical 12 keypoints of a tracked 2D pose, through its layout.
-pub fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; JOINTS], String> {
-    let layout = KeypointLayout::by_name(&p.layout).map_err(|e| e.to_string())?;
-    layout.to_canonical(&p.keypoints).map_err(|e| e.to_string())
-}
 
 /// A camera from its calibration message; `None` when the calibration is not usable.
 pub fn camera_of(info: &CameraInfo) -> Option<PinholeCamera> {
@@ -209,6 +202,7 @@ impl Stage for LiftStage {
 mod tests {
     use super::*;
     use crate::held::FORGET_AFTER_NS;
+    use diverwatch_proto::Keypoint2d;
     use std::path::Path;
 
     const ROBOT: &str = "auv";

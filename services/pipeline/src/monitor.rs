@@ -7,11 +7,22 @@ use crate::stage::{Output, Stage, StageError, Stamper};
 use diverwatch_core::limits::{TrackLimits, TrackSet};
 use diverwatch_core::monitor::{DiverMonitor, MonitorConfig, MonitorEvent};
 use diverwatch_core::stream_clock::{ClockEvent, MAX_AHEAD_NS, MAX_BEHIND_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockStats};
-use diverwatch_proto::{Alert, AlertAck, AlertKind, AlertStatus, DiverState, DiverStateKind, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic};
+use diverwatch_proto::{
+    Alert, AlertAck, AlertKind, AlertStatus, DiverState, DiverStateKind, KeyExpr, LedColor, LedCommand, Pose3d, Prediction, Topic, TrackedPose2d,
+};
 use std::collections::BTreeMap;
 
 /// The longest `Pose3d::delay_ns` the monitor accepts (10 s: far above any lifter's).
 pub const MAX_POSE_DELAY_NS: i64 = 10_000_000_000;
+
+/// The confidence every joint of a 2D pose must have for the pose to count as a sighting
+/// ([`MonitorStage::on_tracked`]): the whole body in the image. Chosen on the simulated tuning
+/// dives (camera path, evidence rule, 160 dives): LOST alerts for swimmers 211 without 2D
+/// sightings, 61 / 108 / 141 with a floor of 0 / 0.1 / 0.2, but the first alert of any kind for
+/// stopped divers (a limp diver drifting half out of view is LOST sooner than judged) p95
+/// 16.8 s without, 24.5 / 21.9 / 16.8 s with: 0.2 kept it there (on the report dives it cost
+/// 0.3-0.8 s of it). The simulated detector scores a joint off the image at most 0.15.
+pub const TRACKED_MIN_CONFIDENCE: f32 = 0.2;
 
 /// How long past its lost alert's time a LOST diver with nothing latched is kept
 /// ([`MonitorStage`] forgets it then).
@@ -23,6 +34,9 @@ pub enum MonitorInput {
     Prediction(Prediction),
     /// A 3D pose: the diver was seen.
     Seen(Pose3d),
+    /// A 2D pose on the camera path: a diver already watched is still in view (see
+    /// [`MonitorStage::on_tracked`]).
+    Tracked(TrackedPose2d),
     Ack(AlertAck),
 }
 
@@ -198,6 +212,28 @@ impl MonitorStage {
         Ok(())
     }
 
+    /// A 2D pose of a diver: a diver the monitor already watches (one it has had a 3D pose of)
+    /// was seen, if every joint is at least [`TRACKED_MIN_CONFIDENCE`] sure. After a gap the
+    /// lift stage gives no 3D pose until it holds a whole clip again (27 frames, 2.7 s), so a
+    /// swimmer back in view looked unseen that much longer: on the simulated report dives that
+    /// made a third of the camera path's LOST alerts for swimmers (README, "LOST alerts for
+    /// swimmers"). A track never
+    /// lifted creates nothing: a detection that lives a few frames (a fish, a reflection) is not
+    /// a diver to lose.
+    pub fn on_tracked(&mut self, key: &KeyExpr, pose: &TrackedPose2d, out: &mut Vec<Output>) -> Result<(), StageError> {
+        let Topic::Pose2d { track } = key.topic else { return Err(StageError::WrongKey(key.to_string())) };
+        let joints = crate::stage::canonical(pose).map_err(|reason| StageError::MalformedPose2d { track, reason })?;
+        if !self.robots.get(&key.robot).is_some_and(|r| r.divers.contains_key(&track)) || !joints.iter().all(|k| k.confidence >= TRACKED_MIN_CONFIDENCE) {
+            return Ok(());
+        }
+        let t = pose.header.capture_ns;
+        let cfg = self.cfg;
+        let r = self.robot(&key.robot, t);
+        let events = Self::diver(cfg, r, track).on_seen(t);
+        self.publish(&key.robot, track, events, out);
+        Ok(())
+    }
+
     /// A person acknowledged a diver's alerts (from the topside). Checks of who may
     /// acknowledge belong before the diver is looked up, refusing with a [`StageError`].
     pub fn on_ack(&mut self, key: &KeyExpr, ack: &AlertAck, out: &mut Vec<Output>) -> Result<(), StageError> {
@@ -363,6 +399,7 @@ impl Stage for MonitorStage {
         match input {
             MonitorInput::Prediction(p) => self.on_prediction(key, p, out),
             MonitorInput::Seen(pose) => self.on_pose(key, pose, out),
+            MonitorInput::Tracked(pose) => self.on_tracked(key, pose, out),
             MonitorInput::Ack(ack) => self.on_ack(key, ack, out),
         }
     }
@@ -390,7 +427,7 @@ mod tests {
     use super::*;
     use diverwatch_core::evidence::EvidenceConfig;
     use diverwatch_core::monitor::DecisionRule;
-    use diverwatch_proto::{DiverStateKind, EvidenceRule, Header, PoseFrame, PoseSource};
+    use diverwatch_proto::{DiverStateKind, EvidenceRule, Header, Keypoint2d, PoseFrame, PoseSource};
 
     fn pose(capture_ns: i64, delay_ns: i64) -> Pose3d {
         Pose3d {
@@ -484,6 +521,77 @@ mod tests {
         }
         let at = forgotten_at.expect("the diver was never forgotten") as f64 / 10.0;
         assert!((71.95..72.15).contains(&at), "forgotten at {at} s");
+    }
+
+    fn tracked(track: u32, capture_ns: i64) -> TrackedPose2d {
+        TrackedPose2d {
+            header: Header { robot: "r".into(), seq: 0, capture_ns },
+            camera: "cam0".into(),
+            track_id: track,
+            layout: "canonical12".into(),
+            bbox: [0.0, 0.0, 10.0, 10.0],
+            score: 0.9,
+            keypoints: vec![Keypoint2d { x: 5.0, y: 5.0, confidence: 0.9 }; 12],
+        }
+    }
+
+    fn went_lost(m: &MonitorStage, track: u32) -> bool {
+        m.decisions().iter().any(|d| d.track_id == track && matches!(d.event, MonitorEvent::StateChanged { to: DiverStateKind::Lost, .. }))
+    }
+
+    #[test]
+    fn a_watched_diver_tracked_in_2d_stays_in_view_and_an_unlifted_track_is_not_watched() {
+        let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+        let mut out = Vec::new();
+        let (seen3d, seen2d) = (KeyExpr::new("r", Topic::Pose3d { track: 1 }), |track| KeyExpr::new("r", Topic::Pose2d { track }));
+        // Diver 1 lifted for 1 s, then only tracked in 2D for 5 s (the lift buffer refilling):
+        // never LOST. Track 7 only ever in 2D: nothing is kept for it.
+        for k in 0..60i64 {
+            let t = k * 100_000_000;
+            m.on_frame("r", t, &mut out);
+            if k < 10 {
+                m.on_pose(&seen3d, &pose(t, 0), &mut out).unwrap();
+            }
+            m.on_tracked(&seen2d(1), &tracked(1, t), &mut out).unwrap();
+            m.on_input(&seen2d(7), &MonitorInput::Tracked(tracked(7, t)), &mut out).unwrap();
+        }
+        assert!(!went_lost(&m, 1), "tracked in 2D, diver 1 was in view");
+        assert_eq!(m.tracks_held(), 1, "the 2D-only track is not watched");
+        // The 2D track ends too: LOST 1 s later, as from the last 3D pose.
+        for k in 60..90i64 {
+            m.on_frame("r", k * 100_000_000, &mut out);
+        }
+        let lost_at = m.decisions().iter().find_map(|d| match d.event {
+            MonitorEvent::StateChanged { to: DiverStateKind::Lost, at_ns, .. } if d.track_id == 1 => Some(at_ns),
+            _ => None,
+        });
+        assert_eq!(lost_at, Some(7_000_000_000), "last seen at 5.9 s, lost after more than 1 s unseen");
+        assert!(!went_lost(&m, 7) && m.tracks_held() == 1);
+        // A 2D pose on a key that is not a 2D track, or in a layout nobody knows, is refused.
+        assert!(matches!(m.on_tracked(&seen3d, &tracked(1, 9_000_000_000), &mut out), Err(StageError::WrongKey(_))));
+        let unknown = TrackedPose2d { layout: "no-such-layout".into(), ..tracked(1, 9_000_000_000) };
+        assert!(matches!(m.on_tracked(&seen2d(1), &unknown, &mut out), Err(StageError::MalformedPose2d { track: 1, .. })));
+    }
+
+    #[test]
+    fn a_2d_pose_with_a_joint_under_the_floor_is_no_sighting() {
+        // Lifted for 1 s, then tracked in 2D with one joint barely sure (off the image): LOST
+        // after 1 s, as with no 2D pose at all; the same poses sure enough keep the diver in view.
+        for (confidence, lost) in [(TRACKED_MIN_CONFIDENCE - 0.01, true), (TRACKED_MIN_CONFIDENCE, false)] {
+            let mut m = MonitorStage::new(MonitorConfig::default()).unwrap();
+            let mut out = Vec::new();
+            for k in 0..40i64 {
+                let t = k * 100_000_000;
+                m.on_frame("r", t, &mut out);
+                if k < 10 {
+                    m.on_pose(&KeyExpr::new("r", Topic::Pose3d { track: 1 }), &pose(t, 0), &mut out).unwrap();
+                }
+                let mut p = tracked(1, t);
+                p.keypoints[11].confidence = confidence;
+                m.on_tracked(&KeyExpr::new("r", Topic::Pose2d { track: 1 }), &p, &mut out).unwrap();
+            }
+            assert_eq!(went_lost(&m, 1), lost, "a joint {confidence} sure");
+        }
     }
 
     #[test]

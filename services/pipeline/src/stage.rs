@@ -1,9 +1,19 @@
 //! The contract every stage keeps, what a stage may publish, and why it may refuse an input.
 
-use diverwatch_proto::{Alert, CameraInfo, Detections2d, DiverState, FrameMeta, Header, ImuWindow, KeyExpr, LedCommand, Pose3d, Prediction, TrackedPose2d};
+use diverwatch_core::layout::{JOINTS, KeypointLayout};
+use diverwatch_proto::{
+    Alert, CameraInfo, Detections2d, DiverState, FrameMeta, Header, ImuWindow, KeyExpr, Keypoint2d, LedCommand, Pose3d, Prediction, TrackedPose2d,
+};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::time::Duration;
+
+/// The canonical 12 keypoints of a tracked 2D pose, through its layout (the lift stage lifts
+/// them, the monitor judges a sighting by them).
+pub fn canonical(p: &TrackedPose2d) -> Result<[Keypoint2d; JOINTS], String> {
+    let layout = KeypointLayout::by_name(&p.layout).map_err(|e| e.to_string())?;
+    layout.to_canonical(&p.keypoints).map_err(|e| e.to_string())
+}
 
 /// One stage of the chain: a state machine over the dive's clock. The shells around it (a Zenoh
 /// service, [`crate::Chain`], a test) subscribe, decode, call and publish; the stage itself

@@ -283,6 +283,7 @@ fn print_report(r: &EvalReport) {
         format!("{} ({:.2})", r.lost_alerts_swimming, r.lost_alerts_swimming_per_diver_hour),
         ""
     );
+    println!("{:<44} {:>12} {:>12}", "  of them, diver in view half the 10 s before", r.lost_alerts_swimming_in_view, "");
     println!("{:<44} {:>12} {:>12}", "divers leaving view (> LOST time + 1 s)", r.left_view, "");
     println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, median", fmt_s(r.lost_delay_median_s), "");
     println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, max", fmt_s(r.lost_delay_max_s), "");

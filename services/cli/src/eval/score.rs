@@ -179,6 +179,9 @@ pub struct EvalReport {
     /// false stop alarms, but alarms a supervisor hears all the same.
     pub lost_alerts_swimming: usize,
     pub lost_alerts_swimming_per_diver_hour: f64,
+    /// Of those, the alerts whose diver was in view (ground truth) for at least half of the
+    /// [`LOST_LOOKBACK_S`] before the alert: the camera saw him, the chain did not.
+    pub lost_alerts_swimming_in_view: usize,
     /// Episodes of a diver leaving view for longer than the LOST time.
     pub left_view: usize,
     pub lost_delay_median_s: Option<f64>,
@@ -287,6 +290,16 @@ fn activity_for_s(frames: &[TruthFrame], i: usize) -> f64 {
     secs(frames[i].t_ns - start)
 }
 
+/// How far back from a LOST alert [`EvalReport::lost_alerts_swimming_in_view`] looks: the
+/// monitor's default time from the last sighting to the alert.
+pub(super) const LOST_LOOKBACK_S: f64 = 10.0;
+
+/// The fraction of `frames` from `from_ns` to `to_ns` in which the diver was in view; 0 when none.
+fn in_view_fraction(frames: &[TruthFrame], from_ns: i64, to_ns: i64) -> f64 {
+    let here: Vec<bool> = frames.iter().filter(|f| f.t_ns >= from_ns && f.t_ns <= to_ns).map(|f| f.in_view).collect();
+    if here.is_empty() { 0.0 } else { here.iter().filter(|&&v| v).count() as f64 / here.len() as f64 }
+}
+
 /// Scores one dive's decisions against its ground truth, adding to `r`.
 pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
     let is_stop_alert = |k: &AlertKind| matches!(k, AlertKind::Stopped | AlertKind::NeverSwimming);
@@ -318,6 +331,9 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
                 && stop.is_none_or(|s| *at_ns < s)
             {
                 r.lost_alerts_swimming += 1;
+                if in_view_fraction(frames, at_ns - (LOST_LOOKBACK_S * 1e9) as i64, *at_ns) >= 0.5 {
+                    r.lost_alerts_swimming_in_view += 1;
+                }
             }
         }
         for &at in alerts.iter().filter(|&&at| stop.is_none_or(|s| at < s)) {
@@ -361,8 +377,7 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
                     _ => None,
                 })
                 .min();
-            let after: Vec<bool> = frames.iter().filter(|f| f.t_ns >= s && secs(f.t_ns - s) <= AFTER_STOP_S).map(|f| f.in_view).collect();
-            let in_view_after_stop = if after.is_empty() { 0.0 } else { after.iter().filter(|&&v| v).count() as f64 / after.len() as f64 };
+            let in_view_after_stop = in_view_fraction(frames, s, s + (AFTER_STOP_S * 1e9) as i64);
             r.stops += 1;
             r.stop_results.push(StopResult {
                 seed,

@@ -23,7 +23,7 @@ use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
 use diverwatch_models::LoadedModel;
 use diverwatch_pipeline::{Chain, Decision, Driver, Input, MonitorStage, Output, Pacing, Stage, Step};
-use diverwatch_proto::{KeyExpr, Pose3d, Prediction};
+use diverwatch_proto::{KeyExpr, Pose3d, Prediction, TrackedPose2d};
 use diverwatch_recording::RecordingReader;
 use indicatif::{ProgressBar, ProgressStyle};
 use plotters::style::RGBColor;
@@ -162,6 +162,7 @@ fn budget_label(b: f64) -> String {
 /// What the chain hands its monitor stage, in order (see `diverwatch_pipeline::Chain::on_pose`).
 enum MonitorCall {
     Seen(KeyExpr, Pose3d),
+    Tracked(KeyExpr, TrackedPose2d),
     Prediction(KeyExpr, Prediction),
     Tick,
     Frame(String, i64),
@@ -189,7 +190,8 @@ fn trace(recording: &Path, model: LoadedModel, monitor: MonitorConfig) -> Result
                 calls.push(MonitorCall::Tick);
             }
             Input::Frame(k, f) => calls.push(MonitorCall::Frame(k.robot.clone(), f.header.capture_ns)),
-            Input::Camera(..) | Input::CameraInfo(..) | Input::Pose2d(..) => {}
+            Input::Pose2d(k, p) => calls.push(MonitorCall::Tracked(k.clone(), p.clone())),
+            Input::Camera(..) | Input::CameraInfo(..) => {}
         }
         Ok(())
     })?;
@@ -210,6 +212,9 @@ fn decide(calls: &[MonitorCall], cfg: MonitorConfig) -> Result<Vec<Decision>> {
             }
             MonitorCall::Prediction(k, p) => {
                 let _ = m.on_prediction(k, p, &mut out);
+            }
+            MonitorCall::Tracked(k, p) => {
+                let _ = m.on_tracked(k, p, &mut out);
             }
             MonitorCall::Tick => m.on_tick(&mut out),
             MonitorCall::Frame(robot, t) => m.on_frame(robot, *t, &mut out),

@@ -299,7 +299,8 @@ pub enum BufferEvent {
 
 /// One diver's streaming 2D buffer: the time base (resampling onto 10 Hz, interpolating short
 /// gaps, resetting on long ones), then the last `frames` grid samples; every new grid sample
-/// after the buffer has filled gives one clip. The clip's predicted frame is the centre one
+/// after the buffer has filled (with edge padding: once it holds the frame to predict) gives
+/// one clip. The clip's predicted frame is the centre one
 /// (`frames / 2` samples old: 13 frames of latency at 27) or the newest (causal).
 #[derive(Debug, Clone)]
 pub struct LiftBuffer {
@@ -318,6 +319,9 @@ pub struct LiftBuffer {
     recent: VecDeque<(i64, [f32; JOINTS])>,
     /// Undoes the detector's left/right swaps before the time base sees a pose (none: off).
     swap_guard: Option<SwapGuard>,
+    /// Clips as soon as the frame to predict is held, the older frames not yet held filled
+    /// with the oldest one (see [`LiftBuffer::with_edge_padding`]).
+    edge_padding: bool,
 }
 
 impl LiftBuffer {
@@ -333,7 +337,18 @@ impl LiftBuffer {
             samples: VecDeque::new(),
             recent: VecDeque::new(),
             swap_guard: None,
+            edge_padding: false,
         }
+    }
+
+    /// The buffer with (or without) edge padding: after a (re)start it gives a clip as soon as
+    /// it holds the frame the clip predicts (the first sample for [`Variant::Causal`], the 14th
+    /// of 27 for [`Variant::Centred`]), the older frames it does not hold yet filled with its
+    /// oldest one, as VideoPose3D pads a sequence's start; without, nothing until the whole clip
+    /// is held (2.7 s at 27 frames), which delayed every window and sighting after a gap.
+    pub fn with_edge_padding(mut self, on: bool) -> Self {
+        self.edge_padding = on;
+        self
     }
 
     /// The buffer with (or without) a [`SwapGuard`] in front of its time base.
@@ -416,13 +431,16 @@ impl LiftBuffer {
                     if self.samples.len() > self.frames {
                         self.samples.pop_front();
                     }
-                    if self.samples.len() < self.frames {
+                    let target = self.variant.target(self.frames);
+                    let needed = if self.edge_padding { self.frames - target } else { self.frames };
+                    if self.samples.len() < needed {
                         continue;
                     }
-                    let target = self.variant.target(self.frames);
-                    let points: Vec<[[f64; 2]; JOINTS]> = self.samples.iter().map(|s| s.1).collect();
+                    // At most `target` frames padded: the predicted frame is always one held.
+                    let pad = self.frames - self.samples.len();
+                    let points: Vec<[[f64; 2]; JOINTS]> = std::iter::repeat_n(self.samples[0].1, pad).chain(self.samples.iter().map(|s| s.1)).collect();
                     let Some(input) = normalise(&points, target) else { continue };
-                    let t = self.samples[target].0;
+                    let t = self.samples[target - pad].0;
                     let delay_ns = self.samples.back().map_or(0, |s| s.0 - t);
                     out.push(BufferEvent::Clip(Clip { t_ns: t, input, confidence: self.confidence_at(t), delay_ns }));
                 }
@@ -478,25 +496,55 @@ mod tests {
         }
     }
 
+    /// The clips of 40 frames at 10 Hz of a drifting pose, all joints 0.9 sure.
+    fn forty_frames(b: &mut LiftBuffer) -> Vec<Clip> {
+        (0..40i64)
+            .flat_map(|k| b.push(&Observation { t_ns: k * 100_000_000, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] }))
+            .filter_map(|e| match e {
+                BufferEvent::Clip(c) => Some(c),
+                BufferEvent::Reset => None,
+            })
+            .collect()
+    }
+
     #[test]
     fn the_buffer_predicts_the_centre_or_the_last_frame() {
         let cfg = TimebaseConfig::default();
         for (variant, latency) in [(Variant::Centred, 13), (Variant::Causal, 0)] {
             let mut b = LiftBuffer::new(variant, 27, cfg);
-            let mut clips = Vec::new();
-            for k in 0..40i64 {
-                let obs = Observation { t_ns: k * 100_000_000, points: pose(0.01 * k as f64), confidence: [0.9; JOINTS] };
-                clips.extend(b.push(&obs).into_iter().filter_map(|e| match e {
-                    BufferEvent::Clip(c) => Some(c),
-                    BufferEvent::Reset => None,
-                }));
-            }
+            let clips = forty_frames(&mut b);
             assert_eq!(clips.len(), 40 - 26, "{variant:?}");
             // The first clip ends at frame 26 and predicts frame 26 - latency.
             assert_eq!(clips[0].t_ns, (26 - latency) * 100_000_000, "{variant:?}");
             assert_eq!(clips[0].confidence, [0.9; JOINTS]);
             // The delay the monitor is told about: the newest frame minus the predicted one.
             assert!(clips.iter().all(|c| c.delay_ns == latency * 100_000_000), "{variant:?}");
+        }
+    }
+
+    #[test]
+    fn with_edge_padding_the_first_clip_comes_once_the_predicted_frame_is_held() {
+        let cfg = TimebaseConfig::default();
+        for (variant, latency) in [(Variant::Centred, 13), (Variant::Causal, 0)] {
+            let mut b = LiftBuffer::new(variant, 27, cfg).with_edge_padding(true);
+            let clips = forty_frames(&mut b);
+            // One clip per grid frame from frame 0 on (causal) or from the 14th (centred): each
+            // predicts frame k - latency, every one once, with the delay it really has.
+            assert_eq!(clips.len(), 40 - latency as usize, "{variant:?}");
+            for (i, c) in clips.iter().enumerate() {
+                assert_eq!(c.t_ns, i as i64 * 100_000_000, "{variant:?} clip {i}");
+                assert_eq!(c.delay_ns, latency * 100_000_000, "{variant:?}");
+            }
+            // The second clip: the oldest held frame repeated over the target - 1 frames not
+            // held, then the held ones. The full clips are the unpadded buffer's.
+            let frame = |c: &Clip, f: usize| c.input[f * JOINTS * 2..(f + 1) * JOINTS * 2].to_vec();
+            let second = &clips[1];
+            let padded = variant.target(27) - 1;
+            assert!((0..=padded).all(|f| frame(second, f) == frame(second, 0)), "{variant:?}: padded with the oldest frame");
+            assert_ne!(frame(second, padded + 1), frame(second, 0), "{variant:?}: the held frames follow");
+            let full: Vec<Vec<f32>> = forty_frames(&mut LiftBuffer::new(variant, 27, cfg)).into_iter().map(|c| c.input).collect();
+            let padded_inputs: Vec<Vec<f32>> = clips.iter().map(|c| c.input.clone()).collect();
+            assert_eq!(full.as_slice(), &padded_inputs[clips.len() - full.len()..], "{variant:?}");
         }
     }
 

@@ -227,9 +227,19 @@ pub struct TimebaseArgs {
     pub max_gap_s: f64,
     #[command(flatten)]
     pub swap: SwapGuardArg,
+    /// `on`: after a track (re)starts, a lifted pose from its first frame, the clip's older
+    /// frames not yet held filled with its oldest one (edge padding, as VideoPose3D pads a
+    /// sequence's start); `off`: no pose until the whole clip is held (2.7 s at 27 frames).
+    #[arg(long, value_enum, default_value_t = OnOff::On)]
+    pub edge_padding: OnOff,
 }
 
 impl TimebaseArgs {
+    /// Whether the lift stage pads a track's first clips (`--edge-padding`).
+    pub fn edge_padding(&self) -> bool {
+        self.edge_padding == OnOff::On
+    }
+
     pub fn config(&self) -> Result<TimebaseConfig> {
         if !(0.0..=1.0).contains(&self.min_confidence) {
             bail!("--min-confidence {} is not between 0 and 1", self.min_confidence);

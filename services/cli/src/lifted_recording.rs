@@ -20,7 +20,9 @@ pub struct RecordingLifter {
 impl RecordingLifter {
     /// Loads the lifter of `--lifter` (a model directory or ONNX file).
     pub fn open(lifter: &Path, timebase: &TimebaseArgs) -> Result<Self> {
-        let stage = LiftStage::new(load_lifter("--lifter", lifter, &VariantArg { variant: None })?, timebase.config()?).with_swap_guard(timebase.swap.config());
+        let stage = LiftStage::new(load_lifter("--lifter", lifter, &VariantArg { variant: None })?, timebase.config()?)
+            .with_swap_guard(timebase.swap.config())
+            .with_edge_padding(timebase.edge_padding());
         Ok(RecordingLifter { stage, name: lifter.display().to_string() })
     }
 

@@ -69,6 +69,7 @@ pub struct LiftStage {
     /// counts never go back), kept as each pose goes through.
     swaps: SwapStats,
     swap_guard: Option<SwapGuardConfig>,
+    edge_padding: bool,
     stamp: Stamper,
 }
 
@@ -81,6 +82,7 @@ impl LiftStage {
             buffers: HeldTracks::new(TrackLimits::default()),
             swaps: SwapStats::default(),
             swap_guard: None,
+            edge_padding: false,
             stamp: Stamper::default(),
         }
     }
@@ -105,6 +107,14 @@ impl LiftStage {
     /// of every track's time base: the detector's left/right swaps undone before lifting.
     pub fn with_swap_guard(mut self, guard: Option<SwapGuardConfig>) -> Self {
         self.swap_guard = guard;
+        self
+    }
+
+    /// The stage with (or without) edge padding in every track's buffer: a lifted pose from a
+    /// track's first frame after a (re)start, not 2.7 s later (see
+    /// [`LiftBuffer::with_edge_padding`]).
+    pub fn with_edge_padding(mut self, on: bool) -> Self {
+        self.edge_padding = on;
         self
     }
 
@@ -146,8 +156,8 @@ impl LiftStage {
             .ok_or_else(|| StageError::Uncalibrated { robot: robot.to_string(), camera: pose.camera.clone() })?;
         let kp = canonical(pose).map_err(|reason| StageError::MalformedPose2d { track, reason })?;
         let obs = clip::undistorted(cam, pose.header.capture_ns, &kp);
-        let (variant, frames, timebase, guard) = (self.lifter.variant(), self.lifter.frames(), self.timebase, self.swap_guard);
-        let make = || Ok(LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard));
+        let (variant, frames, timebase, guard, padding) = (self.lifter.variant(), self.lifter.frames(), self.timebase, self.swap_guard, self.edge_padding);
+        let make = || Ok(LiftBuffer::new(variant, frames, timebase).with_swap_guard(guard).with_edge_padding(padding));
         let key = KeyExpr::new(robot, Topic::Pose2d { track });
         let buffer = self.buffers.get_or_insert("lift", &key, track, obs.t_ns, make)?;
         let before = buffer.swap_stats();
@@ -263,6 +273,22 @@ mod tests {
         assert_eq!((s.tracks_held(), s.refused()), (4, 20_000 - 4));
         let lifted: usize = (1..40).map(|k| s.on_pose2d(ROBOT, 2, &pose(2, k * 100_000_000, false)).unwrap().len()).sum();
         assert!(lifted > 0, "a held diver is lifted once its clip fills");
+    }
+
+    #[test]
+    fn with_edge_padding_a_track_is_lifted_from_its_first_pose_and_again_from_the_first_after_a_gap() {
+        // 3 s of poses, 2 s of nothing (the buffer restarts), 3 s more: the frame each lifted
+        // pose belongs to, with and without padding.
+        let lifted_at = |padding: bool| {
+            let mut s = stage(TrackLimits::default()).with_edge_padding(padding);
+            let frames = (0..30i64).chain(50..80);
+            frames
+                .flat_map(|k| s.on_pose2d(ROBOT, 0, &pose(0, k * 100_000_000, false)).unwrap().into_iter().map(|l| l.clip.t_ns / 100_000_000))
+                .collect::<Vec<_>>()
+        };
+        let (padded, plain) = (lifted_at(true), lifted_at(false));
+        assert_eq!(padded, (0..30).chain(50..80).collect::<Vec<_>>());
+        assert_eq!(plain, (26..30).chain(76..80).collect::<Vec<_>>());
     }
 
     #[test]

@@ -109,7 +109,9 @@ impl ImageStep for Analysed {
 pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let timebase = a.timebase.config()?;
     let pose = pose::pose_stage(&a.vision)?;
-    let lift = LiftStage::new(load_lifter("--lifter", &a.lifter, &a.variant)?, timebase).with_swap_guard(a.timebase.swap.config());
+    let lift = LiftStage::new(load_lifter("--lifter", &a.lifter, &a.variant)?, timebase)
+        .with_swap_guard(a.timebase.swap.config())
+        .with_edge_padding(a.timebase.edge_padding());
     let variant = lift.lifter().variant();
     let model = load_model(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();

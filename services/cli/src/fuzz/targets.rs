@@ -217,7 +217,8 @@ impl Stages {
         let model = load_model(Path::new(DEFAULT_MODEL))?;
         let (layout, n) = (model.card.layout, model.card.n);
         let lifter = OnnxLifter::load(Path::new(DEFAULT_LIFTER), None).map_err(|e| anyhow::anyhow!("{DEFAULT_LIFTER}: {e}"))?;
-        let chain = Chain::new(model, MonitorConfig::default())?.with_lift(LiftStage::new(lifter, SERVING_TIMEBASE).with_swap_guard(Some(SWAP_GUARD)));
+        let chain = Chain::new(model, MonitorConfig::default())?
+            .with_lift(LiftStage::new(lifter, SERVING_TIMEBASE).with_swap_guard(Some(SWAP_GUARD)).with_edge_padding(true));
         Ok(Stages { seeds, chain, layout, n, out: Vec::new(), reached: Default::default() })
     }
 

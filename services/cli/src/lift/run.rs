@@ -27,7 +27,8 @@ pub struct RunArgs {
 
 pub(super) fn run_offline(a: RunArgs) -> Result<()> {
     let timebase = a.timebase.config()?;
-    let mut stage = LiftStage::new(super::load(&a.model, &a.variant)?, timebase).with_swap_guard(a.timebase.swap.config());
+    let mut stage =
+        LiftStage::new(super::load(&a.model, &a.variant)?, timebase).with_swap_guard(a.timebase.swap.config()).with_edge_padding(a.timebase.edge_padding());
     let (lifted, skipped) = lift_recording(&mut stage, &a.model.display().to_string(), &a.input, &a.out)?;
     let swaps = stage.swap_stats();
     let guard = match a.timebase.swap.config() {

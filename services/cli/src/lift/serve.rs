@@ -47,7 +47,11 @@ pub(super) fn serve(a: ServeArgs) -> Result<()> {
         lifter.frames(),
         lifter.variant().latency_frames(lifter.frames())
     );
-    stage_service::serve(&a.node, LiftStage::new(lifter, timebase).with_swap_guard(a.timebase.swap.config()), LiftShell::default())
+    stage_service::serve(
+        &a.node,
+        LiftStage::new(lifter, timebase).with_swap_guard(a.timebase.swap.config()).with_edge_padding(a.timebase.edge_padding()),
+        LiftShell::default(),
+    )
 }
 
 /// What the lift service adds around its stage: each camera without a calibration is said

@@ -308,3 +308,64 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     assert!(status.success(), "monitor exited with {status}: {log}");
     assert_eq!(log.matches("acknowledgement for sim-auv diver 0 refused").count(), 2, "both forgeries refused and said so: {log}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_monitor_service_keeps_a_diver_tracked_in_2d_in_view() {
+    use diverwatch_proto::{Header, Keypoint2d, Pose3d, PoseFrame, PoseSource, TrackedPose2d};
+    let dir = tempfile::tempdir().unwrap();
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let test = client(&ep, "test").await;
+    children.spawn("monitor", &["monitor", "--mode", "client", "--connect", ep.as_str()]);
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let states = test.subscribe("diverwatch/*/diver/*/state").await.unwrap();
+    wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;
+
+    // Diver 1 lifted all along (the robot's clock); diver 0 lifted for 1 s, then only tracked in
+    // 2D until 4.9 s (the lift buffer refilling, say), then gone: LOST once unseen for over 1 s
+    // after 4.9 s, not after 0.9 s.
+    let header = |k: u64| Header { robot: "sim-auv".into(), seq: k, capture_ns: k as i64 * 100_000_000 };
+    let pose3d = |track: u32, k: u64| Pose3d {
+        header: header(k),
+        track_id: track,
+        source: PoseSource::Lifted,
+        frame: PoseFrame::Camera,
+        joints: vec![[0.0, 0.0, 2.0]; 12],
+        confidence: vec![0.9; 12],
+        delay_ns: 0,
+    };
+    let pose2d = |k: u64| TrackedPose2d {
+        header: header(k),
+        camera: "cam0".into(),
+        track_id: 0,
+        layout: "canonical12".into(),
+        bbox: [0.0, 0.0, 10.0, 10.0],
+        score: 0.9,
+        keypoints: vec![Keypoint2d { x: 5.0, y: 5.0, confidence: 0.9 }; 12],
+    };
+    for k in 0..80u64 {
+        test.publish(&KeyExpr::new("sim-auv", Topic::Pose3d { track: 1 }), &pose3d(1, k)).await.unwrap();
+        if k < 10 {
+            test.publish(&KeyExpr::new("sim-auv", Topic::Pose3d { track: 0 }), &pose3d(0, k)).await.unwrap();
+        } else if k < 50 {
+            test.publish(&KeyExpr::new("sim-auv", Topic::Pose2d { track: 0 }), &pose2d(k)).await.unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let lost_since = tokio::time::timeout(Duration::from_secs(20), async {
+        loop {
+            let Some(m) = states.recv::<DiverState>().await else { panic!("test session closed") };
+            if m.msg.track_id == 0 && m.msg.state == DiverStateKind::Lost {
+                return m.msg.since_ns;
+            }
+        }
+    })
+    .await
+    .expect("diver 0 went LOST once its 2D track ended");
+    // Measured: 6.1-6.2 s with the 2D feed, 3.0 s without it (the monitor's ticks decide when
+    // within the robot's clock the change is seen; its clock ends at 7.9 s).
+    assert!((5_900_000_000..=7_900_000_000).contains(&lost_since), "LOST at {lost_since} ns: the 2D track kept diver 0 in view until 4.9 s");
+    test.close().await;
+    let status = children.terminate("monitor", Duration::from_secs(20));
+    assert!(status.success(), "monitor exited with {status}");
+}

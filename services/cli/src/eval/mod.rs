@@ -192,7 +192,6 @@ pub fn run(a: EvalArgs) -> Result<()> {
     r.rule = crate::arg_groups::RuleArgs::describe(&monitor);
     r.lifter = a.lifter.as_ref().map(|p| p.display().to_string());
     r.vote_interval_s = secs(monitor.vote_interval_ns);
-    let lost_after_s = secs(monitor.lost_after_ns);
     let bar = ProgressBar::new(dives.len() as u64);
     bar.set_style(ProgressStyle::with_template("eval {bar:30} {pos}/{len} dives, {elapsed} [{msg}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
     for cfg in dives {
@@ -210,7 +209,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
             let _ = std::fs::remove_file(&replayed);
         }
         let reader = RecordingReader::open(&sim_out)?;
-        score_dive(&mut r, seed, &summary.stops, &truth(&reader)?, &outcome, lost_after_s);
+        score_dive(&mut r, seed, &summary.stops, &truth(&reader)?, &outcome, &monitor);
         if a.keep.is_none() {
             let _ = std::fs::remove_file(&sim_out);
         }
@@ -283,7 +282,7 @@ fn print_report(r: &EvalReport) {
         format!("{} ({:.2})", r.lost_alerts_swimming, r.lost_alerts_swimming_per_diver_hour),
         ""
     );
-    println!("{:<44} {:>12} {:>12}", "  of them, diver in view half the 10 s before", r.lost_alerts_swimming_in_view, "");
+    println!("{:<44} {:>12} {:>12}", "  of them, diver in view half the time before", r.lost_alerts_swimming_in_view, "");
     println!("{:<44} {:>12} {:>12}", "divers leaving view (> LOST time + 1 s)", r.left_view, "");
     println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, median", fmt_s(r.lost_delay_median_s), "");
     println!("{:<44} {:>12} {:>12}", "time from leaving view to LOST, max", fmt_s(r.lost_delay_max_s), "");

@@ -5,7 +5,7 @@ use crate::replay::ReplayOutcome;
 use crate::shared::{percentile, secs};
 use anyhow::Result;
 use diverwatch_core::layout::JOINTS;
-use diverwatch_core::monitor::{AlertKind, MonitorEvent};
+use diverwatch_core::monitor::{AlertKind, MonitorConfig, MonitorEvent};
 use diverwatch_proto::{DiverStateKind, GroundTruthLabel, KeyExpr, Pose3d, PoseFrame, Topic};
 use diverwatch_recording::RecordingReader;
 use serde::Serialize;
@@ -180,7 +180,8 @@ pub struct EvalReport {
     pub lost_alerts_swimming: usize,
     pub lost_alerts_swimming_per_diver_hour: f64,
     /// Of those, the alerts whose diver was in view (ground truth) for at least half of the
-    /// [`LOST_LOOKBACK_S`] before the alert: the camera saw him, the chain did not.
+    /// monitor's time from the last sighting to the alert, before it: the camera saw him, the
+    /// chain did not.
     pub lost_alerts_swimming_in_view: usize,
     /// Episodes of a diver leaving view for longer than the LOST time.
     pub left_view: usize,
@@ -290,10 +291,6 @@ fn activity_for_s(frames: &[TruthFrame], i: usize) -> f64 {
     secs(frames[i].t_ns - start)
 }
 
-/// How far back from a LOST alert [`EvalReport::lost_alerts_swimming_in_view`] looks: the
-/// monitor's default time from the last sighting to the alert.
-pub(super) const LOST_LOOKBACK_S: f64 = 10.0;
-
 /// The fraction of `frames` from `from_ns` to `to_ns` in which the diver was in view; 0 when none.
 fn in_view_fraction(frames: &[TruthFrame], from_ns: i64, to_ns: i64) -> f64 {
     let here: Vec<bool> = frames.iter().filter(|f| f.t_ns >= from_ns && f.t_ns <= to_ns).map(|f| f.in_view).collect();
@@ -301,7 +298,9 @@ fn in_view_fraction(frames: &[TruthFrame], from_ns: i64, to_ns: i64) -> f64 {
 }
 
 /// Scores one dive's decisions against its ground truth, adding to `r`.
-pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, lost_after_s: f64) {
+/// `monitor` is the configuration the decisions were made with (its LOST times).
+pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], truth: &Truth, outcome: &ReplayOutcome, monitor: &MonitorConfig) {
+    let lost_after_s = secs(monitor.lost_after_ns);
     let is_stop_alert = |k: &AlertKind| matches!(k, AlertKind::Stopped | AlertKind::NeverSwimming);
     for (&track, frames) in truth {
         let stop = stops.iter().find(|(t, _)| *t == track).map(|&(_, s)| s);
@@ -331,7 +330,7 @@ pub(super) fn score_dive(r: &mut EvalReport, seed: u64, stops: &[(u32, i64)], tr
                 && stop.is_none_or(|s| *at_ns < s)
             {
                 r.lost_alerts_swimming += 1;
-                if in_view_fraction(frames, at_ns - (LOST_LOOKBACK_S * 1e9) as i64, *at_ns) >= 0.5 {
+                if in_view_fraction(frames, at_ns.saturating_sub(monitor.lost_alert_after_ns), *at_ns) >= 0.5 {
                     r.lost_alerts_swimming_in_view += 1;
                 }
             }

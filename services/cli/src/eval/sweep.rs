@@ -392,7 +392,6 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     crate::shared::register_font()?;
     let (_tmp, dir) = a.work_dir()?;
     let paper = monitor_config(None)?;
-    let lost_after_s = secs(paper.lost_after_ns);
     let mut paths = vec![PathRun { name: "observation", lifter: None, base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] }];
     if let Some(l) = &a.lifter {
         paths.push(PathRun { name: "camera", lifter: Some(l.clone()), base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] });
@@ -417,10 +416,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
             if decide(&calls, paper)? != outcome.decisions {
                 bail!("internal check failed: the monitor replay of dive {seed} ({} path) differs from the chain's decisions", p.name);
             }
-            score_dive(&mut p.base, seed, &summary.stops, &truth, &outcome, lost_after_s);
+            score_dive(&mut p.base, seed, &summary.stops, &truth, &outcome, &paper);
             for (s, r) in settings.iter().zip(&mut p.reports) {
                 let decided = ReplayOutcome { decisions: decide(&calls, s.cfg)?, end_ns: outcome.end_ns, ..ReplayOutcome::default() };
-                score_dive(r, seed, &summary.stops, &truth, &decided, lost_after_s);
+                score_dive(r, seed, &summary.stops, &truth, &decided, &s.cfg);
             }
         }
         if a.keep.is_none() {

@@ -36,9 +36,11 @@ pub fn undistorted(camera: &PinholeCamera, t_ns: i64, keypoints: &[Keypoint2d; J
 /// The network input of one clip (SPEC section 4): `frames x 12 x 2` values, frame-major, of
 /// `(p - r) / s` where `r` is the reference frame's left hip and `s` the Frobenius norm of the
 /// reference frame's pose minus `r`. The reference frame is the frame the network predicts: the
-/// centre one for [`Variant::Centred`], the last one for [`Variant::Causal`]. `None` for a
-/// degenerate reference pose (all joints on the hip) or non-finite input.
-pub fn normalise(points: &[[[f64; 2]; JOINTS]], reference: usize) -> Option<Vec<f32>> {
+/// centre one for [`Variant::Centred`], the last one for [`Variant::Causal`]. Also gives the
+/// clip's log scale `ln s`, which a lifter with a scale input reads (the normalisation removes
+/// the diver's size in the image, and with it how large the detector's jitter is against his
+/// pose). `None` for a degenerate reference pose (all joints on the hip) or non-finite input.
+pub fn normalise(points: &[[[f64; 2]; JOINTS]], reference: usize) -> Option<(Vec<f32>, f32)> {
     let r = points.get(reference)?[ROOT];
     let s = points[reference].iter().map(|p| (p[0] - r[0]).powi(2) + (p[1] - r[1]).powi(2)).sum::<f64>().sqrt();
     if !(s.is_finite() && s > 1e-9) {
@@ -51,7 +53,7 @@ pub fn normalise(points: &[[[f64; 2]; JOINTS]], reference: usize) -> Option<Vec<
             out.push(((p[1] - r[1]) / s) as f32);
         }
     }
-    out.iter().all(|v| v.is_finite()).then_some(out)
+    out.iter().all(|v| v.is_finite()).then_some((out, s.ln() as f32))
 }
 
 /// `pose` minus its left hip: every joint relative to the root, the root at 0.
@@ -60,14 +62,16 @@ pub fn root_relative<T: Copy + std::ops::Sub<Output = T>>(pose: &[[T; 3]; JOINTS
     std::array::from_fn(|j| std::array::from_fn(|d| pose[j][d] - r[d]))
 }
 
-/// Training clips: inputs (`frames x 12 x 2` each, see [`normalise`]) and root-relative 3D
-/// targets in metres (`12 x 3` each, camera frame), in matching order.
+/// Training clips: inputs (`frames x 12 x 2` each, see [`normalise`]), their log scales and
+/// root-relative 3D targets in metres (`12 x 3` each, camera frame), in matching order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ClipSet {
     /// Frames per clip (the receptive field).
     pub frames: usize,
     /// `len x frames x 12 x 2`.
     pub inputs: Vec<f32>,
+    /// `len`: each clip's log scale (see [`normalise`]).
+    pub log_scales: Vec<f32>,
     /// `len x 12 x 3`, metres, root-relative.
     pub targets: Vec<f32>,
     /// `len`: the distance from the camera to each target's root (left hip) before it was made
@@ -78,7 +82,7 @@ pub struct ClipSet {
 impl ClipSet {
     /// An empty set of clips of `frames` frames.
     pub fn new(frames: usize) -> Self {
-        ClipSet { frames, inputs: Vec::new(), targets: Vec::new(), ranges_m: Vec::new() }
+        ClipSet { frames, inputs: Vec::new(), log_scales: Vec::new(), targets: Vec::new(), ranges_m: Vec::new() }
     }
 
     /// Number of clips.
@@ -107,15 +111,16 @@ impl ClipSet {
         &self.targets[i * JOINTS * 3..(i + 1) * JOINTS * 3]
     }
 
-    /// Appends one clip whose root's range is not known.
-    pub fn push(&mut self, input: &[f32], target: &[[f32; 3]; JOINTS]) {
-        self.push_at(input, target, f32::NAN);
+    /// Appends one clip (input and log scale) whose root's range is not known.
+    pub fn push(&mut self, input: &[f32], log_scale: f32, target: &[[f32; 3]; JOINTS]) {
+        self.push_at(input, log_scale, target, f32::NAN);
     }
 
     /// Appends one clip whose target's root was `range_m` from the camera.
-    pub fn push_at(&mut self, input: &[f32], target: &[[f32; 3]; JOINTS], range_m: f32) {
+    pub fn push_at(&mut self, input: &[f32], log_scale: f32, target: &[[f32; 3]; JOINTS], range_m: f32) {
         debug_assert_eq!(input.len(), self.input_size());
         self.inputs.extend_from_slice(input);
+        self.log_scales.push(log_scale);
         self.targets.extend(target.iter().flatten());
         self.ranges_m.push(range_m);
     }
@@ -124,6 +129,7 @@ impl ClipSet {
     pub fn extend(&mut self, other: &ClipSet) {
         debug_assert_eq!(self.frames, other.frames);
         self.inputs.extend_from_slice(&other.inputs);
+        self.log_scales.extend_from_slice(&other.log_scales);
         self.targets.extend_from_slice(&other.targets);
         self.ranges_m.extend_from_slice(&other.ranges_m);
     }
@@ -136,8 +142,13 @@ impl ClipSet {
     pub fn cropped(&self, variant: Variant, frames: usize) -> ClipSet {
         let frames = frames.min(self.frames);
         let start = (variant.target(self.frames) - variant.target(frames)) * JOINTS * 2;
-        let mut out =
-            ClipSet { frames, inputs: Vec::with_capacity(self.len() * frames * JOINTS * 2), targets: self.targets.clone(), ranges_m: self.ranges_m.clone() };
+        let mut out = ClipSet {
+            frames,
+            inputs: Vec::with_capacity(self.len() * frames * JOINTS * 2),
+            log_scales: self.log_scales.clone(),
+            targets: self.targets.clone(),
+            ranges_m: self.ranges_m.clone(),
+        };
         for i in 0..self.len() {
             out.inputs.extend_from_slice(&self.input(i)[start..start + frames * JOINTS * 2]);
         }
@@ -164,7 +175,8 @@ impl ClipSet {
                 let k = MIRROR[j] * 3;
                 [-t[k], t[k + 1], t[k + 2]]
             });
-            out.push_at(&flipped, &target, self.ranges_m[i]);
+            // A mirror image has the same size: the log scale is kept.
+            out.push_at(&flipped, self.log_scales[i], &target, self.ranges_m[i]);
         }
         out
     }
@@ -193,9 +205,9 @@ fn truth_at(truth: &[(i64, [[f64; 3]; JOINTS])], t: i64) -> Option<[[f64; 3]; JO
     Some(std::array::from_fn(|j| std::array::from_fn(|d| a[j][d] + (b[j][d] - a[j][d]) * w)))
 }
 
-/// One grid time of a continuous run: the clip's input, its root-relative truth and the root's
-/// range from the camera, `None` where no truth brackets the predicted frame.
-type RunClip = Option<(Vec<f32>, [[f32; 3]; JOINTS], f32)>;
+/// One grid time of a continuous run: the clip, its root-relative truth and the root's range
+/// from the camera, `None` where no truth brackets the predicted frame.
+type RunClip = Option<(Clip, [[f32; 3]; JOINTS], f32)>;
 
 /// The clips of one track in continuous runs: the 2D observations go through the same swap guard
 /// (`None`: none), time base and [`LiftBuffer`] as in serving; a run ends where the time base
@@ -221,7 +233,7 @@ fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: Time
                     let r = truth[ROOT];
                     (root_relative(&truth).map(|p| p.map(|v| v as f32)), (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt() as f32)
                 });
-                run.push(target.map(|(t, range)| (clip.input, t, range)));
+                run.push(target.map(|(t, range)| (clip, t, range)));
             }
         }
     }
@@ -234,8 +246,8 @@ fn track_runs(track: &TrackData, variant: Variant, frames: usize, timebase: Time
 pub fn track_clips(track: &TrackData, variant: Variant, frames: usize, stride: usize, timebase: TimebaseConfig, guard: Option<SwapGuardConfig>) -> ClipSet {
     let mut set = ClipSet::new(frames);
     for run in track_runs(track, variant, frames, timebase, guard) {
-        for (input, target, range) in run.iter().step_by(stride.max(1)).flatten() {
-            set.push_at(input, target, *range);
+        for (clip, target, range) in run.iter().step_by(stride.max(1)).flatten() {
+            set.push_at(&clip.input, clip.log_scale, target, *range);
         }
     }
     set
@@ -258,8 +270,8 @@ pub fn track_motion_clips(
     for run in track_runs(track, variant, frames, timebase, guard) {
         for k in (1..run.len().saturating_sub(1)).step_by(stride.max(1)) {
             if let (Some(a), Some(b), Some(c)) = (&run[k - 1], &run[k], &run[k + 1]) {
-                for (input, target, range) in [a, b, c] {
-                    set.push_at(input, target, *range);
+                for (clip, target, range) in [a, b, c] {
+                    set.push_at(&clip.input, clip.log_scale, target, *range);
                 }
             }
         }
@@ -274,6 +286,8 @@ pub struct Clip {
     pub t_ns: i64,
     /// `frames x 12 x 2`, normalised (see [`normalise`]).
     pub input: Vec<f32>,
+    /// The clip's log scale (see [`normalise`]).
+    pub log_scale: f32,
     /// Per-joint confidence of the predicted frame: the detector's, from the observation nearest
     /// to `t_ns`, but never below [`ACCEPTED_CONFIDENCE`] (nor the buffer's own threshold): the
     /// lift stage's time base already accepted or interpolated every joint of the clip, so the
@@ -439,10 +453,10 @@ impl LiftBuffer {
                     // At most `target` frames padded: the predicted frame is always one held.
                     let pad = self.frames - self.samples.len();
                     let points: Vec<[[f64; 2]; JOINTS]> = std::iter::repeat_n(self.samples[0].1, pad).chain(self.samples.iter().map(|s| s.1)).collect();
-                    let Some(input) = normalise(&points, target) else { continue };
+                    let Some((input, log_scale)) = normalise(&points, target) else { continue };
                     let t = self.samples[target - pad].0;
                     let delay_ns = self.samples.back().map_or(0, |s| s.0 - t);
-                    out.push(BufferEvent::Clip(Clip { t_ns: t, input, confidence: self.confidence_at(t), delay_ns }));
+                    out.push(BufferEvent::Clip(Clip { t_ns: t, input, log_scale, confidence: self.confidence_at(t), delay_ns }));
                 }
             }
         }
@@ -461,17 +475,22 @@ mod tests {
     fn normalised_clip_has_the_reference_hip_at_zero_and_a_unit_reference_pose() {
         let points: Vec<_> = (0..27).map(|f| pose(0.01 * f as f64)).collect();
         for reference in [13, 26] {
-            let x = normalise(&points, reference).unwrap();
+            let (x, log_scale) = normalise(&points, reference).unwrap();
             assert_eq!(x.len(), 27 * 12 * 2);
+            // The log scale is that of the reference frame's centred pose.
+            let p = &points[reference];
+            let s: f64 = p.iter().map(|q| (q[0] - p[ROOT][0]).powi(2) + (q[1] - p[ROOT][1]).powi(2)).sum::<f64>().sqrt();
+            assert!((f64::from(log_scale) - s.ln()).abs() < 1e-6, "{log_scale} against {}", s.ln());
             let frame = &x[reference * 24..(reference + 1) * 24];
             assert_eq!(&frame[ROOT * 2..ROOT * 2 + 2], &[0.0, 0.0]);
             let norm: f32 = frame.iter().map(|v| v * v).sum::<f32>().sqrt();
             assert!((norm - 1.0).abs() < 1e-6, "{norm}");
         }
-        // Translating and scaling the image changes nothing.
+        // Translating and scaling the image changes nothing but the log scale, by the scale's log.
         let moved: Vec<_> = points.iter().map(|p| p.map(|q| [3.0 * q[0] + 7.0, 3.0 * q[1] - 2.0])).collect();
-        let (a, b) = (normalise(&points, 13).unwrap(), normalise(&moved, 13).unwrap());
+        let ((a, sa), (b, sb)) = (normalise(&points, 13).unwrap(), normalise(&moved, 13).unwrap());
         assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-5));
+        assert!((sb - sa - 3.0f32.ln()).abs() < 1e-5, "{sa} {sb}");
         // A degenerate pose gives no clip.
         assert_eq!(normalise(&vec![[[1.0, 1.0]; JOINTS]; 27], 13), None);
     }
@@ -615,9 +634,10 @@ mod tests {
         let mut set = ClipSet::new(1);
         let input: Vec<f32> = (0..24).map(|v| v as f32).collect();
         let target: [[f32; 3]; JOINTS] = std::array::from_fn(|j| [j as f32, 1.0, 2.0]);
-        set.push(&input, &target);
+        set.push(&input, -2.5, &target);
         let f = set.with_flips();
         assert_eq!(f.len(), 2);
+        assert_eq!(f.log_scales, [-2.5, -2.5], "a mirror image is as large");
         // Joint 0 (left shoulder) of the flip is the mirrored right shoulder (joint 1).
         assert_eq!(&f.input(1)[0..2], &[-2.0, 3.0]);
         assert_eq!(&f.target(1)[0..3], &[-1.0, 1.0, 2.0]);

@@ -48,6 +48,8 @@ pub mod meta {
     pub const INPUT: &str = "input";
     /// The output, in words.
     pub const OUTPUT: &str = "output";
+    /// `true` when the graph also reads the clip's log scale (input `log_scale`).
+    pub const SCALE_INPUT: &str = "scale_input";
 }
 
 /// Which frame of the clip the lifter predicts.
@@ -107,6 +109,8 @@ pub enum LiftError {
 
 /// The words written into the ONNX metadata and the card about the input.
 pub const INPUT_CONTRACT: &str = "[1, frames, 12, 2] float32: 10 Hz frames of the 12 canonical joints (COCO body order) in undistorted normalised image coordinates ((u - cx) / fx, (v - cy) / fy), minus the predicted frame's left hip, divided by the Frobenius norm of the predicted frame's centred 12 x 2 pose";
+/// The words about the second input of a lifter with a scale input.
+pub const SCALE_INPUT_CONTRACT: &str = "; and [1, 1] float32 `log_scale`: the natural log of that Frobenius norm (the predicted frame's 2D size in normalised image coordinates, which falls with the diver's range)";
 /// The words about the output.
 pub const OUTPUT_CONTRACT: &str = "[1, 1, 12, 3] float32: the predicted frame's joints in the camera frame (x right, y down, z forward), metres, relative to the left hip after subtracting the output's left hip";
 
@@ -163,19 +167,31 @@ pub struct TrainedLifter {
 }
 
 impl TrainedLifter {
+    /// The input contract in words (the card's and the ONNX metadata's).
+    pub fn input_contract(&self) -> String {
+        if self.net.takes_log_scale() { format!("{INPUT_CONTRACT}{SCALE_INPUT_CONTRACT}") } else { INPUT_CONTRACT.to_string() }
+    }
+
     /// The network as a serialised ONNX model (see [`serve`] for the contract).
     pub fn to_onnx_bytes(&self) -> Vec<u8> {
         let (g, last) = self.net.export();
-        let metadata = [
+        let scale = self.net.takes_log_scale();
+        let mut metadata = vec![
             (meta::VARIANT, self.variant.name().to_string()),
             (meta::FRAMES, self.net.frames().to_string()),
             (meta::CHANNELS, self.net.channels().to_string()),
-            (meta::INPUT, INPUT_CONTRACT.to_string()),
+            (meta::INPUT, self.input_contract()),
             (meta::OUTPUT, OUTPUT_CONTRACT.to_string()),
         ];
+        if scale {
+            metadata.push((meta::SCALE_INPUT, "true".to_string()));
+        }
         let input = [None, Some(self.net.frames()), Some(JOINTS), Some(2)];
+        let log_scale = [None, Some(1)];
         let output = [None, Some(1), Some(JOINTS), Some(3)];
-        g.finish_io((net::INPUT, &input), &last, (net::OUTPUT, &output), &metadata).encode_to_vec()
+        let inputs: Vec<(&str, &[Option<usize>])> =
+            if scale { vec![(net::INPUT, &input), (net::LOG_SCALE_INPUT, &log_scale)] } else { vec![(net::INPUT, &input)] };
+        g.finish_inputs(&inputs, &last, (net::OUTPUT, &output), &metadata).encode_to_vec()
     }
 
     /// Writes `dir/model.onnx`.

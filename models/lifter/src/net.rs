@@ -17,11 +17,17 @@
 //! `off` picks the residual's frame inside each group of 3: the centre one (1) for the centred
 //! network, the newest (2) for the causal one, so the skip path always carries the frame that
 //! is being predicted.
+//!
+//! With a scale input (`lift train --scale-input`) the network also reads the clip's log scale
+//! ([`crate::clip::normalise`]: the log of the predicted frame's 2D size, which falls with the
+//! diver's range) through a linear map added to the first convolution's output: the normalised
+//! clip alone cannot tell a small diver's detector jitter, a fixed number of pixels and so a
+//! larger share of his normalised pose, from a near diver's limb motion.
 
 use crate::{JOINTS, Variant};
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, Dropout, DropoutConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Dropout, DropoutConfig, Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Distribution, Tensor};
 use diverwatch_nn::onnx::{GraphBuilder, attr_f, attr_i, attr_ints};
@@ -48,6 +54,9 @@ pub const DROPOUT: f64 = 0.25;
 
 /// Name of the ONNX graph input, `[batch, frames, 12, 2]`.
 pub const INPUT: &str = "keypoints";
+/// Name of the second ONNX graph input of a network with a scale input, `[batch, 1]`: the
+/// clip's log scale.
+pub const LOG_SCALE_INPUT: &str = "log_scale";
 /// Name of the ONNX graph output, `[batch, 1, 12, 3]`.
 pub const OUTPUT: &str = "pose3d";
 
@@ -76,6 +85,9 @@ pub struct Tcn {
     bn_expand: BatchNorm,
     blocks: Vec<Block>,
     shrink: Conv1d,
+    /// The log scale's weights, one per hidden channel, added to the first convolution's
+    /// output; none without a scale input.
+    scale: Option<Linear>,
     dropout: Dropout,
     /// Residual offset inside each group of 3 frames: 1 centred, 2 causal.
     offset: usize,
@@ -104,9 +116,21 @@ impl Tcn {
                 })
                 .collect(),
             shrink: conv(c, JOINTS * 3, 1, true, device),
+            scale: None,
             dropout: DropoutConfig::new(DROPOUT).init(),
             offset: residual_offset(variant),
         }
+    }
+
+    /// The network with a scale input: it also reads each clip's log scale.
+    pub fn with_scale_input(mut self, device: &Device) -> Self {
+        self.scale = Some(LinearConfig::new(1, self.channels()).with_bias(false).init(device));
+        self
+    }
+
+    /// Whether the network reads the clips' log scale.
+    pub fn takes_log_scale(&self) -> bool {
+        self.scale.is_some()
     }
 
     /// Hidden channels.
@@ -119,19 +143,25 @@ impl Tcn {
         WIDTH.pow(self.blocks.len() as u32 + 1)
     }
 
-    /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, frames, 12, 2]`.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<3> {
-        self.forward_grouped(x, 1)
+    /// Poses `[batch, 12, 3]` (not yet root-relative) of clips `[batch, frames, 12, 2]` with
+    /// their log scales `[batch, 1]` (read only by a network with a scale input).
+    pub fn forward(&self, x: Tensor<4>, log_scale: Tensor<2>) -> Tensor<3> {
+        self.forward_grouped(x, log_scale, 1)
     }
 
     /// [`Tcn::forward`] where, in training, each run of `group` consecutive clips of the batch
     /// shares one dropout mask: the clips of a motion triple then differ only by their input, and
     /// the second difference the motion loss compares is not dropout noise (which the network
     /// could only reduce by ignoring its input). `batch` must be a multiple of `group`.
-    pub fn forward_grouped(&self, x: Tensor<4>, group: usize) -> Tensor<3> {
+    pub fn forward_grouped(&self, x: Tensor<4>, log_scale: Tensor<2>, group: usize) -> Tensor<3> {
         let [b, t, j, d] = x.dims();
         let x = x.reshape([b, t, j * d]).swap_dims(1, 2); // [b, 24, frames]
-        let mut x = self.drop(relu(self.bn_expand.forward(self.expand.forward(x))), group); // [b, C, frames / 3]
+        let mut x = self.expand.forward(x); // [b, C, frames / 3]
+        if let Some(scale) = &self.scale {
+            let dims = x.dims();
+            x = x + scale.forward(log_scale).unsqueeze_dim::<3>(2).expand(dims);
+        }
+        let mut x = self.drop(relu(self.bn_expand.forward(x)), group);
         for block in &self.blocks {
             let [b, c, len] = x.dims();
             let res = x.clone().reshape([b, c, len / WIDTH, WIDTH]).narrow(3, self.offset, 1).reshape([b, c, len / WIDTH]);
@@ -156,14 +186,23 @@ impl Tcn {
         x * mask.mul_scalar(1.0 / keep)
     }
 
-    /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, frames, 12, 2]` and
-    /// writing [`OUTPUT`] `[batch, 1, 12, 3]`; returns the graph builder and the output value.
+    /// Writes the eval-mode forward as an ONNX graph reading [`INPUT`] `[batch, frames, 12, 2]`
+    /// (and [`LOG_SCALE_INPUT`] `[batch, 1]` with a scale input) and writing [`OUTPUT`]
+    /// `[batch, 1, 12, 3]`; returns the graph builder and the output value.
     pub fn export(&self) -> (GraphBuilder, String) {
         let mut g = GraphBuilder::new();
         let shape = g.constant_i64("shape", &[0, self.frames() as i64, (JOINTS * 2) as i64]);
         let x = g.node("Reshape", &[INPUT, &shape], vec![]);
         let x = g.node("Transpose", &[&x], vec![attr_ints("perm", &[0, 2, 1])]);
-        let x = export_conv(&mut g, &x, &self.expand);
+        let mut x = export_conv(&mut g, &x, &self.expand);
+        if let Some(scale) = &self.scale {
+            let w = scale.weight.val(); // [1, C]
+            let w = g.constant("scale_w", &w.dims(), &floats(w));
+            let s = g.node("MatMul", &[LOG_SCALE_INPUT, &w], vec![]); // [b, C]
+            let axes = g.constant_i64("axes", &[2]);
+            let s = g.node("Unsqueeze", &[&s, &axes], vec![]); // [b, C, 1]
+            x = g.node("Add", &[&x, &s], vec![]);
+        }
         let x = export_bn(&mut g, &x, &self.bn_expand);
         let mut x = g.node("Relu", &[&x], vec![]);
         for block in &self.blocks {
@@ -247,7 +286,8 @@ mod tests {
         // Six identical clips: in training only dropout can tell their outputs apart.
         let clip: Vec<f32> = (0..FRAMES * JOINTS * 2).map(|k| ((k * 37 % 101) as f32 / 50.0) - 1.0).collect();
         let x = Tensor::<4>::from_data(TensorData::new(clip.repeat(6), [6, FRAMES, JOINTS, 2]), &device);
-        let out = |group: usize| -> Vec<f32> { net.forward_grouped(x.clone(), group).into_data().iter::<f32>().collect() };
+        let log_scale = Tensor::<2>::zeros([6, 1], &device);
+        let out = |group: usize| -> Vec<f32> { net.forward_grouped(x.clone(), log_scale.clone(), group).into_data().iter::<f32>().collect() };
         let pose = |v: &[f32], i: usize| v[i * JOINTS * 3..(i + 1) * JOINTS * 3].to_vec();
         let grouped = out(3);
         assert_eq!(pose(&grouped, 0), pose(&grouped, 1));

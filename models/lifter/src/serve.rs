@@ -6,6 +6,8 @@
 //!   fixed in the graph) of the 12 canonical joints, normalised as [`crate::clip::normalise`]
 //!   says (undistorted normalised image coordinates, minus the predicted frame's left hip,
 //!   divided by the Frobenius norm of the predicted frame's centred pose);
+//! - optionally a second float input `[1 or batch, 1]`: the clip's log scale (see
+//!   [`crate::clip::normalise`]), for a lifter trained with a scale input;
 //! - one float output `[1 or batch, 1, 12, 3]`: the predicted frame's 3D joints, camera frame
 //!   (x right, y down, z forward), metres up to scale; made root-relative after the run;
 //! - which frame is predicted: metadata `variant` = `centred` (frame `frames / 2`) or `causal`
@@ -36,6 +38,8 @@ pub struct Contract {
     /// Frames per clip (the receptive field).
     pub frames: usize,
     pub variant: Variant,
+    /// The second input's name when the graph reads the clip's log scale.
+    pub log_scale_input: Option<String>,
 }
 
 fn dims(v: &ValueInfoProto) -> Option<(i32, Vec<Option<i64>>)> {
@@ -63,8 +67,10 @@ pub fn check_contract(model: &ModelProto, variant: Option<Variant>) -> Result<Co
     let graph = model.graph.as_ref().ok_or("the ONNX model has no graph")?;
     // Old exporters list initializers among the inputs: those are not fed.
     let inputs: Vec<&ValueInfoProto> = graph.input.iter().filter(|i| !graph.initializer.iter().any(|t| t.name == i.name)).collect();
-    let [input] = inputs[..] else {
-        return Err(format!("a lifter has one input [1, frames, {JOINTS}, 2]; this model has {}", inputs.len()));
+    let (input, log_scale) = match inputs[..] {
+        [input] => (input, None),
+        [input, log_scale] => (input, Some(log_scale)),
+        _ => return Err(format!("a lifter has one input [1, frames, {JOINTS}, 2] (and a second [1, 1], the log scale); this model has {}", inputs.len())),
     };
     let [output] = &graph.output[..] else {
         return Err(format!("a lifter has one output [1, 1, {JOINTS}, 3]; this model has {}", graph.output.len()));
@@ -86,6 +92,18 @@ pub fn check_contract(model: &ModelProto, variant: Option<Variant>) -> Result<Co
             ));
         }
     };
+    if let Some(ls) = log_scale {
+        match dims(ls) {
+            Some((t, d)) if t == float && matches!(d[..], [b, Some(1)] if batch_ok(b)) => {}
+            found => {
+                return Err(format!(
+                    "second input `{}` has {}; a lifter's second input is the clip's log scale, a float32 [1, 1]",
+                    ls.name,
+                    found.map_or("no tensor shape".into(), |(t, d)| format!("type {t}, shape {}", show(&d)))
+                ));
+            }
+        }
+    }
     if !matches!(d_o[..], [b, Some(1), Some(j), Some(3)] if batch_ok(b) && j == JOINTS as i64) {
         return Err(format!(
             "output `{}` has shape {}; a lifter gives [1, 1, {JOINTS}, 3]: the 3D pose of the {JOINTS} canonical joints in one frame",
@@ -107,7 +125,7 @@ pub fn check_contract(model: &ModelProto, variant: Option<Variant>) -> Result<Co
             return Err(format!("the model has no `{}` metadata saying which frame it predicts: give the variant (centred or causal)", meta::VARIANT));
         }
     };
-    Ok(Contract { input: input.name.clone(), output: output.name.clone(), frames, variant })
+    Ok(Contract { input: input.name.clone(), output: output.name.clone(), frames, variant, log_scale_input: log_scale.map(|l| l.name.clone()) })
 }
 
 /// A lifter served by ONNX Runtime (batch 1).
@@ -180,8 +198,14 @@ impl OnnxLifter {
         self.metadata.iter().find(|(k, _)| k == key).map(|(_, v)| v.as_str())
     }
 
-    /// The root-relative 3D pose of one normalised clip (`frames x 12 x 2`).
-    pub fn lift(&mut self, clip: &[f32]) -> Result<[[f32; 3]; JOINTS], LiftError> {
+    /// Whether the model reads the clips' log scale.
+    pub fn takes_log_scale(&self) -> bool {
+        self.contract.log_scale_input.is_some()
+    }
+
+    /// The root-relative 3D pose of one normalised clip (`frames x 12 x 2`) of log scale
+    /// `log_scale` (see [`crate::clip::normalise`]; read only by a lifter with a scale input).
+    pub fn lift(&mut self, clip: &[f32], log_scale: f32) -> Result<[[f32; 3]; JOINTS], LiftError> {
         let frames = self.contract.frames;
         let invalid = |what: String| LiftError::Model { path: self.path.clone(), what };
         if clip.len() != frames * JOINTS * 2 {
@@ -191,7 +215,18 @@ impl OnnxLifter {
             return Err(invalid(format!("non-finite value at index {i} of the clip")));
         }
         let input = TensorRef::from_array_view(([1usize, frames, JOINTS, 2], clip)).map_err(|e| invalid(e.to_string()))?;
-        let outputs = self.session.run(ort::inputs![self.contract.input.as_str() => input]).map_err(|e| invalid(e.to_string()))?;
+        let outputs = match &self.contract.log_scale_input {
+            Some(name) => {
+                if !log_scale.is_finite() {
+                    return Err(invalid(format!("non-finite log scale {log_scale}")));
+                }
+                let scale = [log_scale];
+                let scale = TensorRef::from_array_view(([1usize, 1], &scale[..])).map_err(|e| invalid(e.to_string()))?;
+                self.session.run(ort::inputs![self.contract.input.as_str() => input, name.as_str() => scale])
+            }
+            None => self.session.run(ort::inputs![self.contract.input.as_str() => input]),
+        }
+        .map_err(|e| invalid(e.to_string()))?;
         let value = outputs.get(self.contract.output.as_str()).ok_or_else(|| invalid(format!("no output `{}`", self.contract.output)))?;
         let (_, data) = value.try_extract_tensor::<f32>().map_err(|e| invalid(e.to_string()))?;
         if data.len() != JOINTS * 3 {

@@ -54,6 +54,10 @@ pub struct LiftTrainOptions {
     /// from before this field: no).
     #[serde(default)]
     pub swap_guard: bool,
+    /// Whether the network also reads each clip's log scale ([`crate::net::Tcn::with_scale_input`];
+    /// cards from before this field: no).
+    #[serde(default)]
+    pub scale_input: bool,
 }
 
 fn default_frames() -> usize {
@@ -74,6 +78,7 @@ impl Default for LiftTrainOptions {
             backend: TrainBackend::Flex,
             frames: crate::net::FRAMES,
             swap_guard: false,
+            scale_input: false,
         }
     }
 }
@@ -96,15 +101,21 @@ pub struct LiftEpoch {
     pub train_seconds: f64,
 }
 
-/// Clips `idx` of `set` as `[batch, frames, 12, 2]` and targets `[batch, 12, 3]`.
-fn batch(set: &ClipSet, idx: &[usize], device: &Device) -> (Tensor<4>, Tensor<3>) {
+/// Clips `idx` of `set` as `[batch, frames, 12, 2]`, their log scales `[batch, 1]` and targets
+/// `[batch, 12, 3]`.
+fn batch(set: &ClipSet, idx: &[usize], device: &Device) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
     let mut x = Vec::with_capacity(idx.len() * set.input_size());
     let mut y = Vec::with_capacity(idx.len() * JOINTS * 3);
     for &i in idx {
         x.extend_from_slice(set.input(i));
         y.extend_from_slice(set.target(i));
     }
-    (Tensor::from_data(TensorData::new(x, [idx.len(), set.frames, JOINTS, 2]), device), Tensor::from_data(TensorData::new(y, [idx.len(), JOINTS, 3]), device))
+    let s: Vec<f32> = idx.iter().map(|&i| set.log_scales[i]).collect();
+    (
+        Tensor::from_data(TensorData::new(x, [idx.len(), set.frames, JOINTS, 2]), device),
+        Tensor::from_data(TensorData::new(s, [idx.len(), 1]), device),
+        Tensor::from_data(TensorData::new(y, [idx.len(), JOINTS, 3]), device),
+    )
 }
 
 /// `pose - pose[root]` for `[batch, 12, 3]`.
@@ -160,8 +171,8 @@ pub fn predict(model: &Tcn, set: &ClipSet) -> Vec<[[f32; 3]; JOINTS]> {
     let all: Vec<usize> = (0..set.len()).collect();
     let mut out = Vec::with_capacity(set.len());
     for chunk in all.chunks(EVAL_BATCH) {
-        let (x, _) = batch(set, chunk, &device);
-        let y = rooted(model.forward(x));
+        let (x, s, _) = batch(set, chunk, &device);
+        let y = rooted(model.forward(x, s));
         let v: Vec<f32> = y.into_data().iter::<f32>().collect();
         out.extend(v.chunks_exact(JOINTS * 3).map(|p| std::array::from_fn(|j| [p[3 * j], p[3 * j + 1], p[3 * j + 2]])));
     }
@@ -233,9 +244,17 @@ pub fn train(
     if let Some(i) = train.inputs.iter().chain(&train.targets).chain(&validation.inputs).chain(&validation.targets).position(|v| !v.is_finite()) {
         return Err(format!("non-finite value at index {i} of the clips"));
     }
+    if opts.scale_input
+        && let Some(i) = train.log_scales.iter().chain(&validation.log_scales).position(|v| !v.is_finite())
+    {
+        return Err(format!("clip {i} has no finite log scale, which a network with a scale input reads"));
+    }
     let device = diverwatch_nn::device(opts.backend).map_err(|e| e.to_string())?.autodiff();
     device.seed(opts.seed);
     let mut model = Tcn::with_blocks(variant, opts.channels, blocks, &device);
+    if opts.scale_input {
+        model = model.with_scale_input(&device);
+    }
     let mut optim: ModuleOptimizer = AdamConfig::new().init();
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(1));
     let mut order: Vec<usize> = (0..train.len() / group).collect();
@@ -252,8 +271,8 @@ pub fn train(
             if idx.len() < 2 {
                 continue;
             }
-            let (x, y) = batch(train, &idx, &device);
-            let loss = training_loss(model.forward_grouped(x, group), y, opts.motion_weight, opts.magnitude_weight);
+            let (x, s, y) = batch(train, &idx, &device);
+            let loss = training_loss(model.forward_grouped(x, s, group), y, opts.motion_weight, opts.magnitude_weight);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);

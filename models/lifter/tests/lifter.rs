@@ -116,7 +116,7 @@ fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     let odd = sim_clips(31, 20.0, Variant::Centred, 5);
     let odd = if odd.len().is_multiple_of(3) {
         let mut o = odd.clone();
-        o.push(odd.input(0), &[[0.0; 3]; JOINTS]);
+        o.push(odd.input(0), odd.log_scales[0], &[[0.0; 3]; JOINTS]);
         o
     } else {
         odd
@@ -131,28 +131,39 @@ fn burn_and_onnx_runtime_agree_for_both_variants() {
     ensure_runtime();
     // Every backend this build holds trains (flex alone by default; `--features tch` adds libtorch).
     let backends = diverwatch_nn::backend::usable();
-    for (variant, backend) in [Variant::Centred, Variant::Causal].into_iter().flat_map(|v| backends.iter().map(move |&b| (v, b))) {
+    // The causal variant also with a scale input (`lift train --scale-input`).
+    let cases = [(Variant::Centred, false), (Variant::Causal, false), (Variant::Causal, true)];
+    for (variant, scale_input, backend) in cases.into_iter().flat_map(|(v, s)| backends.iter().map(move |&b| (v, s, b))) {
         let set = sim_clips(41, 20.0, variant, 3);
         let _turn = TRAINING.lock().unwrap_or_else(|e| e.into_inner());
-        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &LiftTrainOptions { backend, ..opts(1, 48) }, 0.1, &mut |_| {}).unwrap();
+        let (net, _) = train(variant, &set, &ClipSet::new(net::FRAMES), &LiftTrainOptions { backend, scale_input, ..opts(1, 48) }, 0.1, &mut |_| {}).unwrap();
+        assert_eq!(net.takes_log_scale(), scale_input);
         let lifter = TrainedLifter { variant, net };
         let dir = tempfile::tempdir().unwrap();
         lifter.export(dir.path()).unwrap();
         let mut served = OnnxLifter::load(dir.path(), None).unwrap();
         assert_eq!(served.variant(), variant);
         assert_eq!(served.frames(), 27);
+        assert_eq!(served.takes_log_scale(), scale_input);
         let ours = lifter.predict(&set);
         let mut worst = 0.0f32;
         for (i, mine) in ours.iter().enumerate().take(32) {
-            let theirs = served.lift(set.input(i)).unwrap();
+            let theirs = served.lift(set.input(i), set.log_scales[i]).unwrap();
             for j in 0..JOINTS {
                 for d in 0..3 {
                     worst = worst.max((mine[j][d] - theirs[j][d]).abs());
                 }
             }
         }
-        eprintln!("{variant:?} on {backend}: parity max |diff| = {worst:e} m");
+        eprintln!("{variant:?} (scale input {scale_input}) on {backend}: parity max |diff| = {worst:e} m");
         assert!(worst <= 1e-4, "{variant:?} on {backend}: {worst}");
+        // Only a network with a scale input reads the log scale; it refuses a non-finite one.
+        let (x, s) = (set.input(0), set.log_scales[0]);
+        let moved = served.lift(x, s + 1.0).unwrap() != served.lift(x, s).unwrap();
+        assert_eq!(moved, scale_input, "the log scale changes the pose only with a scale input");
+        if scale_input {
+            assert!(served.lift(x, f32::NAN).unwrap_err().to_string().contains("log scale"));
+        }
         // The outputs are not constant.
         assert!((ours[0][0][0] - ours[10][0][0]).abs() + (ours[0][4][1] - ours[10][4][1]).abs() > 1e-4);
         // A variant that contradicts the file's metadata is refused.
@@ -160,7 +171,7 @@ fn burn_and_onnx_runtime_agree_for_both_variants() {
         let err = OnnxLifter::load(dir.path(), Some(other)).unwrap_err().to_string();
         assert!(err.contains("but") && err.contains(other.name()), "{err}");
         // A clip of the wrong size is an error, not a panic.
-        assert!(served.lift(&[0.0; 10]).unwrap_err().to_string().contains("27 x 12 x 2"));
+        assert!(served.lift(&[0.0; 10], 0.0).unwrap_err().to_string().contains("27 x 12 x 2"));
     }
 }
 
@@ -205,14 +216,14 @@ fn an_81_frame_network_trains_exports_and_serves_with_its_own_clip_length() {
         .enumerate()
         .take(16)
         .flat_map(|(i, mine)| {
-            let theirs = served.lift(set.input(i)).unwrap();
+            let theirs = served.lift(set.input(i), set.log_scales[i]).unwrap();
             (0..JOINTS).flat_map(move |j| (0..3).map(move |d| (mine[j][d] - theirs[j][d]).abs()))
         })
         .fold(0.0f32, f32::max);
     eprintln!("81 frames: parity max |diff| = {worst:e} m");
     assert!(worst <= 1e-4, "{worst}");
     // A 27-frame clip is not an 81-frame one.
-    assert!(served.lift(short.input(0)).unwrap_err().to_string().contains("81 x 12 x 2"));
+    assert!(served.lift(short.input(0), short.log_scales[0]).unwrap_err().to_string().contains("81 x 12 x 2"));
 }
 
 /// A graph `Identity` from `input` dims to `output` dims (shapes as declared; never run).
@@ -228,7 +239,16 @@ fn graphs_of_the_wrong_shape_are_refused_with_clear_errors() {
     let ok_in = [Some(1), Some(27), Some(12), Some(2)];
     let ok_out = [Some(1), Some(1), Some(12), Some(3)];
     let c = check_contract(&graph(&ok_in, &ok_out, Some("causal")), None).unwrap();
-    assert_eq!((c.frames, c.variant), (27, Variant::Causal));
+    assert_eq!((c.frames, c.variant, c.log_scale_input), (27, Variant::Causal, None));
+    // A second input is the log scale, [1, 1]; anything else is refused, naming it.
+    let two = |second: &[Option<usize>]| {
+        let mut g = GraphBuilder::new();
+        let y = g.node("Transpose", &["x"], vec![attr_ints("perm", &[0, 1, 2, 3])]);
+        g.finish_inputs(&[("x", &ok_in), ("s", second)], &y, ("y", &ok_out), &[("variant", "causal".to_string())])
+    };
+    assert_eq!(check_contract(&two(&[None, Some(1)]), None).unwrap().log_scale_input.as_deref(), Some("s"));
+    let err = check_contract(&two(&[Some(1), Some(27)]), None).unwrap_err();
+    assert!(err.contains("second input `s`") && err.contains("[1, 27]") && err.contains("log scale"), "{err}");
     // A user's own export without metadata needs the variant.
     let err = check_contract(&graph(&ok_in, &ok_out, None), None).unwrap_err();
     assert!(err.contains("variant"), "{err}");

@@ -101,7 +101,7 @@ fn random_clips(count: usize, rng: &mut SplitMix64) -> ClipSet {
     for _ in 0..count {
         input.iter_mut().for_each(|v| *v = (rng.next_f64() * 2.0 - 1.0) as f32);
         let target: [[f32; 3]; diverwatch_lifter::JOINTS] = std::array::from_fn(|_| std::array::from_fn(|_| (rng.next_f64() - 0.5) as f32));
-        set.push(&input, &target);
+        set.push(&input, 0.0, &target);
     }
     set
 }

@@ -166,7 +166,7 @@ impl LiftStage {
         let mut out = Vec::new();
         for ev in events {
             let BufferEvent::Clip(clip) = ev else { continue };
-            let pose = self.lifter.lift(&clip.input).map_err(|e| StageError::Lift { track, reason: e.to_string() })?;
+            let pose = self.lifter.lift(&clip.input, clip.log_scale).map_err(|e| StageError::Lift { track, reason: e.to_string() })?;
             out.push(Lifted { clip, pose });
         }
         Ok(out)

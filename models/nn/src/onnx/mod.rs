@@ -155,7 +155,18 @@ impl GraphBuilder {
     /// As [`GraphBuilder::finish`] for graphs of other shapes (the lifter's): one float input
     /// `input.0` of dims `input.1` and one float output `output.0` of dims `output.1`, which the
     /// value `last` is renamed to. A `None` dim is the symbolic `batch`.
-    pub fn finish_io(mut self, input: (&str, &[Option<usize>]), last: &str, output: (&str, &[Option<usize>]), metadata: &[(&str, String)]) -> ModelProto {
+    pub fn finish_io(self, input: (&str, &[Option<usize>]), last: &str, output: (&str, &[Option<usize>]), metadata: &[(&str, String)]) -> ModelProto {
+        self.finish_inputs(&[input], last, output, metadata)
+    }
+
+    /// As [`GraphBuilder::finish_io`] with several float inputs, in order.
+    pub fn finish_inputs(
+        mut self,
+        inputs: &[(&str, &[Option<usize>])],
+        last: &str,
+        output: (&str, &[Option<usize>]),
+        metadata: &[(&str, String)],
+    ) -> ModelProto {
         for node in self.nodes.iter_mut().rev() {
             if let Some(o) = node.output.iter_mut().find(|o| o.as_str() == last) {
                 *o = output.0.into();
@@ -185,7 +196,7 @@ impl GraphBuilder {
             node: self.nodes,
             name: "diverwatch".into(),
             initializer: self.initializers,
-            input: vec![value_info(input.0, input.1)],
+            input: inputs.iter().map(|(name, dims)| value_info(name, dims)).collect(),
             output: vec![value_info(output.0, output.1)],
             ..Default::default()
         };

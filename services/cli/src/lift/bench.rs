@@ -57,8 +57,8 @@ pub(super) fn bench(a: BenchArgs) -> Result<()> {
         let mut times = Vec::with_capacity(a.frames);
         for i in 0..a.frames + 50 {
             let t0 = Instant::now();
-            let input = clip::normalise(&raw, target).ok_or_else(|| anyhow!("degenerate bench clip"))?;
-            let pose = lifter.lift(&input)?;
+            let (input, log_scale) = clip::normalise(&raw, target).ok_or_else(|| anyhow!("degenerate bench clip"))?;
+            let pose = lifter.lift(&input, log_scale)?;
             std::hint::black_box(pose);
             if i >= 50 {
                 times.push(t0.elapsed().as_secs_f64() * 1e3);

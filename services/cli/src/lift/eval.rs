@@ -79,7 +79,7 @@ fn motion_by_range(pred: &[[[f32; 3]; JOINTS]], targets: &[&[f32]], ranges_m: &[
 
 /// A served lifter's poses of every clip of `set`.
 fn served_poses(lifter: &mut OnnxLifter, set: &ClipSet) -> Result<Vec<[[f32; 3]; JOINTS]>> {
-    (0..set.len()).map(|i| Ok(lifter.lift(set.input(i))?)).collect()
+    (0..set.len()).map(|i| Ok(lifter.lift(set.input(i), set.log_scales[i])?)).collect()
 }
 
 pub(super) fn eval(a: EvalArgs) -> Result<()> {

@@ -52,6 +52,11 @@ pub struct TrainArgs {
     /// phase the network cannot tell is then lifted at its size instead of smoothed away. 0: off.
     #[arg(long, default_value_t = 0.0)]
     pub magnitude_weight: f64,
+    /// The network also reads each clip's log scale: the log of the diver's size in the image,
+    /// which the clip normalisation removes and which tells how large the detector's jitter (a
+    /// few pixels) is against his pose, i.e. roughly his range.
+    #[arg(long)]
+    pub scale_input: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output model directory.
@@ -98,14 +103,16 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         backend,
         frames,
         swap_guard: guard.is_some(),
+        scale_input: a.scale_input,
         ..LiftTrainOptions::default()
     };
     let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
     eprintln!(
-        "training a {} lifter ({} channels, {} frames) on {} clips{}, validating on {} clips, {} epochs",
+        "training a {} lifter ({} channels, {} frames{}) on {} clips{}, validating on {} clips, {} epochs",
         variant.name(),
         a.channels,
         frames,
+        if a.scale_input { ", scale input" } else { "" },
         train_set.len(),
         if a.no_flip { "" } else { " (flips included)" },
         val_set.len(),
@@ -129,12 +136,18 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
     lifter.export(&a.out)?;
     let card = LifterCard {
         format_version: diverwatch_lifter::CARD_VERSION,
-        model: if frames == net::FRAMES { format!("tcn{}-{}", a.channels, variant.name()) } else { format!("tcn{}x{}-{}", a.channels, frames, variant.name()) },
+        model: format!(
+            "tcn{}{}-{}{}",
+            a.channels,
+            if frames == net::FRAMES { String::new() } else { format!("x{frames}") },
+            variant.name(),
+            if a.scale_input { "-scale" } else { "" }
+        ),
         variant,
         frames,
         channels: a.channels,
         parameters: parameters(&lifter.net),
-        input: diverwatch_lifter::INPUT_CONTRACT.into(),
+        input: lifter.input_contract(),
         output: diverwatch_lifter::OUTPUT_CONTRACT.into(),
         synthetic,
         training_data: format!(

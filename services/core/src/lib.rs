@@ -7,6 +7,7 @@ pub mod camera;
 pub mod evidence;
 pub mod imu;
 pub mod layout;
+pub mod limb_hold;
 pub mod limits;
 pub mod monitor;
 pub mod norm;

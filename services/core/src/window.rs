@@ -10,6 +10,7 @@
 //! [`ResetReason::ClockJump`] when the time base cannot follow it by itself.
 
 use crate::imu::{self, FeatureLayout, Pose};
+use crate::limb_hold::LimbHold;
 use crate::stream_clock::{ClockEvent, MAX_AHEAD_NS, RESYNC_AFTER, StreamClock, StreamClockConfig, StreamClockConfigError, StreamClockStats};
 use crate::timebase::{Observation, ResetReason, Timebase, TimebaseConfig, TimebaseEvent};
 use std::collections::VecDeque;
@@ -24,13 +25,20 @@ pub struct WindowConfig {
     /// Grid steps between consecutive windows.
     pub stride: usize,
     pub timebase: TimebaseConfig,
+    /// A limb joint missing this long (ns) is carried with the torso ([`LimbHold`]) instead of
+    /// resetting the time base once its gap limit passes; `None`: never (training's windows).
+    pub hold_limbs_after_ns: Option<i64>,
 }
 
 impl Default for WindowConfig {
     fn default() -> Self {
-        WindowConfig { layout: FeatureLayout::Trans, n: 50, stride: 1, timebase: TimebaseConfig::default() }
+        WindowConfig { layout: FeatureLayout::Trans, n: 50, stride: 1, timebase: TimebaseConfig::default(), hold_limbs_after_ns: None }
     }
 }
+
+/// The most limb joints the window builder holds at once ([`LimbHold`]): one limb's end and its
+/// middle joint.
+pub const HOLD_AT_MOST: usize = 2;
 
 /// The longest window accepted, in steps: 10 000 (1000 s at 10 Hz, against the paper's 50). A
 /// window costs N poses of memory per track and N rows of work per step; an unchecked N from a
@@ -105,6 +113,8 @@ pub struct WindowStats {
     pub windows: u64,
     /// Windows dropped because a pose had no body frame (degenerate torso).
     pub degenerate: u64,
+    /// Joint values filled in by the limb hold.
+    pub held_joints: u64,
 }
 
 /// Per-track window builder.
@@ -113,6 +123,7 @@ pub struct WindowBuilder {
     cfg: WindowConfig,
     clock: StreamClock<Observation<3>>,
     timebase: Timebase<3>,
+    hold: Option<LimbHold>,
     poses: VecDeque<(i64, Pose)>,
     steps_since_window: usize,
     stats: WindowStats,
@@ -131,6 +142,9 @@ impl WindowBuilder {
             cfg,
             clock: StreamClock::new(clock)?,
             timebase: Timebase::new(cfg.timebase),
+            hold: cfg
+                .hold_limbs_after_ns
+                .map(|after| LimbHold::new(after, HOLD_AT_MOST, cfg.timebase.min_confidence, cfg.timebase.max_gap_ns.saturating_add(cfg.timebase.dt_ns / 2))),
             poses: VecDeque::with_capacity(cfg.n + 2),
             steps_since_window: 0,
             stats: WindowStats::default(),
@@ -141,7 +155,7 @@ impl WindowBuilder {
         &self.cfg
     }
     pub fn stats(&self) -> WindowStats {
-        self.stats
+        WindowStats { held_joints: self.hold.as_ref().map_or(0, LimbHold::held), ..self.stats }
     }
     pub fn timebase_stats(&self) -> crate::timebase::TimebaseStats {
         self.timebase.stats()
@@ -164,6 +178,9 @@ impl WindowBuilder {
                     if self.timebase.restart_for_jump(from_ns, to_ns) {
                         self.poses.clear();
                         self.steps_since_window = 0;
+                        if let Some(h) = &mut self.hold {
+                            h.clear();
+                        }
                         out.push(WindowEvent::Reset { t_ns: to_ns, reason: ResetReason::ClockJump { from_ns, to_ns } });
                     }
                 }
@@ -175,11 +192,23 @@ impl WindowBuilder {
     }
 
     fn feed(&mut self, obs: &Observation<3>, out: &mut Vec<WindowEvent>) {
+        let held;
+        let obs = match &mut self.hold {
+            Some(h) => {
+                held = h.apply(obs);
+                &held
+            }
+            None => obs,
+        };
         for ev in self.timebase.push(obs) {
             match ev {
                 TimebaseEvent::Reset { t_ns, reason } => {
                     self.poses.clear();
                     self.steps_since_window = 0;
+                    // Positions from before the reset are not carried into the new run.
+                    if let Some(h) = &mut self.hold {
+                        h.clear();
+                    }
                     out.push(WindowEvent::Reset { t_ns, reason });
                 }
                 TimebaseEvent::Sample { t_ns, points } => {
@@ -258,6 +287,41 @@ mod tests {
         }
         assert_eq!(ends[0], (1, 10, 11));
         assert_eq!(ends.iter().map(|e| e.2).collect::<Vec<_>>(), vec![11, 14, 17, 20, 23, 26, 29]);
+    }
+
+    #[test]
+    fn a_wrist_lost_for_3_s_resets_the_windows_unless_limbs_are_held() {
+        // Poses 0..60 at 10 Hz; the right wrist is lost (confidence 0.05) from pose 20 to 50.
+        let run = |hold: Option<i64>| {
+            let cfg = WindowConfig {
+                n: 10,
+                timebase: TimebaseConfig { max_gap_ns: 1_000_000_000, ..TimebaseConfig::default() },
+                hold_limbs_after_ns: hold,
+                ..Default::default()
+            };
+            let mut b = WindowBuilder::new(cfg).unwrap();
+            let mut events = Vec::new();
+            for i in 0..60 {
+                let mut o = obs(i, |t| (3.0 * t).sin());
+                if (20..50).contains(&i) {
+                    o.confidence[crate::layout::joint::RIGHT_WRIST] = 0.05;
+                }
+                events.extend(b.push(&o));
+            }
+            let resets = events.iter().filter(|e| matches!(e, WindowEvent::Reset { .. })).count();
+            let windows: Vec<i64> = events.iter().filter_map(|e| if let WindowEvent::Window(w) = e { Some(w.newest_ns / 100_000_000) } else { None }).collect();
+            (resets, windows, b.stats().held_joints)
+        };
+        // Without the hold the time base resets 1 s into the loss and the diver has no window
+        // until 12 poses after the wrist is back.
+        let (resets, windows, held) = run(None);
+        assert_eq!((resets, held), (1, 0));
+        assert!(!windows.iter().any(|&w| (31..61).contains(&w)), "{windows:?}");
+        // Held from 0.5 s on, every pose from the 12th has its window.
+        let (resets, windows, held) = run(Some(500_000_000));
+        assert_eq!(resets, 0);
+        assert_eq!(windows, (11..60).collect::<Vec<_>>());
+        assert_eq!(held, 26, "poses 24..50: from 0.5 s after the last sighting at pose 19");
     }
 
     #[test]

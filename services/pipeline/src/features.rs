@@ -25,6 +25,12 @@ pub fn observation(p: &Pose3d) -> Option<Observation<3>> {
 /// figures"). Training keeps 0.3 s for cleaner windows.
 pub const SERVING_TIMEBASE: TimebaseConfig = TimebaseConfig { dt_ns: 100_000_000, max_gap_ns: 1_000_000_000, min_confidence: 0.3 };
 
+/// After this long (ns) a lost limb joint is carried with the torso
+/// ([`diverwatch_core::limb_hold::LimbHold`]) rather than resetting the diver's windows when the
+/// gap limit above passes: a limp diver with one wrist off the image for seconds kept getting no
+/// window at all. Shorter gaps are interpolated as before; training holds nothing.
+pub const SERVING_HOLD_LIMBS_AFTER_NS: i64 = 500_000_000;
+
 pub struct FeaturesStage {
     cfg: WindowConfig,
     /// One window builder per diver, bounded (issue 14: every new track key cost a builder,
@@ -35,7 +41,7 @@ pub struct FeaturesStage {
 
 impl FeaturesStage {
     pub fn new(layout: FeatureLayout, n: usize) -> Result<Self, StageError> {
-        let cfg = WindowConfig { layout, n, stride: 1, timebase: SERVING_TIMEBASE };
+        let cfg = WindowConfig { layout, n, stride: 1, timebase: SERVING_TIMEBASE, hold_limbs_after_ns: Some(SERVING_HOLD_LIMBS_AFTER_NS) };
         cfg.validate().map_err(|e| StageError::Config(format!("window length: {e}")))?;
         Ok(FeaturesStage { cfg, builders: HeldTracks::new(TrackLimits::default()), stamp: Stamper::default() })
     }

@@ -10,7 +10,7 @@ it needs the simulator's ground truth.
       the median true 3D acceleration (left-hip-relative, every joint): moving and still halves.
   python limb_motion_contrast.py lifted LIFTED.mcap ...
       the same for the lifted poses of `diverwatch lift run` (m/s^2), with second differences over
-      1, 3 and 5 grid steps (0.1, 0.3, 0.5 s), split at the median of the truth's.
+      1, 3, 5, 7 and 10 grid steps (0.1 to 1 s), split at the median of the truth's.
 
 Prints medians per range band (the bands of `eval`). Reads MCAP with the PyPI `mcap` reader that
 scripts/setup.sh installs into the project's venv; no other dependency.
@@ -73,8 +73,9 @@ def report(rows, unit):
             continue
         m = lambda rs, k: statistics.median(r[k] for r in rs)  # noqa: E731
         name = f"{lo}-{hi} m" if hi < 1e9 else f">= {lo} m"
-        print(f"  {name:>8} ({len(band)} triples): truth {m(moving, 2):.2f} moving / {m(still, 2):.2f} still, "
-              f"observed {m(moving, 3):.2f} / {m(still, 3):.2f} {unit}")
+        print(f"  {name:>8} ({len(band)} triples): truth {m(moving, 2):.2f} moving / {m(still, 2):.2f} still "
+              f"(x{m(moving, 2) / m(still, 2):.2f}), observed {m(moving, 3):.2f} / {m(still, 3):.2f} {unit} "
+              f"(x{m(moving, 3) / m(still, 3):.2f})")
 
 
 def two_d(paths):
@@ -97,7 +98,7 @@ def two_d(paths):
 
 
 def lifted(paths):
-    for span in (1, 3, 5):
+    for span in (1, 3, 5, 7, 10):
         rows = []
         for path in paths:
             _, truth, _, pose = read(path)

@@ -104,6 +104,51 @@ fn bench_train_times_every_networks_epochs_on_synthetic_data() {
 }
 
 #[test]
+fn a_limbs_span_dataset_trains_limbs_span_and_the_limbs_it_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("span.mcap");
+    let out = diverwatch_ok(&[
+        "dataset",
+        "--recordings",
+        "4",
+        "--divers",
+        "2",
+        "--duration",
+        "40",
+        "--seed",
+        "500",
+        "--stride",
+        "5",
+        "--layout",
+        "limbs_span",
+        "--out",
+        path_str(&data),
+    ]);
+    assert!(out.contains("windows of 50 x 56"), "{out}");
+    for (layout, channels, last) in [("limbs_span", 56, "span10.right_ankle"), ("limbs", 48, "posture.right_ankle.z")] {
+        let model = dir.path().join(layout);
+        diverwatch_ok(&["train", "--model", "tsf", "--trees", "10", "--layout", layout, "--data", path_str(&data), "--out", path_str(&model)]);
+        let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
+        assert_eq!(card["layout"], layout);
+        let names = card["channels"].as_array().unwrap();
+        assert_eq!((names.len(), names[channels - 1].as_str()), (channels, Some(last)));
+    }
+    // A layout without the long spans cannot train one with them.
+    let e = diverwatch_err(&[
+        "train",
+        "--model",
+        "tsf",
+        "--layout",
+        "limbs_span",
+        "--data",
+        path_str(&dataset(dir.path())),
+        "--out",
+        path_str(&dir.path().join("x")),
+    ]);
+    assert!(e.contains("do not contain the limbs_span channels: recompute it with --layout limbs_span"), "{e}");
+}
+
+#[test]
 fn bad_models_and_layouts_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let data = dataset(dir.path());
@@ -120,7 +165,7 @@ fn bad_models_and_layouts_are_clear_errors() {
     diverwatch_ok(&["simulate", "--seed", "9", "--duration", "30", "--out", path_str(&dive)]);
     diverwatch_ok(&["features", "--in", path_str(&dive), "--layout", "trans", "--out", path_str(&trans)]);
     let e = diverwatch_err(&["train", "--model", "tsf", "--layout", "rot", "--data", path_str(&trans), "--out", path_str(&model)]);
-    assert!(e.contains("do not contain the rot channels"), "{e}");
+    assert!(e.contains("do not contain the rot channels") && e.contains("--layout rot or both or cues or limbs or limbs_span"), "{e}");
 
     // A model of another format version, or with a corrupt network, is refused by score.
     diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--data", d, "--out", path_str(&model)]);

@@ -168,6 +168,13 @@ pub enum FeatureLayout {
     /// channels): 48. Where the limbs hang carries most of the posture cue, with 70 % of
     /// `cues`' channels (the channel-wise CNN's cost grows with them).
     Limbs,
+    /// Beyond the paper: `limbs`, then how fast each limb end moves over longer spans (8
+    /// channels): 56. For each wrist and ankle, the norm of its left-hip-relative second
+    /// difference over 5 and over 10 grid steps (0.5 and 1 s), per span squared (m/s^2). A kick
+    /// lasts about a second: over such spans it stands out of a lifter's frame-to-frame jitter
+    /// (moving / still 2.3 over 1 s at 3-5 m against 1.2 over one step). Causal: the spans end at
+    /// each step's newest pose, so a window needs `2 * (10 - 1)` = 18 poses more than the others.
+    LimbsSpan,
 }
 
 impl FeatureLayout {
@@ -178,18 +185,24 @@ impl FeatureLayout {
             FeatureLayout::Both => 36,
             FeatureLayout::Cues => 69,
             FeatureLayout::Limbs => 48,
+            FeatureLayout::LimbsSpan => 56,
         }
     }
 
+    /// Every layout, in the order of their introduction.
+    pub const ALL: [FeatureLayout; 6] =
+        [FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both, FeatureLayout::Cues, FeatureLayout::Limbs, FeatureLayout::LimbsSpan];
+
     /// Where this layout's channels sit inside a window of layout `of`, when `of` holds them:
-    /// each layout is a contiguous block of the next (trans, rot < both < cues, limbs).
+    /// each layout is a contiguous block of the next (trans, rot < both < cues, limbs < limbs_span).
     pub fn range_in(self, of: FeatureLayout) -> Option<std::ops::Range<usize>> {
         use FeatureLayout::*;
         match (self, of) {
             (a, b) if a == b => Some(0..a.channels()),
-            (Trans, Both | Cues | Limbs) => Some(0..33),
-            (Rot, Both | Cues | Limbs) => Some(33..36),
-            (Both, Cues | Limbs) => Some(0..36),
+            (Trans, Both | Cues | Limbs | LimbsSpan) => Some(0..33),
+            (Rot, Both | Cues | Limbs | LimbsSpan) => Some(33..36),
+            (Both, Cues | Limbs | LimbsSpan) => Some(0..36),
+            (Limbs, LimbsSpan) => Some(0..48),
             _ => None,
         }
     }
@@ -201,6 +214,7 @@ impl FeatureLayout {
             FeatureLayout::Both => "both",
             FeatureLayout::Cues => "cues",
             FeatureLayout::Limbs => "limbs",
+            FeatureLayout::LimbsSpan => "limbs_span",
         }
     }
 }
@@ -214,7 +228,8 @@ impl std::str::FromStr for FeatureLayout {
             "both" => Ok(FeatureLayout::Both),
             "cues" => Ok(FeatureLayout::Cues),
             "limbs" => Ok(FeatureLayout::Limbs),
-            other => Err(format!("unknown feature layout `{other}`: expected one of trans, rot, both, cues, limbs")),
+            "limbs_span" => Ok(FeatureLayout::LimbsSpan),
+            other => Err(format!("unknown feature layout `{other}`: expected one of trans, rot, both, cues, limbs, limbs_span")),
         }
     }
 }

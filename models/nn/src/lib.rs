@@ -147,10 +147,7 @@ pub fn train(
 
 /// Layout name of a channel count, for the ONNX metadata.
 fn layout_name(channels: usize) -> &'static str {
-    [FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both, FeatureLayout::Cues, FeatureLayout::Limbs]
-        .into_iter()
-        .find(|l| l.channels() == channels)
-        .map_or("custom", |l| l.name())
+    FeatureLayout::ALL.into_iter().find(|l| l.channels() == channels).map_or("custom", |l| l.name())
 }
 
 impl TrainedNetwork {

@@ -98,7 +98,7 @@ fn paper(model: &str, layout: FeatureLayout) -> Option<f64> {
         FeatureLayout::Rot => row[1],
         FeatureLayout::Both => row[2],
         // Beyond the paper: no published figure.
-        FeatureLayout::Cues | FeatureLayout::Limbs => return None,
+        FeatureLayout::Cues | FeatureLayout::Limbs | FeatureLayout::LimbsSpan => return None,
     })
 }
 

@@ -32,7 +32,7 @@ pub struct DatasetArgs {
     /// `trials` (swim, stop, swim again) or `dive` (one stop).
     #[arg(long, default_value = "trials")]
     pub scenario: String,
-    /// Channels: trans, rot, both, cues or limbs (train picks any layout out of one that contains it: trans and rot out of both, all of them out of cues).
+    /// Channels: trans, rot, both, cues, limbs or limbs_span (train picks any layout out of one that contains it: trans and rot out of both, all of them out of cues, limbs out of limbs_span).
     #[arg(long, default_value = "both")]
     pub layout: String,
     #[arg(long, default_value_t = 50)]

@@ -195,8 +195,8 @@ pub fn extract(reader: &RecordingReader, cfg: WindowConfig, source: PoseChoice) 
             "{}: no window fits: a window of N = {} needs {} uniformly spaced poses ({:.1} s) without a long gap, and the longest diver track spans {:.1} s",
             reader.path().display(),
             cfg.n,
-            cfg.n + 2,
-            (cfg.n + 1) as f64 * cfg.dt_s(),
+            cfg.poses_per_window(),
+            (cfg.poses_per_window() - 1) as f64 * cfg.dt_s(),
             longest_s
         );
     }

@@ -21,7 +21,7 @@ pub struct TrainArgs {
     /// Classifier: tsf, cnn, cnn_cw, cnn_lstm_dn, cnn_lstm_lw, transformer, minirocket.
     #[arg(long)]
     pub model: String,
-    /// Channels to train on: trans, rot, both, cues or limbs (the dataset must hold them; `cues` and `limbs` hold trans, rot and both).
+    /// Channels to train on: trans, rot, both, cues, limbs or limbs_span (the dataset must hold them; `cues`, `limbs` and `limbs_span` hold trans, rot and both, `limbs_span` holds `limbs`).
     #[arg(long, default_value = "trans")]
     pub layout: String,
     /// Dataset files from `diverwatch features` or `diverwatch dataset`.
@@ -69,12 +69,15 @@ pub struct Prepared {
 fn channel_range(from: FeatureLayout, to: FeatureLayout) -> Result<std::ops::Range<usize>> {
     match to.range_in(from) {
         Some(r) => Ok(r),
-        None => bail!(
-            "the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {} or cues",
-            from.name(),
-            to.name(),
-            to.name()
-        ),
+        None => {
+            let holders: Vec<&str> = FeatureLayout::ALL.into_iter().filter(|l| to.range_in(*l).is_some()).map(FeatureLayout::name).collect();
+            bail!(
+                "the dataset holds {} windows, which do not contain the {} channels: recompute it with --layout {}",
+                from.name(),
+                to.name(),
+                holders.join(" or ")
+            )
+        }
     }
 }
 

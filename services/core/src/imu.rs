@@ -23,6 +23,29 @@ pub const POSTURE_CHANNELS: usize = (JOINTS - 1) * 3;
 /// The joints whose posture the lean layout `limbs` keeps: the four limb ends.
 pub const LIMB_ENDS: [usize; 4] = [joint::LEFT_WRIST, joint::RIGHT_WRIST, joint::LEFT_ANKLE, joint::RIGHT_ANKLE];
 
+/// The spans, in grid steps, of layout `limbs_span`'s limb-end channels (0.5 and 1 s at 10 Hz).
+/// Chosen by what the lifted poses keep of a kick (README, "The lifted motion by the diver's
+/// range"): moving / still 1.18, 1.43, 1.66, 1.89, 2.32 over 1, 3, 5, 7, 10 steps at 3-5 m.
+pub const LIMB_SPANS: [usize; 2] = [5, 10];
+/// Limb-end span channels of layout `limbs_span`: one per span and limb end.
+pub const SPAN_CHANNELS: usize = LIMB_SPANS.len() * LIMB_ENDS.len();
+
+/// Poses before a window's first step that only its long-span channels read: a second
+/// difference over S steps ending at a step's newest pose reaches 2 S poses back, S - 1 more
+/// than the one-step difference does.
+pub fn history_poses(layout: FeatureLayout) -> usize {
+    match layout {
+        FeatureLayout::LimbsSpan => 2 * (LIMB_SPANS[LIMB_SPANS.len() - 1] - 1),
+        _ => 0,
+    }
+}
+
+/// Poses a window of `n` steps in `layout` is computed from: `n + 2`, and the long-span
+/// history where the layout has one.
+pub fn poses_for_window(layout: FeatureLayout, n: usize) -> usize {
+    n + 2 + history_poses(layout)
+}
+
 /// Where joint `j`'s x, y, z sit in a posture row (every joint but the root, in order).
 fn posture_columns(j: usize) -> std::ops::Range<usize> {
     let c = if j < ROOT { j } else { j - 1 };
@@ -31,8 +54,8 @@ fn posture_columns(j: usize) -> std::ops::Range<usize> {
 
 #[derive(Debug, Error, PartialEq)]
 pub enum FeatureError {
-    #[error("a pseudo-IMU window needs at least 3 poses, got {0}")]
-    TooFewPoses(usize),
+    #[error("a pseudo-IMU window in this layout needs at least {need} poses, got {got}")]
+    TooFewPoses { got: usize, need: usize },
     #[error("the sample spacing must be positive and finite, got {0}")]
     BadDt(f64),
     #[error("pose {pose} has a non-finite coordinate at joint {joint}")]
@@ -53,6 +76,10 @@ pub fn channel_names(layout: FeatureLayout) -> Vec<String> {
         FeatureLayout::Both => trans().chain(rot()).collect(),
         FeatureLayout::Cues => trans().chain(rot()).chain(posture()).collect(),
         FeatureLayout::Limbs => trans().chain(rot()).chain(limb_ends()).collect(),
+        FeatureLayout::LimbsSpan => {
+            let spans = LIMB_SPANS.into_iter().flat_map(|s| LIMB_ENDS.map(move |j| format!("span{s}.{}", CANONICAL_NAMES[j])));
+            channel_names(FeatureLayout::Limbs).into_iter().chain(spans).collect()
+        }
     }
 }
 
@@ -80,7 +107,7 @@ fn log_map(r: &Rotation3<f64>) -> Vector3<f64> {
 
 fn validate(poses: &[Pose], dt: f64) -> Result<(), FeatureError> {
     if poses.len() < 3 {
-        return Err(FeatureError::TooFewPoses(poses.len()));
+        return Err(FeatureError::TooFewPoses { got: poses.len(), need: 3 });
     }
     if !(dt.is_finite() && dt > 0.0) {
         return Err(FeatureError::BadDt(dt));
@@ -154,9 +181,37 @@ pub fn posture(poses: &[Pose], dt: f64) -> Result<Vec<[f64; POSTURE_CHANNELS]>, 
         .collect()
 }
 
-/// A pseudo-IMU window of `poses.len() - 2` steps in the given layout, time-major.
+/// How far each limb end moves over the spans of [`LIMB_SPANS`], `poses.len() - 2 -
+/// history_poses(LimbsSpan)` rows of [`SPAN_CHANNELS`], span-major: the norm of the
+/// left-hip-relative second difference over S steps, divided by (S dt)^2. Row r's differences
+/// end at the newest pose of its step (pose `history + r + 2`), so no row reads a pose after
+/// its step's: the long spans lag (their centre is S - 1 steps back) instead of waiting.
+pub fn limb_spans(poses: &[Pose], dt: f64) -> Result<Vec<[f64; SPAN_CHANNELS]>, FeatureError> {
+    let history = history_poses(FeatureLayout::LimbsSpan);
+    if poses.len() < history + 3 {
+        return Err(FeatureError::TooFewPoses { got: poses.len(), need: history + 3 });
+    }
+    validate(poses, dt)?;
+    let rel = |pose: &Pose, j: usize| Vector3::from(pose[j]) - Vector3::from(pose[ROOT]);
+    Ok((history + 2..poses.len())
+        .map(|newest| {
+            let mut row = [0.0; SPAN_CHANNELS];
+            for (k, &span) in LIMB_SPANS.iter().enumerate() {
+                let scale = 1.0 / (span as f64 * dt).powi(2);
+                for (e, &j) in LIMB_ENDS.iter().enumerate() {
+                    let d = rel(&poses[newest], j) - 2.0 * rel(&poses[newest - span], j) + rel(&poses[newest - 2 * span], j);
+                    row[k * LIMB_ENDS.len() + e] = d.norm() * scale;
+                }
+            }
+            row
+        })
+        .collect())
+}
+
+/// A pseudo-IMU window of `poses.len() - 2 - history_poses(layout)` steps in the given
+/// layout, time-major.
 pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>, FeatureError> {
-    let steps = poses.len().saturating_sub(2);
+    let steps = poses.len().saturating_sub(2 + history_poses(layout));
     let mut out = Vec::with_capacity(steps * layout.channels());
     match layout {
         FeatureLayout::Trans => {
@@ -191,6 +246,19 @@ pub fn window(poses: &[Pose], dt: f64, layout: FeatureLayout) -> Result<Vec<f32>
             for ((t, r), p) in trans.iter().zip(&rot).zip(&posture) {
                 let ends = LIMB_ENDS.iter().flat_map(|&j| &p[posture_columns(j)]);
                 out.extend(t.iter().chain(r).chain(ends).map(|&v| v as f32));
+            }
+        }
+        FeatureLayout::LimbsSpan => {
+            let spans = limb_spans(poses, dt)?;
+            let history = history_poses(layout);
+            // The `limbs` block reads the same poses as every other layout: the newest n + 2.
+            let limbs = window(&poses[history..], dt, FeatureLayout::Limbs).map_err(|e| match e {
+                FeatureError::DegenerateTorso(i) => FeatureError::DegenerateTorso(i + history),
+                other => other,
+            })?;
+            for (l, s) in limbs.chunks_exact(FeatureLayout::Limbs.channels()).zip(&spans) {
+                out.extend_from_slice(l);
+                out.extend(s.iter().map(|&v| v as f32));
             }
         }
     }
@@ -312,7 +380,8 @@ mod tests {
         assert_eq!(window(&poses, DT, FeatureLayout::Both).unwrap().len(), 50 * 36);
         assert_eq!(channel_names(FeatureLayout::Both).len(), 36);
         assert_eq!(channel_names(FeatureLayout::Trans)[0], "left_shoulder.x");
-        assert_eq!(window(&poses[..2], DT, FeatureLayout::Trans), Err(FeatureError::TooFewPoses(2)));
+        assert_eq!(window(&poses[..2], DT, FeatureLayout::Trans), Err(FeatureError::TooFewPoses { got: 2, need: 3 }));
+        assert_eq!(window(&poses[..20], DT, FeatureLayout::LimbsSpan), Err(FeatureError::TooFewPoses { got: 20, need: 21 }));
         assert_eq!(window(&poses, 0.0, FeatureLayout::Trans), Err(FeatureError::BadDt(0.0)));
         let mut nan = poses.clone();
         nan[7][4][1] = f64::NAN;
@@ -378,14 +447,55 @@ mod tests {
     }
 
     #[test]
+    fn limbs_span_holds_limbs_then_each_limb_end_s_acceleration_over_5_and_10_steps() {
+        // The body glides at constant velocity; the right wrist accelerates at 2 m/s^2 along y.
+        let a = 2.0;
+        let poses: Vec<Pose> = (0..70)
+            .map(|i| {
+                let t = i as f64 * DT;
+                let mut p = map_pose(&body(), |x| x + Vector3::new(0.3 * t, 0.0, 0.1 * t));
+                p[joint::RIGHT_WRIST][1] += 0.5 * a * t * t;
+                p
+            })
+            .collect();
+        assert_eq!(poses_for_window(FeatureLayout::LimbsSpan, 50), 70);
+        let span = window(&poses, DT, FeatureLayout::LimbsSpan).unwrap();
+        let names = channel_names(FeatureLayout::LimbsSpan);
+        assert_eq!(span.len(), 50 * 56);
+        assert_eq!((names[49].as_str(), names[55].as_str()), ("span5.right_wrist", "span10.right_ankle"));
+        // The limbs block is the limbs window of the newest 52 poses, sample for sample.
+        let limbs = window(&poses[18..], DT, FeatureLayout::Limbs).unwrap();
+        for step in 0..50 {
+            assert_eq!(&span[step * 56..step * 56 + 48], &limbs[step * 48..step * 48 + 48], "step {step}");
+            for c in 48..56 {
+                let want = if names[c].ends_with("right_wrist") { a } else { 0.0 };
+                assert!((f64::from(span[step * 56 + c]) - want).abs() < 1e-4, "{} at step {step}: {}", names[c], span[step * 56 + c]);
+            }
+        }
+        // Causal: a kick in the newest pose moves only the newest step.
+        let mut kicked = poses.clone();
+        kicked[69][joint::LEFT_ANKLE][0] += 0.5;
+        let after = window(&kicked, DT, FeatureLayout::LimbsSpan).unwrap();
+        assert_eq!(&after[..49 * 56], &span[..49 * 56]);
+        assert!(after[49 * 56 + 50] > span[49 * 56 + 50] + 1.0);
+        // A degenerate torso is named by its place in the whole sequence.
+        let mut flat = poses.clone();
+        flat[20] = [[0.0; 3]; JOINTS];
+        assert_eq!(window(&flat, DT, FeatureLayout::LimbsSpan), Err(FeatureError::DegenerateTorso(20)));
+    }
+
+    #[test]
     fn layouts_nest_in_blocks() {
         use FeatureLayout::*;
         assert_eq!(Trans.range_in(Cues), Some(0..33));
         assert_eq!(Rot.range_in(Both), Some(33..36));
         assert_eq!(Cues.range_in(Both), None);
         assert_eq!(Trans.range_in(Rot), None);
-        for l in [Trans, Rot, Both, Cues, Limbs] {
+        assert_eq!(Limbs.range_in(LimbsSpan), Some(0..48));
+        assert_eq!(LimbsSpan.range_in(Limbs), None);
+        for l in FeatureLayout::ALL {
             assert_eq!(l.range_in(l), Some(0..l.channels()));
+            assert_eq!(channel_names(l).len(), l.channels());
             assert_eq!(l.name().parse::<FeatureLayout>(), Ok(l));
         }
     }

@@ -11,7 +11,7 @@
 //! which is what a held limb shows and what a limp one nearly is. Torso joints are never held:
 //! without them there is no body frame to carry anything with.
 
-use crate::imu::{self, Pose};
+use crate::imu;
 use crate::layout::{JOINTS, joint};
 use crate::timebase::Observation;
 use nalgebra::{Rotation3, Vector3};
@@ -47,10 +47,9 @@ fn torso_frame(obs: &Observation<3>, min_confidence: f32) -> Option<(Vector3<f64
     if !TORSO.iter().all(|&j| usable(j)) {
         return None;
     }
-    // body_frame reads the torso joints only; the others may be anything.
-    let pose: Pose = std::array::from_fn(|j| if TORSO.contains(&j) { obs.points[j] } else { obs.points[joint::LEFT_HIP] });
+    // body_frame reads the torso joints only: the others may be anything, non-finite included.
     let origin = TORSO.iter().map(|&j| Vector3::from(obs.points[j])).sum::<Vector3<f64>>() / 4.0;
-    imu::body_frame(&pose).map(|r| (origin, r))
+    imu::body_frame(&obs.points).map(|r| (origin, r))
 }
 
 impl LimbHold {
@@ -81,11 +80,12 @@ impl LimbHold {
         self.previous_ns = Some(obs.t_ns);
         let mut out = obs.clone();
         let Some((origin, frame)) = torso_frame(obs, self.min_confidence) else { return out };
+        let to_body = frame.inverse();
         let mut due = Vec::new();
         for j in (0..JOINTS).filter(|j| !TORSO.contains(j)) {
             let p = obs.points[j];
             if obs.confidence[j] >= self.min_confidence && p.iter().all(|c| c.is_finite()) {
-                self.last[j] = Some((obs.t_ns, frame.inverse() * (Vector3::from(p) - origin)));
+                self.last[j] = Some((obs.t_ns, to_body * (Vector3::from(p) - origin)));
             } else if let Some((t, body)) = self.last[j]
                 && obs.t_ns.saturating_sub(t) >= self.after_ns
             {

@@ -86,6 +86,11 @@ impl WindowConfig {
     pub fn dt_s(&self) -> f64 {
         self.timebase.dt_ns as f64 * 1e-9
     }
+
+    /// Grid poses a window is computed from (`n + 2`, more for a layout with long spans).
+    pub fn poses_per_window(&self) -> usize {
+        imu::poses_for_window(self.layout, self.n)
+    }
 }
 
 /// A finished window.
@@ -145,7 +150,7 @@ impl WindowBuilder {
             hold: cfg
                 .hold_limbs_after_ns
                 .map(|after| LimbHold::new(after, HOLD_AT_MOST, cfg.timebase.min_confidence, cfg.timebase.max_gap_ns.saturating_add(cfg.timebase.dt_ns / 2))),
-            poses: VecDeque::with_capacity(cfg.n + 2),
+            poses: VecDeque::with_capacity(cfg.poses_per_window()),
             steps_since_window: 0,
             stats: WindowStats::default(),
         })
@@ -221,7 +226,7 @@ impl WindowBuilder {
     }
 
     fn on_sample(&mut self, t_ns: i64, pose: Pose) -> Option<Window> {
-        let need = self.cfg.n + 2;
+        let need = self.cfg.poses_per_window();
         if self.poses.len() == need {
             self.poses.pop_front();
         }
@@ -240,7 +245,8 @@ impl WindowBuilder {
         match imu::window(&poses, self.cfg.dt_s(), self.cfg.layout) {
             Ok(data) => {
                 self.stats.windows += 1;
-                Some(Window { start_ns: self.poses[1].0, end_ns: self.poses[need - 2].0, newest_ns: t_ns, data })
+                // Steps are the centres of the newest n + 2 poses' triples.
+                Some(Window { start_ns: self.poses[need - self.cfg.n - 1].0, end_ns: self.poses[need - 2].0, newest_ns: t_ns, data })
             }
             Err(_) => {
                 self.stats.degenerate += 1;
@@ -287,6 +293,25 @@ mod tests {
         }
         assert_eq!(ends[0], (1, 10, 11));
         assert_eq!(ends.iter().map(|e| e.2).collect::<Vec<_>>(), vec![11, 14, 17, 20, 23, 26, 29]);
+    }
+
+    #[test]
+    fn a_long_span_layout_waits_18_poses_more_and_its_steps_end_where_the_others_do() {
+        let cfg = WindowConfig { n: 10, stride: 3, layout: FeatureLayout::LimbsSpan, ..Default::default() };
+        let mut b = WindowBuilder::new(cfg).unwrap();
+        let mut ends = Vec::new();
+        for i in 0..40 {
+            for ev in b.push(&obs(i, |t| 0.5 * 2.0 * t * t)) {
+                if let WindowEvent::Window(w) = ev {
+                    assert_eq!(w.data.len(), 10 * 56);
+                    // span5.left_wrist and span10.left_wrist (channels 48 and 52): 2.0 m/s^2 as well.
+                    assert!(w.data.chunks(56).all(|r| (r[12] - 2.0).abs() < 1e-4 && (r[48] - 2.0).abs() < 1e-3 && (r[52] - 2.0).abs() < 1e-3));
+                    ends.push((w.start_ns / 100_000_000, w.end_ns / 100_000_000, w.newest_ns / 100_000_000));
+                }
+            }
+        }
+        assert_eq!(ends[0], (19, 28, 29));
+        assert_eq!(ends.iter().map(|e| e.2).collect::<Vec<_>>(), vec![29, 32, 35, 38]);
     }
 
     #[test]

@@ -18,7 +18,7 @@ pub mod serve;
 pub mod train;
 
 pub use backend::{TrainBackend, device};
-pub use serve::{ONNX_FILE, OnnxClassifier};
+pub use serve::{ONNX_FILE, OnnxClassifier, OnnxGraph};
 
 use diverwatch_models::{Classifier, EpochReport, ModelError, TrainOptions, WindowSet};
 use diverwatch_proto::FeatureLayout;

@@ -23,6 +23,18 @@ pub mod meta {
     pub const LAYOUT: &str = "layout";
 }
 
+/// Which form of the exported graph ONNX Runtime is given.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum OnnxGraph {
+    /// The file as exported: 1D operators, as burn's layers.
+    Exported,
+    /// The same network restated for ONNX Runtime's CPU kernels
+    /// ([`onnx::height_one`]: 2D operators over a height of one, the channel-wise first layer
+    /// as a gather and a depthwise convolution); what the chain runs.
+    #[default]
+    HeightOne,
+}
+
 /// An exported network served by ONNX Runtime (batch 1, one intra-op thread by default).
 pub struct OnnxClassifier {
     session: Session,
@@ -57,6 +69,11 @@ impl OnnxClassifier {
 
     /// As [`OnnxClassifier::load`] with `threads` intra-op threads.
     pub fn load_with_threads(dir_or_file: &Path, n: usize, channels: usize, threads: usize) -> Result<Self, ModelError> {
+        Self::load_graph(dir_or_file, n, channels, threads, OnnxGraph::default())
+    }
+
+    /// As [`OnnxClassifier::load_with_threads`], handing ONNX Runtime the graph in `form`.
+    pub fn load_graph(dir_or_file: &Path, n: usize, channels: usize, threads: usize, form: OnnxGraph) -> Result<Self, ModelError> {
         let path = model_file(dir_or_file);
         let bytes = std::fs::read(&path).map_err(|source| ModelError::Io { path: path.clone(), source })?;
         let name = path.display().to_string();
@@ -81,13 +98,18 @@ impl OnnxClassifier {
         }
         let env = runtime::environment()?;
         let ort_err = |e: String| invalid(format!("ONNX Runtime refused the model: {e}"));
+        // `bytes` stays the file as exported: `save` writes it back unchanged.
+        let run_bytes = match form {
+            OnnxGraph::HeightOne => onnx::height_one::height_one(&model).map(|(m, _)| m.encode_to_vec()),
+            OnnxGraph::Exported => None,
+        };
         let session = Session::builder(&env)
             .map_err(|e| ort_err(e.to_string()))?
             .with_intra_threads(threads.max(1))
             .map_err(|e| ort_err(e.to_string()))?
             .with_inter_threads(1)
             .map_err(|e| ort_err(e.to_string()))?
-            .commit_from_memory(&bytes)
+            .commit_from_memory(run_bytes.as_deref().unwrap_or(&bytes))
             .map_err(|e| ort_err(e.to_string()))?;
         Ok(OnnxClassifier { session, bytes, architecture, n, channels, path })
     }

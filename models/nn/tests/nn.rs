@@ -2,8 +2,10 @@
 //! learning a separable problem, and refusal of bad inputs.
 
 use diverwatch_models::{Classifier, ModelError, TrainOptions, WindowSet};
+use diverwatch_nn::onnx::{height_one, proto::ModelProto};
 use diverwatch_nn::train::SplitMix64;
-use diverwatch_nn::{ARCHITECTURES, OnnxClassifier, TrainBackend, TrainedNetwork, runtime};
+use diverwatch_nn::{ARCHITECTURES, OnnxClassifier, OnnxGraph, TrainBackend, TrainedNetwork, runtime};
+use prost::Message;
 use std::path::Path;
 use std::sync::Once;
 
@@ -104,10 +106,58 @@ fn parity_on(backend: TrainBackend, arch: &str) {
         }
     }
     assert!(worst <= 1e-4, "{arch} on {backend}: max |logit difference| {worst}");
+    // The graph the chain runs is restated for ONNX Runtime's CPU kernels; the file as exported
+    // gives the same logits.
+    let form_gap = max_gap_between_forms(dir.path(), N, channels, &probe);
+    assert!(form_gap <= 1e-5, "{arch} on {backend}: exported and height-one graphs differ by {form_gap}");
+    let exported = ModelProto::decode(std::fs::read(dir.path().join("model.onnx")).expect("read").as_slice()).expect("decode");
+    let rewritten = height_one::height_one(&exported).map(|(_, done)| done);
+    match arch {
+        "transformer" => assert_eq!(rewritten, None, "{arch}: nothing 1D to restate"),
+        "cnn_cw" => assert_eq!(rewritten, Some(height_one::Rewritten { spatial: 4, depthwise: 1 }), "{arch}"),
+        _ => assert!(rewritten.is_some_and(|d| d.spatial > 0 && d.depthwise == 0), "{arch}: {rewritten:?}"),
+    }
     // The weights are not trivial: the logits differ between windows.
     let spread = ours.iter().map(|l| l[1] - l[0]).fold((f32::MAX, f32::MIN), |(lo, hi), d| (lo.min(d), hi.max(d)));
     assert!(spread.1 - spread.0 > 1e-3, "{arch} on {backend}: constant logits {spread:?}");
     eprintln!("{arch} on {backend}: parity max |diff| = {worst:e}");
+}
+
+/// Largest logit difference between the exported graph and the height-one graph the chain runs.
+fn max_gap_between_forms(dir: &Path, n: usize, channels: usize, probe: &WindowSet) -> f32 {
+    let mut exported = OnnxClassifier::load_graph(dir, n, channels, 1, OnnxGraph::Exported).expect("load as exported");
+    let mut restated = OnnxClassifier::load_graph(dir, n, channels, 1, OnnxGraph::HeightOne).expect("load height-one");
+    let mut worst = 0.0f32;
+    for i in 0..probe.len() {
+        let (a, b) = (exported.logits(probe.window(i)).expect("run exported"), restated.logits(probe.window(i)).expect("run height-one"));
+        worst = worst.max((a[0] - b[0]).abs()).max((a[1] - b[1]).abs());
+    }
+    worst
+}
+
+/// The shipped channel-wise CNNs give the same logits in both graph forms, on windows of their
+/// own size (random, unit scale: what normalised windows look like).
+#[test]
+fn shipped_networks_agree_in_both_graph_forms() {
+    ensure_runtime();
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../default");
+    let mut seen = 0;
+    for name in ["cnn_cw-limbs", "cnn_cw-limbs-lifted", "cnn_cw-trans"] {
+        let dir = models.join(name);
+        let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("card.json")).expect("card")).expect("card json");
+        let n = card["n"].as_u64().expect("n") as usize;
+        let channels = card["channels"].as_array().expect("channels").len();
+        let mut rng = SplitMix64::new(17);
+        let mut probe = WindowSet::new(n, channels);
+        for i in 0..32 {
+            let w: Vec<f32> = (0..n * channels).map(|_| (rng.next_f64() * 4.0 - 2.0) as f32).collect();
+            probe.push(&w, (i % 2) as u8);
+        }
+        let gap = max_gap_between_forms(&dir, n, channels, &probe);
+        assert!(gap <= 1e-5, "{name}: exported and height-one graphs differ by {gap}");
+        seen += 1;
+    }
+    assert_eq!(seen, 3);
 }
 
 #[test]

@@ -6,10 +6,11 @@
 
 use crate::shared::{DEFAULT_MODEL, WallClock, ms, percentile};
 use crate::simulate::{dive_config, write_dive};
-use crate::zoo::load_model;
+use crate::zoo::load_model_with;
 use anyhow::{Context, Result};
-use clap::Args;
+use clap::{Args, ValueEnum};
 use diverwatch_core::monitor::MonitorConfig;
+use diverwatch_nn::OnnxGraph;
 use diverwatch_pipeline::{Chain, Driver, Input, Output, Pacing, Step};
 use diverwatch_proto::{KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
@@ -30,6 +31,27 @@ pub struct ChainBenchArgs {
     /// Write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// The network's graph as ONNX Runtime gets it: `height-one` (what the chain runs: 1D
+    /// layers restated as 2D for ONNX Runtime's CPU kernels) or `exported` (the file as written).
+    #[arg(long, value_enum, default_value_t = GraphForm::HeightOne)]
+    pub graph: GraphForm,
+}
+
+/// `--graph` of `bench-chain`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GraphForm {
+    HeightOne,
+    Exported,
+}
+
+impl From<GraphForm> for OnnxGraph {
+    fn from(g: GraphForm) -> Self {
+        match g {
+            GraphForm::HeightOne => OnnxGraph::HeightOne,
+            GraphForm::Exported => OnnxGraph::Exported,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -43,6 +65,7 @@ pub struct StageCost {
 pub struct ChainBenchReport {
     pub synthetic: bool,
     pub model: String,
+    pub graph: GraphForm,
     pub frames_and_divers: usize,
     pub stages: Vec<StageCost>,
     pub goal_total_median_ms: f64,
@@ -54,7 +77,7 @@ fn cost(stage: &str, mut v: Vec<f64>) -> StageCost {
 }
 
 pub fn run(a: ChainBenchArgs) -> Result<()> {
-    let model = load_model(&a.model).with_context(|| format!("--model {}", a.model.display()))?;
+    let model = load_model_with(&a.model, a.graph.into()).with_context(|| format!("--model {}", a.model.display()))?;
     let model_name = model.card.model.clone();
     let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
     let dive = dir.path().join("dive.mcap");
@@ -89,6 +112,7 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
     let report = ChainBenchReport {
         synthetic: true,
         model: model_name,
+        graph: a.graph,
         frames_and_divers: poses.len(),
         stages: vec![
             cost("features (time base + pseudo-IMU window)", t_features),
@@ -98,7 +122,12 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
         ],
         goal_total_median_ms: 0.2,
     };
-    println!("SYNTHETIC DATA: {} poses (frames x divers) of a simulated dive, one thread, model {}", report.frames_and_divers, report.model);
+    println!(
+        "SYNTHETIC DATA: {} poses (frames x divers) of a simulated dive, one thread, model {} ({} graph)",
+        report.frames_and_divers,
+        report.model,
+        a.graph.to_possible_value().map_or_else(String::new, |v| v.get_name().to_string())
+    );
     println!("{:<44} {:>12} {:>12}", "stage, per frame and diver", "median ms", "p99 ms");
     for s in &report.stages {
         println!("{:<44} {:>12.4} {:>12.4}", s.stage, s.median_ms, s.p99_ms);

@@ -3,6 +3,7 @@
 
 use anyhow::{Context, Result, bail};
 use diverwatch_models::{Classifier, EpochReport, LoadedModel, ModelCard, TrainOptions, WindowSet, minirocket, tsf};
+use diverwatch_nn::OnnxGraph;
 use std::path::Path;
 
 /// Every classifier, in the order of the paper's Table 1, then MiniRocket.
@@ -28,17 +29,28 @@ pub fn train(name: &str, train: &WindowSet, validation: &WindowSet, opts: &Train
 
 /// Loads the model files in `dir` for the architecture `name`, through the serving path.
 pub fn load_files(name: &str, dir: &Path, n: usize, channels: usize) -> Result<Box<dyn Classifier>> {
+    load_files_with(name, dir, n, channels, OnnxGraph::default())
+}
+
+/// As [`load_files`], a network's graph handed to ONNX Runtime in `graph` form.
+pub fn load_files_with(name: &str, dir: &Path, n: usize, channels: usize, graph: OnnxGraph) -> Result<Box<dyn Classifier>> {
     check_name(name)?;
     Ok(match name {
         "tsf" => Box::new(tsf::load(dir)?),
         "minirocket" => Box::new(minirocket::load(dir)?),
-        _ => Box::new(diverwatch_nn::OnnxClassifier::load(dir, n, channels)?),
+        _ => Box::new(diverwatch_nn::OnnxClassifier::load_graph(dir, n, channels, 1, graph)?),
     })
 }
 
 /// Loads a model directory written by `diverwatch train`, through its serving path.
 pub fn load_model(dir: &Path) -> Result<LoadedModel> {
+    load_model_with(dir, OnnxGraph::default())
+}
+
+/// As [`load_model`], a network's graph handed to ONNX Runtime in `graph` form.
+pub fn load_model_with(dir: &Path, graph: OnnxGraph) -> Result<LoadedModel> {
     let card = ModelCard::load(dir)?;
-    let classifier = load_files(&card.model, dir, card.n, card.layout.channels()).with_context(|| format!("cannot load model {}", dir.display()))?;
+    let classifier =
+        load_files_with(&card.model, dir, card.n, card.layout.channels(), graph).with_context(|| format!("cannot load model {}", dir.display()))?;
     Ok(LoadedModel::new(card, classifier))
 }

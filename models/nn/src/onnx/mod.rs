@@ -1,6 +1,7 @@
 //! A small ONNX graph writer: initializers, nodes and the model envelope, on the hand-declared
 //! protobuf messages of [`proto`]. The networks of [`crate::nets`] describe themselves with it.
 
+pub mod height_one;
 pub mod proto;
 
 use proto::{

@@ -1,6 +1,7 @@
-//! One diver's stream of 3D poses -> pseudo-IMU windows: the time base, then a buffer of
-//! N + 2 grid poses, then [`imu::window`] every `stride` grid steps. The features service and
-//! the offline dataset extraction both run exactly this.
+//! One diver's stream of 3D poses -> pseudo-IMU windows: the time base, then each grid step's
+//! row ([`imu::window`] of the poses the step reads), then a window of the newest N rows every
+//! `stride` grid steps. The features service and the offline dataset extraction both run
+//! exactly this.
 //!
 //! In front of the time base, a [`StreamClock`] judges each pose's capture time against the
 //! track's history (issue 14): one pose stamped an hour ahead or behind is dropped and counted
@@ -129,7 +130,11 @@ pub struct WindowBuilder {
     clock: StreamClock<Observation<3>>,
     timebase: Timebase<3>,
     hold: Option<LimbHold>,
+    /// The newest grid poses: as many as one step's row reads (3, more with long spans).
     poses: VecDeque<(i64, Pose)>,
+    /// The newest N steps' rows, each with its grid time (the centre of its pose triple);
+    /// `None` where [`imu::window`] refused the step's poses (a degenerate torso).
+    rows: VecDeque<(i64, Option<Vec<f32>>)>,
     steps_since_window: usize,
     stats: WindowStats,
 }
@@ -150,7 +155,8 @@ impl WindowBuilder {
             hold: cfg
                 .hold_limbs_after_ns
                 .map(|after| LimbHold::new(after, HOLD_AT_MOST, cfg.timebase.min_confidence, cfg.timebase.max_gap_ns.saturating_add(cfg.timebase.dt_ns / 2))),
-            poses: VecDeque::with_capacity(cfg.poses_per_window()),
+            poses: VecDeque::with_capacity(cfg.poses_per_window() - cfg.n + 1),
+            rows: VecDeque::with_capacity(cfg.n),
             steps_since_window: 0,
             stats: WindowStats::default(),
         })
@@ -182,6 +188,7 @@ impl WindowBuilder {
                 ClockEvent::Resync { from_ns, to_ns } => {
                     if self.timebase.restart_for_jump(from_ns, to_ns) {
                         self.poses.clear();
+                        self.rows.clear();
                         self.steps_since_window = 0;
                         if let Some(h) = &mut self.hold {
                             h.clear();
@@ -209,6 +216,7 @@ impl WindowBuilder {
             match ev {
                 TimebaseEvent::Reset { t_ns, reason } => {
                     self.poses.clear();
+                    self.rows.clear();
                     self.steps_since_window = 0;
                     // Positions from before the reset are not carried into the new run.
                     if let Some(h) = &mut self.hold {
@@ -225,13 +233,26 @@ impl WindowBuilder {
         }
     }
 
+    /// A window's rows are its steps' rows: each step's row is [`imu::window`] of the poses that
+    /// step reads, so every step is computed once however many windows hold it (the same
+    /// numbers as [`imu::window`] of a window's N + 2 poses: each row reads only its own poses).
     fn on_sample(&mut self, t_ns: i64, pose: Pose) -> Option<Window> {
-        let need = self.cfg.poses_per_window();
-        if self.poses.len() == need {
+        let n = self.cfg.n;
+        let per_step = self.cfg.poses_per_window() - n + 1;
+        if self.poses.len() == per_step {
             self.poses.pop_front();
         }
         self.poses.push_back((t_ns, pose));
-        if self.poses.len() < need {
+        if self.poses.len() < per_step {
+            return None;
+        }
+        let step_poses: Vec<Pose> = self.poses.iter().map(|p| p.1).collect();
+        let centre_ns = self.poses[per_step - 2].0;
+        if self.rows.len() == n {
+            self.rows.pop_front();
+        }
+        self.rows.push_back((centre_ns, imu::window(&step_poses, self.cfg.dt_s(), self.cfg.layout).ok()));
+        if self.rows.len() < n {
             return None;
         }
         // The first full buffer makes a window; then every `stride` steps.
@@ -241,18 +262,18 @@ impl WindowBuilder {
             return None;
         }
         self.steps_since_window = 1;
-        let poses: Vec<Pose> = self.poses.iter().map(|p| p.1).collect();
-        match imu::window(&poses, self.cfg.dt_s(), self.cfg.layout) {
-            Ok(data) => {
-                self.stats.windows += 1;
-                // Steps are the centres of the newest n + 2 poses' triples.
-                Some(Window { start_ns: self.poses[need - self.cfg.n - 1].0, end_ns: self.poses[need - 2].0, newest_ns: t_ns, data })
-            }
-            Err(_) => {
-                self.stats.degenerate += 1;
-                None
+        let mut data = Vec::with_capacity(n * self.cfg.layout.channels());
+        for (_, row) in &self.rows {
+            match row {
+                Some(row) => data.extend_from_slice(row),
+                None => {
+                    self.stats.degenerate += 1;
+                    return None;
+                }
             }
         }
+        self.stats.windows += 1;
+        Some(Window { start_ns: self.rows[0].0, end_ns: centre_ns, newest_ns: t_ns, data })
     }
 }
 
@@ -347,6 +368,61 @@ mod tests {
         assert_eq!(resets, 0);
         assert_eq!(windows, (11..60).collect::<Vec<_>>());
         assert_eq!(held, 26, "poses 24..50: from 0.5 s after the last sighting at pose 19");
+    }
+
+    /// The builder keeps each step's row instead of recomputing every window from its poses:
+    /// its windows are, to the bit, [`imu::window`] of each window's poses, in every layout and
+    /// stride, and a pose without a body frame drops exactly the windows that hold it.
+    #[test]
+    fn windows_built_from_kept_rows_are_imu_window_of_their_poses_to_the_bit() {
+        let moving = |i: i64| {
+            let t = i as f64 * 0.1;
+            let mut o = obs(i, |t| 0.3 * (2.0 * t).sin());
+            for (j, p) in o.points.iter_mut().enumerate() {
+                p[1] += 0.02 * (1.3 * t + j as f64).cos();
+                p[2] += 0.1 * t;
+            }
+            o
+        };
+        // Pose 40's torso collapses onto a line: no body frame.
+        let degenerate = 40;
+        let stream: Vec<Observation<3>> = (0..90)
+            .map(|i| {
+                let mut o = moving(i);
+                if i == degenerate {
+                    for j in [0, 1, 6, 7] {
+                        o.points[j] = [0.0, 0.1 * j as f64, 4.0];
+                    }
+                }
+                o
+            })
+            .collect();
+        let poses: Vec<Pose> = stream.iter().map(|o| o.points).collect();
+        for layout in FeatureLayout::ALL {
+            for stride in [1, 3] {
+                let cfg = WindowConfig { layout, n: 12, stride, ..Default::default() };
+                let need = cfg.poses_per_window();
+                let mut b = WindowBuilder::new(cfg).unwrap();
+                let mut seen = Vec::new();
+                for o in &stream {
+                    for ev in b.push(o) {
+                        let WindowEvent::Window(w) = ev else { panic!("{layout:?}: unexpected {ev:?}") };
+                        let newest = (w.newest_ns / 100_000_000) as usize;
+                        let expected = imu::window(&poses[newest + 1 - need..=newest], cfg.dt_s(), layout).expect("a window without the degenerate pose");
+                        assert_eq!(w.data, expected, "{layout:?} stride {stride}, window ending at pose {newest}");
+                        seen.push(newest);
+                    }
+                }
+                // Every due window but those that imu::window refuses (those holding pose 40).
+                let due: Vec<usize> = (need - 1..90).filter(|k| (k + 1 - need) % stride == 0).collect();
+                let expected: Vec<usize> = due.iter().copied().filter(|&k| imu::window(&poses[k + 1 - need..=k], cfg.dt_s(), layout).is_ok()).collect();
+                assert_eq!(seen, expected, "{layout:?} stride {stride}");
+                assert_eq!(b.stats().degenerate as usize, due.len() - expected.len(), "{layout:?} stride {stride}");
+                if layout != FeatureLayout::Trans {
+                    assert!(expected.len() < due.len(), "{layout:?}: the degenerate pose dropped no window");
+                }
+            }
+        }
     }
 
     #[test]

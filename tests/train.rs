@@ -206,6 +206,28 @@ fn quick_bench_prints_the_table_and_json() {
     assert_eq!(rows[0]["paper_accuracy"], 90.13);
 }
 
+/// `bench-chain` runs the shipped model's chain in both graph forms side by side and reports
+/// every stage of each (figures are the benchmark's to print, not the test's to judge).
+#[test]
+fn bench_chain_times_both_graph_forms_side_by_side() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("chain.json");
+    let out = diverwatch_ok(&["bench-chain", "--duration", "20", "--graph", "height-one", "--graph", "exported", "--json", path_str(&json)]);
+    assert!(out.contains("SYNTHETIC") && out.contains("height-one graph") && out.contains("exported graph"), "{out}");
+    assert!(out.contains("total median, height-one / exported:"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(v["frames_and_divers"].as_u64().unwrap() > 300, "{v}");
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.iter().map(|r| r["graph"].as_str().unwrap()).collect::<Vec<_>>(), ["height-one", "exported"]);
+    for r in runs {
+        let stages = r["stages"].as_array().unwrap();
+        assert_eq!(stages.len(), 4, "{r}");
+        assert!(stages.iter().all(|s| s["median_ms"].as_f64().is_some_and(|m| m.is_finite() && m > 0.0)), "{r}");
+    }
+    let e = diverwatch_err(&["bench-chain", "--graph", "nchw"]);
+    assert!(e.contains("nchw") && e.contains("height-one"), "{e}");
+}
+
 /// Issue 16, item 4: the split exported for aeon is the bench's own (the same test windows),
 /// reads back as a `.ts` problem, and our side of the comparison runs on it.
 #[test]

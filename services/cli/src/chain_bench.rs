@@ -33,8 +33,10 @@ pub struct ChainBenchArgs {
     pub json: Option<PathBuf>,
     /// The network's graph as ONNX Runtime gets it: `height-one` (what the chain runs: 1D
     /// layers restated as 2D for ONNX Runtime's CPU kernels) or `exported` (the file as written).
-    #[arg(long, value_enum, default_value_t = GraphForm::HeightOne)]
-    pub graph: GraphForm,
+    /// Given twice (`--graph height-one --graph exported`), both chains run side by side, pose by
+    /// pose, so that the machine's load falls on both alike.
+    #[arg(long, value_enum, default_values_t = [GraphForm::HeightOne])]
+    pub graph: Vec<GraphForm>,
 }
 
 /// `--graph` of `bench-chain`.
@@ -61,14 +63,63 @@ pub struct StageCost {
     pub p99_ms: f64,
 }
 
+/// One chain's figures: the graph form its classifier ran.
+#[derive(Debug, Clone, Serialize)]
+pub struct ChainRun {
+    pub graph: GraphForm,
+    pub stages: Vec<StageCost>,
+}
+
+impl ChainRun {
+    fn total_median_ms(&self) -> f64 {
+        self.stages.last().map_or(f64::NAN, |s| s.median_ms)
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct ChainBenchReport {
     pub synthetic: bool,
     pub model: String,
-    pub graph: GraphForm,
     pub frames_and_divers: usize,
-    pub stages: Vec<StageCost>,
     pub goal_total_median_ms: f64,
+    /// One per `--graph`, measured side by side.
+    pub runs: Vec<ChainRun>,
+}
+
+/// Per-frame stage times of one chain.
+#[derive(Default)]
+struct Times {
+    features: Vec<f64>,
+    classify: Vec<f64>,
+    monitor: Vec<f64>,
+    total: Vec<f64>,
+}
+
+impl Times {
+    fn record(&mut self, step: &Step<'_>) {
+        let spent = step.spent;
+        self.features.push(ms(spent.features));
+        // Frames before the first window (warm-up) have no classification: count only the
+        // frames that produced one, so the classifier's median is its real cost.
+        if step.outputs.iter().any(|o| matches!(o, Output::Imu(..))) {
+            self.classify.push(ms(spent.classify));
+            self.total.push(ms(spent.features + spent.classify + spent.monitor));
+        }
+        self.monitor.push(ms(spent.monitor));
+    }
+
+    fn into_stages(self) -> Vec<StageCost> {
+        vec![
+            cost("features (time base + pseudo-IMU window)", self.features),
+            cost("classify", self.classify),
+            cost("monitor (consistency check + state)", self.monitor),
+            cost("total, frames with a window", self.total),
+        ]
+    }
+}
+
+fn form_name(g: GraphForm) -> String {
+    g.to_possible_value().map_or_else(String::new, |v| v.get_name().to_string())
 }
 
 fn cost(stage: &str, mut v: Vec<f64>) -> StageCost {
@@ -77,8 +128,16 @@ fn cost(stage: &str, mut v: Vec<f64>) -> StageCost {
 }
 
 pub fn run(a: ChainBenchArgs) -> Result<()> {
-    let model = load_model_with(&a.model, a.graph.into()).with_context(|| format!("--model {}", a.model.display()))?;
-    let model_name = model.card.model.clone();
+    let mut forms = a.graph.clone();
+    forms.dedup();
+    let mut model_name = String::new();
+    let mut drivers = Vec::new();
+    for &form in &forms {
+        let model = load_model_with(&a.model, form.into()).with_context(|| format!("--model {}", a.model.display()))?;
+        model_name.clone_from(&model.card.model);
+        let chain = Chain::new(model, MonitorConfig::default())?.with_clock(WallClock::boxed());
+        drivers.push((Driver::new(chain, Pacing::as_fast_as_possible()), Times::default()));
+    }
     let dir = tempfile::tempdir().context("cannot create a temporary directory")?;
     let dive = dir.path().join("dive.mcap");
     write_dive(dive_config(a.seed, 2, a.duration, "dive")?, "sim-auv", &dive)?;
@@ -92,48 +151,42 @@ pub fn run(a: ChainBenchArgs) -> Result<()> {
             poses.push(Input::Pose3d(key, reader.decode(&m)?));
         }
     }
-    let chain = Chain::new(model, MonitorConfig::default())?.with_clock(WallClock::boxed());
-    let mut driver = Driver::new(chain, Pacing::as_fast_as_possible());
-    let (mut t_features, mut t_classify, mut t_monitor, mut t_total) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for pose in &poses {
-        driver.feed(pose, &mut |_| {}, &mut |step: Step<'_>| -> Result<()> {
-            let spent = step.spent;
-            t_features.push(ms(spent.features));
-            // Frames before the first window (warm-up) have no classification: count only the
-            // frames that produced one, so the classifier's median is its real cost.
-            if step.outputs.iter().any(|o| matches!(o, Output::Imu(..))) {
-                t_classify.push(ms(spent.classify));
-                t_total.push(ms(spent.features + spent.classify + spent.monitor));
-            }
-            t_monitor.push(ms(spent.monitor));
-            Ok(())
-        })?;
+        for (driver, times) in &mut drivers {
+            driver.feed(pose, &mut |_| {}, &mut |step: Step<'_>| -> Result<()> {
+                times.record(&step);
+                Ok(())
+            })?;
+        }
     }
     let report = ChainBenchReport {
         synthetic: true,
         model: model_name,
-        graph: a.graph,
         frames_and_divers: poses.len(),
-        stages: vec![
-            cost("features (time base + pseudo-IMU window)", t_features),
-            cost("classify", t_classify),
-            cost("monitor (consistency check + state)", t_monitor),
-            cost("total, frames with a window", t_total),
-        ],
         goal_total_median_ms: 0.2,
+        runs: forms.iter().zip(drivers).map(|(&graph, (_, times))| ChainRun { graph, stages: times.into_stages() }).collect(),
     };
+    let names: Vec<String> = forms.iter().map(|&g| form_name(g)).collect();
     println!(
-        "SYNTHETIC DATA: {} poses (frames x divers) of a simulated dive, one thread, model {} ({} graph)",
+        "SYNTHETIC DATA: {} poses (frames x divers) of a simulated dive, one thread, model {}, graph {}",
         report.frames_and_divers,
         report.model,
-        a.graph.to_possible_value().map_or_else(String::new, |v| v.get_name().to_string())
+        names.join(" and ")
     );
-    println!("{:<44} {:>12} {:>12}", "stage, per frame and diver", "median ms", "p99 ms");
-    for s in &report.stages {
-        println!("{:<44} {:>12.4} {:>12.4}", s.stage, s.median_ms, s.p99_ms);
+    for (run, name) in report.runs.iter().zip(&names) {
+        if report.runs.len() > 1 {
+            println!("{name} graph (side by side, pose by pose)");
+        }
+        println!("{:<44} {:>12} {:>12}", "stage, per frame and diver", "median ms", "p99 ms");
+        for s in &run.stages {
+            println!("{:<44} {:>12.4} {:>12.4}", s.stage, s.median_ms, s.p99_ms);
+        }
+        let total = run.total_median_ms();
+        println!("goal: total median <= {} ms: {}", report.goal_total_median_ms, if total <= report.goal_total_median_ms { "met" } else { "NOT MET" });
     }
-    let total = report.stages.last().map_or(f64::NAN, |s| s.median_ms);
-    println!("goal: total median <= {} ms: {}", report.goal_total_median_ms, if total <= report.goal_total_median_ms { "met" } else { "NOT MET" });
+    if let [first, second] = &report.runs[..] {
+        println!("total median, {} / {}: {:.3}", names[0], names[1], first.total_median_ms() / second.total_median_ms());
+    }
     if let Some(p) = &a.json {
         std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("cannot write {}", p.display()))?;
     }

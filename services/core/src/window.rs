@@ -414,7 +414,7 @@ mod tests {
                     }
                 }
                 // Every due window but those that imu::window refuses (those holding pose 40).
-                let due: Vec<usize> = (need - 1..90).filter(|k| (k + 1 - need) % stride == 0).collect();
+                let due: Vec<usize> = (need - 1..90).filter(|k| (k + 1 - need).is_multiple_of(stride)).collect();
                 let expected: Vec<usize> = due.iter().copied().filter(|&k| imu::window(&poses[k + 1 - need..=k], cfg.dt_s(), layout).is_ok()).collect();
                 assert_eq!(seen, expected, "{layout:?} stride {stride}");
                 assert_eq!(b.stats().degenerate as usize, due.len() - expected.len(), "{layout:?} stride {stride}");

@@ -114,7 +114,8 @@ fn parity_on(backend: TrainBackend, arch: &str) {
     let rewritten = height_one::height_one(&exported).map(|(_, done)| done);
     match arch {
         "transformer" => assert_eq!(rewritten, None, "{arch}: nothing 1D to restate"),
-        "cnn_cw" => assert_eq!(rewritten, Some(height_one::Rewritten { spatial: 4, depthwise: 1 }), "{arch}"),
+        // 33 channels make a first layer of 330, no whole blocked-layout block: it stays grouped.
+        "cnn_cw" => assert_eq!(rewritten, Some(height_one::Rewritten { spatial: 4, depthwise: 0 }), "{arch}"),
         _ => assert!(rewritten.is_some_and(|d| d.spatial > 0 && d.depthwise == 0), "{arch}: {rewritten:?}"),
     }
     // The weights are not trivial: the logits differ between windows.
@@ -142,7 +143,7 @@ fn shipped_networks_agree_in_both_graph_forms() {
     ensure_runtime();
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../default");
     let mut seen = 0;
-    for name in ["cnn_cw-limbs", "cnn_cw-limbs-lifted", "cnn_cw-trans"] {
+    for name in ["cnn_cw-limbs", "cnn_cw-limbs-lifted", "cnn_cw-trans", "cnn_cw-cues"] {
         let dir = models.join(name);
         let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("card.json")).expect("card")).expect("card json");
         let n = card["n"].as_u64().expect("n") as usize;
@@ -155,9 +156,14 @@ fn shipped_networks_agree_in_both_graph_forms() {
         }
         let gap = max_gap_between_forms(&dir, n, channels, &probe);
         assert!(gap <= 1e-5, "{name}: exported and height-one graphs differ by {gap}");
+        // The first layer (10 maps per channel) turns depthwise where it makes whole blocks.
+        let exported = ModelProto::decode(std::fs::read(dir.join("model.onnx")).expect("read").as_slice()).expect("decode");
+        let done = height_one::height_one(&exported).map(|(_, d)| d);
+        let depthwise = usize::from(cfg!(target_arch = "x86_64") && (channels * 10).is_multiple_of(16));
+        assert_eq!(done, Some(height_one::Rewritten { spatial: 4, depthwise }), "{name}: {channels} channels");
         seen += 1;
     }
-    assert_eq!(seen, 3);
+    assert_eq!(seen, 4);
 }
 
 #[test]

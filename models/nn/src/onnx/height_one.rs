@@ -11,7 +11,11 @@
 //! 2. a grouped convolution with one input channel per group and `m > 1` outputs per group
 //!    (the channel-wise CNN's first layer) becomes a `Gather` that repeats each input channel
 //!    `m` times and a depthwise convolution: output `o` reads input `o / m` with the same
-//!    weights, so the sums are the same.
+//!    weights, so the sums are the same. Only where ONNX Runtime runs that depthwise
+//!    convolution blocked: on x86-64, with a channel count that is a multiple of 16 (its block
+//!    of 8 or 16 floats). Elsewhere it is slower than the grouped one: per window, one thread,
+//!    2D with the depthwise layer against 2D with the grouped one, `cnn_cw-trans` (330
+//!    channels) 0.27 against 0.17 ms, `cnn_cw-limbs` (480) 0.186 against 0.197 ms.
 //!
 //! Both change which kernels run, not what they compute: outputs agree with the exported
 //! graph to float rounding (tests compare them on random windows).
@@ -37,6 +41,14 @@ const SPATIAL: [&str; 3] = ["Conv", "AveragePool", "MaxPool"];
 const HEIGHT_AXIS: i64 = 2;
 /// `Unsqueeze` / `Squeeze` take their axes as an input from operator set 13 on.
 const MIN_OPSET: i64 = 13;
+/// Channels per block of ONNX Runtime's blocked (NCHWc) layout: 8 with AVX2, 16 with AVX-512.
+const NCHWC_BLOCK: i64 = 16;
+
+/// Does a depthwise convolution over `channels` run blocked (and so beat the grouped one)?
+/// ONNX Runtime has the blocked layout on x86-64 only.
+fn depthwise_is_blocked(channels: i64) -> bool {
+    cfg!(target_arch = "x86_64") && channels % NCHWC_BLOCK == 0
+}
 
 /// The graph of `model` restated as described in the module documentation, or `None` when
 /// there is nothing to change (no 1D convolution or pooling, an operator set before 13, or a
@@ -170,7 +182,7 @@ fn rewrite(graph: &GraphProto) -> Option<(GraphProto, Rewritten)> {
                 }
                 let (out, per_group) = (dims[0], dims[1]);
                 let group = int_attr(&node, "group").unwrap_or(1);
-                if per_group == 1 && group > 1 && out % group == 0 && out / group > 1 {
+                if per_group == 1 && group > 1 && out % group == 0 && out / group > 1 && depthwise_is_blocked(out) {
                     let m = out / group;
                     let index = names.fresh("repeat_channels");
                     g.initializer.push(i64_tensor(index.clone(), (0..out).map(|o| o / m).collect()));
@@ -268,18 +280,23 @@ mod tests {
     }
 
     #[test]
-    fn one_input_channel_per_group_becomes_a_gather_and_a_depthwise_convolution() {
-        let (m, done) = height_one(&conv_graph(4, 12, "flatten")).expect("rewritten");
+    #[cfg(target_arch = "x86_64")]
+    fn one_input_channel_per_group_becomes_a_gather_and_a_depthwise_convolution_where_it_runs_blocked() {
+        let (m, done) = height_one(&conv_graph(4, 16, "flatten")).expect("rewritten");
         assert_eq!(done, Rewritten { spatial: 1, depthwise: 1 });
         assert_eq!(ops(&m), ["Transpose", "Unsqueeze", "Gather", "Conv", "Relu", "Flatten"]);
         let g = m.graph.as_ref().expect("graph");
         let gather = g.node.iter().find(|n| n.op_type == "Gather").expect("gather");
         let index = g.initializer.iter().find(|t| t.name == gather.input[1]).expect("index");
-        assert_eq!(index.int64_data, [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]);
+        assert_eq!(index.int64_data, [0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3]);
         let conv = g.node.iter().find(|n| n.op_type == "Conv").expect("conv");
-        assert_eq!(int_attr(conv, "group"), Some(12));
+        assert_eq!(int_attr(conv, "group"), Some(16));
+        // 12 channels are no whole block: the grouped convolution stays, as it is faster then.
+        let (m, done) = height_one(&conv_graph(4, 12, "flatten")).expect("rewritten");
+        assert_eq!(done, Rewritten { spatial: 1, depthwise: 0 });
+        assert_eq!(ops(&m), ["Transpose", "Unsqueeze", "Conv", "Relu", "Flatten"]);
         // Two input channels per group: a grouped convolution stays one.
-        let (_, done) = height_one(&conv_graph(2, 6, "flatten")).expect("rewritten");
+        let (_, done) = height_one(&conv_graph(2, 16, "flatten")).expect("rewritten");
         assert_eq!(done, Rewritten { spatial: 1, depthwise: 0 });
     }
 

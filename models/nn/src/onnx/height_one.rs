@@ -44,10 +44,14 @@ const MIN_OPSET: i64 = 13;
 /// Channels per block of ONNX Runtime's blocked (NCHWc) layout: 8 with AVX2, 16 with AVX-512.
 const NCHWC_BLOCK: i64 = 16;
 
+/// The widest layer given a gather index (one int64 per channel): far above any of ours
+/// (`cnn_cw` on `cues`: 690), so that a file declaring absurd dims costs no memory here.
+const MAX_GATHERED_CHANNELS: i64 = 1 << 16;
+
 /// Does a depthwise convolution over `channels` run blocked (and so beat the grouped one)?
 /// ONNX Runtime has the blocked layout on x86-64 only.
 fn depthwise_is_blocked(channels: i64) -> bool {
-    cfg!(target_arch = "x86_64") && channels % NCHWC_BLOCK == 0
+    cfg!(target_arch = "x86_64") && channels % NCHWC_BLOCK == 0 && channels <= MAX_GATHERED_CHANNELS
 }
 
 /// The graph of `model` restated as described in the module documentation, or `None` when
@@ -99,7 +103,8 @@ fn i64_tensor(name: String, data: Vec<i64>) -> TensorProto {
 /// Is `node` a 1D convolution or pooling whose attributes we know how to restate (and, for a
 /// convolution, whose weight is an initializer of rank 3)?
 fn is_1d_spatial(node: &NodeProto, initializers: &HashMap<String, usize>, graph: &GraphProto) -> bool {
-    if !SPATIAL.contains(&node.op_type.as_str()) || !node.domain.is_empty() {
+    // A node without a data input is a malformed file's; ONNX Runtime refuses it, not we.
+    if !SPATIAL.contains(&node.op_type.as_str()) || !node.domain.is_empty() || node.input.first().is_none_or(String::is_empty) {
         return false;
     }
     if ints_attr(node, "kernel_shape").is_none_or(|k| k.ints.len() != 1) {
@@ -311,6 +316,11 @@ mod tests {
         // Nothing 1D to restate.
         let mut g = GraphBuilder::new();
         let y = g.node("Relu", &[INPUT], vec![]);
+        assert!(height_one(&g.finish(&y, 8, 4, 2, &[])).is_none());
+        // A pooling without its data input (a malformed file) is left for ONNX Runtime to refuse.
+        let mut g = GraphBuilder::new();
+        let y = g.node("AveragePool", &[], vec![attr_ints("kernel_shape", &[2])]);
+        let y = g.node("Flatten", &[&y], vec![]);
         assert!(height_one(&g.finish(&y, 8, 4, 2, &[])).is_none());
     }
 }

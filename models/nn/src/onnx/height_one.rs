@@ -237,6 +237,9 @@ fn rewrite(graph: &GraphProto) -> Option<(GraphProto, Rewritten)> {
     if g.output.iter().any(|o| four_d.contains(&o.name)) {
         return None;
     }
+    // Shape hints another exporter may have written for the tensors now 4D would contradict
+    // them: ONNX Runtime infers those shapes itself.
+    g.value_info.retain(|v| !four_d.contains(&v.name));
     g.node = nodes;
     Some((g, done))
 }
@@ -278,6 +281,15 @@ mod tests {
         assert_eq!(ints_attr(conv, "pads").map(|a| a.ints.clone()), Some(vec![0, 1, 0, 1]));
         let w = g.initializer.iter().find(|t| t.name == conv.input[1]).expect("weight");
         assert_eq!(w.dims, [6, 4, 1, 3]);
+
+        // A shape hint for a tensor now 4D is dropped; others are kept.
+        let mut hinted = conv_graph(1, 6, "flatten");
+        let g = hinted.graph.as_mut().expect("graph");
+        let (transposed, conv_out) = (g.node[0].output[0].clone(), g.node[1].output[0].clone());
+        g.value_info = [conv_out, transposed.clone()].map(|name| proto::ValueInfoProto { name, r#type: None }).to_vec();
+        let (m, _) = height_one(&hinted).expect("rewritten");
+        let kept: Vec<&str> = m.graph.as_ref().map(|g| g.value_info.iter().map(|v| v.name.as_str()).collect()).unwrap_or_default();
+        assert_eq!(kept, [transposed.as_str()]);
 
         // Any other consumer gets the 3D tensor back.
         let (m, _) = height_one(&conv_graph(1, 6, "transpose")).expect("rewritten");

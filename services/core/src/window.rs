@@ -42,7 +42,7 @@ impl Default for WindowConfig {
 pub const HOLD_AT_MOST: usize = 2;
 
 /// The longest window accepted, in steps: 10 000 (1000 s at 10 Hz, against the paper's 50). A
-/// window costs N poses of memory per track and N rows of work per step; an unchecked N from a
+/// window costs N rows of memory per track and N rows of copying per window; an unchecked N from a
 /// configuration (`[imu] n = 1000000000`) made the builder allocate hundreds of gigabytes.
 pub const MAX_WINDOW_N: usize = 10_000;
 
@@ -155,7 +155,7 @@ impl WindowBuilder {
             hold: cfg
                 .hold_limbs_after_ns
                 .map(|after| LimbHold::new(after, HOLD_AT_MOST, cfg.timebase.min_confidence, cfg.timebase.max_gap_ns.saturating_add(cfg.timebase.dt_ns / 2))),
-            poses: VecDeque::with_capacity(cfg.poses_per_window() - cfg.n + 1),
+            poses: VecDeque::with_capacity(imu::poses_for_window(cfg.layout, 1)),
             rows: VecDeque::with_capacity(cfg.n),
             steps_since_window: 0,
             stats: WindowStats::default(),
@@ -238,7 +238,8 @@ impl WindowBuilder {
     /// numbers as [`imu::window`] of a window's N + 2 poses: each row reads only its own poses).
     fn on_sample(&mut self, t_ns: i64, pose: Pose) -> Option<Window> {
         let n = self.cfg.n;
-        let per_step = self.cfg.poses_per_window() - n + 1;
+        // A one-step window's poses.
+        let per_step = imu::poses_for_window(self.cfg.layout, 1);
         if self.poses.len() == per_step {
             self.poses.pop_front();
         }

@@ -34,3 +34,16 @@ fn the_demo_names_a_missing_model() {
     let e = diverwatch_err(&["demo", "--out-dir", path_str(dir.path()), "--model", "/nonexistent/model"]);
     assert!(e.contains("/nonexistent/model") && e.contains("--model"), "{e}");
 }
+
+#[test]
+fn the_demo_runs_the_evidence_rule_when_asked_and_checks_its_flags_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = diverwatch_ok(&["demo", "--out-dir", path_str(dir.path()), "--speed", "20", "--rule", "evidence"]);
+    assert!(out.contains("monitor (evidence rule: one sample per 0.50 s, LLR clip 3.0 nats, stop threshold 11.18 nats"), "{out}");
+    assert!(out.contains("after the true stop") || out.contains("was MISSED"), "{out}");
+    // A bad setting is refused before anything is simulated or written.
+    let fresh = dir.path().join("fresh");
+    let e = diverwatch_err(&["demo", "--out-dir", path_str(&fresh), "--rule", "evidence", "--evidence-llr-clip", "0"]);
+    assert!(e.contains("--evidence-llr-clip"), "{e}");
+    assert!(!fresh.exists(), "nothing written for a refused demo");
+}

@@ -309,6 +309,60 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     assert_eq!(log.matches("acknowledgement for sim-auv diver 0 refused").count(), 2, "both forgeries refused and said so: {log}");
 }
 
+/// `[monitor] rule = "evidence"` in the configuration file: the deployed monitor decides by the
+/// evidence rule (its alarm carries the CUSUM's statistic and threshold), not by the paper's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_monitor_service_decides_by_the_rule_its_configuration_file_names() {
+    use diverwatch_proto::{EvidenceRule, Header, Prediction};
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("monitor.toml");
+    std::fs::write(&config, "[monitor]\nrule = \"evidence\"\nfalse_alarms_per_hour = 0.01\n").unwrap();
+    let mut children = Children::new(dir.path());
+    let ep = start_router(&mut children);
+    let test = client(&ep, "test").await;
+    children.spawn("monitor", &["monitor", "--config", path_str(&config), "--mode", "client", "--connect", ep.as_str()]);
+    let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
+    let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
+    wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;
+
+    // 3 s of confident "swimming", then 8 s of confident "not swimming", one window per 0.1 s.
+    let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
+    for k in 0..110u64 {
+        let t = k as i64 * 100_000_000;
+        let label = u8::from(k < 30);
+        let p = Prediction {
+            header: Header { robot: "sim-auv".into(), seq: k, capture_ns: t },
+            track_id: 0,
+            model: "test".into(),
+            label,
+            probabilities: if label == 1 { [0.02, 0.98] } else { [0.99, 0.01] },
+            window_end_ns: t,
+        };
+        test.publish(&key, &p).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let raised = tokio::time::timeout(Duration::from_secs(20), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
+            if (m.msg.track_id, m.msg.kind, m.msg.status) == (0, AlertKind::Stopped, AlertStatus::Raised) {
+                return m.msg;
+            }
+        }
+    })
+    .await
+    .expect("the monitor raised the stop alarm");
+    let e = raised.evidence.clone().expect("the alarm carries the evidence");
+    // ln(7200 samples per hour / 0.01) = 13.5 nats: the file's budget, not the default 0.1's 11.2.
+    let want = (7200.0f64 / 0.01).ln();
+    assert_eq!(e.rule, EvidenceRule::Evidence, "{e:?}");
+    assert!((e.threshold - want).abs() < 1e-9 && e.statistic >= e.threshold - 1e-9, "{e:?}");
+    // Raised after the evidence of 5 samples (clip 3 nats), not by the paper's 8th vote.
+    assert!(raised.raised_ns >= 5_000_000_000, "{raised:?}");
+    test.close().await;
+    let status = children.terminate("monitor", Duration::from_secs(20));
+    assert!(status.success(), "monitor exited with {status}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_monitor_service_keeps_a_diver_tracked_in_2d_in_view() {
     use diverwatch_proto::{Header, Keypoint2d, Pose3d, PoseFrame, PoseSource, TrackedPose2d};

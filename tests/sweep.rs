@@ -79,6 +79,14 @@ fn sweep_writes_one_curve_per_rule_and_path_with_the_paper_point_and_a_plot() {
         for k in ["stops", "missed", "false_alarms", "alert_delay_median_s", "alert_delay_p95_s", "alert_delay_max_s", "swimming_diver_hours"] {
             assert_eq!(marked[0][k], e[k], "{path}: {k}: sweep {} vs eval {}", marked[0], e);
         }
+        // The stops a camera can judge (in view all 30 s after), as `eval` splits them.
+        assert_eq!(marked[0]["stops_in_view"], e["stops_in_view"], "{path}: sweep {} vs eval {}", marked[0], e);
+        for p in &marked {
+            let v = &p["stops_in_view"];
+            assert!(v["stops"].as_u64().unwrap() <= 2 && v["missed"].as_u64() <= p["missed"].as_u64(), "{p}");
+            // Met on every stop implies met on the stops in view.
+            assert!(p["meets_goal"] != true || p["meets_goal_in_view"] == true, "{p}");
+        }
         let summary = v["paths"].as_array().unwrap().iter().find(|p| p["path"] == path).unwrap_or_else(|| panic!("{path}: {v}"));
         assert_eq!(summary["window_accuracy"], e["window_accuracy"], "{path}");
     }

@@ -278,25 +278,26 @@ pub struct RuleArgs {
     /// The evidence rule's sampling interval, seconds (one evidence sample per interval).
     #[arg(long, default_value_t = 0.5)]
     pub evidence_interval_s: f64,
+    /// The evidence rule's clip of each sample's log-likelihood ratio, nats (+-): the most one
+    /// sample can add, so that threshold / clip samples at least make an alarm.
+    #[arg(long, default_value_t = diverwatch_core::evidence::DEFAULT_LLR_CLIP)]
+    pub evidence_llr_clip: f64,
 }
 
 impl RuleArgs {
     /// `cfg` with the chosen rule.
     pub fn apply(&self, mut cfg: MonitorConfig) -> Result<MonitorConfig> {
         if self.rule == "evidence" {
-            let interval = self.evidence_interval_s;
-            if !(interval.is_finite() && interval > 0.0) {
-                anyhow::bail!("--evidence-interval-s must be a number of seconds > 0, got {interval}");
-            }
-            let b = self.false_alarms_per_hour;
-            if !(b.is_finite() && b > 0.0) {
-                anyhow::bail!("--false-alarms-per-hour must be a number > 0, got {b}");
-            }
-            let e = EvidenceConfig::for_budget(b, (interval * 1e9).round() as i64).context("--rule evidence")?;
-            cfg.rule = DecisionRule::Evidence(e);
+            cfg.rule = DecisionRule::Evidence(self.evidence(self.false_alarms_per_hour).context("--rule evidence")?);
         }
         cfg.validate().context("monitor configuration")?;
         Ok(cfg)
+    }
+
+    /// The evidence rule with these flags' interval and clip, its threshold set from `budget`
+    /// (alarms per diver-hour); errors name the flag.
+    pub fn evidence(&self, budget: f64) -> Result<EvidenceConfig> {
+        evidence_config(budget, self.evidence_interval_s, self.evidence_llr_clip, ["--false-alarms-per-hour", "--evidence-interval-s", "--evidence-llr-clip"])
     }
 
     /// A line saying which rule decides, for reports.
@@ -312,6 +313,24 @@ impl RuleArgs {
             )),
         }
     }
+}
+
+/// The evidence rule for a false-alarm `budget` (alarms per diver-hour), one sample per
+/// `interval_s`, each clipped to +-`llr_clip` nats; an error names the flag or key of the bad
+/// value (`names`: budget, interval, clip), so `--rule evidence` and the `[monitor]` section of
+/// a configuration file check the same way.
+pub fn evidence_config(budget: f64, interval_s: f64, llr_clip: f64, names: [&str; 3]) -> Result<EvidenceConfig> {
+    let [budget_name, interval_name, clip_name] = names;
+    if !(budget.is_finite() && budget > 0.0) {
+        anyhow::bail!("{budget_name} must be a number > 0, got {budget}");
+    }
+    if !(interval_s.is_finite() && interval_s > 0.0 && interval_s <= 60.0) {
+        anyhow::bail!("{interval_name} must be a number of seconds > 0 and at most 60, got {interval_s}");
+    }
+    if !(llr_clip.is_finite() && llr_clip > 0.0) {
+        anyhow::bail!("{clip_name} must be a number of nats > 0, got {llr_clip}");
+    }
+    Ok(EvidenceConfig::for_budget(budget, (interval_s * 1e9).round() as i64)?.with_llr_clip(llr_clip)?)
 }
 
 /// Which burn backend trains the networks (`train`, `bench`, `bench-train`, `lift train`).

@@ -7,7 +7,8 @@
 //! directory, as on the command line.
 
 use anyhow::{Context, Result, anyhow};
-use diverwatch_core::monitor::MonitorConfig;
+use diverwatch_core::evidence::EvidenceConfig;
+use diverwatch_core::monitor::{DecisionRule, MonitorConfig};
 use diverwatch_node::Mode;
 use serde::Deserialize;
 use std::net::SocketAddr;
@@ -130,6 +131,15 @@ pub struct MonitorSection {
     pub lost_after_s: Option<f64>,
     /// A diver LOST this long (since last seen) raises an alert, s.
     pub lost_alert_after_s: Option<f64>,
+    /// `paper` (the default: the consistency check of G and delta) or `evidence` (the CUSUM of
+    /// the predictions' log-likelihood ratios; `replay --rule evidence`).
+    pub rule: Option<String>,
+    /// The evidence rule's false-alarm budget, alarms per diver-hour of swimming.
+    pub false_alarms_per_hour: Option<f64>,
+    /// The evidence rule's sampling interval, s.
+    pub evidence_interval_s: Option<f64>,
+    /// The evidence rule's clip of each sample's log-likelihood ratio, nats.
+    pub evidence_llr_clip: Option<f64>,
     #[serde(default)]
     pub node: NodeSection,
 }
@@ -152,6 +162,30 @@ impl MonitorSection {
         }
         if let Some(s) = self.lost_alert_after_s {
             c.lost_alert_after_ns = ns("lost_alert_after_s", s)?;
+        }
+        let evidence_keys = [
+            ("false_alarms_per_hour", self.false_alarms_per_hour),
+            ("evidence_interval_s", self.evidence_interval_s),
+            ("evidence_llr_clip", self.evidence_llr_clip),
+        ];
+        match self.rule.as_deref() {
+            None | Some("paper") => {
+                // An evidence setting under the paper's rule would be ignored without a word.
+                if let Some((key, _)) = evidence_keys.iter().find(|(_, v)| v.is_some()) {
+                    return Err(anyhow!("monitor.{key} is set, but it only applies with monitor.rule = \"evidence\""));
+                }
+            }
+            Some("evidence") => {
+                let d = EvidenceConfig::default();
+                let e = crate::arg_groups::evidence_config(
+                    self.false_alarms_per_hour.unwrap_or(diverwatch_core::evidence::DEFAULT_FALSE_ALARMS_PER_HOUR),
+                    self.evidence_interval_s.unwrap_or(d.sample_interval_ns as f64 * 1e-9),
+                    self.evidence_llr_clip.unwrap_or(d.llr_clip),
+                    ["monitor.false_alarms_per_hour", "monitor.evidence_interval_s", "monitor.evidence_llr_clip"],
+                )?;
+                c.rule = DecisionRule::Evidence(e);
+            }
+            Some(other) => return Err(anyhow!("monitor.rule must be \"paper\" or \"evidence\", got {other:?}")),
         }
         c.validate().context("[monitor]")?;
         Ok(c)
@@ -308,5 +342,30 @@ mod tests {
         let m = c.monitor.apply(MonitorConfig::default()).unwrap();
         assert_eq!((m.consistency.g, m.consistency.delta, m.lost_after_ns), (21, 10, 2_500_000_000));
         assert_eq!(m.lost_alert_after_ns, MonitorConfig::default().lost_alert_after_ns);
+        assert_eq!(m.rule, DecisionRule::Consistency);
+    }
+
+    #[test]
+    fn the_evidence_rule_is_chosen_in_the_monitor_section() {
+        let c = Config::parse("[monitor]\nrule = \"evidence\"\n").unwrap();
+        let m = c.monitor.apply(MonitorConfig::default()).unwrap();
+        assert_eq!(m.rule, DecisionRule::Evidence(EvidenceConfig::default()));
+        let c = Config::parse("[monitor]\nrule = \"evidence\"\nfalse_alarms_per_hour = 0.001\nevidence_interval_s = 1.0\nevidence_llr_clip = 6.0\n").unwrap();
+        let DecisionRule::Evidence(e) = c.monitor.apply(MonitorConfig::default()).unwrap().rule else { panic!("not the evidence rule") };
+        let want = EvidenceConfig::for_budget(0.001, 1_000_000_000).unwrap().with_llr_clip(6.0).unwrap();
+        assert_eq!(e, want);
+        assert_eq!(Config::parse("[monitor]\nrule = \"paper\"\n").unwrap().monitor.apply(MonitorConfig::default()).unwrap().rule, DecisionRule::Consistency);
+        // Each bad value is an error naming its key.
+        for (text, key) in [
+            ("rule = \"cusum\"", "monitor.rule"),
+            ("false_alarms_per_hour = 0.01", "monitor.false_alarms_per_hour"),
+            ("rule = \"paper\"\nevidence_llr_clip = 6.0", "monitor.evidence_llr_clip"),
+            ("rule = \"evidence\"\nfalse_alarms_per_hour = -1.0", "monitor.false_alarms_per_hour"),
+            ("rule = \"evidence\"\nevidence_interval_s = 0.0", "monitor.evidence_interval_s"),
+            ("rule = \"evidence\"\nevidence_llr_clip = inf", "monitor.evidence_llr_clip"),
+        ] {
+            let e = format!("{:#}", Config::parse(&format!("[monitor]\n{text}\n")).unwrap_err());
+            assert!(e.contains(key), "{text}: {e}");
+        }
     }
 }

@@ -57,6 +57,8 @@ pub struct DemoArgs {
     /// With --http: stop this many seconds after the dive ends instead of at Ctrl-C.
     #[arg(long, requires = "http")]
     pub exit_after_s: Option<f64>,
+    #[command(flatten)]
+    pub rule: crate::arg_groups::RuleArgs,
 }
 
 /// One stretch of constant ground truth.
@@ -104,6 +106,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if !(args.speed.is_finite() && args.speed > 0.0) {
         return Err(anyhow!("--speed must be a positive number, got {}", args.speed));
     }
+    // The rule's flags are checked before anything is simulated.
+    let monitor_cfg = args.rule.apply(MonitorConfig::default())?;
     let model = load_model(&args.model)
         .with_context(|| format!("the demo's classifier (pass --model DIR, or run from the repository root so {DEFAULT_MODEL} is found)"))?;
     std::fs::create_dir_all(&args.out_dir).with_context(|| format!("cannot create {}", args.out_dir.display()))?;
@@ -116,7 +120,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     crate::plot::plot_diver(&dive, 0, PoseChoice::Observed, &plot)?;
     let recording = args.out_dir.join("demo-run.mcap");
     let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().context("cannot start the async runtime")?;
-    let alerts = rt.block_on(live(&args, model, &dive, &recording, &summary.stops))?;
+    let alerts = rt.block_on(live(&args, model, monitor_cfg, &dive, &recording, &summary.stops))?;
     verdict(&alerts, &summary.stops);
     println!("\neverything the stages published is in {} (`diverwatch inspect`, or open it in Foxglove)", recording.display());
     Ok(())
@@ -134,22 +138,23 @@ fn stopped(rx: &watch::Receiver<bool>) -> impl std::future::Future<Output = Resu
 }
 
 /// The chain as services over Zenoh on loopback; returns every stop alert raised.
-async fn live(args: &DemoArgs, model: LoadedModel, dive: &Path, recording: &Path, stops: &[(u32, i64)]) -> Result<Vec<Alert>> {
+async fn live(args: &DemoArgs, model: LoadedModel, monitor_cfg: MonitorConfig, dive: &Path, recording: &Path, stops: &[(u32, i64)]) -> Result<Vec<Alert>> {
     let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).context("no free loopback port")?.port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let router = Node::open(&NodeConfig { mode: Mode::Router, listen: vec![endpoint.clone()], ..NodeConfig::default() }, ROBOT, "router").await?;
     let client = NodeConfig { mode: Mode::Client, connect: vec![endpoint.clone()], ..NodeConfig::default() };
     println!("\nZenoh router of the demo on {endpoint} (`diverwatch topside --connect {endpoint}` can join it)");
     println!(
-        "chain: source -> features ({} layout, N = {}) -> classify ({}) -> monitor (G = 15, delta = 7), at {}x real time:",
+        "chain: source -> features ({} layout, N = {}) -> classify ({}) -> monitor ({}), at {}x real time:",
         model.card.layout.name(),
         model.card.n,
         model.card.model,
+        crate::arg_groups::RuleArgs::describe(&monitor_cfg)
+            .unwrap_or_else(|| { format!("paper's consistency check, G = {}, delta = {}", monitor_cfg.consistency.g, monitor_cfg.consistency.delta) }),
         args.speed
     );
     let (tx, rx) = watch::channel(false);
     let features = FeaturesStage::new(model.card.layout, model.card.n)?;
-    let monitor_cfg = MonitorConfig::default();
     let monitor = MonitorStage::new(monitor_cfg)?;
     let classify = ClassifyStage::new(model);
     let mut stages = Vec::new();

@@ -38,11 +38,15 @@ pub const DEFAULT_FALSE_ALARMS_PER_HOUR: f64 = 0.1;
 /// apart still share 90 % of their frames, so the bound is optimistic; eval says by how much).
 pub const DEFAULT_SAMPLE_INTERVAL_NS: i64 = 500_000_000;
 
+/// The default clip of each sample's LLR: 3 nats (p = 0.95), so that at the default budget
+/// (11.2 nats) at least four samples, 2 s of evidence, make an alarm.
+pub const DEFAULT_LLR_CLIP: f64 = 3.0;
+
 impl Default for EvidenceConfig {
     fn default() -> Self {
         EvidenceConfig {
             sample_interval_ns: DEFAULT_SAMPLE_INTERVAL_NS,
-            llr_clip: 3.0,
+            llr_clip: DEFAULT_LLR_CLIP,
             stop_threshold: threshold_for_budget(DEFAULT_FALSE_ALARMS_PER_HOUR, DEFAULT_SAMPLE_INTERVAL_NS),
             swim_threshold: 3.0,
         }
@@ -61,6 +65,13 @@ impl EvidenceConfig {
     /// The default settings with the stop threshold set from `alarms_per_hour`.
     pub fn for_budget(alarms_per_hour: f64, sample_interval_ns: i64) -> Result<Self, EvidenceConfigError> {
         let cfg = EvidenceConfig { sample_interval_ns, stop_threshold: threshold_for_budget(alarms_per_hour, sample_interval_ns), ..EvidenceConfig::default() };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// These settings with each sample's LLR clipped to +-`llr_clip` nats.
+    pub fn with_llr_clip(self, llr_clip: f64) -> Result<Self, EvidenceConfigError> {
+        let cfg = EvidenceConfig { llr_clip, ..self };
         cfg.validate()?;
         Ok(cfg)
     }

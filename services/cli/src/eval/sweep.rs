@@ -11,7 +11,7 @@
 
 mod plot;
 
-use super::score::{score_dive, truth};
+use super::score::{DelayFigures, score_dive, truth};
 use super::{EvalArgs, EvalReport, ROBOT, SweepArgs, dive_set};
 use crate::lifted_recording::RecordingLifter;
 use crate::replay::{ReplayOutcome, recorded_inputs};
@@ -19,7 +19,6 @@ use crate::shared::{monitor_config, secs};
 use crate::simulate::write_dive;
 use crate::zoo::load_model;
 use anyhow::{Context, Result, anyhow, bail};
-use diverwatch_core::evidence::EvidenceConfig;
 use diverwatch_core::monitor::{ConsistencyConfig, DecisionRule, MonitorConfig};
 use diverwatch_models::LoadedModel;
 use diverwatch_pipeline::{Chain, Decision, Driver, Input, MonitorStage, Output, Pacing, Stage, Step};
@@ -30,8 +29,8 @@ use plotters::style::RGBColor;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
-/// Size of `operating-curve.png`, pixels (two panels side by side).
-pub const PLOT_SIZE: (u32, u32) = (1600, 760);
+/// Size of `operating-curve.png`, pixels (2 x 2 panels: every stop above, the stops in view below).
+pub const PLOT_SIZE: (u32, u32) = (1600, 1360);
 
 /// The goals of issue 13 (the shaded region of the plot).
 const GOAL_FA_PER_HOUR: f64 = 0.1;
@@ -109,7 +108,7 @@ impl Setting {
 }
 
 /// The settings to sweep, each curve from the most permissive threshold to the strictest.
-fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
+fn settings(a: &SweepArgs, rule: &crate::arg_groups::RuleArgs) -> Result<Vec<Setting>> {
     let paper = monitor_config(None)?;
     let mut out = Vec::new();
     let mut deltas = a.sweep_delta.clone();
@@ -136,9 +135,8 @@ fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
         cfg.validate().with_context(|| format!("--sweep-vote-interval-s {v}"))?;
         out.push(Setting { knob: Knob::VoteInterval, threshold: v, label: format!("{v} s"), cfg });
     }
-    if !(evidence_interval_s.is_finite() && evidence_interval_s > 0.0) {
-        bail!("--evidence-interval-s must be a number of seconds > 0, got {evidence_interval_s}");
-    }
+    // The interval and the clip are checked before any budget: their errors name their flags.
+    rule.evidence(diverwatch_core::evidence::DEFAULT_FALSE_ALARMS_PER_HOUR)?;
     let mut budgets = a.sweep_false_alarms_per_hour.clone();
     if let Some(b) = budgets.iter().find(|b| !(b.is_finite() && **b > 0.0)) {
         bail!("--sweep-false-alarms-per-hour: each budget must be a number > 0, got {b}");
@@ -147,7 +145,7 @@ fn settings(a: &SweepArgs, evidence_interval_s: f64) -> Result<Vec<Setting>> {
     budgets.sort_by(|x, y| y.total_cmp(x));
     budgets.dedup();
     for b in budgets {
-        let e = EvidenceConfig::for_budget(b, (evidence_interval_s * 1e9).round() as i64).with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
+        let e = rule.evidence(b).with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
         let cfg = MonitorConfig { rule: DecisionRule::Evidence(e), ..paper };
         cfg.validate().with_context(|| format!("--sweep-false-alarms-per-hour {b}"))?;
         out.push(Setting { knob: Knob::Budget, threshold: b, label: budget_label(b), cfg });
@@ -269,16 +267,22 @@ struct Point {
     false_alarms_per_diver_hour_upper95: f64,
     /// No stop missed, median and p95 within the goals and the rate's upper bound under 0.1.
     meets_goal: bool,
+    /// The stops whose diver stayed in view all 30 s after (what a camera can judge; README).
+    stops_in_view: DelayFigures,
+    /// As `meets_goal`, with the delay goals held on the stops in view only.
+    meets_goal_in_view: bool,
 }
 
 impl Point {
     fn new(s: &Setting, r: &EvalReport) -> Self {
         let upper = if r.swimming_diver_hours > 0.0 { poisson_upper95(r.false_alarms) / r.swimming_diver_hours } else { f64::NAN };
-        let meets_goal = r.stops > 0
-            && r.missed == 0
-            && r.alert_delay_median_s.is_some_and(|m| m <= GOAL_MEDIAN_S)
-            && r.alert_delay_p95_s.is_some_and(|p| p <= GOAL_P95_S)
-            && upper < GOAL_FA_PER_HOUR;
+        let meets = |stops: usize, missed: usize, median: Option<f64>, p95: Option<f64>| {
+            stops > 0 && missed == 0 && median.is_some_and(|m| m <= GOAL_MEDIAN_S) && p95.is_some_and(|p| p <= GOAL_P95_S) && upper < GOAL_FA_PER_HOUR
+        };
+        let meets_goal = meets(r.stops, r.missed, r.alert_delay_median_s, r.alert_delay_p95_s);
+        let v = &r.stops_in_view;
+        // Every stop still counts for "missed": a stop out of view must not go unalerted.
+        let meets_goal_in_view = r.missed == 0 && meets(v.stops, v.missed, v.median_s, v.p95_s);
         Point {
             threshold: s.threshold,
             label: s.label.clone(),
@@ -300,6 +304,8 @@ impl Point {
             false_alarms_per_diver_hour: r.false_alarms_per_diver_hour,
             false_alarms_per_diver_hour_upper95: upper,
             meets_goal,
+            stops_in_view: r.stops_in_view.clone(),
+            meets_goal_in_view,
         }
     }
 }
@@ -351,6 +357,8 @@ struct SweepReport {
     dive_s: f64,
     seeds: (u64, u64),
     evidence_interval_s: f64,
+    /// The evidence rule's clip of each sample's LLR, nats.
+    evidence_llr_clip: f64,
     goal: Goal,
     paths: Vec<PathSummary>,
     curves: Vec<Curve>,
@@ -367,7 +375,7 @@ struct PathRun {
 
 pub fn run(a: &EvalArgs) -> Result<()> {
     let out_dir = a.sweep.sweep.clone().ok_or_else(|| anyhow!("eval --sweep needs a directory"))?;
-    let settings = settings(&a.sweep, a.rule.evidence_interval_s)?;
+    let settings = settings(&a.sweep, &a.rule)?;
     let (dives, scenario) = dive_set(a)?;
     let n_dives = dives.len();
     let first = dives.first().ok_or_else(|| anyhow!("no dives to evaluate"))?;
@@ -441,6 +449,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         dive_s,
         seeds,
         evidence_interval_s: a.rule.evidence_interval_s,
+        evidence_llr_clip: a.rule.evidence_llr_clip,
         goal: Goal {
             missed: 0,
             alert_delay_median_s_at_most: GOAL_MEDIAN_S,
@@ -512,10 +521,14 @@ fn print_table(r: &SweepReport) {
     }
     for c in &r.curves {
         println!("\n{} path, {} ({})", c.path, c.knob, c.description);
-        println!("{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10}", "threshold", "missed", "median", "p95", "max", "alarms", "FA / h", "FA / h 95%");
+        println!(
+            "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10} {:>10} {:>22}",
+            "threshold", "missed", "median", "p95", "max", "alarms", "FA / h", "FA / h 95%", "in view: median, p95"
+        );
         for pt in &c.points {
+            let v = &pt.stops_in_view;
             println!(
-                "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10.2} {:>10.2}{}{}",
+                "{:<14} {:>8} {:>9} {:>9} {:>9} {:>8} {:>10.2} {:>10.2} {:>22}{}{}",
                 pt.label,
                 format!("{}/{}", pt.missed, pt.stops),
                 fmt_s(pt.alert_delay_median_s),
@@ -524,8 +537,15 @@ fn print_table(r: &SweepReport) {
                 pt.false_alarms,
                 pt.false_alarms_per_diver_hour,
                 pt.false_alarms_per_diver_hour_upper95,
+                format!("{}, {}", fmt_s(v.median_s), fmt_s(v.p95_s)),
                 if pt.paper_default { "  <- paper (G = 15, delta = 7)" } else { "" },
-                if pt.meets_goal { "  GOAL MET" } else { "" }
+                if pt.meets_goal {
+                    "  GOAL MET"
+                } else if pt.meets_goal_in_view {
+                    "  GOAL MET (stops in view)"
+                } else {
+                    ""
+                }
             );
         }
     }
@@ -555,9 +575,13 @@ mod tests {
         }
     }
 
+    fn rule(interval_s: f64, clip: f64) -> crate::arg_groups::RuleArgs {
+        crate::arg_groups::RuleArgs { rule: "paper".into(), false_alarms_per_hour: 0.1, evidence_interval_s: interval_s, evidence_llr_clip: clip }
+    }
+
     #[test]
     fn settings_run_from_permissive_to_strict_and_always_hold_the_paper_point() {
-        let s = settings(&args(&[20, 3], &[1.0, 0.0], &[1e-3, 1.0]), 0.5).unwrap();
+        let s = settings(&args(&[20, 3], &[1.0, 0.0], &[1e-3, 1.0]), &rule(0.5, 6.0)).unwrap();
         let labels: Vec<&str> = s.iter().map(|s| s.label.as_str()).collect();
         assert_eq!(labels, ["delta 3", "delta 7", "delta 20", "0 s", "1 s", "1/h", "1e-3/h"]);
         // delta 7 at G = 15 and vote interval 0 are the paper's rule itself.
@@ -570,17 +594,26 @@ mod tests {
             DecisionRule::Consistency => f64::NAN,
         };
         assert!(th(6) > th(5), "{} {}", th(5), th(6));
+        // The evidence points take the interval and the clip of the flags.
+        for i in [5, 6] {
+            let DecisionRule::Evidence(e) = s[i].cfg.rule else { panic!("{:?}", s[i]) };
+            assert_eq!((e.sample_interval_ns, e.llr_clip), (500_000_000, 6.0));
+        }
     }
 
     #[test]
     fn bad_sweep_values_are_refused_naming_the_flag() {
-        let e = settings(&args(&[0], &[], &[]), 0.5).unwrap_err();
+        let e = settings(&args(&[0], &[], &[]), &rule(0.5, 3.0)).unwrap_err();
         assert!(format!("{e:#}").contains("--sweep-delta"), "{e:#}");
-        let e = settings(&args(&[], &[-1.0], &[]), 0.5).unwrap_err();
+        let e = settings(&args(&[], &[-1.0], &[]), &rule(0.5, 3.0)).unwrap_err();
         assert!(format!("{e:#}").contains("--sweep-vote-interval-s"), "{e:#}");
-        let e = settings(&args(&[], &[], &[0.0]), 0.5).unwrap_err();
+        let e = settings(&args(&[], &[], &[0.0]), &rule(0.5, 3.0)).unwrap_err();
         assert!(format!("{e:#}").contains("--sweep-false-alarms-per-hour"), "{e:#}");
-        let e = settings(&args(&[], &[], &[f64::NAN]), 0.5).unwrap_err();
+        let e = settings(&args(&[], &[], &[f64::NAN]), &rule(0.5, 3.0)).unwrap_err();
         assert!(format!("{e:#}").contains("--sweep-false-alarms-per-hour"), "{e:#}");
+        let e = settings(&args(&[], &[], &[1.0]), &rule(0.0, 3.0)).unwrap_err();
+        assert!(format!("{e:#}").contains("--evidence-interval-s"), "{e:#}");
+        let e = settings(&args(&[], &[], &[1.0]), &rule(0.5, -1.0)).unwrap_err();
+        assert!(format!("{e:#}").contains("--evidence-llr-clip"), "{e:#}");
     }
 }

@@ -22,15 +22,21 @@ pub(super) fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<
     // The title took its rows off the top: the strip is cut from what is left.
     let (body, foot) = root.split_vertically(root.dim_in_pixel().1 as i32 - FOOT_PX);
     draw_legend(&foot, r)?;
-    let panels = body.split_evenly((1, 2));
+    let panels = body.split_evenly((2, 2));
     let xs: Vec<f64> = r.curves.iter().flat_map(|c| c.points.iter().map(|p| p.false_alarms_per_diver_hour)).filter(|x| x.is_finite()).collect();
     let min_pos = xs.iter().copied().filter(|&x| x > 0.0).fold(f64::INFINITY, f64::min);
     let x_lo = 10f64.powf((min_pos.min(GOAL_FA_PER_HOUR * 0.2) * 0.5).log10().floor());
     let x_hi = 10f64.powf((xs.iter().copied().fold(1.0, f64::max) * 2.0).log10().ceil());
     type Pick = fn(&Point) -> Option<f64>;
-    let figures: [(&str, f64, Pick); 2] =
-        [("median stop -> alert delay (s)", GOAL_MEDIAN_S, |p| p.alert_delay_median_s), ("p95 stop -> alert delay (s)", GOAL_P95_S, |p| p.alert_delay_p95_s)];
-    for (i, (name, goal, pick)) in figures.into_iter().enumerate() {
+    type Missed = fn(&Point) -> usize;
+    // Top: every stop; bottom: the stops in view all 30 s after (what a camera can judge).
+    let figures: [(&str, f64, Pick, Missed); 4] = [
+        ("median stop -> alert delay (s), every stop", GOAL_MEDIAN_S, |p| p.alert_delay_median_s, |p| p.missed),
+        ("p95 stop -> alert delay (s), every stop", GOAL_P95_S, |p| p.alert_delay_p95_s, |p| p.missed),
+        ("median stop -> alert delay (s), stops in view", GOAL_MEDIAN_S, |p| p.stops_in_view.median_s, |p| p.stops_in_view.missed),
+        ("p95 stop -> alert delay (s), stops in view", GOAL_P95_S, |p| p.stops_in_view.p95_s, |p| p.stops_in_view.missed),
+    ];
+    for (i, (name, goal, pick, missed)) in figures.into_iter().enumerate() {
         let y_max = r.curves.iter().flat_map(|c| c.points.iter().filter_map(pick)).fold(goal * 1.5, f64::max) * 1.08;
         let mut chart = ChartBuilder::on(&panels[i])
             .margin(15)
@@ -60,7 +66,7 @@ pub(super) fn draw(path: &Path, r: &SweepReport) -> std::result::Result<(), Box<
                 chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
             }
             for &(x, y, p) in &pts {
-                let style = if p.missed == 0 { color.filled() } else { color.stroke_width(2) };
+                let style = if missed(p) == 0 { color.filled() } else { color.stroke_width(2) };
                 if camera {
                     chart.draw_series([TriangleMarker::new((x, y), 6, style)])?;
                 } else {
@@ -110,7 +116,7 @@ fn draw_legend(foot: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>, r:
         }
     }
     let key = [
-        "Observation path: the simulator's 3D observations; camera path: 2D detections -> lifter. Filled marker: no stop missed; hollow: a stop missed. Black ring: the paper's rule (G = 15, delta = 7).",
+        "Observation path: the simulator's 3D observations; camera path: 2D detections -> lifter. Filled marker: no stop (of the panel's) missed; hollow: one missed. Black ring: the paper's rule.",
         "Shaded: the goal (< 0.1 false alarms per diver-hour and the delay goal). A setting with 0 false alarms is drawn at the left edge.",
     ];
     for (i, line) in key.iter().enumerate() {

@@ -39,7 +39,7 @@ fn the_demo_names_a_missing_model() {
 fn the_demo_runs_the_evidence_rule_when_asked_and_checks_its_flags_first() {
     let dir = tempfile::tempdir().unwrap();
     let out = diverwatch_ok(&["demo", "--out-dir", path_str(dir.path()), "--speed", "20", "--rule", "evidence"]);
-    assert!(out.contains("monitor (evidence rule: one sample per 0.50 s, LLR clip 3.0 nats, stop threshold 11.18 nats"), "{out}");
+    assert!(out.contains("monitor (evidence rule: one sample per 0.50 s, LLR clip 6.0 nats, stop threshold 11.18 nats"), "{out}");
     assert!(out.contains("after the true stop") || out.contains("was MISSED"), "{out}");
     // A bad setting is refused before anything is simulated or written.
     let fresh = dir.path().join("fresh");

@@ -335,7 +335,7 @@ async fn the_monitor_service_decides_by_the_rule_its_configuration_file_names() 
             track_id: 0,
             model: "test".into(),
             label,
-            probabilities: if label == 1 { [0.02, 0.98] } else { [0.99, 0.01] },
+            probabilities: if label == 1 { [0.02, 0.98] } else { [0.999, 0.001] },
             window_end_ns: t,
         };
         test.publish(&key, &p).await.unwrap();
@@ -356,8 +356,9 @@ async fn the_monitor_service_decides_by_the_rule_its_configuration_file_names() 
     let want = (7200.0f64 / 0.01).ln();
     assert_eq!(e.rule, EvidenceRule::Evidence, "{e:?}");
     assert!((e.threshold - want).abs() < 1e-9 && e.statistic >= e.threshold - 1e-9, "{e:?}");
-    // Raised after the evidence of 5 samples (clip 3 nats), not by the paper's 8th vote.
-    assert!(raised.raised_ns >= 5_000_000_000, "{raised:?}");
+    // Raised by the third 0.5 s sample after the stop at 3 s (each clipped to 6 nats): not by
+    // the paper's 8th vote (3.7 s), nor by the default budget's second sample (4 s).
+    assert!(raised.raised_ns >= 4_400_000_000, "{raised:?}");
     test.close().await;
     let status = children.terminate("monitor", Duration::from_secs(20));
     assert!(status.success(), "monitor exited with {status}");

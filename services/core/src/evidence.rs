@@ -38,9 +38,14 @@ pub const DEFAULT_FALSE_ALARMS_PER_HOUR: f64 = 0.1;
 /// apart still share 90 % of their frames, so the bound is optimistic; eval says by how much).
 pub const DEFAULT_SAMPLE_INTERVAL_NS: i64 = 500_000_000;
 
-/// The default clip of each sample's LLR: 3 nats (p = 0.95), so that at the default budget
-/// (11.2 nats) at least four samples, 2 s of evidence, make an alarm.
-pub const DEFAULT_LLR_CLIP: f64 = 3.0;
+/// The default clip of each sample's LLR: 6 nats (a mean p = 0.9975), so that at the default
+/// budget (11.2 nats) at least two samples, 1 s of evidence, make an alarm. Why not 3 (p = 0.95),
+/// the first choice: a limp diver's windows are surer than a glide's wrongly called ones, and a
+/// clip at 3 made both count alike. On the tuning range (seeds 700000-700159, 20.1 swimming
+/// diver-hours per path; README, "the operating curve") 6 against 3, at the default budget:
+/// observation path median 3.9 s against 4.8 s, no false alarm either way; camera path 4.7 s
+/// against 5.2 s, 54 false alarms either way. 10 did no better than 6 there.
+pub const DEFAULT_LLR_CLIP: f64 = 6.0;
 
 impl Default for EvidenceConfig {
     fn default() -> Self {

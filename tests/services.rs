@@ -217,10 +217,48 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
 /// Issue 14: with `--ack-keys`, an acknowledgement that the topside did not sign with the robot's
 /// key (any client on the router can publish one) leaves a latched stop alarm latched, and is
 /// counted; the signed one silences it (replays, staleness and the rest: `ack_auth`'s unit tests).
+/// Diver 0's window predictions on robot `sim-auv`, one per 0.1 s of capture time, `windows` of
+/// them: "swimming" for the first 3 s, then "not swimming", each class called with probability
+/// `sure`. Returns the last capture time, ns.
+async fn publish_swimming_then_still(test: &diverwatch_node::Node, windows: u64, sure: f64) -> i64 {
+    use diverwatch_proto::{Header, Prediction};
+    let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
+    let mut t = 0i64;
+    for k in 0..windows {
+        t = k as i64 * 100_000_000;
+        let label = u8::from(k < 30);
+        let p = Prediction {
+            header: Header { robot: "sim-auv".into(), seq: k, capture_ns: t },
+            track_id: 0,
+            model: "test".into(),
+            label,
+            probabilities: if label == 1 { [1.0 - sure, sure] } else { [sure, 1.0 - sure] },
+            window_end_ns: t,
+        };
+        test.publish(&key, &p).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    t
+}
+
+/// The first stop alarm raised for diver 0 on `alerts`, within 20 s.
+async fn stop_alarm(alerts: &diverwatch_node::Subscription) -> Alert {
+    tokio::time::timeout(Duration::from_secs(20), async {
+        loop {
+            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
+            if (m.msg.track_id, m.msg.kind, m.msg.status) == (0, AlertKind::Stopped, AlertStatus::Raised) {
+                return m.msg;
+            }
+        }
+    })
+    .await
+    .expect("the monitor raised the stop alarm")
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn only_a_signed_acknowledgement_silences_the_alarm() {
     use diverwatch_node::ack_auth::{AckKey, sign};
-    use diverwatch_proto::{AlertAck, Header, Prediction};
+    use diverwatch_proto::{AlertAck, Header};
     const KEY: &str = "0b1c2d3e4f5a6b7c8d9e0f1a2b3c4d5e6f7a8b9c0d1e2f3a4b5c6d7e8f9a0b1c";
     let dir = tempfile::tempdir().unwrap();
     let keys = dir.path().join("ack-keys.toml");
@@ -240,33 +278,8 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
     wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;
 
     // 3 s of "swimming" predictions, then 3 s of "not swimming": the paper's rule alarms.
-    let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
-    let mut t = 0i64;
-    for k in 0..60u64 {
-        t = k as i64 * 100_000_000;
-        let label = u8::from(k < 30);
-        let p = Prediction {
-            header: Header { robot: "sim-auv".into(), seq: k, capture_ns: t },
-            track_id: 0,
-            model: "test".into(),
-            label,
-            probabilities: if label == 1 { [0.1, 0.9] } else { [0.9, 0.1] },
-            window_end_ns: t,
-        };
-        test.publish(&key, &p).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    let status_of = |a: &Alert| (a.track_id, a.kind, a.status);
-    let raised = tokio::time::timeout(Duration::from_secs(20), async {
-        loop {
-            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
-            if status_of(&m.msg) == (0, AlertKind::Stopped, AlertStatus::Raised) {
-                return m.msg;
-            }
-        }
-    })
-    .await
-    .expect("the monitor raised the stop alarm");
+    let t = publish_swimming_then_still(&test, 60, 0.9).await;
+    let raised = stop_alarm(&alerts).await;
 
     let ack_key = KeyExpr::new("sim-auv", Topic::Ack);
     let ack =
@@ -313,7 +326,7 @@ async fn only_a_signed_acknowledgement_silences_the_alarm() {
 /// evidence rule (its alarm carries the CUSUM's statistic and threshold), not by the paper's.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_monitor_service_decides_by_the_rule_its_configuration_file_names() {
-    use diverwatch_proto::{EvidenceRule, Header, Prediction};
+    use diverwatch_proto::EvidenceRule;
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("monitor.toml");
     std::fs::write(&config, "[monitor]\nrule = \"evidence\"\nfalse_alarms_per_hour = 0.01\n").unwrap();
@@ -325,32 +338,9 @@ async fn the_monitor_service_decides_by_the_rule_its_configuration_file_names() 
     let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
     wait_for_stages(&health, &["monitor"], Duration::from_secs(90)).await;
 
-    // 3 s of confident "swimming", then 8 s of confident "not swimming", one window per 0.1 s.
-    let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
-    for k in 0..110u64 {
-        let t = k as i64 * 100_000_000;
-        let label = u8::from(k < 30);
-        let p = Prediction {
-            header: Header { robot: "sim-auv".into(), seq: k, capture_ns: t },
-            track_id: 0,
-            model: "test".into(),
-            label,
-            probabilities: if label == 1 { [0.02, 0.98] } else { [0.999, 0.001] },
-            window_end_ns: t,
-        };
-        test.publish(&key, &p).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    let raised = tokio::time::timeout(Duration::from_secs(20), async {
-        loop {
-            let Some(m) = alerts.recv::<Alert>().await else { panic!("test session closed") };
-            if (m.msg.track_id, m.msg.kind, m.msg.status) == (0, AlertKind::Stopped, AlertStatus::Raised) {
-                return m.msg;
-            }
-        }
-    })
-    .await
-    .expect("the monitor raised the stop alarm");
+    // 3 s of confident "swimming", then 8 s of confident "not swimming".
+    publish_swimming_then_still(&test, 110, 0.999).await;
+    let raised = stop_alarm(&alerts).await;
     let e = raised.evidence.clone().expect("the alarm carries the evidence");
     // ln(7200 samples per hour / 0.01) = 13.5 nats: the file's budget, not the default 0.1's 11.2.
     let want = (7200.0f64 / 0.01).ln();

@@ -220,7 +220,7 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
 /// Diver 0's window predictions on robot `sim-auv`, one per 0.1 s of capture time, `windows` of
 /// them: "swimming" for the first 3 s, then "not swimming", each class called with probability
 /// `sure`. Returns the last capture time, ns.
-async fn publish_swimming_then_still(test: &diverwatch_node::Node, windows: u64, sure: f64) -> i64 {
+async fn publish_swimming_then_still(test: &diverwatch_node::Node, windows: u64, sure: f32) -> i64 {
     use diverwatch_proto::{Header, Prediction};
     let key = KeyExpr::new("sim-auv", Topic::Prediction { track: 0 });
     let mut t = 0i64;

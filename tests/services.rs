@@ -235,7 +235,7 @@ async fn publish_swimming_then_still(test: &diverwatch_node::Node, windows: u64,
             probabilities: if label == 1 { [1.0 - sure, sure] } else { [sure, 1.0 - sure] },
             window_end_ns: t,
         };
-        test.publish(&key, &p).await.unwrap();
+        test.publish(&key, &p).await.expect("cannot publish a prediction");
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     t

@@ -68,37 +68,9 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     let dir = tempfile::tempdir().unwrap();
     let tokens = dir.path().join("tokens.toml");
     std::fs::write(&tokens, format!("allow_anonymous_view = true\n[[tokens]]\nname = \"alice\"\nrole = \"supervisor\"\ntoken = \"{ALICE}\"\n")).unwrap();
-    let demo_out = dir.path().join("demo");
-    let http = format!("127.0.0.1:{}", free_port());
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
-    let mut children = Children::new(dir.path());
-    children.spawn(
-        "demo",
-        &[
-            "demo",
-            "--duration",
-            "60",
-            "--speed",
-            "5",
-            "--model",
-            path_str(&model),
-            "--out-dir",
-            path_str(&demo_out),
-            "--http",
-            &http,
-            "--tokens-file",
-            path_str(&tokens),
-            "--exit-after-s",
-            "120",
-        ],
-    );
-    let base = format!("http://{http}");
-    let t0 = Instant::now();
-    while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status().is_success()) {
-        assert!(t0.elapsed() < Duration::from_secs(90), "the demo's dashboard did not come up on {base}");
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-
+    // The browser first: Chromium can take seconds to start on a loaded machine, and the
+    // demo's dive (12 s at --speed 5) starts playing as soon as its stages are up, so a
+    // browser started after the dashboard could open the page after diver 0 had stopped.
     let port = free_port();
     let log = std::fs::File::create(dir.path().join("chromedriver.log")).unwrap();
     let _driver = Driver(Command::new("/usr/bin/chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(log).spawn().unwrap());
@@ -130,6 +102,37 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
             }
         }
     };
+    let demo_out = dir.path().join("demo");
+    let http = format!("127.0.0.1:{}", free_port());
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let mut children = Children::new(dir.path());
+    children.spawn(
+        "demo",
+        &[
+            "demo",
+            "--duration",
+            "60",
+            "--speed",
+            "5",
+            "--model",
+            path_str(&model),
+            "--out-dir",
+            path_str(&demo_out),
+            "--http",
+            &http,
+            "--tokens-file",
+            path_str(&tokens),
+            "--exit-after-s",
+            "120",
+        ],
+    );
+    let base = format!("http://{http}");
+    let t0 = Instant::now();
+    while !reqwest::get(format!("{base}/healthz")).await.is_ok_and(|r| r.status().is_success()) {
+        assert!(t0.elapsed() < Duration::from_secs(90), "the demo's dashboard did not come up on {base}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+
     c.goto(&base).await.unwrap();
     let tile = "return document.querySelector('#tile-sim-auv-0')?.dataset.state ?? null";
     // Diver 0's evidence meter, sampled in the page every 100 ms (each change kept), so that
@@ -146,8 +149,15 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     )
     .await;
 
-    // Live data arrives and diver 0 swims first.
-    wait_for(&c, tile, json!("SWIMMING"), Duration::from_secs(90), "diver 0's tile").await;
+    // Live data arrives and diver 0 swims first (every state the tile shows is kept in the
+    // page, so a WebDriver call slowed by the machine's load cannot miss a short one).
+    js(
+        &c,
+        "window.stateLog = []; setInterval(() => { const s = document.querySelector('#tile-sim-auv-0')?.dataset.state; \
+         if (s && window.stateLog[window.stateLog.length - 1] !== s) window.stateLog.push(s); }, 50); return null",
+    )
+    .await;
+    wait_for(&c, "return window.stateLog.includes('SWIMMING')", json!(true), Duration::from_secs(90), "diver 0's tile swimming").await;
     assert_eq!(js(&c, "return document.body.dataset.link").await, json!("live"));
     screenshot(&c, "1-swimming.png").await;
 

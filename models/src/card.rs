@@ -196,7 +196,7 @@ mod tests {
     #[test]
     fn a_card_warns_only_when_fed_by_another_lifter_than_it_names() {
         let mut card = shipped_card();
-        let lifter = |model: &str, sha: &str, swap_guard| LifterIdentity { model: model.into(), sha256: sha.into(), swap_guard };
+        let lifter = |model: &str, sha: &str, swap_guard| LifterIdentity { model: model.into(), sha256: sha.into(), swap_guard, edge_padding: false };
         let shipped = lifter("models/default/lifter-causal", "ab12cd34ef56ab12cd34ef56", false);
         card.training.lifters.clear();
         assert_eq!(card.lifter_warning(&shipped), None, "a card that names no lifter warns about none");

@@ -22,7 +22,7 @@ pub mod uea;
 
 pub use backend::TrainBackend;
 pub use card::{ModelCard, ModelError};
-pub use loaded::LoadedModel;
+pub use loaded::{EnsembleFile, LoadedModel};
 pub use metrics::Metrics;
 
 /// Label of "swimming".

@@ -515,4 +515,9 @@ pub struct LifterIdentity {
     pub sha256: String,
     /// Whether its 2D poses went through the swap guard.
     pub swap_guard: bool,
+    /// Whether a track's first poses were lifted from an edge-padded clip (the lift stage's
+    /// `edge_padding`) rather than waiting for a whole clip. Absent in cards and datasets made
+    /// before it was recorded: those were lifted without padding.
+    #[serde(default)]
+    pub edge_padding: bool,
 }

@@ -27,6 +27,9 @@ pub struct CalibrateArgs {
 
 pub fn run(args: CalibrateArgs) -> Result<()> {
     let mut model = crate::zoo::load_model(&args.model)?;
+    if model.members() > 1 {
+        bail!("--model {} is an ensemble: calibrate each of its members (the ensemble serves their calibrated probabilities)", args.model.display());
+    }
     let mut card = model.card.clone();
     let prepared = crate::train::prepare(&args.data, card.layout, args.validation, 0.0, card.training.seed)?;
     if prepared.norm != card.normalization || prepared.train.len() != card.training.train_windows {

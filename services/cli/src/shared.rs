@@ -108,11 +108,14 @@ pub fn secs(ns: i64) -> f64 {
 /// Warns on stderr when a classifier is fed other poses than it was trained on: poses lifted by
 /// `lifter` on the camera path (and then when the card names other lifters), the simulator's
 /// observation model otherwise.
-pub fn warn_pose_source(card: &diverwatch_models::card::ModelCard, lifter: Option<&diverwatch_proto::LifterIdentity>) {
+/// Every member of an ensemble is checked.
+pub fn warn_pose_source(model: &diverwatch_models::LoadedModel, lifter: Option<&diverwatch_proto::LifterIdentity>) {
     let fed = if lifter.is_some() { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
-    let warnings = [card.pose_source_warning(fed), lifter.and_then(|l| card.lifter_warning(l))];
-    for w in warnings.into_iter().flatten() {
-        eprintln!("warning: {w}");
+    for card in model.member_cards() {
+        let warnings = [card.pose_source_warning(fed), lifter.and_then(|l| card.lifter_warning(l))];
+        for w in warnings.into_iter().flatten() {
+            eprintln!("warning: {w}");
+        }
     }
 }
 

@@ -53,7 +53,8 @@ impl Stage for ClassifyStage {
         self.tracks.admit(&key.robot, track).map_err(|why| StageError::limit(self.name(), key, why, &self.tracks))?;
         // A window of another layout or length (a misconfigured features stage) is refused by
         // the card check inside predict_raw.
-        let p = self.model.predict_raw(&w.data).map_err(|e| StageError::Window { key: key.to_string(), reason: format!("{e:#}") })?;
+        // An ensemble answers with one member per window, in turn (LoadedModel::predict_window).
+        let p = self.model.predict_window(&w.data, w.end_ns).map_err(|e| StageError::Window { key: key.to_string(), reason: format!("{e:#}") })?;
         let msg = Prediction {
             header: self.stamp.header(&key.robot, w.header.capture_ns),
             track_id: track,

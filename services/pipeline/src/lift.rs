@@ -120,7 +120,12 @@ impl LiftStage {
 
     /// Which lifter (and whether the swap guard) this stage lifts with; `model` as the user gave it.
     pub fn identity(&self, model: &str) -> LifterIdentity {
-        LifterIdentity { model: model.to_string(), sha256: self.lifter.sha256().to_string(), swap_guard: self.swap_guard.is_some() }
+        LifterIdentity {
+            model: model.to_string(),
+            sha256: self.lifter.sha256().to_string(),
+            swap_guard: self.swap_guard.is_some(),
+            edge_padding: self.edge_padding,
+        }
     }
 
     /// What the swap guards of every track have relabelled, the forgotten ones' included.
@@ -289,6 +294,20 @@ mod tests {
         let (padded, plain) = (lifted_at(true), lifted_at(false));
         assert_eq!(padded, (0..30).chain(50..80).collect::<Vec<_>>());
         assert_eq!(plain, (26..30).chain(76..80).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn the_identity_says_how_the_poses_were_lifted() {
+        // A classifier card names the lifter, guard and padding its training poses came from.
+        let guarded = stage(TrackLimits::default());
+        let id = guarded.identity("lifter-causal");
+        assert_eq!((id.model.as_str(), id.swap_guard, id.edge_padding), ("lifter-causal", true, false));
+        assert_eq!(id.sha256.len(), 64);
+        let padded = stage(TrackLimits::default()).with_swap_guard(None).with_edge_padding(true).identity("x");
+        assert_eq!((padded.swap_guard, padded.edge_padding, padded.sha256), (false, true, id.sha256));
+        // Cards and datasets written before padding was recorded read as unpadded.
+        let old: LifterIdentity = serde_json::from_str(r#"{"model": "m", "sha256": "ab", "swap_guard": true}"#).unwrap();
+        assert!(!old.edge_padding);
     }
 
     #[test]

@@ -116,7 +116,7 @@ pub fn analyse(a: &AnalyseArgs, quiet: bool) -> Result<AnalyseReport> {
     let model = load_model(&a.classifier).with_context(|| format!("--classifier {}", a.classifier.display()))?;
     let model_name = model.card.model.clone();
     if !quiet {
-        crate::shared::warn_pose_source(&model.card, Some(&lift.identity(&a.lifter.display().to_string())));
+        crate::shared::warn_pose_source(&model, Some(&lift.identity(&a.lifter.display().to_string())));
     }
     let chain = Chain::new(model, a.rule.apply(monitor_config(a.vote_interval_s)?)?)?.with_pose(pose).with_lift(lift).with_clock(WallClock::boxed());
     let mut analysed = Analysed { driver: Driver::new(chain, Pacing::as_fast_as_possible()), decisions: Vec::new(), spent: StageTimes::default() };

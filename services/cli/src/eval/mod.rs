@@ -173,7 +173,7 @@ pub fn run(a: EvalArgs) -> Result<()> {
     let probe = load_model(&model_path).with_context(|| format!("--model {}", model_path.display()))?;
     let model_name = format!("{} ({})", probe.card.model, model_path.display());
     let (window_steps, window_dt_s) = (probe.card.n, probe.card.dt);
-    crate::shared::warn_pose_source(&probe.card, lift.as_ref().map(RecordingLifter::identity).as_ref());
+    crate::shared::warn_pose_source(&probe, lift.as_ref().map(RecordingLifter::identity).as_ref());
     drop(probe);
     let (_tmp, dir) = a.work_dir()?;
     let mut r = EvalReport {

@@ -388,7 +388,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     for camera in [false, true].into_iter().take(1 + usize::from(a.lifter.is_some())) {
         let path = a.model_for(camera);
         let probe = load_model(&path).with_context(|| format!("--model {}", path.display()))?;
-        crate::shared::warn_pose_source(&probe.card, lifter_id.as_ref().filter(|_| camera));
+        crate::shared::warn_pose_source(&probe, lifter_id.as_ref().filter(|_| camera));
         let name = format!("{} ({})", probe.card.model, path.display());
         if !model_names.contains(&name) {
             model_names.push(name);

@@ -296,7 +296,12 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
         let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
         assert_eq!(card["layout"], layout);
         assert_eq!(card["training"]["pose_sources"], serde_json::json!(["lifted"]), "{}", card["training"]);
-        assert_eq!(card["training"]["lifters"], serde_json::json!([{ "model": lifter, "sha256": sha, "swap_guard": true, "edge_padding": true }]), "{}", card["training"]);
+        assert_eq!(
+            card["training"]["lifters"],
+            serde_json::json!([{ "model": lifter, "sha256": sha, "swap_guard": true, "edge_padding": true }]),
+            "{}",
+            card["training"]
+        );
         diverwatch_ok(&["score", "--model", path_str(&model), "--data", path_str(&data)]);
     }
     // Fed by another lifter, the camera path says so (and not by the one it was trained on).

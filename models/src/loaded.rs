@@ -87,6 +87,9 @@ impl LoadedModel {
         let Some(mut first) = members.next() else {
             return Err(ModelError::Invalid { model: "ensemble".into(), what: "no members".into() });
         };
+        if !first.others.is_empty() {
+            return Err(ModelError::Invalid { model: "ensemble member 1".into(), what: "an ensemble as a member".into() });
+        }
         for (i, m) in members.enumerate() {
             let (a, b) = (&first.card, &m.card);
             let differs = [
@@ -94,7 +97,7 @@ impl LoadedModel {
                 (a.n != b.n, format!("windows of {} steps against {}", b.n, a.n)),
                 (a.dt != b.dt, format!("a step of {} s against {}", b.dt, a.dt)),
                 (a.class_names != b.class_names, format!("classes {:?} against {:?}", b.class_names, a.class_names)),
-                (!m.others.is_empty() || !first.others.is_empty(), "an ensemble as a member".to_string()),
+                (!m.others.is_empty(), "an ensemble as a member".to_string()),
             ];
             if let Some((_, what)) = differs.into_iter().find(|(d, _)| *d) {
                 return Err(ModelError::Invalid { model: format!("ensemble member {}", i + 2), what: format!("{what} (member 1)") });

@@ -93,14 +93,14 @@ impl LoadedModel {
         for (i, m) in members.enumerate() {
             let (a, b) = (&first.card, &m.card);
             let differs = [
-                (a.layout != b.layout, format!("layout {} against {}", b.layout.name(), a.layout.name())),
-                (a.n != b.n, format!("windows of {} steps against {}", b.n, a.n)),
-                (a.dt != b.dt, format!("a step of {} s against {}", b.dt, a.dt)),
-                (a.class_names != b.class_names, format!("classes {:?} against {:?}", b.class_names, a.class_names)),
+                (a.layout != b.layout, format!("layout {} against member 1's {}", b.layout.name(), a.layout.name())),
+                (a.n != b.n, format!("windows of {} steps against member 1's {}", b.n, a.n)),
+                (a.dt != b.dt, format!("a step of {} s against member 1's {}", b.dt, a.dt)),
+                (a.class_names != b.class_names, format!("classes {:?} against member 1's {:?}", b.class_names, a.class_names)),
                 (!m.others.is_empty(), "an ensemble as a member".to_string()),
             ];
             if let Some((_, what)) = differs.into_iter().find(|(d, _)| *d) {
-                return Err(ModelError::Invalid { model: format!("ensemble member {}", i + 2), what: format!("{what} (member 1)") });
+                return Err(ModelError::Invalid { model: format!("ensemble member {}", i + 2), what });
             }
             first.others.push(m);
         }
@@ -265,12 +265,12 @@ mod tests {
         let other = |card: ModelCard| LoadedModel::new(card, Box::new(Fixed { gain: 1.0, calls: calls.clone() }));
         let err = |members: Vec<LoadedModel>| LoadedModel::ensemble(members).err().map(|e| e.to_string()).unwrap_or_default();
         let e = err(vec![member(1.0, &calls), other(card("limbs", 48, N))]);
-        assert!(e.contains("member 2") && e.contains("layout limbs against trans"), "{e}");
+        assert!(e.contains("member 2") && e.contains("layout limbs against member 1's trans"), "{e}");
         let e = err(vec![member(1.0, &calls), member(1.0, &calls), other(card("trans", 33, N + 1))]);
-        assert!(e.contains("member 3") && e.contains("windows of 5 steps against 4"), "{e}");
+        assert!(e.contains("member 3") && e.contains("windows of 5 steps against member 1's 4"), "{e}");
         let mut later = card("trans", 33, N);
         later.dt = 0.2;
-        assert!(err(vec![member(1.0, &calls), other(later)]).contains("a step of 0.2 s against 0.1"));
+        assert!(err(vec![member(1.0, &calls), other(later)]).contains("a step of 0.2 s against member 1's 0.1"));
         let nested = LoadedModel::ensemble(vec![member(1.0, &calls), member(1.0, &calls)]).unwrap();
         assert!(err(vec![member(1.0, &calls), nested]).contains("an ensemble as a member"));
         assert!(err(vec![member(1.0, &calls)]).contains("one member"));

@@ -109,7 +109,7 @@ mod tests {
         let err = |dir: &Path| format!("{:#}", load_model(dir).err().unwrap());
         let mixed = ensemble_dir(&[shipped("cnn_cw-limbs"), shipped("cnn_cw-cues")]);
         let e = err(mixed.path());
-        assert!(e.contains("member 2") && e.contains("layout cues against limbs"), "{e}");
+        assert!(e.contains("member 2") && e.contains("layout cues against member 1's limbs"), "{e}");
         let missing = ensemble_dir(&[shipped("cnn_cw-limbs"), shipped("no-such-model")]);
         let e = err(missing.path());
         assert!(e.contains("member 2") && e.contains("no-such-model"), "{e}");

@@ -12,17 +12,22 @@ use support::*;
 
 use fantoccini::{ClientBuilder, Locator};
 use serde_json::{Value, json};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const ALICE: &str = "alice-supervisor-secret-0001";
 
-/// chromedriver, killed on drop.
+/// chromedriver in a process group of its own, the whole group killed on drop: Chromium is
+/// chromedriver's child, and a failed test that killed only chromedriver left its browser
+/// running (two such browsers once starved every later test on this 2-core machine).
 struct Driver(Child);
 
 impl Drop for Driver {
     fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
@@ -73,7 +78,8 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     // browser started after the dashboard could open the page after diver 0 had stopped.
     let port = free_port();
     let log = std::fs::File::create(dir.path().join("chromedriver.log")).unwrap();
-    let _driver = Driver(Command::new("/usr/bin/chromedriver").arg(format!("--port={port}")).stdout(Stdio::null()).stderr(log).spawn().unwrap());
+    let _driver =
+        Driver(Command::new("/usr/bin/chromedriver").arg(format!("--port={port}")).process_group(0).stdout(Stdio::null()).stderr(log).spawn().unwrap());
     let profile = dir.path().join("chromium-profile");
     let caps = json!({
         "browserName": "chrome",

@@ -91,6 +91,23 @@ fn sweep_writes_one_curve_per_rule_and_path_with_the_paper_point_and_a_plot() {
         assert_eq!(summary["window_accuracy"], e["window_accuracy"], "{path}");
     }
 
+    // The camera path alone (`--sweep-paths camera`): the same curves as the camera path's of
+    // the sweep of both, point by point, and no observation path.
+    let camera_out = dir.path().join("camera-only");
+    let camera_only = [
+        &dives[..],
+        &["--lifter", lifter, "--sweep", path_str(&camera_out), "--sweep-paths", "camera"],
+        &["--sweep-delta", "3,12", "--sweep-vote-interval-s", "0,1", "--sweep-false-alarms-per-hour", "10,1e-4"],
+    ]
+    .concat();
+    diverwatch_ok(&[&["eval"][..], &camera_only].concat());
+    let c = read_json(&camera_out.join("operating-curve.json"));
+    let paths: Vec<&serde_json::Value> = c["paths"].as_array().unwrap().iter().map(|p| &p["path"]).collect();
+    assert_eq!(paths, ["camera"], "{c}");
+    let both_camera: Vec<&serde_json::Value> = curves.iter().filter(|c| c["path"] == "camera").collect();
+    let alone: Vec<&serde_json::Value> = c["curves"].as_array().unwrap().iter().collect();
+    assert_eq!(alone, both_camera, "camera alone against the camera path of both");
+
     let png = out.join("operating-curve.png");
     let img = image::open(&png).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
     assert_eq!((img.width(), img.height()), PLOT_SIZE);
@@ -113,6 +130,11 @@ fn sweep_refuses_what_it_cannot_honour() {
     // The sweep's own lists only mean something with --sweep.
     let err = diverwatch_err(&["eval", "--dives", "1", "--sweep-delta", "3"]);
     assert!(err.contains("--sweep-delta") && err.contains("--sweep"), "{err}");
+    // The camera path needs a lifter; an unknown path is named.
+    let err = diverwatch_err(&[&base[..], &["--sweep-paths", "camera"]].concat());
+    assert!(err.contains("--sweep-paths camera") && err.contains("--lifter"), "{err}");
+    let err = diverwatch_err(&[&base[..], &["--sweep-paths", "sonar"]].concat());
+    assert!(err.contains("--sweep-paths") && err.contains("sonar"), "{err}");
     // Bad thresholds are named before any dive is simulated.
     for flag in [["--sweep-delta", "0"], ["--sweep-vote-interval-s", "-1"], ["--sweep-false-alarms-per-hour", "0"]] {
         let err = diverwatch_err(&[&base[..], &flag].concat());

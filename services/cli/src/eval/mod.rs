@@ -104,6 +104,33 @@ pub struct SweepArgs {
     /// diver-hour, comma-separated.
     #[arg(long, value_delimiter = ',', default_values_t = [10.0, 1.0, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6], requires = "sweep", allow_negative_numbers = true)]
     pub sweep_false_alarms_per_hour: Vec<f64>,
+    /// With --sweep: the paths to sweep, comma-separated [default: observation, and camera with
+    /// --lifter]. `camera` alone (with --lifter) skips the observation path's classification,
+    /// a third of a long sweep's time.
+    #[arg(long, value_delimiter = ',', value_enum, requires = "sweep")]
+    pub sweep_paths: Vec<SweepPath>,
+}
+
+/// A path `eval --sweep` can sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SweepPath {
+    /// The simulator's 3D observation model.
+    Observation,
+    /// 2D detections -> the `--lifter`.
+    Camera,
+}
+
+impl EvalArgs {
+    /// The paths `eval --sweep` runs, in order (observation first): `--sweep-paths` when given,
+    /// else the observation path and, with `--lifter`, the camera path.
+    pub(crate) fn sweep_paths(&self) -> Result<Vec<SweepPath>> {
+        let asked = &self.sweep.sweep_paths;
+        if asked.contains(&SweepPath::Camera) && self.lifter.is_none() {
+            bail!("--sweep-paths camera needs --lifter (the camera path's lifter)");
+        }
+        let all = [SweepPath::Observation, SweepPath::Camera];
+        Ok(all.into_iter().filter(|p| if asked.is_empty() { *p == SweepPath::Observation || self.lifter.is_some() } else { asked.contains(p) }).collect())
+    }
 }
 
 impl EvalArgs {

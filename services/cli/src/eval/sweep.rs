@@ -12,7 +12,7 @@
 mod plot;
 
 use super::score::{DelayFigures, score_dive, truth};
-use super::{EvalArgs, EvalReport, ROBOT, SweepArgs, dive_set};
+use super::{EvalArgs, EvalReport, ROBOT, SweepArgs, SweepPath, dive_set};
 use crate::lifted_recording::RecordingLifter;
 use crate::replay::{ReplayOutcome, recorded_inputs};
 use crate::shared::{monitor_config, secs};
@@ -382,10 +382,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let (divers, dive_s, seeds) = (first.divers, first.duration_s, (first.seed, dives.last().map_or(first.seed, |d| d.seed)));
     let mut lift = a.lifter.as_deref().map(|p| RecordingLifter::open(p, &a.lift_timebase)).transpose()?;
     let lifter_id = lift.as_ref().map(RecordingLifter::identity);
-    // The observation path always runs; the camera path only with --lifter. Each has its own
-    // classifier unless --model names one for both.
+    // The observation path unless --sweep-paths leaves it out; the camera path only with
+    // --lifter. Each has its own classifier unless --model names one for both.
+    let sweep_paths = a.sweep_paths()?;
     let mut model_names = Vec::new();
-    for camera in [false, true].into_iter().take(1 + usize::from(a.lifter.is_some())) {
+    for camera in sweep_paths.iter().map(|p| *p == SweepPath::Camera) {
         let path = a.model_for(camera);
         let probe = load_model(&path).with_context(|| format!("--model {}", path.display()))?;
         crate::shared::warn_pose_source(&probe, lifter_id.as_ref().filter(|_| camera));
@@ -400,10 +401,16 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     crate::shared::register_font()?;
     let (_tmp, dir) = a.work_dir()?;
     let paper = monitor_config(None)?;
-    let mut paths = vec![PathRun { name: "observation", lifter: None, base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] }];
-    if let Some(l) = &a.lifter {
-        paths.push(PathRun { name: "camera", lifter: Some(l.clone()), base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] });
-    }
+    let mut paths: Vec<PathRun> = sweep_paths
+        .iter()
+        .map(|p| {
+            let (name, lifter) = match p {
+                SweepPath::Observation => ("observation", None),
+                SweepPath::Camera => ("camera", a.lifter.clone()),
+            };
+            PathRun { name, lifter, base: EvalReport::default(), reports: vec![EvalReport::default(); settings.len()] }
+        })
+        .collect();
     let bar = ProgressBar::new(dives.len() as u64);
     bar.set_style(ProgressStyle::with_template("sweep {bar:30} {pos}/{len} dives, {elapsed} [{msg}]").unwrap_or_else(|_| ProgressStyle::default_bar()));
     for cfg in dives {
@@ -572,6 +579,7 @@ mod tests {
             sweep_delta: delta.to_vec(),
             sweep_vote_interval_s: votes.to_vec(),
             sweep_false_alarms_per_hour: budgets.to_vec(),
+            sweep_paths: Vec::new(),
         }
     }
 

@@ -110,11 +110,13 @@ async fn twenty_thousand_track_keys_are_refused_beyond_the_limit_and_the_recorde
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    // Then diver 0 goes on, in order, after everything else.
+    // Then diver 0 goes on, in order, after everything else, for 5 s: the recorder sheds what
+    // overflows its queue while it works through the flood, which on a loaded machine (CI
+    // beside a training) took longer than the 0.5 s this once allowed.
     let late = T0 + 100 * STEP_NS;
-    for k in 0..10 {
+    for k in 0..25 {
         put(0, late + k * STEP_NS).await;
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        tokio::time::sleep(Duration::from_millis(200)).await;
     }
 
     // The monitor's states, over three of its one-second snapshots.

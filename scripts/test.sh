@@ -20,4 +20,6 @@ fi
 cargo fmt --all -- --check
 # Lints are checked before the tests build: clippy fails fast where a test build would take minutes.
 cargo clippy --workspace --all-targets --quiet -- -D warnings
-cargo test --workspace --quiet "$@"
+# Every test binary runs even after one fails (the run still fails): one flaky test must not hide
+# the others' results.
+cargo test --workspace --quiet --no-fail-fast "$@"

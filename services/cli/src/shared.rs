@@ -111,10 +111,12 @@ pub fn secs(ns: i64) -> f64 {
 /// Every member of an ensemble is checked.
 pub fn warn_pose_source(model: &diverwatch_models::LoadedModel, lifter: Option<&diverwatch_proto::LifterIdentity>) {
     let fed = if lifter.is_some() { diverwatch_proto::PoseSource::Lifted } else { diverwatch_proto::PoseSource::SimulatedObservation };
-    for card in model.member_cards() {
+    let ensemble = model.members() > 1;
+    for (i, card) in model.member_cards().enumerate() {
         let warnings = [card.pose_source_warning(fed), lifter.and_then(|l| card.lifter_warning(l))];
         for w in warnings.into_iter().flatten() {
-            eprintln!("warning: {w}");
+            let member = if ensemble { format!("ensemble member {}: ", i + 1) } else { String::new() };
+            eprintln!("warning: {member}{w}");
         }
     }
 }

@@ -53,6 +53,8 @@ pub fn load_model_with(dir: &Path, graph: OnnxGraph) -> Result<LoadedModel> {
     let Some(ensemble) = EnsembleFile::read(dir)? else { return load_one(dir, graph) };
     let mut members = Vec::with_capacity(ensemble.members.len());
     for (i, member) in ensemble.member_dirs(dir).iter().enumerate() {
+        // Refused here, before loading, and not left to LoadedModel::ensemble: an ensemble that
+        // lists itself (or one that lists it) would otherwise recurse without end.
         if member.join(diverwatch_models::loaded::ENSEMBLE_FILE).exists() {
             bail!("ensemble {}: member {} ({}) is an ensemble itself: list its members instead", dir.display(), i + 1, member.display());
         }

@@ -32,11 +32,45 @@ fn train_saves_a_card_that_score_and_the_serving_path_use() {
 
     // A network: ONNX through ONNX Runtime; its card says which backend trained it.
     let cnn = dir.path().join("cnn");
-    diverwatch_ok(&["train", "--model", "cnn", "--epochs", "1", "--layout", "rot", "--backend", "flex", "--data", path_str(&data), "--out", path_str(&cnn)]);
+    diverwatch_ok(&[
+        "train",
+        "--model",
+        "cnn",
+        "--epochs",
+        "2",
+        "--patience",
+        "0",
+        "--layout",
+        "rot",
+        "--backend",
+        "flex",
+        "--data",
+        path_str(&data),
+        "--out",
+        path_str(&cnn),
+    ]);
     assert!(cnn.join("model.onnx").exists());
     let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(cnn.join("card.json")).unwrap()).unwrap();
-    assert_eq!(card["hyperparameters"]["backend"], "flex");
+    let hyper = &card["hyperparameters"];
+    assert_eq!(hyper["backend"], "flex");
+    // Which epochs ran and which was kept: with no patience, every epoch.
+    assert_eq!(hyper["patience"], 0);
+    assert_eq!(hyper["epochs_run"]["train_run"], 2, "{hyper}");
+    assert!((1..=2).contains(&hyper["epochs_run"]["train_kept"].as_u64().unwrap()), "{hyper}");
+    assert_eq!(hyper["epochs_run"]["pretrain_run"], 0, "{hyper}");
     diverwatch_ok(&["score", "--model", path_str(&cnn), "--data", path_str(&data)]);
+
+    // The transformer's card counts its pre-training epochs too.
+    let tst = dir.path().join("transformer");
+    let args = ["--pretrain-epochs", "2", "--epochs", "1", "--patience", "0", "--layout", "trans", "--data", path_str(&data), "--out", path_str(&tst)];
+    diverwatch_ok(&[&["train", "--model", "transformer"][..], &args].concat());
+    let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(tst.join("card.json")).unwrap()).unwrap();
+    let run = &card["hyperparameters"]["epochs_run"];
+    assert_eq!((&run["pretrain_run"], &run["train_run"], &run["train_kept"]), (&2.into(), &1.into(), &1.into()), "{run}");
+    assert!((1..=2).contains(&run["pretrain_kept"].as_u64().unwrap()), "{run}");
+    // A card without a network has no epochs (the forest above).
+    let forest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
+    assert!(forest["hyperparameters"].get("epochs_run").is_none() && forest["hyperparameters"].get("patience").is_none(), "{forest}");
 }
 
 #[test]
@@ -204,6 +238,11 @@ fn quick_bench_prints_the_table_and_json() {
         assert!(r["test_windows"].as_u64().unwrap() > 0);
     }
     assert_eq!(rows[0]["paper_accuracy"], 90.13);
+    // The network's row says how far its training went (--quick: at most 5 epochs).
+    assert!(rows[0].get("epochs").is_none(), "{}", rows[0]);
+    let epochs = &rows[1]["epochs"];
+    let (run, kept) = (epochs["train_run"].as_u64().unwrap(), epochs["train_kept"].as_u64().unwrap());
+    assert!((1..=5).contains(&run) && (1..=run).contains(&kept), "{epochs}");
 }
 
 /// `bench-chain` runs the shipped model's chain in both graph forms side by side and reports

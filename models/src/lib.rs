@@ -86,8 +86,11 @@ pub struct EpochReport {
     pub epoch: usize,
     pub epochs: usize,
     pub train_loss: f64,
-    /// Balanced accuracy on the validation set.
+    /// Balanced accuracy on the validation set (NaN in pre-training epochs).
     pub validation_balanced_accuracy: f64,
+    /// Pre-training: the masked-value MSE on the validation set, which early stopping judges
+    /// pre-training by (NaN in classification epochs).
+    pub validation_loss: f64,
     /// Pre-training (masked-value) epoch of the transformer rather than classification.
     pub pretraining: bool,
     /// Seconds of the epoch's training batches (forward, backward, optimiser step), without the
@@ -105,7 +108,8 @@ pub struct TrainOptions {
     pub batch_size: usize,
     pub learning_rate: f64,
     pub weight_decay: f64,
-    /// Stop after this many epochs without validation improvement.
+    /// Stop after this many epochs without validation improvement (pre-training and training
+    /// each; 0 = never stop early).
     pub patience: usize,
     /// Loss weight per class, [not swimming, swimming].
     pub class_weights: [f32; 2],

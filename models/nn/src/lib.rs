@@ -70,7 +70,8 @@ pub struct TrainedNetwork {
 /// Uses `opts.seed`, `epochs`, `batch_size`, `learning_rate`, `weight_decay` (Adam with L2),
 /// `patience` (early stopping on validation balanced accuracy; 0 = never stop early),
 /// `class_weights` (cross entropy) and, for the transformer, `pretrain_epochs` of masked-value
-/// pre-training. The returned network holds the best validation epoch's weights (the training
+/// pre-training (stopped early by `patience` too, on the validation set's masked-value MSE, the
+/// best epoch's weights fine-tuned). The returned network holds the best validation epoch's weights (the training
 /// set judges when `validation` is empty). `on_epoch` hears every epoch, pre-training included.
 ///
 /// burn's CPU backend has one random generator per process: two trainings running at once in
@@ -137,7 +138,7 @@ pub fn train(
             (Model::CnnLstmLw(m), e)
         }
         _ => {
-            let tst = train::pretrain(Tst::new(n, channels, &device), &device, train, opts, &mut record);
+            let (tst, _) = train::pretrain(Tst::new(n, channels, &device), &device, train, validation, opts, &mut record);
             let (m, e) = train::fit(tst, &device, train, validation, opts, &mut record);
             (Model::Transformer(m), e)
         }

@@ -3,6 +3,7 @@
 //! the transformer's masked-value pre-training.
 
 use crate::nets::{Network, Tst};
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, decay::WeightDecayConfig};
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -142,6 +143,7 @@ pub fn fit<M: Network>(
             epochs: opts.epochs,
             train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
             validation_balanced_accuracy: score,
+            validation_loss: f64::NAN,
             pretraining: false,
             train_seconds,
         });
@@ -187,16 +189,64 @@ pub fn geometric_mask(n: usize, channels: usize, ratio: f64, mean_run: f64, rng:
     mask
 }
 
+/// Masking ratio and mean masked run of pre-training (Zerveas et al.: 15 %, 3 steps).
+const MASK_RATIO: f64 = 0.15;
+const MASK_MEAN_RUN: f64 = 3.0;
+
+/// Masked-value MSE of the eval-mode transformer on `set`, under the masks a generator seeded
+/// with `mask_seed` draws window by window: the same seed gives the same masks, so epochs are
+/// judged on the same task. Drawn per batch, never held for the whole set (a large set's masks
+/// would take as much memory as its windows). NaN when nothing is masked.
+pub fn masked_mse(model: &Tst, set: &WindowSet, mask_seed: u64) -> f64 {
+    let device = model_device(model).without_autodiff();
+    let mut rng = SplitMix64::new(mask_seed);
+    let (n, c) = (set.n, set.channels);
+    let (mut error, mut masked) = (0.0, 0.0);
+    let all: Vec<usize> = (0..set.len()).collect();
+    for chunk in all.chunks(EVAL_BATCH) {
+        let mut mask = Vec::with_capacity(chunk.len() * n * c);
+        for _ in chunk {
+            mask.extend(geometric_mask(n, c, MASK_RATIO, MASK_MEAN_RUN, &mut rng));
+        }
+        let count: f32 = mask.iter().sum();
+        if count == 0.0 {
+            continue;
+        }
+        let x = batch_tensor(set, chunk, &device);
+        let m = Tensor::<3>::from_data(TensorData::new(mask, [chunk.len(), n, c]), &device);
+        let input = x.clone() * (m.clone().neg().add_scalar(1.0));
+        let err = (model.reconstruct(input) - x) * m;
+        error += scalar(err.powi_scalar(2).sum());
+        masked += f64::from(count);
+    }
+    if masked == 0.0 { f64::NAN } else { error / masked }
+}
+
 /// Masked-value pre-training of the transformer: MSE of the reconstruction on masked values only.
-/// Returns the module in training mode, ready for fine-tuning.
-pub fn pretrain(mut model: Tst, device: &Device, train: &WindowSet, opts: &TrainOptions, on_epoch: &mut dyn FnMut(EpochReport)) -> Tst {
-    const RATIO: f64 = 0.15;
-    const MEAN_RUN: f64 = 3.0;
+///
+/// After each epoch the masked-value MSE on `validation` (the training set's when it is empty),
+/// under one fixed set of masks, judges it: the best epoch's weights are kept, and
+/// `opts.patience` epochs without improvement end pre-training early (0: run all
+/// `opts.pretrain_epochs`). Returns the best epoch's module in training mode, ready for
+/// fine-tuning, and that epoch (1-based; 0 when none ran).
+pub fn pretrain(
+    mut model: Tst,
+    device: &Device,
+    train: &WindowSet,
+    validation: &WindowSet,
+    opts: &TrainOptions,
+    on_epoch: &mut dyn FnMut(EpochReport),
+) -> (Tst, usize) {
     let mut optim = adam(opts);
     let mut rng = SplitMix64::new(opts.seed.wrapping_add(2));
+    let judge = if validation.is_empty() { train } else { validation };
+    let judge_masks = opts.seed.wrapping_add(3);
     let mut order: Vec<usize> = (0..train.len()).collect();
     let batch = opts.batch_size.max(1);
     let (n, c) = (train.n, train.channels);
+    // (validation loss, 1-based epoch, eval-mode snapshot of that epoch's weights)
+    let mut best: Option<(f64, usize, Tst)> = None;
+    let mut since_best = 0;
     for epoch in 0..opts.pretrain_epochs {
         rng.shuffle(&mut order);
         let started = std::time::Instant::now();
@@ -207,7 +257,7 @@ pub fn pretrain(mut model: Tst, device: &Device, train: &WindowSet, opts: &Train
             }
             let mut mask = Vec::with_capacity(idx.len() * n * c);
             for _ in idx {
-                mask.extend(geometric_mask(n, c, RATIO, MEAN_RUN, &mut rng));
+                mask.extend(geometric_mask(n, c, MASK_RATIO, MASK_MEAN_RUN, &mut rng));
             }
             let masked_count: f32 = mask.iter().sum();
             if masked_count == 0.0 {
@@ -223,21 +273,102 @@ pub fn pretrain(mut model: Tst, device: &Device, train: &WindowSet, opts: &Train
             let grads = GradientsParams::from_grads(loss.backward(), &model);
             model = optim.step(opts.learning_rate, model, grads);
         }
+        let train_seconds = started.elapsed().as_secs_f64();
+        let validation_loss = masked_mse(&model.valid(), judge, judge_masks);
         on_epoch(EpochReport {
             epoch: epoch + 1,
             epochs: opts.pretrain_epochs,
             train_loss: if seen == 0 { f64::NAN } else { loss_sum / seen as f64 },
             validation_balanced_accuracy: f64::NAN,
+            validation_loss,
             pretraining: true,
-            train_seconds: started.elapsed().as_secs_f64(),
+            train_seconds,
         });
+        let improved = match &best {
+            None => true,
+            Some((b, _, _)) => validation_loss < *b || (b.is_nan() && !validation_loss.is_nan()),
+        };
+        if improved {
+            // A snapshot, not a clone: a clone shares the batch norms' running statistics
+            // (burn's RunningState is behind an Arc), which later epochs would go on updating.
+            best = Some((validation_loss, epoch + 1, model.valid()));
+            since_best = 0;
+        } else {
+            since_best += 1;
+            if opts.patience > 0 && since_best >= opts.patience {
+                break;
+            }
+        }
     }
-    model
+    match best {
+        // Back to training mode on the autodiff device, for fine-tuning.
+        Some((_, epoch, m)) => (m.train(), epoch),
+        None => (model, 0),
+    }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::backend::{TrainBackend, device};
+
+    /// Sinusoids of random phase and frequency per channel plus noise: something a masked
+    /// value can be predicted from its neighbours in.
+    fn waves(count: usize, n: usize, channels: usize, seed: u64) -> WindowSet {
+        let mut rng = SplitMix64::new(seed);
+        let mut set = WindowSet::new(n, channels);
+        for i in 0..count {
+            let mut w = vec![0.0f32; n * channels];
+            for c in 0..channels {
+                let (phase, freq) = (rng.next_f64() * std::f64::consts::TAU, 0.2 + 0.3 * rng.next_f64());
+                for t in 0..n {
+                    w[t * channels + c] = (phase + freq * t as f64).sin() as f32 + 0.2 * (rng.next_f64() as f32 - 0.5);
+                }
+            }
+            set.push(&w, (i % 2) as u8);
+        }
+        set
+    }
+
+    #[test]
+    fn pretraining_stops_early_on_the_validation_loss_and_keeps_its_best_epoch() {
+        let (n, channels) = (20, 3);
+        let (train, validation) = (waves(64, n, channels, 1), waves(32, n, channels, 2));
+        let opts = TrainOptions { seed: 5, pretrain_epochs: 60, patience: 3, batch_size: 16, learning_rate: 3e-2, ..TrainOptions::default() };
+        let device = device(TrainBackend::Flex).unwrap().autodiff();
+        device.seed(opts.seed);
+        let mut reports = Vec::new();
+        let (model, kept) = pretrain(Tst::new(n, channels, &device), &device, &train, &validation, &opts, &mut |r| reports.push(r));
+        let losses: Vec<f64> = reports.iter().map(|r| r.validation_loss).collect();
+        assert!(reports.iter().all(|r| r.pretraining && r.validation_balanced_accuracy.is_nan()));
+        assert!(losses.iter().all(|l| l.is_finite() && *l > 0.0), "{losses:?}");
+        // It ran out of patience: the last `patience` epochs did not beat the one kept.
+        assert!(losses.len() < 60, "ran every epoch: {losses:?}");
+        let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
+        assert_eq!(losses[kept - 1], best, "kept epoch {kept} of {losses:?}");
+        assert_eq!(kept + opts.patience, losses.len(), "{losses:?}");
+        // What comes back is that epoch's weights, on the autodiff device for fine-tuning,
+        // judged on the same masks again.
+        assert!(model_device(&model).is_autodiff());
+        assert_eq!(masked_mse(&model.valid(), &validation, opts.seed.wrapping_add(3)), best);
+        // Another mask seed is another task: the figure depends on the masks drawn.
+        assert_ne!(masked_mse(&model.valid(), &validation, 99), best);
+    }
+
+    #[test]
+    fn pretraining_without_patience_runs_every_epoch() {
+        let (n, channels) = (20, 3);
+        let train = waves(32, n, channels, 1);
+        let opts = TrainOptions { seed: 5, pretrain_epochs: 4, patience: 0, batch_size: 16, ..TrainOptions::default() };
+        let device = device(TrainBackend::Flex).unwrap().autodiff();
+        let mut reports = Vec::new();
+        // No validation windows: the training set judges.
+        let (_, kept) = pretrain(Tst::new(n, channels, &device), &device, &train, &WindowSet::new(n, channels), &opts, &mut |r| reports.push(r));
+        assert_eq!(reports.len(), 4);
+        assert!((1..=4).contains(&kept));
+        assert!(reports.iter().all(|r| r.validation_loss.is_finite()));
+    }
 
     #[test]
     fn geometric_mask_hits_the_ratio_and_the_run_length() {

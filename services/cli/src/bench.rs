@@ -3,12 +3,12 @@
 //! window through each model's serving path. `--uea` runs the real-data comparison instead.
 
 use crate::arg_groups::BackendArgs;
-use crate::train::{predict_all, prepare};
+use crate::train::{EpochsRun, predict_all, prepare};
 use crate::zoo;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use diverwatch_core::imu::FeatureLayout;
-use diverwatch_models::{Metrics, TrainOptions};
+use diverwatch_models::{EpochReport, Metrics, TrainOptions};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -36,7 +36,9 @@ pub struct BenchArgs {
     /// Masked-value pre-training epochs of the transformer (default 300, the paper's).
     #[arg(long)]
     pub pretrain_epochs: Option<usize>,
-    /// Early-stopping patience in epochs.
+    /// Early-stopping patience in epochs: training ends after this many without a better
+    /// validation balanced accuracy, the transformer's pre-training after this many without a
+    /// lower validation masked-value MSE (0: never early) [default: 10].
     #[arg(long)]
     pub patience: Option<usize>,
     /// Also write the results as JSON here.
@@ -80,6 +82,9 @@ pub struct Row {
     pub test_windows: usize,
     /// The paper's Table 1 accuracy for this cell, for comparison.
     pub paper_accuracy: Option<f64>,
+    /// A network's epochs: how many ran and which were kept (absent for TSF and MiniRocket).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<EpochsRun>,
 }
 
 /// Paper Table 1 (accuracy %), N = 50.
@@ -167,7 +172,24 @@ pub fn run(args: BenchArgs) -> Result<()> {
             opts.pretrain_epochs = args.pretrain_epochs.unwrap_or(opts.pretrain_epochs);
             opts.patience = args.patience.unwrap_or(opts.patience);
             let started = Instant::now();
-            let trained = zoo::train(name, &prepared.train, &prepared.validation, &opts, &mut |_| {})?;
+            let mut history = Vec::new();
+            // One line per epoch on stderr: a full schedule runs for hours.
+            let layout_name = layout.name();
+            let mut on_epoch = |r: EpochReport| {
+                if r.pretraining {
+                    eprintln!(
+                        "{name} {layout_name}: pre-training epoch {}/{}, loss {:.4}, validation masked MSE {:.4} ({:.1} s)",
+                        r.epoch, r.epochs, r.train_loss, r.validation_loss, r.train_seconds
+                    );
+                } else {
+                    eprintln!(
+                        "{name} {layout_name}: epoch {}/{}, loss {:.4}, validation balanced accuracy {:.4} ({:.1} s)",
+                        r.epoch, r.epochs, r.train_loss, r.validation_balanced_accuracy, r.train_seconds
+                    );
+                }
+                history.push(r);
+            };
+            let trained = zoo::train(name, &prepared.train, &prepared.validation, &opts, &mut on_epoch)?;
             let train_seconds = started.elapsed().as_secs_f64();
             // Evaluate through the serving path: save, load back (ONNX Runtime for networks).
             let dir = tempfile::tempdir().context("cannot create a scratch directory")?;
@@ -193,6 +215,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 inference_ms_median: crate::shared::median(&timings).unwrap_or(f64::NAN),
                 test_windows: m.n,
                 paper_accuracy: paper(name, layout),
+                epochs: EpochsRun::from_history(&history),
             };
             println!(
                 "{:<12} {:<6} {:>8.2} {:>8.2} {:>8.2} {:>8} {:>9.1} {:>10.3}",

@@ -13,6 +13,7 @@ use diverwatch_models::{CLASS_NAMES, Classifier, EpochReport, Metrics, ModelCard
 use diverwatch_proto::{DatasetInfo, DatasetWindow};
 use diverwatch_recording::read_dataset;
 use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -39,9 +40,14 @@ pub struct TrainArgs {
     /// Training epochs of the networks (early stopping may end sooner).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Masked-value pre-training epochs of the transformer.
+    /// Masked-value pre-training epochs of the transformer (early stopping may end sooner).
     #[arg(long)]
     pub pretrain_epochs: Option<usize>,
+    /// Early stopping: end training after this many epochs without a better validation
+    /// balanced accuracy, and the transformer's pre-training after this many without a lower
+    /// validation masked-value MSE; the best epoch is kept (0: run every epoch) [default: 10].
+    #[arg(long)]
+    pub patience: Option<usize>,
     /// Trees of the time series forest.
     #[arg(long)]
     pub trees: Option<usize>,
@@ -172,6 +178,41 @@ pub fn predict_all(model: &mut dyn Classifier, set: &WindowSet) -> Result<Vec<u8
         .collect()
 }
 
+/// How far a network's training went: epochs run (early stopping may end either phase before
+/// its cap) and the epoch kept, as 1-based numbers; pre-training's for the transformer only.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EpochsRun {
+    pub pretrain_run: usize,
+    /// The pre-training epoch with the lowest validation masked-value MSE (fine-tuning starts
+    /// from it); 0 without pre-training.
+    pub pretrain_kept: usize,
+    pub train_run: usize,
+    /// The training epoch with the highest validation balanced accuracy (the first of equals).
+    pub train_kept: usize,
+}
+
+impl EpochsRun {
+    /// From a training's epoch reports, in order; None when there were none (no network).
+    pub fn from_history(history: &[EpochReport]) -> Option<Self> {
+        if history.is_empty() {
+            return None;
+        }
+        // The first of equal scores, as the trainers keep it (NaN never beats a number).
+        let kept = |scores: Vec<f64>, better: fn(f64, f64) -> bool| {
+            let mut best: Option<(usize, f64)> = None;
+            for (i, v) in scores.into_iter().enumerate() {
+                if best.is_none_or(|(_, b)| better(v, b) || (b.is_nan() && !v.is_nan())) {
+                    best = Some((i + 1, v));
+                }
+            }
+            best.map_or(0, |(i, _)| i)
+        };
+        let pre: Vec<f64> = history.iter().filter(|r| r.pretraining).map(|r| r.validation_loss).collect();
+        let fine: Vec<f64> = history.iter().filter(|r| !r.pretraining).map(|r| r.validation_balanced_accuracy).collect();
+        Some(EpochsRun { pretrain_run: pre.len(), pretrain_kept: kept(pre, |v, b| v < b), train_run: fine.len(), train_kept: kept(fine, |v, b| v > b) })
+    }
+}
+
 /// A progress bar for epochs.
 pub fn epoch_bar(name: &str) -> (ProgressBar, impl FnMut(EpochReport)) {
     let bar = ProgressBar::new(0)
@@ -181,12 +222,11 @@ pub fn epoch_bar(name: &str) -> (ProgressBar, impl FnMut(EpochReport)) {
     let on_epoch = move |r: EpochReport| {
         b.set_length(r.epochs as u64);
         b.set_position(r.epoch as u64);
-        b.set_message(format!(
-            "{} loss {:.4} val bal.acc {:.3}",
-            if r.pretraining { "pre-training" } else { "training" },
-            r.train_loss,
-            r.validation_balanced_accuracy
-        ));
+        b.set_message(if r.pretraining {
+            format!("pre-training loss {:.4} val masked MSE {:.4}", r.train_loss, r.validation_loss)
+        } else {
+            format!("training loss {:.4} val bal.acc {:.3}", r.train_loss, r.validation_balanced_accuracy)
+        });
     };
     (bar, on_epoch)
 }
@@ -212,6 +252,7 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
         _ => {}
     }
     if diverwatch_nn::ARCHITECTURES.contains(&name) {
+        hyper.insert("patience".into(), serde_json::json!(opts.patience));
         hyper.insert("backend".into(), serde_json::json!(opts.backend.to_string()));
     }
     ModelCard {
@@ -261,6 +302,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(e) = args.pretrain_epochs {
         opts.pretrain_epochs = e;
     }
+    if let Some(p) = args.patience {
+        opts.patience = p;
+    }
     if let Some(t) = args.trees {
         opts.trees = t;
     }
@@ -275,14 +319,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
     );
     let (bar, mut on_epoch) = epoch_bar(&args.model);
     let started = std::time::Instant::now();
-    let mut model = zoo::train(&args.model, &prepared.train, &prepared.validation, &opts, &mut on_epoch)?;
+    let mut history = Vec::new();
+    let mut model = zoo::train(&args.model, &prepared.train, &prepared.validation, &opts, &mut |r| {
+        history.push(r);
+        on_epoch(r);
+    })?;
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let val = Metrics::compute(&prepared.validation.labels, &predict_all(model.as_mut(), &prepared.validation)?);
     let mut metrics = metrics_map("validation", &val);
     metrics.insert("training_seconds".into(), seconds);
     let split = format!("by diver: {:.0} % of divers for validation, seed {}", args.validation * 100.0, args.seed);
-    save(&args.out, model.as_ref(), &card(&args.model, &prepared, &opts, metrics, &split))?;
+    let mut card = card(&args.model, &prepared, &opts, metrics, &split);
+    if let Some(run) = EpochsRun::from_history(&history) {
+        card.hyperparameters.insert("epochs_run".into(), serde_json::to_value(run)?);
+    }
+    save(&args.out, model.as_ref(), &card)?;
     println!(
         "validation: accuracy {:.2} %, balanced accuracy {:.2} %, not-swimming recall {:.2} % ({:.1} s training)\nwrote {}",
         val.accuracy * 100.0,
@@ -300,4 +352,32 @@ pub fn save(dir: &Path, model: &dyn Classifier, card: &ModelCard) -> Result<()> 
     model.save(dir)?;
     card.save(dir)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(pretraining: bool, validation_balanced_accuracy: f64, validation_loss: f64) -> EpochReport {
+        EpochReport { epoch: 0, epochs: 0, train_loss: 0.0, validation_balanced_accuracy, validation_loss, pretraining, train_seconds: 0.0 }
+    }
+
+    #[test]
+    fn epochs_run_counts_both_phases_and_keeps_what_the_trainers_keep() {
+        assert_eq!(EpochsRun::from_history(&[]), None);
+        let history = [
+            report(true, f64::NAN, f64::NAN),
+            report(true, f64::NAN, 0.5),
+            report(true, f64::NAN, 0.4),
+            report(true, f64::NAN, 0.4),
+            report(false, 0.7, f64::NAN),
+            report(false, 0.9, f64::NAN),
+            report(false, 0.9, f64::NAN),
+            report(false, 0.8, f64::NAN),
+        ];
+        // A number beats NaN; the first of equals is kept, as in the trainers.
+        assert_eq!(EpochsRun::from_history(&history), Some(EpochsRun { pretrain_run: 4, pretrain_kept: 3, train_run: 4, train_kept: 2 }));
+        let plain = [report(false, f64::NAN, f64::NAN), report(false, 0.6, f64::NAN)];
+        assert_eq!(EpochsRun::from_history(&plain), Some(EpochsRun { pretrain_run: 0, pretrain_kept: 0, train_run: 2, train_kept: 2 }));
+    }
 }

@@ -100,6 +100,52 @@ fn scalar(t: Tensor<1>) -> f64 {
     t.into_data().iter::<f32>().next().map_or(f64::NAN, f64::from)
 }
 
+/// Which way a validation figure improves.
+#[derive(Debug, Clone, Copy)]
+enum Better {
+    Higher,
+    Lower,
+}
+
+/// Early stopping: the best epoch so far with its weights, and whether patience has run out.
+/// A number beats NaN; of equal scores the first is kept.
+struct BestEpoch<M> {
+    best: Option<(f64, usize, M)>,
+    since_best: usize,
+    patience: usize,
+    better: Better,
+}
+
+impl<M> BestEpoch<M> {
+    fn new(patience: usize, better: Better) -> Self {
+        BestEpoch { best: None, since_best: 0, patience, better }
+    }
+
+    /// Records 1-based `epoch`'s `score`, taking `snapshot` of its weights only when it is the
+    /// best so far. True when `patience` epochs in a row have not improved on the best (never
+    /// with a patience of 0).
+    fn record(&mut self, epoch: usize, score: f64, snapshot: impl FnOnce() -> M) -> bool {
+        let improved = match (&self.best, self.better) {
+            (None, _) => true,
+            (Some((b, _, _)), _) if b.is_nan() => !score.is_nan(),
+            (Some((b, _, _)), Better::Higher) => score > *b,
+            (Some((b, _, _)), Better::Lower) => score < *b,
+        };
+        if improved {
+            self.best = Some((score, epoch, snapshot()));
+            self.since_best = 0;
+            return false;
+        }
+        self.since_best += 1;
+        self.patience > 0 && self.since_best >= self.patience
+    }
+
+    /// The best epoch and its snapshot; None when no epoch was recorded.
+    fn into_best(self) -> Option<(usize, M)> {
+        self.best.map(|(_, epoch, m)| (epoch, m))
+    }
+}
+
 /// Trains `model` (initialised on the autodiff `device`) for classification; returns the
 /// eval-mode copy of the best epoch (by validation balanced accuracy, the training set's when
 /// `validation` is empty).
@@ -116,8 +162,7 @@ pub fn fit<M: Network>(
     let mut order: Vec<usize> = (0..train.len()).collect();
     let batch = opts.batch_size.max(1);
     let judge = if validation.is_empty() { train } else { validation };
-    let mut best: Option<(f64, usize, M)> = None;
-    let mut since_best = 0;
+    let mut best = BestEpoch::new(opts.patience, Better::Higher);
     for epoch in 0..opts.epochs {
         rng.shuffle(&mut order);
         let started = std::time::Instant::now();
@@ -147,22 +192,12 @@ pub fn fit<M: Network>(
             pretraining: false,
             train_seconds,
         });
-        let improved = match &best {
-            None => true,
-            Some((b, _, _)) => score > *b || (b.is_nan() && !score.is_nan()),
-        };
-        if improved {
-            best = Some((score, epoch + 1, eval));
-            since_best = 0;
-        } else {
-            since_best += 1;
-            if opts.patience > 0 && since_best >= opts.patience {
-                break;
-            }
+        if best.record(epoch + 1, score, move || eval) {
+            break;
         }
     }
-    match best {
-        Some((_, epoch, m)) => (m, epoch),
+    match best.into_best() {
+        Some((epoch, m)) => (m, epoch),
         None => (model.valid(), 0),
     }
 }
@@ -193,6 +228,25 @@ pub fn geometric_mask(n: usize, channels: usize, ratio: f64, mean_run: f64, rng:
 const MASK_RATIO: f64 = 0.15;
 const MASK_MEAN_RUN: f64 = 3.0;
 
+/// The summed squared reconstruction error over the masked values of windows `idx` of `set`,
+/// their masks drawn from `rng`, and how many values were masked; None when none were.
+fn masked_error(model: &Tst, set: &WindowSet, idx: &[usize], device: &Device, rng: &mut SplitMix64) -> Option<(Tensor<1>, f32)> {
+    let (n, c) = (set.n, set.channels);
+    let mut mask = Vec::with_capacity(idx.len() * n * c);
+    for _ in idx {
+        mask.extend(geometric_mask(n, c, MASK_RATIO, MASK_MEAN_RUN, rng));
+    }
+    let count: f32 = mask.iter().sum();
+    if count == 0.0 {
+        return None;
+    }
+    let x = batch_tensor(set, idx, device); // [batch, n, channels]
+    let m = Tensor::<3>::from_data(TensorData::new(mask, [idx.len(), n, c]), device);
+    let input = x.clone() * (m.clone().neg().add_scalar(1.0)); // masked values set to 0
+    let err = (model.reconstruct(input) - x) * m;
+    Some((err.powi_scalar(2).sum(), count))
+}
+
 /// Masked-value MSE of the eval-mode transformer on `set`, under the masks a generator seeded
 /// with `mask_seed` draws window by window: the same seed gives the same masks, so epochs are
 /// judged on the same task. Drawn per batch, never held for the whole set (a large set's masks
@@ -200,24 +254,13 @@ const MASK_MEAN_RUN: f64 = 3.0;
 pub fn masked_mse(model: &Tst, set: &WindowSet, mask_seed: u64) -> f64 {
     let device = model_device(model).without_autodiff();
     let mut rng = SplitMix64::new(mask_seed);
-    let (n, c) = (set.n, set.channels);
     let (mut error, mut masked) = (0.0, 0.0);
     let all: Vec<usize> = (0..set.len()).collect();
     for chunk in all.chunks(EVAL_BATCH) {
-        let mut mask = Vec::with_capacity(chunk.len() * n * c);
-        for _ in chunk {
-            mask.extend(geometric_mask(n, c, MASK_RATIO, MASK_MEAN_RUN, &mut rng));
+        if let Some((sum, count)) = masked_error(model, set, chunk, &device, &mut rng) {
+            error += scalar(sum);
+            masked += f64::from(count);
         }
-        let count: f32 = mask.iter().sum();
-        if count == 0.0 {
-            continue;
-        }
-        let x = batch_tensor(set, chunk, &device);
-        let m = Tensor::<3>::from_data(TensorData::new(mask, [chunk.len(), n, c]), &device);
-        let input = x.clone() * (m.clone().neg().add_scalar(1.0));
-        let err = (model.reconstruct(input) - x) * m;
-        error += scalar(err.powi_scalar(2).sum());
-        masked += f64::from(count);
     }
     if masked == 0.0 { f64::NAN } else { error / masked }
 }
@@ -243,10 +286,7 @@ pub fn pretrain(
     let judge_masks = opts.seed.wrapping_add(3);
     let mut order: Vec<usize> = (0..train.len()).collect();
     let batch = opts.batch_size.max(1);
-    let (n, c) = (train.n, train.channels);
-    // (validation loss, 1-based epoch, eval-mode snapshot of that epoch's weights)
-    let mut best: Option<(f64, usize, Tst)> = None;
-    let mut since_best = 0;
+    let mut best = BestEpoch::new(opts.patience, Better::Lower);
     for epoch in 0..opts.pretrain_epochs {
         rng.shuffle(&mut order);
         let started = std::time::Instant::now();
@@ -255,19 +295,8 @@ pub fn pretrain(
             if idx.len() < 2 {
                 continue;
             }
-            let mut mask = Vec::with_capacity(idx.len() * n * c);
-            for _ in idx {
-                mask.extend(geometric_mask(n, c, MASK_RATIO, MASK_MEAN_RUN, &mut rng));
-            }
-            let masked_count: f32 = mask.iter().sum();
-            if masked_count == 0.0 {
-                continue;
-            }
-            let x = batch_tensor(train, idx, device); // [batch, n, channels]
-            let m = Tensor::<3>::from_data(TensorData::new(mask, [idx.len(), n, c]), device);
-            let input = x.clone() * (m.clone().neg().add_scalar(1.0)); // masked values set to 0
-            let err = (model.reconstruct(input) - x) * m;
-            let loss = err.powi_scalar(2).sum().div_scalar(masked_count);
+            let Some((sum, masked_count)) = masked_error(&model, train, idx, device, &mut rng) else { continue };
+            let loss = sum.div_scalar(masked_count);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -284,25 +313,15 @@ pub fn pretrain(
             pretraining: true,
             train_seconds,
         });
-        let improved = match &best {
-            None => true,
-            Some((b, _, _)) => validation_loss < *b || (b.is_nan() && !validation_loss.is_nan()),
-        };
-        if improved {
-            // A snapshot, not a clone: a clone shares the batch norms' running statistics
-            // (burn's RunningState is behind an Arc), which later epochs would go on updating.
-            best = Some((validation_loss, epoch + 1, model.valid()));
-            since_best = 0;
-        } else {
-            since_best += 1;
-            if opts.patience > 0 && since_best >= opts.patience {
-                break;
-            }
+        // A snapshot, not a clone: a clone shares the batch norms' running statistics (burn's
+        // RunningState is behind an Arc), which later epochs would go on updating.
+        if best.record(epoch + 1, validation_loss, || model.valid()) {
+            break;
         }
     }
-    match best {
+    match best.into_best() {
         // Back to training mode on the autodiff device, for fine-tuning.
-        Some((_, epoch, m)) => (m.train(), epoch),
+        Some((epoch, m)) => (m.train(), epoch),
         None => (model, 0),
     }
 }
@@ -329,6 +348,26 @@ mod tests {
             set.push(&w, (i % 2) as u8);
         }
         set
+    }
+
+    #[test]
+    fn early_stopping_keeps_the_first_best_and_stops_after_patience() {
+        let mut higher = BestEpoch::new(2, Better::Higher);
+        let stops: Vec<bool> = [f64::NAN, 0.5, 0.7, 0.7, 0.6].iter().enumerate().map(|(i, &v)| higher.record(i + 1, v, || i + 1)).collect();
+        assert_eq!(stops, [false, false, false, false, true]);
+        assert_eq!(higher.into_best(), Some((3, 3)));
+        let mut lower = BestEpoch::new(0, Better::Lower);
+        let stops: Vec<bool> = [0.5, 0.4, 0.6, 0.7, 0.8].iter().enumerate().map(|(i, &v)| lower.record(i + 1, v, || i + 1)).collect();
+        assert_eq!(stops, [false; 5], "a patience of 0 never stops");
+        assert_eq!(lower.into_best(), Some((2, 2)));
+        // The snapshot is taken only for a new best.
+        let mut taken = 0;
+        let mut once = BestEpoch::new(1, Better::Lower);
+        for (i, v) in [0.3, 0.3].into_iter().enumerate() {
+            once.record(i + 1, v, || taken += 1);
+        }
+        assert_eq!(taken, 1);
+        assert!(BestEpoch::<()>::new(1, Better::Higher).into_best().is_none());
     }
 
     #[test]

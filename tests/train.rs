@@ -363,3 +363,39 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
         diverwatch_err(&["train", "--model", "tsf", "--trees", "10", "--layout", "cues", "--data", path_str(&both), "--out", path_str(&dir.path().join("x"))]);
     assert!(err.contains("do not contain the cues channels"), "{err}");
 }
+
+/// `train --split-seed`: training seeds compared on one split; `calibrate` takes the card's
+/// split seed, and a dataset that does not reproduce the split is refused.
+#[test]
+fn training_seeds_share_a_split_seed_and_calibrate_finds_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path());
+    let card_of = |m: &Path| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(m.join("card.json")).unwrap()).unwrap() };
+    let train = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let args = ["train", "--model", "cnn", "--epochs", "1", "--layout", "trans", "--data", path_str(&data), "--out", path_str(&out)];
+        diverwatch_ok(&[&args[..], extra].concat());
+        out
+    };
+    let seed0 = train("seed0", &["--seed", "0"]);
+    let seed5 = train("seed5", &["--seed", "5"]);
+    let seed5_split0 = train("seed5-split0", &["--seed", "5", "--split-seed", "0"]);
+    let (c0, c5, c50) = (card_of(&seed0), card_of(&seed5), card_of(&seed5_split0));
+    // The same divers in validation as seed 0's, whatever the training seed.
+    assert_eq!(c50["training"]["split"], c0["training"]["split"]);
+    assert_eq!(c50["training"]["validation_windows"], c0["training"]["validation_windows"]);
+    assert_eq!(c50["normalization"], c0["normalization"]);
+    assert_eq!((&c50["training"]["seed"], &c50["training"]["split_seed"]), (&5.into(), &0.into()));
+    // Without the flag the training seed splits, and the card says nothing more.
+    assert!(c0["training"].get("split_seed").is_none() && c5["training"].get("split_seed").is_none());
+    assert_ne!(c5["normalization"], c0["normalization"], "seed 5 should split the 8 divers otherwise");
+    // calibrate reproduces the split from the card's split seed.
+    let out = diverwatch_ok(&["calibrate", "--model", path_str(&seed5_split0), "--data", path_str(&data)]);
+    assert!(out.contains("temperature"), "{out}");
+    assert!(card_of(&seed5_split0)["calibration"]["temperature"].as_f64().unwrap() > 0.0);
+    // Other data than the model's is refused, naming what does not match.
+    let other = dir.path().join("other.mcap");
+    diverwatch_ok(&["dataset", "--recordings", "3", "--divers", "2", "--duration", "40", "--seed", "900", "--stride", "5", "--out", path_str(&other)]);
+    let err = diverwatch_err(&["calibrate", "--model", path_str(&seed5_split0), "--data", path_str(&other)]);
+    assert!(err.contains("does not reproduce the model's training split"), "{err}");
+}

@@ -19,10 +19,12 @@ pub struct ReliabilityBin {
     pub lo: f64,
     pub hi: f64,
     pub windows: usize,
-    /// Mean predicted p(not swimming) of the bin's windows.
-    pub mean_p: f64,
-    /// Fraction of them truly not swimming.
-    pub observed: f64,
+    /// Mean predicted p(not swimming) of the bin's windows; None for an empty bin (null in the
+    /// card: a NaN there was written as null and could not be read back, so calibrating a model
+    /// whose validation windows left a bin empty made its card unreadable).
+    pub mean_p: Option<f64>,
+    /// Fraction of them truly not swimming; None for an empty bin.
+    pub observed: Option<f64>,
 }
 
 /// How the card's probabilities are calibrated, and what it changed on the validation divers.
@@ -98,8 +100,8 @@ pub fn reliability(probs: &[[f32; 2]], labels: &[u8], bins: usize) -> Vec<Reliab
             lo: i as f64 / bins as f64,
             hi: (i + 1) as f64 / bins as f64,
             windows: n,
-            mean_p: if n > 0 { sum / n as f64 } else { f64::NAN },
-            observed: if n > 0 { not as f64 / n as f64 } else { f64::NAN },
+            mean_p: (n > 0).then(|| sum / n as f64),
+            observed: (n > 0).then(|| not as f64 / n as f64),
         })
         .collect()
 }
@@ -111,7 +113,7 @@ pub fn ece(table: &[ReliabilityBin]) -> f64 {
     if total == 0 {
         return f64::NAN;
     }
-    table.iter().filter(|b| b.windows > 0).map(|b| b.windows as f64 * (b.mean_p - b.observed).abs()).sum::<f64>() / total as f64
+    table.iter().filter_map(|b| Some(b.windows as f64 * (b.mean_p? - b.observed?).abs())).sum::<f64>() / total as f64
 }
 
 /// The temperature that minimises the NLL on (`probs`, `labels`). The NLL is convex in 1/T, so
@@ -221,10 +223,22 @@ mod tests {
         assert_eq!(t.iter().map(|b| b.windows).sum::<usize>(), 4);
         assert_eq!(t[0].windows, 1);
         assert_eq!(t[9].windows, 3, "p = 1.0 falls in the last bin");
-        assert!((t[9].observed - 2.0 / 3.0).abs() < 1e-12);
+        assert!((t[9].observed.unwrap() - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!((t[4].mean_p, t[4].observed), (None, None), "an empty bin");
         // ECE: bin 0 gap 0.05 (1 window), bin 9 gap |0.97 - 0.667| (3 windows).
         let want = (0.05 + 3.0 * ((0.95 + 0.96 + 1.0) / 3.0 - 2.0 / 3.0)) / 4.0;
         assert!((ece(&t) - want).abs() < 1e-6, "{} vs {want}", ece(&t));
         assert!(calibrate(&[], &[]).is_none());
+    }
+
+    #[test]
+    fn a_calibration_with_empty_bins_reads_back_from_json() {
+        // Every window sure of one class: eight of the ten bins are empty.
+        let probs: Vec<[f32; 2]> = (0..50).map(|i| if i % 2 == 0 { [0.97, 0.03] } else { [0.02, 0.98] }).collect();
+        let labels: Vec<u8> = (0..50).map(|i| u8::from(i % 2 == 1)).collect();
+        let c = calibrate(&probs, &labels).unwrap();
+        assert!(c.reliability_before.iter().any(|b| b.windows == 0));
+        let json = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<Calibration>(&json).unwrap(), c, "{json}");
     }
 }

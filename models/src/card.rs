@@ -41,6 +41,10 @@ pub struct TrainingData {
     pub train_windows: usize,
     pub validation_windows: usize,
     pub seed: u64,
+    /// Seed of the split by diver when it is not `seed` (`train --split-seed`: training seeds
+    /// compared on one split). Absent: `seed` made the split (and cards from before the field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub split_seed: Option<u64>,
     /// Which 3D poses the training windows were computed from (the datasets' sources). The
     /// camera path feeds lifted poses, which move differently from the simulator's observation
     /// model: a model trained on one is warned about when fed the other. Empty: not recorded
@@ -52,6 +56,13 @@ pub struct TrainingData {
     /// or cards from before the field).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub lifters: Vec<LifterIdentity>,
+}
+
+impl TrainingData {
+    /// The seed that split the divers into training and validation.
+    pub fn split_seed(&self) -> u64 {
+        self.split_seed.unwrap_or(self.seed)
+    }
 }
 
 /// Describes one trained model.

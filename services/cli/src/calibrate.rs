@@ -31,7 +31,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         bail!("--model {} is an ensemble: calibrate each of its members (the ensemble serves their calibrated probabilities)", args.model.display());
     }
     let mut card = model.card.clone();
-    let prepared = crate::train::prepare(&args.data, card.layout, args.validation, 0.0, card.training.seed)?;
+    let prepared = crate::train::prepare(&args.data, card.layout, args.validation, 0.0, card.training.split_seed())?;
     if prepared.norm != card.normalization || prepared.train.len() != card.training.train_windows {
         bail!(
             "--data does not reproduce the model's training split ({} training windows, the card says {}; or other normalisation statistics): give the dataset and --validation it was trained with",
@@ -81,7 +81,7 @@ fn draw(c: &Calibration, model: &str, path: &std::path::Path) -> Result<()> {
         .context("drawing the reliability diagram")?;
     chart.configure_mesh().x_desc("predicted p(not swimming)").y_desc("observed fraction not swimming").draw().context("drawing the reliability diagram")?;
     chart.draw_series(LineSeries::new([(0.0, 0.0), (1.0, 1.0)], BLACK.mix(0.4))).context("drawing the reliability diagram")?;
-    let points = |bins: &[ReliabilityBin]| -> Vec<(f64, f64)> { bins.iter().filter(|b| b.windows > 0).map(|b| (b.mean_p, b.observed)).collect() };
+    let points = |bins: &[ReliabilityBin]| -> Vec<(f64, f64)> { bins.iter().filter_map(|b| Some((b.mean_p?, b.observed?))).collect() };
     for (bins, color, label) in [
         (&c.reliability_before, RED, format!("raw (ECE {:.3})", c.ece_before)),
         (&c.reliability_after, BLUE, format!("temperature {:.2} (ECE {:.3})", c.temperature, c.ece_after)),

@@ -34,6 +34,10 @@ pub struct TrainArgs {
     /// Seed of the split and of the training.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Seed of the split by diver alone (default: --seed): trainings of several --seed values
+    /// given one --split-seed are validated, early-stopped and calibrated on the same divers.
+    #[arg(long)]
+    pub split_seed: Option<u64>,
     /// Fraction of the divers held out for validation (early stopping).
     #[arg(long, default_value_t = 0.2)]
     pub validation: f64,
@@ -271,6 +275,7 @@ pub fn card(name: &str, prepared: &Prepared, opts: &TrainOptions, metrics: BTree
             train_windows: prepared.train.len(),
             validation_windows: prepared.validation.len(),
             seed: opts.seed,
+            split_seed: None,
             pose_sources: prepared.pose_sources.clone(),
             lifters: prepared.lifters.clone(),
         },
@@ -294,7 +299,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     zoo::check_name(&args.model)?;
     let backend = args.backend.backend()?;
     let layout: FeatureLayout = args.layout.parse().map_err(|e: String| anyhow::anyhow!("--layout: {e}"))?;
-    let prepared = prepare(&args.data, layout, args.validation, 0.0, args.seed)?;
+    let split_seed = args.split_seed.unwrap_or(args.seed);
+    let prepared = prepare(&args.data, layout, args.validation, 0.0, split_seed)?;
     let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), backend, ..TrainOptions::default() };
     if let Some(e) = args.epochs {
         opts.epochs = e;
@@ -329,8 +335,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let val = Metrics::compute(&prepared.validation.labels, &predict_all(model.as_mut(), &prepared.validation)?);
     let mut metrics = metrics_map("validation", &val);
     metrics.insert("training_seconds".into(), seconds);
-    let split = format!("by diver: {:.0} % of divers for validation, seed {}", args.validation * 100.0, args.seed);
+    let split = format!("by diver: {:.0} % of divers for validation, seed {split_seed}", args.validation * 100.0);
     let mut card = card(&args.model, &prepared, &opts, metrics, &split);
+    card.training.split_seed = (split_seed != args.seed).then_some(split_seed);
     if let Some(run) = EpochsRun::from_history(&history) {
         card.hyperparameters.insert("epochs_run".into(), serde_json::to_value(run)?);
     }

@@ -47,9 +47,10 @@ pub struct TrainArgs {
     /// Masked-value pre-training epochs of the transformer (early stopping may end sooner).
     #[arg(long)]
     pub pretrain_epochs: Option<usize>,
-    /// Early stopping: end training after this many epochs without a better validation
-    /// balanced accuracy, and the transformer's pre-training after this many without a lower
-    /// validation masked-value MSE; the best epoch is kept (0: run every epoch) [default: 10].
+    /// Early stopping of the networks: end training after this many epochs without a better
+    /// validation balanced accuracy, and the transformer's pre-training after this many without
+    /// a lower validation masked-value MSE; the best epoch is kept (0: run every epoch)
+    /// [default: 10].
     #[arg(long)]
     pub patience: Option<usize>,
     /// Trees of the time series forest.

@@ -18,6 +18,8 @@ pub enum ModelError {
     Io { path: PathBuf, source: std::io::Error },
     #[error("{path}: not a model card: {source}")]
     Card { path: PathBuf, source: serde_json::Error },
+    #[error("{path}: not written: the card would not read back ({source})")]
+    Unreadable { path: PathBuf, source: serde_json::Error },
     #[error("{path}: model format version {found}, this build reads version {expected}: retrain or use a matching diverwatch")]
     Version { path: PathBuf, found: u32, expected: u32 },
     #[error("model `{model}` expects {expected} windows but got {got}")]
@@ -78,7 +80,9 @@ pub struct ModelCard {
     pub normalization: NormStats,
     pub class_names: Vec<String>,
     pub training: TrainingData,
-    /// Metric name -> value on the validation (and, where run, test) divers.
+    /// Metric name -> value on the validation (and, where run, test) divers. NaN (a class the
+    /// validation divers never show has no recall) is written as null and read back as NaN.
+    #[serde(deserialize_with = "null_as_nan")]
     pub metrics: BTreeMap<String, f64>,
     /// Architecture settings, as trained.
     pub hyperparameters: BTreeMap<String, serde_json::Value>,
@@ -101,11 +105,16 @@ impl ModelCard {
         serde_json::from_value(v).map_err(|source| ModelError::Card { path, source })
     }
 
-    /// Writes `dir/card.json`.
+    /// Writes `dir/card.json`. A card that would not read back (JSON has no NaN: serde writes
+    /// it as null, which no f64 field but the metrics accepts) is refused rather than written,
+    /// so that no model is left behind that nothing can load.
     pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
         let path = dir.join(CARD_FILE);
         std::fs::create_dir_all(dir).map_err(|source| ModelError::Io { path: dir.into(), source })?;
         let text = serde_json::to_string_pretty(self).map_err(|source| ModelError::Card { path: path.clone(), source })?;
+        if let Err(source) = serde_json::from_str::<ModelCard>(&text) {
+            return Err(ModelError::Unreadable { path, source });
+        }
         std::fs::write(&path, text).map_err(|source| ModelError::Io { path, source })
     }
 
@@ -176,6 +185,12 @@ pub fn pose_source_name(s: PoseSource) -> &'static str {
     }
 }
 
+/// The metrics map with null values read as NaN (what serde writes a NaN as).
+fn null_as_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<BTreeMap<String, f64>, D::Error> {
+    let map = BTreeMap::<String, Option<f64>>::deserialize(d)?;
+    Ok(map.into_iter().map(|(k, v)| (k, v.unwrap_or(f64::NAN))).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -225,5 +240,23 @@ mod tests {
         assert_eq!(back.training.lifters, vec![shipped]);
         card.training.lifters.clear();
         assert!(!serde_json::to_string(&card).unwrap().contains("lifters"));
+    }
+
+    #[test]
+    fn a_nan_metric_saves_and_loads_and_an_unreadable_card_is_not_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut card = shipped_card();
+        // Validation divers that never stop: no recall of not swimming.
+        card.metrics.insert("validation_recall_not_swimming".into(), f64::NAN);
+        card.save(dir.path()).unwrap();
+        let back = ModelCard::load(dir.path()).unwrap();
+        assert!(back.metrics["validation_recall_not_swimming"].is_nan());
+        assert_eq!(back.metrics["validation_accuracy"], card.metrics["validation_accuracy"]);
+        // A NaN where no null is read back: refused, and nothing written.
+        let other = dir.path().join("other");
+        card.dt = f64::NAN;
+        let err = card.save(&other).unwrap_err().to_string();
+        assert!(err.contains("would not read back"), "{err}");
+        assert!(!other.join(CARD_FILE).exists());
     }
 }

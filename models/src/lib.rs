@@ -93,6 +93,9 @@ pub struct EpochReport {
     pub validation_loss: f64,
     /// Pre-training (masked-value) epoch of the transformer rather than classification.
     pub pretraining: bool,
+    /// The best epoch of its phase so far, whose weights the trainer keeps (the last such
+    /// report of a phase names the epoch kept).
+    pub kept: bool,
     /// Seconds of the epoch's training batches (forward, backward, optimiser step), without the
     /// validation pass: what `bench-train` compares across backends.
     pub train_seconds: f64,

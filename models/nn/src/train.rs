@@ -107,6 +107,15 @@ enum Better {
     Lower,
 }
 
+/// What [`BestEpoch::record`] made of an epoch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Recorded {
+    /// The best so far: its weights are kept.
+    kept: bool,
+    /// Patience has run out.
+    stop: bool,
+}
+
 /// Early stopping: the best epoch so far with its weights, and whether patience has run out.
 /// A number beats NaN; of equal scores the first is kept.
 struct BestEpoch<M> {
@@ -122,9 +131,9 @@ impl<M> BestEpoch<M> {
     }
 
     /// Records 1-based `epoch`'s `score`, taking `snapshot` of its weights only when it is the
-    /// best so far. True when `patience` epochs in a row have not improved on the best (never
-    /// with a patience of 0).
-    fn record(&mut self, epoch: usize, score: f64, snapshot: impl FnOnce() -> M) -> bool {
+    /// best so far. Says whether it was, and whether `patience` epochs in a row have now not
+    /// improved on the best (never with a patience of 0).
+    fn record(&mut self, epoch: usize, score: f64, snapshot: impl FnOnce() -> M) -> Recorded {
         let improved = match (&self.best, self.better) {
             (None, _) => true,
             (Some((b, _, _)), _) if b.is_nan() => !score.is_nan(),
@@ -134,10 +143,10 @@ impl<M> BestEpoch<M> {
         if improved {
             self.best = Some((score, epoch, snapshot()));
             self.since_best = 0;
-            return false;
+            return Recorded { kept: true, stop: false };
         }
         self.since_best += 1;
-        self.patience > 0 && self.since_best >= self.patience
+        Recorded { kept: false, stop: self.patience > 0 && self.since_best >= self.patience }
     }
 
     /// The best epoch and its snapshot; None when no epoch was recorded.
@@ -183,6 +192,7 @@ pub fn fit<M: Network>(
         let train_seconds = started.elapsed().as_secs_f64();
         let eval = model.valid();
         let score = balanced_accuracy(&eval, judge);
+        let recorded = best.record(epoch + 1, score, move || eval);
         on_epoch(EpochReport {
             epoch: epoch + 1,
             epochs: opts.epochs,
@@ -190,9 +200,10 @@ pub fn fit<M: Network>(
             validation_balanced_accuracy: score,
             validation_loss: f64::NAN,
             pretraining: false,
+            kept: recorded.kept,
             train_seconds,
         });
-        if best.record(epoch + 1, score, move || eval) {
+        if recorded.stop {
             break;
         }
     }
@@ -251,7 +262,7 @@ fn masked_error(model: &Tst, set: &WindowSet, idx: &[usize], device: &Device, rn
 /// with `mask_seed` draws window by window: the same seed gives the same masks, so epochs are
 /// judged on the same task. Drawn per batch, never held for the whole set (a large set's masks
 /// would take as much memory as its windows). NaN when nothing is masked.
-pub fn masked_mse(model: &Tst, set: &WindowSet, mask_seed: u64) -> f64 {
+fn masked_mse(model: &Tst, set: &WindowSet, mask_seed: u64) -> f64 {
     let device = model_device(model).without_autodiff();
     let mut rng = SplitMix64::new(mask_seed);
     let (mut error, mut masked) = (0.0, 0.0);
@@ -304,6 +315,9 @@ pub fn pretrain(
         }
         let train_seconds = started.elapsed().as_secs_f64();
         let validation_loss = masked_mse(&model.valid(), judge, judge_masks);
+        // A snapshot, not a clone: a clone shares the batch norms' running statistics (burn's
+        // RunningState is behind an Arc), which later epochs would go on updating.
+        let recorded = best.record(epoch + 1, validation_loss, || model.valid());
         on_epoch(EpochReport {
             epoch: epoch + 1,
             epochs: opts.pretrain_epochs,
@@ -311,11 +325,10 @@ pub fn pretrain(
             validation_balanced_accuracy: f64::NAN,
             validation_loss,
             pretraining: true,
+            kept: recorded.kept,
             train_seconds,
         });
-        // A snapshot, not a clone: a clone shares the batch norms' running statistics (burn's
-        // RunningState is behind an Arc), which later epochs would go on updating.
-        if best.record(epoch + 1, validation_loss, || model.valid()) {
+        if recorded.stop {
             break;
         }
     }
@@ -353,11 +366,12 @@ mod tests {
     #[test]
     fn early_stopping_keeps_the_first_best_and_stops_after_patience() {
         let mut higher = BestEpoch::new(2, Better::Higher);
-        let stops: Vec<bool> = [f64::NAN, 0.5, 0.7, 0.7, 0.6].iter().enumerate().map(|(i, &v)| higher.record(i + 1, v, || i + 1)).collect();
-        assert_eq!(stops, [false, false, false, false, true]);
+        let got: Vec<(bool, bool)> =
+            [f64::NAN, 0.5, 0.7, 0.7, 0.6].iter().enumerate().map(|(i, &v)| higher.record(i + 1, v, || i + 1)).map(|r| (r.kept, r.stop)).collect();
+        assert_eq!(got, [(true, false), (true, false), (true, false), (false, false), (false, true)]);
         assert_eq!(higher.into_best(), Some((3, 3)));
         let mut lower = BestEpoch::new(0, Better::Lower);
-        let stops: Vec<bool> = [0.5, 0.4, 0.6, 0.7, 0.8].iter().enumerate().map(|(i, &v)| lower.record(i + 1, v, || i + 1)).collect();
+        let stops: Vec<bool> = [0.5, 0.4, 0.6, 0.7, 0.8].iter().enumerate().map(|(i, &v)| lower.record(i + 1, v, || i + 1).stop).collect();
         assert_eq!(stops, [false; 5], "a patience of 0 never stops");
         assert_eq!(lower.into_best(), Some((2, 2)));
         // The snapshot is taken only for a new best.
@@ -387,6 +401,8 @@ mod tests {
         let best = losses.iter().copied().fold(f64::INFINITY, f64::min);
         assert_eq!(losses[kept - 1], best, "kept epoch {kept} of {losses:?}");
         assert_eq!(kept + opts.patience, losses.len(), "{losses:?}");
+        // The reports say so: the last one marked kept is the epoch returned.
+        assert_eq!(reports.iter().rposition(|r| r.kept).map(|i| i + 1), Some(kept));
         // What comes back is that epoch's weights, on the autodiff device for fine-tuning,
         // judged on the same masks again.
         assert!(model_device(&model).is_autodiff());

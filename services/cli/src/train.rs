@@ -192,29 +192,24 @@ pub struct EpochsRun {
     /// from it); 0 without pre-training.
     pub pretrain_kept: usize,
     pub train_run: usize,
-    /// The training epoch with the highest validation balanced accuracy (the first of equals).
+    /// The training epoch with the highest validation balanced accuracy (the first of equals),
+    /// whose weights the model holds.
     pub train_kept: usize,
 }
 
 impl EpochsRun {
-    /// From a training's epoch reports, in order; None when there were none (no network).
+    /// From a training's epoch reports, in order; None when there were none (no network). The
+    /// epoch kept is the trainer's own choice (its last report marked `kept` in each phase).
     pub fn from_history(history: &[EpochReport]) -> Option<Self> {
         if history.is_empty() {
             return None;
         }
-        // The first of equal scores, as the trainers keep it (NaN never beats a number).
-        let kept = |scores: Vec<f64>, better: fn(f64, f64) -> bool| {
-            let mut best: Option<(usize, f64)> = None;
-            for (i, v) in scores.into_iter().enumerate() {
-                if best.is_none_or(|(_, b)| better(v, b) || (b.is_nan() && !v.is_nan())) {
-                    best = Some((i + 1, v));
-                }
-            }
-            best.map_or(0, |(i, _)| i)
+        let phase = |pretraining: bool| {
+            let reports: Vec<&EpochReport> = history.iter().filter(|r| r.pretraining == pretraining).collect();
+            (reports.len(), reports.iter().rposition(|r| r.kept).map_or(0, |i| i + 1))
         };
-        let pre: Vec<f64> = history.iter().filter(|r| r.pretraining).map(|r| r.validation_loss).collect();
-        let fine: Vec<f64> = history.iter().filter(|r| !r.pretraining).map(|r| r.validation_balanced_accuracy).collect();
-        Some(EpochsRun { pretrain_run: pre.len(), pretrain_kept: kept(pre, |v, b| v < b), train_run: fine.len(), train_kept: kept(fine, |v, b| v > b) })
+        let ((pretrain_run, pretrain_kept), (train_run, train_kept)) = (phase(true), phase(false));
+        Some(EpochsRun { pretrain_run, pretrain_kept, train_run, train_kept })
     }
 }
 
@@ -366,26 +361,34 @@ pub fn save(dir: &Path, model: &dyn Classifier, card: &ModelCard) -> Result<()> 
 mod tests {
     use super::*;
 
-    fn report(pretraining: bool, validation_balanced_accuracy: f64, validation_loss: f64) -> EpochReport {
-        EpochReport { epoch: 0, epochs: 0, train_loss: 0.0, validation_balanced_accuracy, validation_loss, pretraining, train_seconds: 0.0 }
+    fn report(pretraining: bool, kept: bool) -> EpochReport {
+        EpochReport {
+            epoch: 0,
+            epochs: 0,
+            train_loss: 0.0,
+            validation_balanced_accuracy: f64::NAN,
+            validation_loss: f64::NAN,
+            pretraining,
+            kept,
+            train_seconds: 0.0,
+        }
     }
 
     #[test]
-    fn epochs_run_counts_both_phases_and_keeps_what_the_trainers_keep() {
+    fn epochs_run_counts_both_phases_and_names_the_epochs_the_trainer_kept() {
         assert_eq!(EpochsRun::from_history(&[]), None);
         let history = [
-            report(true, f64::NAN, f64::NAN),
-            report(true, f64::NAN, 0.5),
-            report(true, f64::NAN, 0.4),
-            report(true, f64::NAN, 0.4),
-            report(false, 0.7, f64::NAN),
-            report(false, 0.9, f64::NAN),
-            report(false, 0.9, f64::NAN),
-            report(false, 0.8, f64::NAN),
+            report(true, true),
+            report(true, true),
+            report(true, true),
+            report(true, false),
+            report(false, true),
+            report(false, true),
+            report(false, false),
+            report(false, false),
         ];
-        // A number beats NaN; the first of equals is kept, as in the trainers.
         assert_eq!(EpochsRun::from_history(&history), Some(EpochsRun { pretrain_run: 4, pretrain_kept: 3, train_run: 4, train_kept: 2 }));
-        let plain = [report(false, f64::NAN, f64::NAN), report(false, 0.6, f64::NAN)];
-        assert_eq!(EpochsRun::from_history(&plain), Some(EpochsRun { pretrain_run: 0, pretrain_kept: 0, train_run: 2, train_kept: 2 }));
+        let plain = [report(false, true), report(false, false)];
+        assert_eq!(EpochsRun::from_history(&plain), Some(EpochsRun { pretrain_run: 0, pretrain_kept: 0, train_run: 2, train_kept: 1 }));
     }
 }

@@ -62,12 +62,29 @@ fn train_saves_a_card_that_score_and_the_serving_path_use() {
 
     // The transformer's card counts its pre-training epochs too.
     let tst = dir.path().join("transformer");
-    let args = ["--pretrain-epochs", "2", "--epochs", "1", "--patience", "0", "--layout", "trans", "--data", path_str(&data), "--out", path_str(&tst)];
+    let args = [
+        "--pretrain-epochs",
+        "2",
+        "--epochs",
+        "1",
+        "--patience",
+        "0",
+        "--learning-rate",
+        "3e-4",
+        "--layout",
+        "trans",
+        "--data",
+        path_str(&data),
+        "--out",
+        path_str(&tst),
+    ];
     diverwatch_ok(&[&["train", "--model", "transformer"][..], &args].concat());
     let card: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(tst.join("card.json")).unwrap()).unwrap();
     let run = &card["hyperparameters"]["epochs_run"];
     assert_eq!((&run["pretrain_run"], &run["train_run"], &run["train_kept"]), (&2.into(), &1.into(), &1.into()), "{run}");
     assert!((1..=2).contains(&run["pretrain_kept"].as_u64().unwrap()), "{run}");
+    assert_eq!(card["hyperparameters"]["learning_rate"], 3e-4);
+    assert_eq!(hyper["learning_rate"], 1e-3, "the default, when the flag is left out");
     // A card without a network has no epochs (the forest above).
     let forest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(model.join("card.json")).unwrap()).unwrap();
     assert!(forest["hyperparameters"].get("epochs_run").is_none() && forest["hyperparameters"].get("patience").is_none(), "{forest}");
@@ -86,6 +103,14 @@ fn backends_that_do_not_exist_or_are_not_built_in_are_refused_before_training() 
     if !cfg!(feature = "cuda") {
         let e = diverwatch_err(&["lift", "train", "--backend", "cuda", "--data", path_str(&data), "--out", path_str(&out)]);
         assert!(e.contains("backend cuda") && e.contains("--features cuda"), "{e}");
+    }
+    // So is the learning rate, naming the flag and the value.
+    for lr in ["0", "-1e-3", "nan", "2"] {
+        let flag = format!("--learning-rate={lr}");
+        let e = diverwatch_err(&["train", "--model", "cnn", &flag, "--data", path_str(&data), "--out", path_str(&out)]);
+        assert!(e.contains("--learning-rate") && e.contains(&format!("got {}", lr.parse::<f64>().unwrap())), "{e}");
+        let e = diverwatch_err(&["bench", "--models", "cnn", &flag, "--data", path_str(&data)]);
+        assert!(e.contains("--learning-rate"), "{e}");
     }
     let e = diverwatch_err(&["bench-train", "--models", "resnet"]);
     assert!(e.contains("unknown network 'resnet'") && e.contains("lifterC"), "{e}");

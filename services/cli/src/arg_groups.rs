@@ -352,3 +352,42 @@ impl BackendArgs {
         Ok(backend)
     }
 }
+
+/// The networks' training schedule (`train`, `bench`): each flag left out keeps the trainer's
+/// default, so a card or a bench row says what ran.
+#[derive(Debug, Clone, Default, Args)]
+pub struct ScheduleArgs {
+    /// Training epochs of the networks (early stopping may end sooner) [default: 50, the
+    /// paper's; 5 with `bench --quick`].
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Masked-value pre-training epochs of the transformer (early stopping may end sooner)
+    /// [default: 300, the paper's; 3 with `bench --quick`].
+    #[arg(long)]
+    pub pretrain_epochs: Option<usize>,
+    /// Early stopping of the networks: end training after this many epochs without a better
+    /// validation balanced accuracy, and the transformer's pre-training after this many without
+    /// a lower validation masked-value MSE; the best epoch is kept (0: run every epoch)
+    /// [default: 10].
+    #[arg(long)]
+    pub patience: Option<usize>,
+    /// Adam's learning rate of the networks, pre-training and fine-tuning alike [default: 1e-3].
+    #[arg(long)]
+    pub learning_rate: Option<f64>,
+}
+
+impl ScheduleArgs {
+    /// `opts` with every flag given, checked.
+    pub fn apply(&self, opts: &mut diverwatch_models::TrainOptions) -> Result<()> {
+        if let Some(lr) = self.learning_rate {
+            if !(lr.is_finite() && lr > 0.0 && lr <= 1.0) {
+                bail!("--learning-rate must be a number > 0 and at most 1, got {lr}");
+            }
+            opts.learning_rate = lr;
+        }
+        opts.epochs = self.epochs.unwrap_or(opts.epochs);
+        opts.pretrain_epochs = self.pretrain_epochs.unwrap_or(opts.pretrain_epochs);
+        opts.patience = self.patience.unwrap_or(opts.patience);
+        Ok(())
+    }
+}

@@ -2,7 +2,7 @@
 //! diver, with balanced accuracy, not-swimming recall, training time and inference time per
 //! window through each model's serving path. `--uea` runs the real-data comparison instead.
 
-use crate::arg_groups::BackendArgs;
+use crate::arg_groups::{BackendArgs, ScheduleArgs};
 use crate::train::{EpochsRun, predict_all, prepare};
 use crate::zoo;
 use anyhow::{Context, Result, bail};
@@ -30,17 +30,8 @@ pub struct BenchArgs {
     /// Seed of the split and of training.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Training epochs of the networks (default 50, the paper's; 5 with --quick).
-    #[arg(long)]
-    pub epochs: Option<usize>,
-    /// Masked-value pre-training epochs of the transformer (default 300, the paper's).
-    #[arg(long)]
-    pub pretrain_epochs: Option<usize>,
-    /// Early-stopping patience in epochs: training ends after this many without a better
-    /// validation balanced accuracy, the transformer's pre-training after this many without a
-    /// lower validation masked-value MSE (0: never early) [default: 10].
-    #[arg(long)]
-    pub patience: Option<usize>,
+    #[command(flatten)]
+    pub schedule: ScheduleArgs,
     /// Also write the results as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -121,6 +112,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         zoo::check_name(m)?;
     }
     let backend = args.backend.backend()?;
+    // The schedule is checked before any data is read; each row applies it after its defaults.
+    args.schedule.apply(&mut TrainOptions::default())?;
     let layouts: Vec<FeatureLayout> = if args.layouts.is_empty() {
         vec![FeatureLayout::Trans, FeatureLayout::Rot, FeatureLayout::Both]
     } else {
@@ -168,9 +161,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 opts.trees = 50;
                 opts.minirocket_features = 2000;
             }
-            opts.epochs = args.epochs.unwrap_or(opts.epochs);
-            opts.pretrain_epochs = args.pretrain_epochs.unwrap_or(opts.pretrain_epochs);
-            opts.patience = args.patience.unwrap_or(opts.patience);
+            args.schedule.apply(&mut opts)?;
             let started = Instant::now();
             let mut history = Vec::new();
             // One line per epoch on stderr: a full schedule runs for hours.
@@ -242,7 +233,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if let Some(path) = &args.json {
         let doc = serde_json::json!({
             "synthetic": true, "quick": args.quick, "seed": args.seed, "machine": machine, "datasets": args.data,
-            "epochs": args.epochs, "pretrain_epochs": args.pretrain_epochs, "patience": args.patience, "rows": rows,
+            "epochs": args.schedule.epochs, "pretrain_epochs": args.schedule.pretrain_epochs, "patience": args.schedule.patience,
+            "learning_rate": args.schedule.learning_rate.unwrap_or(TrainOptions::default().learning_rate), "rows": rows,
         });
         std::fs::write(path, serde_json::to_string_pretty(&doc)?).with_context(|| format!("cannot write {}", path.display()))?;
         println!("wrote {}", path.display());

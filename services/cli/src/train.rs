@@ -1,7 +1,7 @@
 //! `diverwatch train`: one classifier on one layout, split by diver, normalised with the
 //! training set's statistics, saved with its model card.
 
-use crate::arg_groups::BackendArgs;
+use crate::arg_groups::{BackendArgs, ScheduleArgs};
 use crate::zoo;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -41,18 +41,8 @@ pub struct TrainArgs {
     /// Fraction of the divers held out for validation (early stopping).
     #[arg(long, default_value_t = 0.2)]
     pub validation: f64,
-    /// Training epochs of the networks (early stopping may end sooner).
-    #[arg(long)]
-    pub epochs: Option<usize>,
-    /// Masked-value pre-training epochs of the transformer (early stopping may end sooner).
-    #[arg(long)]
-    pub pretrain_epochs: Option<usize>,
-    /// Early stopping of the networks: end training after this many epochs without a better
-    /// validation balanced accuracy, and the transformer's pre-training after this many without
-    /// a lower validation masked-value MSE; the best epoch is kept (0: run every epoch)
-    /// [default: 10].
-    #[arg(long)]
-    pub patience: Option<usize>,
+    #[command(flatten)]
+    pub schedule: ScheduleArgs,
     /// Trees of the time series forest.
     #[arg(long)]
     pub trees: Option<usize>,
@@ -296,17 +286,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let backend = args.backend.backend()?;
     let layout: FeatureLayout = args.layout.parse().map_err(|e: String| anyhow::anyhow!("--layout: {e}"))?;
     let split_seed = args.split_seed.unwrap_or(args.seed);
+    let mut opts = TrainOptions { seed: args.seed, backend, ..TrainOptions::default() };
+    args.schedule.apply(&mut opts)?;
     let prepared = prepare(&args.data, layout, args.validation, 0.0, split_seed)?;
-    let mut opts = TrainOptions { seed: args.seed, class_weights: prepared.train.class_weights(), backend, ..TrainOptions::default() };
-    if let Some(e) = args.epochs {
-        opts.epochs = e;
-    }
-    if let Some(e) = args.pretrain_epochs {
-        opts.pretrain_epochs = e;
-    }
-    if let Some(p) = args.patience {
-        opts.patience = p;
-    }
+    opts.class_weights = prepared.train.class_weights();
     if let Some(t) = args.trees {
         opts.trees = t;
     }

@@ -284,6 +284,17 @@ fn a_tiny_training_writes_a_model_that_lifts_a_recording_offline() {
         assert!(err.contains("--magnitude-weight") && err.contains("--motion-weight"), "{extra:?}: {err}");
         assert!(!out.exists(), "nothing written for a refused weight");
     }
+    // So does the velocity term; the skeleton's priors need no triples, only a weight of 0 or more.
+    for (extra, named) in [
+        (&["--velocity-weight", "1"][..], "--velocity-weight"),
+        (&["--velocity-weight=nan", "--motion-weight", "1"], "--velocity-weight"),
+        (&["--bone-weight=-0.5"], "--bone-weight"),
+    ] {
+        let out = dir.path().join("weights");
+        let err = diverwatch_err(&[&["lift", "train", "--data", path_str(&data), "--out", path_str(&out)][..], extra].concat());
+        assert!(err.contains(named), "{extra:?}: {err}");
+        assert!(!out.exists(), "nothing written for a refused weight");
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

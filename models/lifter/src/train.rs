@@ -43,6 +43,18 @@ pub struct LiftTrainOptions {
     /// before this field).
     #[serde(default)]
     pub magnitude_weight: f64,
+    /// Weight of the skeleton's priors, metres: the mean error of the predicted bone lengths
+    /// against the truth's, plus the mean difference between the predicted left and right
+    /// bone of each pair (a body is symmetric; the simulator's are). 0: off (cards from before
+    /// this field).
+    #[serde(default)]
+    pub bone_weight: f64,
+    /// Weight of the velocity error: the mean per-joint error of the predicted first
+    /// differences of each triple (both steps) against the truth's, metres per frame, added
+    /// with the acceleration loss (needs `motion_weight` above 0). 0: off (cards from before
+    /// this field).
+    #[serde(default)]
+    pub velocity_weight: f64,
     /// The burn backend it trains on (cards from before this field trained on flex).
     #[serde(default)]
     pub backend: TrainBackend,
@@ -75,6 +87,8 @@ impl Default for LiftTrainOptions {
             channels: 128,
             motion_weight: 0.0,
             magnitude_weight: 0.0,
+            bone_weight: 0.0,
+            velocity_weight: 0.0,
             backend: TrainBackend::Flex,
             frames: crate::net::FRAMES,
             swap_guard: false,
@@ -137,25 +151,67 @@ fn second_difference(poses: Tensor<3>) -> Tensor<3> {
     (a - b.mul_scalar(2.0) + c).reshape([n / 3, j, d])
 }
 
+/// First differences `p[3i + 1] - p[3i]` and `p[3i + 2] - p[3i + 1]` of poses `[3 b, 12, 3]` in
+/// triples, `[2 b, 12, 3]`.
+fn first_differences(poses: Tensor<3>) -> Tensor<3> {
+    let [n, j, d] = poses.dims();
+    let p = poses.reshape([n / 3, 3, j, d]);
+    let later = p.clone().narrow(1, 1, 2);
+    let earlier = p.narrow(1, 0, 2);
+    (later - earlier).reshape([2 * (n / 3), j, d])
+}
+
+/// The skeleton's bones as joint pairs: first the left / right pairs, each left bone before its
+/// right one (upper arms, forearms, thighs, shins, torso sides), then the shoulders' and the
+/// hips' width.
+const BONES: [(usize, usize); 12] = [(0, 2), (1, 3), (2, 4), (3, 5), (6, 8), (7, 9), (8, 10), (9, 11), (0, 6), (1, 7), (0, 1), (6, 7)];
+/// The first `2 * PAIRED_BONES` of [`BONES`] are left / right pairs.
+const PAIRED_BONES: usize = 5;
+
+/// Bone lengths `[b, 12, 1]` of poses `[b, 12, 3]`, in [`BONES`] order.
+fn bone_lengths(poses: Tensor<3>) -> Tensor<3> {
+    let bones = BONES.iter().map(|&(a, b)| poses.clone().narrow(1, a, 1) - poses.clone().narrow(1, b, 1)).collect();
+    norms(Tensor::cat(bones, 1))
+}
+
+/// The skeleton's priors: the mean bone-length error against the truth plus the mean left /
+/// right difference of the predicted bones, metres.
+fn bone_loss(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
+    let (lp, lt) = (bone_lengths(pred), bone_lengths(target));
+    let [b, _, _] = lp.dims();
+    let pairs = lp.clone().narrow(1, 0, 2 * PAIRED_BONES).reshape([b, PAIRED_BONES, 2]);
+    let asymmetry = (pairs.clone().narrow(2, 0, 1) - pairs.narrow(2, 1, 1)).abs().mean();
+    (lp - lt).abs().mean() + asymmetry
+}
+
 /// Per-joint Euclidean norms of `[.., 3]` vectors, `[.., 1]`.
 fn norms(v: Tensor<3>) -> Tensor<3> {
     // The epsilon keeps the gradient of the root joint's zero norm finite.
     v.powi_scalar(2).sum_dim(2).add_scalar(1e-12).sqrt()
 }
 
-/// The training loss: MPJPE, plus `motion_weight` times the mean per-joint second-difference
-/// error and `magnitude_weight` times the mean per-joint error of the second difference's norm
-/// (both metres per frame squared) when the clips come in triples.
-fn training_loss(pred: Tensor<3>, target: Tensor<3>, motion_weight: f64, magnitude_weight: f64) -> Tensor<1> {
+/// The training loss: MPJPE, plus `bone_weight` times the skeleton's priors ([`bone_loss`]),
+/// and, when the clips come in triples, `motion_weight` times the mean per-joint
+/// second-difference error, `magnitude_weight` times the mean per-joint error of the second
+/// difference's norm (both metres per frame squared) and `velocity_weight` times the mean
+/// per-joint first-difference error (metres per frame).
+fn training_loss(pred: Tensor<3>, target: Tensor<3>, w: &LiftTrainOptions) -> Tensor<1> {
     let pred = rooted(pred);
     let mut loss = mean_distance(pred.clone() - target.clone());
-    if motion_weight > 0.0 || magnitude_weight > 0.0 {
+    if w.bone_weight > 0.0 {
+        loss = loss + bone_loss(pred.clone(), target.clone()).mul_scalar(w.bone_weight);
+    }
+    if w.velocity_weight > 0.0 {
+        let (vp, vt) = (first_differences(pred.clone()), first_differences(target.clone()));
+        loss = loss + mean_distance(vp - vt).mul_scalar(w.velocity_weight);
+    }
+    if w.motion_weight > 0.0 || w.magnitude_weight > 0.0 {
         let (ap, at) = (second_difference(pred), second_difference(target));
-        if motion_weight > 0.0 {
-            loss = loss + mean_distance(ap.clone() - at.clone()).mul_scalar(motion_weight);
+        if w.motion_weight > 0.0 {
+            loss = loss + mean_distance(ap.clone() - at.clone()).mul_scalar(w.motion_weight);
         }
-        if magnitude_weight > 0.0 {
-            loss = loss + (norms(ap) - norms(at)).abs().mean().mul_scalar(magnitude_weight);
+        if w.magnitude_weight > 0.0 {
+            loss = loss + (norms(ap) - norms(at)).abs().mean().mul_scalar(w.magnitude_weight);
         }
     }
     loss
@@ -231,6 +287,12 @@ pub fn train(
     if !(opts.magnitude_weight.is_finite() && opts.magnitude_weight >= 0.0) || (opts.magnitude_weight > 0.0 && !motion) {
         return Err(format!("magnitude weight {} must be 0 or more, and above 0 only with a motion weight above 0", opts.magnitude_weight));
     }
+    if !(opts.velocity_weight.is_finite() && opts.velocity_weight >= 0.0) || (opts.velocity_weight > 0.0 && !motion) {
+        return Err(format!("velocity weight {} must be 0 or more, and above 0 only with a motion weight above 0", opts.velocity_weight));
+    }
+    if !(opts.bone_weight.is_finite() && opts.bone_weight >= 0.0) {
+        return Err(format!("bone weight {} must be 0 or more", opts.bone_weight));
+    }
     if motion && !(train.len().is_multiple_of(3) && validation.len().is_multiple_of(3) && opts.batch_size >= 6 && dt_s.is_finite() && dt_s > 0.0) {
         return Err(format!(
             "motion training needs clips in triples (got {} training and {} validation clips), a batch of at least 6 clips (got {}) and a positive frame interval (got {dt_s} s)",
@@ -272,7 +334,7 @@ pub fn train(
                 continue;
             }
             let (x, s, y) = batch(train, &idx, &device);
-            let loss = training_loss(model.forward_grouped(x, s, group), y, opts.motion_weight, opts.magnitude_weight);
+            let loss = training_loss(model.forward_grouped(x, s, group), y, opts);
             loss_sum += scalar(loss.clone()) * idx.len() as f64;
             seen += idx.len();
             let grads = GradientsParams::from_grads(loss.backward(), &model);
@@ -329,7 +391,56 @@ mod tests {
     }
 
     fn loss(pred: &Tensor<3>, target: &Tensor<3>, motion: f64, magnitude: f64) -> f64 {
-        scalar(training_loss(pred.clone(), target.clone(), motion, magnitude))
+        let w = LiftTrainOptions { motion_weight: motion, magnitude_weight: magnitude, ..LiftTrainOptions::default() };
+        scalar(training_loss(pred.clone(), target.clone(), &w))
+    }
+
+    /// A T-shaped skeleton `[1, 12, 3]` (left hip at the origin), its left forearm `forearm` long.
+    fn skeleton(forearm: f32) -> Tensor<3> {
+        let p: [[f32; 3]; JOINTS] = [
+            [0.0, -0.5, 0.0],
+            [0.3, -0.5, 0.0],
+            [-0.3, -0.5, 0.0],
+            [0.6, -0.5, 0.0],
+            [-0.3 - forearm, -0.5, 0.0],
+            [0.85, -0.5, 0.0],
+            [0.0, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [0.0, 0.4, 0.0],
+            [0.3, 0.4, 0.0],
+            [0.0, 0.8, 0.0],
+            [0.3, 0.8, 0.0],
+        ];
+        Tensor::from_data(TensorData::new(p.iter().flatten().copied().collect::<Vec<f32>>(), [1, JOINTS, 3]), &Device::flex())
+    }
+
+    #[test]
+    fn the_skeleton_prior_measures_bone_length_errors_and_asymmetry() {
+        let truth = skeleton(0.25);
+        assert!(scalar(bone_loss(truth.clone(), truth.clone())) < 1e-6);
+        // A left forearm 0.1 m too long: its length is wrong in 1 of 12 bones and it differs
+        // from the right one by 0.1 m in 1 of 5 pairs.
+        let long = scalar(bone_loss(skeleton(0.35), truth.clone()));
+        assert!((long - (0.1 / 12.0 + 0.1 / 5.0)).abs() < 1e-5, "{long}");
+        // Moving a whole pose keeps its bones: no prior is violated, though its MPJPE grows.
+        let shifted = truth.clone() + Tensor::<3>::ones([1, JOINTS, 3], &Device::flex()).mul_scalar(0.2);
+        assert!(scalar(bone_loss(shifted, truth.clone())) < 1e-6);
+        let weighted = LiftTrainOptions { bone_weight: 2.0, ..LiftTrainOptions::default() };
+        let plain = LiftTrainOptions::default();
+        let extra = scalar(training_loss(skeleton(0.35), truth.clone(), &weighted)) - scalar(training_loss(skeleton(0.35), truth, &plain));
+        assert!((extra - 2.0 * long).abs() < 1e-5, "{extra}");
+    }
+
+    #[test]
+    fn the_velocity_term_is_the_error_of_both_steps_of_a_triple() {
+        // The truth moves 0.1 m per frame; a prediction stands still at the middle position.
+        let truth = triple(|k| 0.1 * k as f32);
+        let still = triple(|_| 0.1);
+        let w = LiftTrainOptions { velocity_weight: 1.0, motion_weight: 1e-9, ..LiftTrainOptions::default() };
+        let base = LiftTrainOptions { motion_weight: 1e-9, ..LiftTrainOptions::default() };
+        let velocity = scalar(training_loss(still.clone(), truth.clone(), &w)) - scalar(training_loss(still, truth, &base));
+        // Both steps miss 0.1 m on the 11 joints that move (the root does not).
+        assert!((velocity - 0.1 * 11.0 / 12.0).abs() < 1e-5, "{velocity}");
     }
 
     #[test]

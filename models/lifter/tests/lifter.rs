@@ -112,6 +112,15 @@ fn motion_training_lowers_the_acceleration_error_that_mpjpe_training_leaves() {
     // Measured: acceleration error 5.87 -> 1.59 m/s^2 (truth's own acceleration 0.75 m/s^2);
     // MPJPE 214 -> 280 mm at this weight and tiny training (the shipped weight is 1, not 4).
     assert!(motion.accel_error_ms2 < 0.7 * plain_motion.accel_error_ms2, "{motion:?} vs {plain_motion:?}");
+    // The skeleton's priors and the velocity term train beside it (their values: unit tests in
+    // src/train.rs); each adds to the training loss.
+    let one_epoch = |bone_weight, velocity_weight| {
+        let o = LiftTrainOptions { motion_weight: 1.0, bone_weight, velocity_weight, ..opts(1, 32) };
+        let (_, history) = train(Variant::Centred, &val, &ClipSet::new(net::FRAMES), &o, 0.1, &mut |_| {}).unwrap();
+        history[0].train_loss
+    };
+    let (plain, priors) = (one_epoch(0.0, 0.0), one_epoch(1.0, 1.0));
+    assert!(plain.is_finite() && priors > plain, "{plain} {priors}");
     // Clips not in triples are refused for motion training, with the counts.
     let odd = sim_clips(31, 20.0, Variant::Centred, 5);
     let odd = if odd.len().is_multiple_of(3) {

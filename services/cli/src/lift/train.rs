@@ -52,6 +52,16 @@ pub struct TrainArgs {
     /// phase the network cannot tell is then lifted at its size instead of smoothed away. 0: off.
     #[arg(long, default_value_t = 0.0)]
     pub magnitude_weight: f64,
+    /// Weight of the skeleton's priors, added to the MPJPE (metres): the error of each bone's
+    /// predicted length against the truth's, plus the difference between the left and the right
+    /// bone of each pair in the prediction. 0: off.
+    #[arg(long, default_value_t = 0.0)]
+    pub bone_weight: f64,
+    /// Weight of the velocity error: the first differences of three consecutive predictions
+    /// against the truth's (metres per frame), added with the acceleration loss (needs
+    /// --motion-weight above 0). 0: off.
+    #[arg(long, default_value_t = 0.0)]
+    pub velocity_weight: f64,
     /// The network also reads each clip's log scale: the log of the diver's size in the image,
     /// which the clip normalisation removes and which tells how large the detector's jitter (a
     /// few pixels) is against his pose, i.e. roughly his range.
@@ -79,6 +89,12 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
     if !(a.magnitude_weight.is_finite() && a.magnitude_weight >= 0.0) || (a.magnitude_weight > 0.0 && a.motion_weight <= 0.0) {
         bail!("--magnitude-weight {}: must be 0 or more, and above 0 only with --motion-weight above 0", a.magnitude_weight);
     }
+    if !(a.velocity_weight.is_finite() && a.velocity_weight >= 0.0) || (a.velocity_weight > 0.0 && a.motion_weight <= 0.0) {
+        bail!("--velocity-weight {}: must be 0 or more, and above 0 only with --motion-weight above 0", a.velocity_weight);
+    }
+    if !(a.bone_weight.is_finite() && a.bone_weight >= 0.0) {
+        bail!("--bone-weight {}: must be 0 or more", a.bone_weight);
+    }
     let motion = a.motion_weight > 0.0;
     let guard = a.swap_guard.config();
     let (train_which, val_which) = if motion {
@@ -100,6 +116,8 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         channels: a.channels,
         motion_weight: a.motion_weight,
         magnitude_weight: a.magnitude_weight,
+        bone_weight: a.bone_weight,
+        velocity_weight: a.velocity_weight,
         backend,
         frames,
         swap_guard: guard.is_some(),

@@ -3,7 +3,7 @@
 # how much the training data, the receptive field and the 2D detector's noise matter, each
 # row's training budget stated (clips x epochs). SYNTHETIC data throughout (the simulator).
 #
-#   bash scripts/lifter_compare.sh                 # every row (about 3 hours on 2 cores: 15-25 min
+#   bash scripts/lifter_compare.sh                 # every row (about 4 hours on 2 cores: 15-30 min
 #                                                  # a row measured, trials120-f27-e20 about 75 min)
 #   ROWS="trials120-f27-e5 trials30-f81-e20 trials30-f27-e20-w4" bash scripts/lifter_compare.sh
 #
@@ -32,7 +32,7 @@ cd "$(dirname "$0")/.."
 OUT="${LIFTER_OUT:-out/lifter-compare}"
 DOCS="${LIFTER_DOCS:-docs/lifter-compare}"
 mkdir -p "$DATA" "$OUT" "$DOCS"
-ROWS="${ROWS:-trials30-f27-e20 trials120-f27-e5 trials30-f27-e20-w4 trials30-f27-e20-w2 trials30-f27-e20-m1 trials30-f81-e20 clean30-f27-e20 trials120-f27-e20}"
+ROWS="${ROWS:-trials30-f27-e20 trials120-f27-e5 trials30-f27-e20-w4 trials30-f27-e20-w2 trials30-f27-e20-m1 trials30-f81-e20 clean30-f27-e20 dives30-f27-e7 trials30-f27-e20-b1 trials30-f27-e20-v1 trials120-f27-e20}"
 
 # sim NAME SEED [simulate flags]: one recording, made once.
 sim() {

@@ -76,6 +76,45 @@ fn default_frames() -> usize {
     crate::net::FRAMES
 }
 
+/// A loss weight [`LiftTrainOptions::check_weights`] refuses: its field, its value, and whether
+/// it was refused for riding on triples without the acceleration loss.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WeightError {
+    pub field: &'static str,
+    pub value: f64,
+    pub needs_motion: bool,
+}
+
+impl std::fmt::Display for WeightError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {} must be 0 or more", self.field, self.value)?;
+        if self.needs_motion { write!(f, ", and above 0 only with motion_weight above 0") } else { Ok(()) }
+    }
+}
+
+impl LiftTrainOptions {
+    /// Every loss weight finite and 0 or more; the magnitude and velocity terms only beside the
+    /// acceleration loss, whose triples of clips they read (the kept epoch is still chosen by
+    /// MPJPE plus the second-difference error). The one place these rules live: `train` and
+    /// `lift train`'s flags both check them here.
+    pub fn check_weights(&self) -> Result<(), WeightError> {
+        let motion = self.motion_weight > 0.0;
+        let weights = [
+            ("motion_weight", self.motion_weight, false),
+            ("magnitude_weight", self.magnitude_weight, true),
+            ("velocity_weight", self.velocity_weight, true),
+            ("bone_weight", self.bone_weight, false),
+        ];
+        for (field, value, on_triples) in weights {
+            let needs_motion = on_triples && value > 0.0 && !motion;
+            if !(value.is_finite() && value >= 0.0) || needs_motion {
+                return Err(WeightError { field, value, needs_motion: on_triples });
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for LiftTrainOptions {
     fn default() -> Self {
         LiftTrainOptions {
@@ -278,21 +317,8 @@ pub fn train(
     if opts.channels == 0 || opts.batch_size < 2 {
         return Err(format!("channels {} and batch size {} must be at least 1 and 2", opts.channels, opts.batch_size));
     }
+    opts.check_weights().map_err(|e| e.to_string())?;
     let motion = opts.motion_weight > 0.0;
-    if !(opts.motion_weight.is_finite() && opts.motion_weight >= 0.0) {
-        return Err(format!("motion weight {} must be 0 or more", opts.motion_weight));
-    }
-    // The magnitude term needs the triples of the motion loss; the kept epoch is still chosen by
-    // MPJPE plus the second-difference error.
-    if !(opts.magnitude_weight.is_finite() && opts.magnitude_weight >= 0.0) || (opts.magnitude_weight > 0.0 && !motion) {
-        return Err(format!("magnitude weight {} must be 0 or more, and above 0 only with a motion weight above 0", opts.magnitude_weight));
-    }
-    if !(opts.velocity_weight.is_finite() && opts.velocity_weight >= 0.0) || (opts.velocity_weight > 0.0 && !motion) {
-        return Err(format!("velocity weight {} must be 0 or more, and above 0 only with a motion weight above 0", opts.velocity_weight));
-    }
-    if !(opts.bone_weight.is_finite() && opts.bone_weight >= 0.0) {
-        return Err(format!("bone weight {} must be 0 or more", opts.bone_weight));
-    }
     if motion && !(train.len().is_multiple_of(3) && validation.len().is_multiple_of(3) && opts.batch_size >= 6 && dt_s.is_finite() && dt_s > 0.0) {
         return Err(format!(
             "motion training needs clips in triples (got {} training and {} validation clips), a batch of at least 6 clips (got {}) and a positive frame interval (got {dt_s} s)",
@@ -429,6 +455,19 @@ mod tests {
         let plain = LiftTrainOptions::default();
         let extra = scalar(training_loss(skeleton(0.35), truth.clone(), &weighted)) - scalar(training_loss(skeleton(0.35), truth, &plain));
         assert!((extra - 2.0 * long).abs() < 1e-5, "{extra}");
+    }
+
+    #[test]
+    fn loss_weights_are_checked_in_one_place_naming_the_field() {
+        let o = |motion_weight, magnitude_weight, velocity_weight, bone_weight| {
+            LiftTrainOptions { motion_weight, magnitude_weight, velocity_weight, bone_weight, ..LiftTrainOptions::default() }.check_weights()
+        };
+        assert_eq!(o(1.0, 1.0, 1.0, 1.0), Ok(()));
+        assert_eq!(o(0.0, 0.0, 0.0, 0.5), Ok(()), "the skeleton's priors need no triples");
+        assert_eq!(o(0.0, 0.0, 1.0, 0.0).map_err(|e| (e.field, e.needs_motion)), Err(("velocity_weight", true)));
+        assert_eq!(o(0.0, 1.0, 0.0, 0.0).map_err(|e| e.field), Err("magnitude_weight"));
+        assert_eq!(o(f64::NAN, 0.0, 0.0, 0.0).map_err(|e| e.field), Err("motion_weight"));
+        assert_eq!(o(1.0, 0.0, 0.0, -1.0).map_err(|e| (e.field, e.needs_motion)), Err(("bone_weight", false)));
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use super::recordings::{Clips, clips_of};
 use crate::arg_groups::{BackendArgs, SwapGuardArg};
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Result, anyhow};
 use clap::Args;
 use diverwatch_core::timebase::TimebaseConfig;
 use diverwatch_lifter::clip::ClipSet;
@@ -83,31 +83,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
     let backend = a.backend.backend()?;
     let frames = a.frames;
     net::blocks_for(frames).map_err(|e| anyhow!("--frames: {e}"))?;
-    if !(a.motion_weight.is_finite() && a.motion_weight >= 0.0) {
-        bail!("--motion-weight {}: must be 0 or more", a.motion_weight);
-    }
-    if !(a.magnitude_weight.is_finite() && a.magnitude_weight >= 0.0) || (a.magnitude_weight > 0.0 && a.motion_weight <= 0.0) {
-        bail!("--magnitude-weight {}: must be 0 or more, and above 0 only with --motion-weight above 0", a.magnitude_weight);
-    }
-    if !(a.velocity_weight.is_finite() && a.velocity_weight >= 0.0) || (a.velocity_weight > 0.0 && a.motion_weight <= 0.0) {
-        bail!("--velocity-weight {}: must be 0 or more, and above 0 only with --motion-weight above 0", a.velocity_weight);
-    }
-    if !(a.bone_weight.is_finite() && a.bone_weight >= 0.0) {
-        bail!("--bone-weight {}: must be 0 or more", a.bone_weight);
-    }
-    let motion = a.motion_weight > 0.0;
     let guard = a.swap_guard.config();
-    let (train_which, val_which) = if motion {
-        // Validation triples at stride 3 tile each run: every clip counted once.
-        (Clips::Triples { stride: a.stride }, Clips::Triples { stride: 3 })
-    } else {
-        (Clips::Single { stride: a.stride }, Clips::Single { stride: 1 })
-    };
-    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, train_which, guard)?;
-    // Flipped clips are appended in the same order: triples stay triples.
-    let train_set = if a.no_flip { train_set } else { train_set.with_flips() };
-    let (val_set, val_names, _) =
-        if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, val_which, guard)? };
     let opts = LiftTrainOptions {
         seed: a.seed,
         epochs: a.epochs,
@@ -124,6 +100,24 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         scale_input: a.scale_input,
         ..LiftTrainOptions::default()
     };
+    // Checked before any recording is read, named as the flags.
+    opts.check_weights().map_err(|e| {
+        let flag = |field: &str| format!("--{}", field.replace('_', "-"));
+        let triples = if e.needs_motion { ", and above 0 only with --motion-weight above 0" } else { "" };
+        anyhow!("{} {}: must be 0 or more{triples}", flag(e.field), e.value)
+    })?;
+    let motion = a.motion_weight > 0.0;
+    let (train_which, val_which) = if motion {
+        // Validation triples at stride 3 tile each run: every clip counted once.
+        (Clips::Triples { stride: a.stride }, Clips::Triples { stride: 3 })
+    } else {
+        (Clips::Single { stride: a.stride }, Clips::Single { stride: 1 })
+    };
+    let (train_set, train_names, synthetic) = clips_of(&a.data, variant, frames, train_which, guard)?;
+    // Flipped clips are appended in the same order: triples stay triples.
+    let train_set = if a.no_flip { train_set } else { train_set.with_flips() };
+    let (val_set, val_names, _) =
+        if a.validation.is_empty() { (ClipSet::new(frames), Vec::new(), false) } else { clips_of(&a.validation, variant, frames, val_which, guard)? };
     let dt_s = TimebaseConfig::default().dt_ns as f64 * 1e-9;
     eprintln!(
         "training a {} lifter ({} channels, {} frames{}) on {} clips{}, validating on {} clips, {} epochs",

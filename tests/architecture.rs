@@ -5,6 +5,10 @@
 //! anywhere in its files (its own submodules and its tests included). Doc comments are left out:
 //! a link to a sibling is a reader's pointer, not a dependency. Cargo already refuses cycles
 //! between crates, so only the modules inside each crate are checked.
+//!
+//! And no source builds in the checkout's path: CI's clone and a developer's share one target
+//! directory, where cargo keeps a test binary whose sources did not change, so a path from
+//! `CARGO_MANIFEST_DIR` read by `env!` would send that test to files of the other checkout (stale ones).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -28,6 +32,11 @@ fn member_sources(root: &Path) -> Vec<PathBuf> {
             }
         })
         .collect()
+}
+
+/// The repository, looked up when the test runs (see `no_test_builds_in_the_checkouts_path`).
+fn repo_root() -> PathBuf {
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"))
 }
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
@@ -152,7 +161,7 @@ fn find_cycle(graph: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>>
 
 #[test]
 fn no_crate_of_the_workspace_has_an_import_cycle_between_its_modules() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let root = &repo_root();
     let mut cycles = Vec::new();
     let mut checked = 0;
     for src in member_sources(root) {
@@ -180,4 +189,26 @@ fn the_cycle_finder_finds_a_cycle_and_only_a_cycle() {
     assert_eq!(find_cycle(&graph(&[("a", "b"), ("b", "c"), ("c", "a")])), Some(vec!["a".into(), "b".into(), "c".into(), "a".into()]));
     assert_eq!(crate_paths("use crate::chain::{Chain, Input}; x = $crate::m; diverwatch_crate::y; crate::driver"), vec!["chain", "driver"]);
     assert_eq!(crate_paths("use crate::{\n    eval::{Eval, Stop},\n    sweep,\n    self,\n};"), vec!["eval", "sweep"]);
+}
+
+#[test]
+fn no_test_builds_in_the_checkouts_path() {
+    let root = repo_root();
+    let forbidden = concat!("env!(", "\"CARGO_MANIFEST_DIR\")");
+    let mut files = Vec::new();
+    for src in member_sources(&root) {
+        rust_files(&src, &mut files);
+        let tests = src.parent().expect("a source folder has a parent").join("tests");
+        if tests.is_dir() {
+            rust_files(&tests, &mut files);
+        }
+    }
+    rust_files(&root.join("tests"), &mut files);
+    assert!(files.len() > 100, "only {} source files found", files.len());
+    let offenders: Vec<String> = files
+        .iter()
+        .filter(|f| std::fs::read_to_string(f).is_ok_and(|text| text.contains(forbidden)))
+        .map(|f| f.strip_prefix(&root).unwrap_or(f).display().to_string())
+        .collect();
+    assert!(offenders.is_empty(), "{forbidden} in {offenders:?}: read the variable when the test runs (std::env::var_os), as tests/support::repo does");
 }

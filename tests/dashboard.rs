@@ -110,7 +110,7 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     };
     let demo_out = dir.path().join("demo");
     let http = format!("127.0.0.1:{}", free_port());
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let model = repo("models/default/cnn_cw-trans");
     let mut children = Children::new(dir.path());
     children.spawn(
         "demo",
@@ -243,7 +243,7 @@ async fn the_dashboard_turns_red_raises_the_alarm_and_a_supervisor_acknowledges_
     wait_for(&c, "return document.querySelectorAll('#acks-table tbody tr').length > 0", json!(true), Duration::from_secs(10), "the acks table").await;
     let shot = screenshot(&c, "3-acknowledged.png").await;
     if std::env::var_os("DIVERWATCH_UPDATE_DOCS").is_some() {
-        std::fs::copy(&shot, Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/dashboard.png")).unwrap();
+        std::fs::copy(&shot, repo("docs/dashboard.png")).unwrap();
     }
     c.close().await.unwrap();
 

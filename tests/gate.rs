@@ -16,7 +16,7 @@ fn read_json(p: &Path) -> serde_json::Value {
 fn eval_runs_on_the_dives_of_a_scenario_file_and_names_it() {
     let dir = tempfile::tempdir().unwrap();
     // The shipped file, with its `[eval] dives` (20) cut to 2 so that the test stays short.
-    let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/long-glides.toml");
+    let shipped = repo("scenarios/long-glides.toml");
     let text = std::fs::read_to_string(shipped).unwrap();
     let (before, after) = text.split_once("[eval]").expect("long-glides.toml has an [eval] table");
     let rest: String = after.lines().filter(|l| !l.trim_start().starts_with("dives")).map(|l| format!("{l}\n")).collect();
@@ -57,7 +57,8 @@ const CAM_BOUND: f64 = 40.0;
 #[test]
 fn regression_gate_no_stop_missed_and_false_alarms_bounded_on_both_paths() {
     let dir = tempfile::tempdir().unwrap();
-    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
+    let lifter_dir = repo("models/default/lifter-causal");
+    let lifter = path_str(&lifter_dir);
     // (path, extra flags, bound on false alarms per diver-hour). Today's result on these dives
     // (`eval --dives 4 --seed 900000 [--lifter models/default/lifter-causal] --json`, paper's
     // rule, the shipped defaults: cnn_cw-limbs on the observation path, cnn_cw-limbs-lifted on

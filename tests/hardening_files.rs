@@ -197,7 +197,7 @@ fn damaged_recordings_give_errors_in_every_reader_and_command_never_a_panic() {
     }
 
     // The commands: `recover`, `features`, `replay` on each, exit codes and no panic.
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let model = repo("models/default/cnn_cw-trans");
     for p in &bad {
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
         let rec_out = dir.path().join(format!("{name}.recovered"));

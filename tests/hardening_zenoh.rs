@@ -51,7 +51,7 @@ async fn a_dead_features_stage_of_one_robot_makes_only_that_robots_divers_stale(
     let health = test.subscribe("diverwatch/*/health/*").await.unwrap();
     let states = test.subscribe(&KeyExpr::any_diver("state")).await.unwrap();
     let alerts = test.subscribe("diverwatch/*/alert").await.unwrap();
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let model = repo("models/default/cnn_cw-trans");
     let c = ["--mode", "client", "--connect", ep.as_str()];
     let with = |args: &[&str]| -> Vec<String> { args.iter().chain(c.iter()).map(|s| s.to_string()).collect() };
     for (name, args) in [

@@ -14,10 +14,6 @@ use prost::Message;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
-
 /// A held-out simulated dive: seed 6100+ was never used to train or validate the shipped
 /// lifters (training 5000-5029, validation 5900-5901, evaluation 6000-6004).
 fn held_out(dir: &Path, seed: u64, duration: &str) -> PathBuf {

@@ -69,7 +69,8 @@ fn eval_with_the_lifter_scores_the_same_dives_through_lifted_poses() {
     let (plain, lifted) = (dir.path().join("plain.json"), dir.path().join("lifted.json"));
     let common = ["eval", "--dives", "2", "--divers", "2", "--duration", "60", "--json"];
     diverwatch_ok(&[&common[..], &[path_str(&plain)]].concat());
-    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-centred");
+    let lifter_dir = repo("models/default/lifter-centred");
+    let lifter = path_str(&lifter_dir);
     let out = diverwatch_ok(&[&common[..], &[path_str(&lifted), "--lifter", lifter]].concat());
     assert!(out.contains("lifted by"), "{out}");
     let read = |p: &std::path::Path| -> serde_json::Value { serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap() };

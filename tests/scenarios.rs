@@ -7,11 +7,11 @@ use clap::Parser;
 use diverwatch::simulate::dive_config;
 use diverwatch_recording::RecordingReader;
 use diverwatch_sim::{ScenarioFile, SimConfig};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use support::*;
 
 fn scenario(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name)
+    repo("scenarios").join(name)
 }
 
 /// What `diverwatch simulate ARGS` would simulate, without running it.

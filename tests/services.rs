@@ -9,8 +9,6 @@ use support::*;
 use diverwatch_proto::{Alert, AlertKind, AlertStatus, DiverState, DiverStateKind, GroundTruthLabel, Heartbeat, KeyExpr, Topic};
 use diverwatch_recording::RecordingReader;
 use std::collections::BTreeMap;
-
-use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -41,7 +39,7 @@ async fn the_chain_as_separate_processes_alerts_on_the_stop_of_diver_0() {
 
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let model = repo("models/default/cnn_cw-trans");
     let client_args = ["--mode", "client", "--connect", ep.as_str()];
     let with = |args: &[&str]| -> Vec<String> { args.iter().chain(client_args.iter()).map(|s| s.to_string()).collect() };
     for (name, args) in [
@@ -164,7 +162,7 @@ async fn killing_the_features_stage_makes_the_monitor_publish_stale_within_2_s()
     diverwatch_ok(&["simulate", "--duration", "120", "--out", path_str(&dive)]);
     let mut children = Children::new(dir.path());
     let ep = start_router(&mut children);
-    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default/cnn_cw-trans");
+    let model = repo("models/default/cnn_cw-trans");
     let c = ["--mode", "client", "--connect", ep.as_str()];
     let with = |args: &[&str]| -> Vec<String> { args.iter().chain(c.iter()).map(|s| s.to_string()).collect() };
     for (name, args) in

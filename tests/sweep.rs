@@ -20,7 +20,8 @@ const PLOT_SIZE: (u32, u32) = diverwatch::eval::sweep::PLOT_SIZE;
 fn sweep_writes_one_curve_per_rule_and_path_with_the_paper_point_and_a_plot() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("curve");
-    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
+    let lifter_dir = repo("models/default/lifter-causal");
+    let lifter = path_str(&lifter_dir);
     let dives = ["--dives", "2", "--seed", "700000", "--duration", "60", "--divers", "2"];
     let sweep = [
         &dives[..],

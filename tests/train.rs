@@ -325,7 +325,8 @@ fn the_exported_split_is_the_benchs_and_the_comparison_runs_on_it() {
 fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("lifted.mcap");
-    let lifter = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-causal");
+    let lifter_dir = repo("models/default/lifter-causal");
+    let lifter = path_str(&lifter_dir);
     diverwatch_ok(&[
         "dataset",
         "--scenario",
@@ -375,7 +376,8 @@ fn a_lifted_cues_dataset_trains_any_layout_and_the_card_names_its_pose_source() 
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
-    let centred = concat!(env!("CARGO_MANIFEST_DIR"), "/models/default/lifter-centred");
+    let centred_dir = repo("models/default/lifter-centred");
+    let centred = path_str(&centred_dir);
     let err = eval(centred);
     assert!(
         err.contains(&format!("trained on poses lifted by {lifter} (sha256 {})", &sha[..12])) && err.contains(&format!("fed poses lifted by {centred}")),

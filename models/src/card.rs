@@ -196,7 +196,7 @@ mod tests {
     use super::*;
 
     fn shipped_card() -> ModelCard {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("default/cnn_cw-trans");
+        let dir = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("default/cnn_cw-trans");
         ModelCard::load(&dir).expect("the shipped card loads")
     }
 

@@ -42,9 +42,16 @@ pub fn python() -> PathBuf {
     p
 }
 
+/// A path in the repository. Looked up when the test runs, not with `env!` when it is built: the
+/// target directory is shared between checkouts (CI's clone and a developer's), and cargo does not
+/// rebuild a test whose sources are unchanged, so a path built in would name the other checkout.
+pub fn repo(rel: &str) -> PathBuf {
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join(rel)
+}
+
 /// A file of the repository's `deploy/` directory.
 pub fn deploy(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy").join(rel)
+    repo("deploy").join(rel)
 }
 
 pub fn path_str(p: &Path) -> &str {

@@ -20,7 +20,8 @@ fn ensure_runtime() {
     static FETCH: Once = Once::new();
     FETCH.call_once(|| {
         if !runtime::library_path().is_file() {
-            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/fetch_onnxruntime.sh");
+            let script =
+                Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../../scripts/fetch_onnxruntime.sh");
             let status = std::process::Command::new("bash").arg(&script).status();
             assert!(matches!(status, Ok(s) if s.success()), "{} failed: {status:?}", script.display());
         }

@@ -16,7 +16,8 @@ fn ensure_runtime() {
     static FETCH: Once = Once::new();
     FETCH.call_once(|| {
         if !runtime::library_path().is_file() {
-            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scripts/fetch_onnxruntime.sh");
+            let script =
+                Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../../scripts/fetch_onnxruntime.sh");
             let status = std::process::Command::new("bash").arg(&script).status();
             assert!(matches!(status, Ok(s) if s.success()), "{} failed: {status:?}", script.display());
         }
@@ -141,7 +142,7 @@ fn max_gap_between_forms(dir: &Path, n: usize, channels: usize, probe: &WindowSe
 #[test]
 fn shipped_networks_agree_in_both_graph_forms() {
     ensure_runtime();
-    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../default");
+    let models = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../default");
     let mut seen = 0;
     for name in ["cnn_cw-limbs", "cnn_cw-limbs-lifted", "cnn_cw-trans", "cnn_cw-cues"] {
         let dir = models.join(name);

@@ -160,7 +160,7 @@ mod tests {
     fn the_default_layout_is_the_default_models_layout() {
         // The features stage computes DEFAULT_LAYOUT unless told otherwise; the shipped
         // classifiers refuse windows of another layout.
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let root = std::path::PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR"));
         for model in [super::DEFAULT_MODEL, super::DEFAULT_CAMERA_MODEL] {
             let card = diverwatch_models::card::ModelCard::load(&root.join(model)).unwrap();
             assert_eq!(card.layout.name(), super::DEFAULT_LAYOUT, "{model}");

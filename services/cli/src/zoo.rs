@@ -78,7 +78,7 @@ mod tests {
     use std::path::PathBuf;
 
     fn shipped(name: &str) -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/default").join(name)
+        Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("models/default").join(name)
     }
 
     fn ensemble_dir(members: &[PathBuf]) -> tempfile::TempDir {

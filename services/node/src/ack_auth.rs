@@ -555,7 +555,8 @@ mod tests {
 
     #[test]
     fn the_example_key_file_in_deploy_loads_and_loose_permissions_are_refused() {
-        let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/ack-keys.example.toml");
+        let example =
+            Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../../deploy/ack-keys.example.toml");
         let text = std::fs::read_to_string(&example).unwrap();
         let keys = AckKeys::from_toml(&text).unwrap();
         assert!(keys.get("auv1").is_some(), "{keys:?}");

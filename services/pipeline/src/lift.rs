@@ -224,7 +224,7 @@ mod tests {
 
     /// The shipped causal lifter, through ONNX Runtime.
     fn stage(limits: TrackLimits) -> LiftStage {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default/lifter-causal");
+        let dir = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../../models/default/lifter-causal");
         let lifter = OnnxLifter::load(&dir, None).expect("the shipped lifter loads");
         let mut s = LiftStage::new(lifter, SERVING_TIMEBASE).with_swap_guard(Some(diverwatch_lifter::swap::SWAP_GUARD)).with_limits(limits);
         let info = CameraInfo {

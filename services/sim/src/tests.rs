@@ -344,7 +344,7 @@ const GOLDEN_HELD_OUT_900000: (usize, u64) = (1791, 15_085_828_624_745_514_020);
 
 /// `scenarios/` at the repository root.
 fn scenarios_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")
+    std::path::Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("../../scenarios")
 }
 
 fn scenario_files() -> Vec<std::path::PathBuf> {

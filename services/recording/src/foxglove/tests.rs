@@ -148,7 +148,7 @@ fn schemas_have_exactly_the_fields_of_foxgloves_definitions() {
 /// `DIVERWATCH_BLESS=1 cargo test -p diverwatch-recording` rewrites them.
 #[test]
 fn shipped_schema_files_match_the_generated_schemas() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
+    let dir = std::path::Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo test sets CARGO_MANIFEST_DIR")).join("schemas");
     for kind in DisplayKind::ALL {
         let path = dir.join(format!("{}.json", kind.schema_name()));
         let want = format!("{}\n", kind.schema());

@@ -85,10 +85,18 @@ pub struct WeightError {
     pub needs_motion: bool,
 }
 
+impl WeightError {
+    /// The rule broken, with each field called by `name` (the options' field names, or the
+    /// flags that set them).
+    pub fn message(&self, name: impl Fn(&str) -> String) -> String {
+        let triples = if self.needs_motion { format!(", and above 0 only with {} above 0", name("motion_weight")) } else { String::new() };
+        format!("{} {}: must be 0 or more{triples}", name(self.field), self.value)
+    }
+}
+
 impl std::fmt::Display for WeightError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{} {} must be 0 or more", self.field, self.value)?;
-        if self.needs_motion { write!(f, ", and above 0 only with motion_weight above 0") } else { Ok(()) }
+        f.write_str(&self.message(str::to_string))
     }
 }
 

@@ -101,11 +101,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         ..LiftTrainOptions::default()
     };
     // Checked before any recording is read, named as the flags.
-    opts.check_weights().map_err(|e| {
-        let flag = |field: &str| format!("--{}", field.replace('_', "-"));
-        let triples = if e.needs_motion { ", and above 0 only with --motion-weight above 0" } else { "" };
-        anyhow!("{} {}: must be 0 or more{triples}", flag(e.field), e.value)
-    })?;
+    opts.check_weights().map_err(|e| anyhow!(e.message(|field| format!("--{}", field.replace('_', "-")))))?;
     let motion = a.motion_weight > 0.0;
     let (train_which, val_which) = if motion {
         // Validation triples at stride 3 tile each run: every clip counted once.
